@@ -1,0 +1,10 @@
+"""dpreplay: offline replay, analysis and tuning of ROV dynamic-positioning logs.
+
+The reference system is the Merlin WR200 DP system (Knausgård, NTNU 2013).
+Library entry points:
+
+    from dpreplay.ingest import ingest_files
+    from dpreplay.run import Run, load_run, save_run
+"""
+
+__version__ = "0.1.0"

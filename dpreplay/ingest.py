@@ -1,0 +1,215 @@
+"""Raw files -> one Run: find each file's format, parse, align the clocks.
+
+One Run is built from the files of one dive and nothing else, so thousands of
+dives can be ingested independently (e.g. one Dask task per dive).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from dpreplay.config import RigConfig, as_dict
+from dpreplay.errors import InputError, UsageError
+from dpreplay.parsers.base import ParseResult
+from dpreplay.parsers.pd0 import looks_like_pd0, parse_pd0
+from dpreplay.parsers.plc import align_offset, parse_plc
+from dpreplay.parsers.spec import BUILTIN, builtin_spec, load_spec_file
+from dpreplay.parsers.togsnav import detect_specs, parse_togsnav
+from dpreplay.run import Run, Source
+
+
+@dataclass(frozen=True)
+class Detected:
+    kind: str  # togsnav, pd0, plc
+    specs: tuple = ()
+    why: str = ""
+
+
+def _read(path: str) -> bytes:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read()
+    except FileNotFoundError:
+        raise UsageError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise UsageError(f"{path}: is a directory, not a log file") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+
+
+def _looks_like_plc(path: str, data: bytes, rig: RigConfig) -> bool:
+    if rig.plc is None:
+        return False
+    first = next((ln for ln in data[:4096].decode("latin-1").splitlines() if ln.strip() and not ln.startswith("#")), "")
+    cols = [c.strip() for c in first.split(",")]
+    return rig.plc.sync_column in cols
+
+
+def detect(path: str, data: bytes, rig: RigConfig) -> Detected:
+    """The format of one file, from its content where that is unambiguous."""
+    if rig.format_spec:
+        return Detected("togsnav", (load_spec_file(rig.format_spec),), "--format-spec")
+    if rig.format:
+        return Detected("togsnav", (builtin_spec(rig.format),), "--format")
+    if looks_like_pd0(data):
+        return Detected("pd0", (), "PD0 ensemble with a valid checksum")
+    if _looks_like_plc(path, data, rig):
+        return Detected("plc", (), "CSV header has the PLC sync column")
+    known = [builtin_spec(n) for n in BUILTIN]
+    specs = detect_specs(data, known)
+    if specs:
+        return Detected("togsnav", tuple(specs), "sentence headers and field counts")
+    # nothing recognisable: parse with the default spec so every line gets its reason
+    return Detected("togsnav", (builtin_spec("ikm1"),), "no known sentence found; tried $IKM1")
+
+
+def _shift(df: pd.DataFrame, dt: float) -> pd.DataFrame:
+    if dt == 0:
+        return df
+    out = df.copy()
+    out["t"] = out["t"] + dt
+    return out
+
+
+def ingest_files(paths: list[str], rig: RigConfig, progress=None) -> Run:
+    """Parse ``paths`` (one dive) into a Run. ``progress(path)`` is called per file."""
+    results: list[tuple[str, str, bytes, Detected, ParseResult]] = []
+    plc_files = []
+    for k, path in enumerate(paths):
+        data = _read(path)
+        det = detect(path, data, rig)
+        sid = f"s{k + 1}"
+        if det.kind == "plc":
+            plc_files.append((sid, path, data, det))
+        elif det.kind == "pd0":
+            results.append((sid, path, data, det, parse_pd0(data, os.path.basename(path))))
+        else:
+            results.append((sid, path, data, det, parse_togsnav(data, det.specs, os.path.basename(path), rig.togsnav)))
+        if progress:
+            progress(path)
+    if plc_files:
+        res = parse_plc([(os.path.basename(p), d) for _, p, d, _ in plc_files], rig.plc)
+        for sid, path, data, det in plc_files:
+            per = res.stats["files"][os.path.basename(path)]
+            st = {"unit": "lines", "lines_total": per["lines"] - 1, "lines_accepted": per["rows_accepted"], "lines_rejected": per["rows_rejected"]}
+            rj = res.rejections[res.rejections["detail"].astype(str).str.startswith(os.path.basename(path) + ":")]
+            st["rejected_by_reason"] = rj["reason"].value_counts().sort_index().to_dict()
+            st.update({k: v for k, v in res.stats.items() if k not in ("files", "rejected_examples", "rejected_by_reason") and not k.startswith("lines_")})
+            results.append((sid, path, data, det, ParseResult(os.path.basename(path), "plc", res.table, res.flags, rj, st, None, res.time_source)))
+
+    # common time base: the earliest absolute start among streams that have one
+    starts = [pd.Timestamp(r.start_time_utc) for *_, r in results if r.start_time_utc]
+    t0 = min(starts) if starts else None
+    streams, flags, sources, rejs, stream_meta = {}, {}, [], [], {}
+    used: dict[str, int] = {}
+    plc_done = False
+    for sid, path, data, det, res in results:
+        sources.append(Source.of(sid, path, res.kind, data, dict(res.stats, detected=det.why, specs=[s.text for s in det.specs])))
+        rejs.append(res.rejections.assign(source=sid))
+        if res.kind == "plc":
+            if plc_done:
+                continue
+            plc_done = True
+        used[res.kind] = used.get(res.kind, 0) + 1
+        name = res.kind if used[res.kind] == 1 else f"{res.kind}_{used[res.kind]}"
+        offset = (pd.Timestamp(res.start_time_utc) - t0).total_seconds() if (t0 is not None and res.start_time_utc) else 0.0
+        table = res.table.drop(columns=[c for c in ("line", "offset") if c in res.table.columns])
+        streams[name] = _shift(table, offset)
+        flags[name] = res.flags
+        stream_meta[name] = {"source": sid, "time_source": res.time_source, "offset_s": offset}
+
+    if "plc" in streams and rig.plc is not None:
+        stream_meta["plc"].update(_align_plc(streams, rig))
+        streams["plc"] = _shift(streams["plc"], stream_meta["plc"].get("offset_s", 0.0))
+
+    rej = pd.concat(rejs, ignore_index=True) if rejs else pd.DataFrame({"source": [], "position": [], "reason": [], "detail": []})
+    rej = rej[["source", "position", "reason", "detail"]] if len(rej.columns) else rej
+    meta = {
+        "rig": as_dict(rig),
+        "vehicle": rig.vehicle,
+        "latitude_deg": rig.latitude_deg,
+        "test": rig.test,
+        "start_time_utc": t0.isoformat() if t0 is not None else None,
+        "stream_meta": stream_meta,
+        "source_order": [s.id for s in sources],
+    }
+    return Run(streams, flags, rej.reset_index(drop=True), tuple(sources), meta)
+
+
+def _align_plc(streams: dict, rig: RigConfig) -> dict:
+    """Offset of the PLC clock against the navigation stream, by a signal both carry."""
+    nav = streams.get("togsnav") if "togsnav" in streams else streams.get("pd0")
+    sigs = [m.signal for m in rig.plc.columns.values() if m.align]
+    if nav is None or not sigs:
+        return {"aligned_by": "none (no align column or no navigation stream): PLC t starts at 0", "offset_s": 0.0}
+    sig = sigs[0]
+    if sig not in nav.columns:
+        return {"aligned_by": f"none ({sig} not in the navigation stream)", "offset_s": 0.0}
+    plc = streams["plc"]
+    lag = align_offset(nav["t"].to_numpy(), nav[sig].to_numpy(dtype=float), plc["t"].to_numpy(), plc[sig].to_numpy(dtype=float), angle=sig in ("psi", "phi", "theta"))
+    return {"aligned_by": f"cross-correlation of {sig}", "offset_s": float(lag)}
+
+
+def summarize(run: Run) -> dict:
+    """What ``dpreplay info`` prints: sources, span, rates, signals, lock, parser counts."""
+    out = dict(run.parser_totals())
+    out["start_time_utc"] = run.meta.get("start_time_utc")
+    out["test"] = run.meta.get("test")
+    out["sources"] = [
+        {
+            "id": s.id,
+            "path": s.path,
+            "kind": s.kind,
+            "sha256": s.sha256,
+            "size": s.size,
+            "detected": s.stats.get("detected"),
+            "rejected_by_reason": s.stats.get("rejected_by_reason", {}),
+        }
+        for s in run.sources
+    ]
+    streams = {}
+    for name, df in run.streams.items():
+        t = df["t"].to_numpy(dtype=float)
+        d = np.diff(t)
+        pos = d[d > 0]
+        st = {
+            "rows": len(df),
+            "t_start": float(t[0]) if len(t) else None,
+            "t_end": float(t[-1]) if len(t) else None,
+            "duration_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
+            "rate_hz": float(1.0 / np.median(pos)) if len(pos) else None,
+            "gaps": int((pos > 1.5 * np.median(pos)).sum()) if len(pos) else 0,
+            "longest_gap_s": float(pos.max()) if len(pos) else 0.0,
+            "time_source": run.meta.get("stream_meta", {}).get(name, {}).get("time_source"),
+            "signals": {},
+        }
+        for c in df.columns:
+            if c == "t":
+                continue
+            x = df[c]
+            st["signals"][c] = {"valid_share": float(x.notna().mean()) if x.dtype != bool else 1.0}
+        if "bottom_lock" in df and len(df):
+            lock = df["bottom_lock"].to_numpy(dtype=bool)
+            st["bottom_lock"] = _lock_stats(t, lock)
+        streams[name] = st
+    out["streams"] = streams
+    return out
+
+
+def _lock_stats(t: np.ndarray, lock: np.ndarray) -> dict:
+    """Share of samples with bottom lock, number of dropouts, longest dropout."""
+    edges = np.diff(np.concatenate([[1], (~lock).astype(np.int8), [1]]))
+    if lock.all():
+        return {"share": 1.0, "dropouts": 0, "longest_dropout_s": 0.0}
+    dropouts = []
+    a = np.flatnonzero(np.diff(np.concatenate([[0], (~lock).astype(np.int8)])) == 1)
+    b = np.flatnonzero(np.diff(np.concatenate([(~lock).astype(np.int8), [0]])) == -1)
+    for i, j in zip(a, b):
+        t_end = t[j + 1] if j + 1 < len(t) else t[j]
+        dropouts.append(t_end - t[i])
+    del edges
+    return {"share": float(lock.mean()), "dropouts": len(dropouts), "longest_dropout_s": float(max(dropouts))}

@@ -1,0 +1,1 @@
+"""Parsers: raw files -> ParseResult (signal table, flag table, rejections, stats)."""

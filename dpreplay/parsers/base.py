@@ -1,0 +1,69 @@
+"""What every parser returns, and the rejection bookkeeping they share."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+# Reasons a line (or PD0 ensemble / byte span) is rejected. Stable strings: reports
+# and scripts key on them.
+REASONS = {
+    "blank_line": "empty line",
+    "undecodable_bytes": "bytes that are not printable ASCII (line noise, wrong baud rate)",
+    "device_chatter": "device text, not data (\"Packet loss\", menu text, command echo)",
+    "glued_sentences": "two sentences on one line (a line ending was lost)",
+    "damaged_header": "sentence header looks like a known one with bit errors",
+    "unknown_sentence": "sentence header that no format spec describes",
+    "wrong_field_count": "number of fields differs from the format spec",
+    "truncated_line": "line cut short (fewer fields, last field shorter than its format)",
+    "checksum_mismatch": "NMEA '*hh' or PD0 checksum does not match",
+    "unparseable_number": "a numeric field holds text that is not a number",
+    "bad_timestamp": "the logger timestamp before the sentence cannot be read",
+    "garbage": "bytes between PD0 ensembles that belong to none",
+    "truncated_ensemble": "PD0 ensemble cut off by the end of the file",
+    "bad_header": "PD0 header with impossible sizes or offsets",
+    "bad_row": "PLC trace row that does not fit the header",
+}
+
+
+@dataclass
+class ParseResult:
+    source: str
+    kind: str  # "togsnav", "pd0", "plc"
+    table: pd.DataFrame  # column "t" (s from the source's first sample) + catalogue signals
+    flags: pd.DataFrame  # int8 Invalid codes, same rows, one column per signal that has NaN
+    rejections: pd.DataFrame  # columns: position (line number or byte offset), reason, detail
+    stats: dict = field(default_factory=dict)
+    start_time_utc: str | None = None
+    time_source: str = "nominal_rate"
+    events: list = field(default_factory=list)
+
+
+def rejections_frame(positions, reasons, details) -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "position": np.asarray(positions, dtype=np.int64),
+            "reason": pd.Series(reasons, dtype="string"),
+            "detail": pd.Series(details, dtype="string"),
+        }
+    )
+
+
+def count_stats(total: int, accepted: int, rej: pd.DataFrame, unit: str = "lines", examples: int = 10) -> dict:
+    """Counts that add up: total == accepted + rejected, rejected == sum(by reason)."""
+    by_reason = Counter(rej["reason"].tolist()) if len(rej) else Counter()
+    ex = {}
+    for reason in by_reason:
+        sub = rej[rej["reason"] == reason].head(examples)
+        ex[reason] = [{"position": int(p), "detail": str(d)} for p, d in zip(sub["position"], sub["detail"])]
+    return {
+        "unit": unit,
+        f"{unit}_total": int(total),
+        f"{unit}_accepted": int(accepted),
+        f"{unit}_rejected": int(len(rej)),
+        "rejected_by_reason": dict(sorted(by_reason.items())),
+        "rejected_examples": ex,
+    }

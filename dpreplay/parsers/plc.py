@@ -1,0 +1,231 @@
+"""Omron CX-Programmer data traces of the sea trials (thesis ch. 6.4).
+
+The logging set-up: several PLCs, each traced on its own PC, at most 16 addresses
+per trace, floats logged as integers times 1000, and a synchronisation value
+that the DP PLC sends to the others so the traces can be merged afterwards.
+
+Accepted CSV layout (the vendor export, see docs/formats.md)::
+
+    # comment lines are ignored
+    Time,D1000,D1002,...        <- header: addresses or names; the first column may be
+    0,1523,-210,...                a time column (Time, time_ms, Sample) that is kept but
+    100,1524,-205,...              not trusted: the sync value is the common clock
+
+A mapping file (TOML) says what each column is::
+
+    [plc]
+    cycle_s = 0.1          # period of the sync counter (one count per DP cycle)
+    sync_wrap = 65536      # the counter wraps at this value (0 = never)
+    [plc.columns]
+    D1000 = { signal = "sync" }
+    D1002 = { signal = "tau_X", scale = 0.001, unit = "N" }
+    D1004 = { signal = "psi", scale = 0.001, unit = "rad", align = true }
+
+A column marked ``align = true`` is a value the PLC took from the TOGSNAV; its
+cross-correlation with the navigation stream gives the time offset.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from dpreplay.errors import ConfigError
+from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame
+from dpreplay.signals import CATALOGUE
+
+TIME_COLUMNS = ("time", "time_ms", "time[ms]", "sample", "t")
+
+
+@dataclass(frozen=True)
+class ColumnMap:
+    signal: str
+    scale: float = 1.0
+    unit: str = ""
+    align: bool = False
+
+
+@dataclass(frozen=True)
+class PlcMapping:
+    columns: dict = field(default_factory=dict)  # column name -> ColumnMap
+    cycle_s: float = 0.1
+    sync_wrap: int = 65536
+
+    @property
+    def sync_column(self) -> str | None:
+        return next((c for c, m in self.columns.items() if m.signal == "sync"), None)
+
+
+def mapping_from_dict(d: dict, where: str) -> PlcMapping:
+    plc = d.get("plc", d)
+    allowed = {"cycle_s", "sync_wrap", "columns"}
+    for k in plc:
+        if k not in allowed:
+            raise ConfigError(f"unknown key (allowed: {', '.join(sorted(allowed))})", where, f"plc.{k}")
+    cols = {}
+    for name, spec in (plc.get("columns") or {}).items():
+        if not isinstance(spec, dict) or "signal" not in spec:
+            raise ConfigError("each column needs { signal = ..., scale = ..., unit = ... }", where, f"plc.columns.{name}")
+        for k in spec:
+            if k not in ("signal", "scale", "unit", "align"):
+                raise ConfigError("unknown key (allowed: signal, scale, unit, align)", where, f"plc.columns.{name}.{k}")
+        sig = spec["signal"]
+        if sig not in CATALOGUE and not sig.startswith("plc_"):
+            raise ConfigError(f"signal '{sig}' is not in the catalogue (use a plc_ prefix for other values)", where, f"plc.columns.{name}")
+        cols[str(name)] = ColumnMap(sig, float(spec.get("scale", 1.0)), str(spec.get("unit", "")), bool(spec.get("align", False)))
+    m = PlcMapping(cols, float(plc.get("cycle_s", 0.1)), int(plc.get("sync_wrap", 65536)))
+    if m.sync_column is None:
+        raise ConfigError("no column is mapped to signal 'sync': traces cannot be merged", where, "plc.columns")
+    if m.cycle_s <= 0:
+        raise ConfigError("must be > 0", where, "plc.cycle_s")
+    return m
+
+
+def unwrap_counter(x: np.ndarray, wrap: int) -> np.ndarray:
+    """Counter values with wrap-arounds removed (a drop of more than wrap/2 is a wrap)."""
+    x = np.asarray(x, dtype=np.int64)
+    if wrap <= 0 or len(x) < 2:
+        return x
+    d = np.diff(x)
+    jumps = np.concatenate([[0], np.cumsum(np.where(d < -wrap // 2, wrap, 0) - np.where(d > wrap // 2, wrap, 0))])
+    return x + jumps
+
+
+def read_trace(data: bytes, source: str, mapping: PlcMapping) -> tuple[pd.DataFrame, pd.DataFrame, int]:
+    """One trace CSV -> (rows with 'line', 'sync' and mapped signals, rejections, lines total)."""
+    text = data.decode("latin-1")
+    lines = text.splitlines()
+    rej_pos, rej_reason, rej_detail = [], [], []
+    hdr_i = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")), None)
+    if hdr_i is None:
+        return pd.DataFrame(), rejections_frame([i + 1 for i in range(len(lines))], ["blank_line"] * len(lines), [""] * len(lines)), len(lines)
+    header = [h.strip() for h in lines[hdr_i].split(",")]
+    body_idx = [i for i in range(hdr_i + 1, len(lines))]
+    good_lines, good_idx = [], []
+    for i in range(len(lines)):
+        if i == hdr_i:
+            continue
+        ln = lines[i]
+        if i < hdr_i or not ln.strip() or ln.lstrip().startswith("#"):
+            rej_pos.append(i + 1)
+            rej_reason.append("blank_line" if not ln.strip() else "device_chatter")
+            rej_detail.append("comment" if ln.strip() else "")
+            continue
+        if ln.count(",") != len(header) - 1:
+            rej_pos.append(i + 1)
+            rej_reason.append("bad_row")
+            rej_detail.append(f"{ln.count(',') + 1} columns, header has {len(header)}")
+            continue
+        good_lines.append(ln)
+        good_idx.append(i + 1)
+    del body_idx
+    df = pd.read_csv(io.StringIO("\n".join(good_lines)), header=None, names=header, dtype=str) if good_lines else pd.DataFrame(columns=header)
+    num = df.apply(lambda c: pd.to_numeric(c.str.strip(), errors="coerce"))
+    bad = (num.isna() & df.notna() & (df.apply(lambda c: c.str.strip()) != "")).any(axis=1).to_numpy()
+    for ln in np.asarray(good_idx)[bad]:
+        rej_pos.append(int(ln))
+        rej_reason.append("unparseable_number")
+        rej_detail.append("")
+    num = num[~bad].reset_index(drop=True)
+    out = pd.DataFrame({"line": np.asarray(good_idx, dtype=np.int64)[~bad]})
+    for col in header:
+        m = mapping.columns.get(col)
+        if m is None:
+            if col.lower() not in TIME_COLUMNS:
+                out[f"plc_{col}"] = num[col].to_numpy(dtype=float)
+            continue
+        out[m.signal] = num[col].to_numpy(dtype=float) * (1.0 if m.signal == "sync" else m.scale)
+    sync_col = mapping.sync_column
+    if sync_col not in header:
+        raise ConfigError(f"the trace has no column '{sync_col}' (columns: {', '.join(header)})", source)
+    rej = rejections_frame(rej_pos, rej_reason, rej_detail).sort_values("position").reset_index(drop=True)
+    return out, rej, len(lines)
+
+
+def merge_traces(traces: list[pd.DataFrame], mapping: PlcMapping) -> tuple[pd.DataFrame, dict]:
+    """Outer-join traces on the unwrapped sync value; t = (sync - sync0) * cycle_s."""
+    parts = []
+    stats = {"duplicate_sync_rows": 0, "missing_sync_values": 0, "traces": len(traces)}
+    for k, tr in enumerate(traces):
+        if tr.empty:
+            continue
+        tr = tr.dropna(subset=["sync"]).copy()
+        tr["sync"] = unwrap_counter(tr["sync"].to_numpy(dtype=np.int64), mapping.sync_wrap)
+        dup = tr["sync"].duplicated(keep="first")
+        stats["duplicate_sync_rows"] += int(dup.sum())
+        tr = tr[~dup].drop(columns=["line"]).set_index("sync")
+        parts.append(tr)
+    if not parts:
+        return pd.DataFrame({"t": pd.Series(dtype=float), "sync": pd.Series(dtype=np.int64)}), stats
+    # traces started at different times: unwrapping each alone can leave them one wrap apart
+    ref = parts[0].index[0]
+    for i in range(1, len(parts)):
+        shift = round((parts[i].index[0] - ref) / mapping.sync_wrap) * mapping.sync_wrap if mapping.sync_wrap else 0
+        if shift and abs(parts[i].index[0] - shift - ref) < abs(parts[i].index[0] - ref):
+            parts[i].index = parts[i].index - shift
+    merged = parts[0]
+    for p in parts[1:]:
+        overlap = [c for c in p.columns if c in merged.columns]
+        merged = merged.join(p.drop(columns=overlap), how="outer") if overlap else merged.join(p, how="outer")
+    merged = merged.sort_index()
+    s = merged.index.to_numpy()
+    stats["missing_sync_values"] = int((s[-1] - s[0] + 1) - len(s)) if len(s) else 0
+    merged = merged.reset_index()
+    merged.insert(0, "t", (merged["sync"] - merged["sync"].iloc[0]).to_numpy(dtype=float) * mapping.cycle_s)
+    merged["sync"] = merged["sync"].astype(np.int64)
+    return merged, stats
+
+
+def parse_plc(files: list[tuple[str, bytes]], mapping: PlcMapping) -> ParseResult:
+    traces, rejs, total = [], [], 0
+    per_file = {}
+    for name, data in files:
+        tr, rej, n = read_trace(data, name, mapping)
+        traces.append(tr)
+        rej = rej.assign(detail=rej["detail"].astype(str).radd(f"{name}: ")) if len(rej) else rej
+        rejs.append(rej)
+        total += n - 1  # the header line is not a sample
+        per_file[name] = {"lines": n, "rows_accepted": len(tr), "rows_rejected": len(rej)}
+    table, mstats = merge_traces(traces, mapping)
+    rej = pd.concat(rejs, ignore_index=True) if rejs else rejections_frame([], [], [])
+    accepted = sum(len(t) for t in traces)
+    stats = count_stats(total, accepted, rej, unit="lines")
+    stats.update(mstats)
+    stats["files"] = per_file
+    align = [m.signal for m in mapping.columns.values() if m.align]
+    stats["align_signals"] = align
+    fl = pd.DataFrame(index=table.index)
+    return ParseResult(",".join(n for n, _ in files), "plc", table, fl, rej, stats, None, "sync_counter")
+
+
+def align_offset(t_ref: np.ndarray, x_ref: np.ndarray, t: np.ndarray, x: np.ndarray, max_lag_s: float = 600.0, dt: float = 0.1, angle: bool = False) -> float:
+    """Lag L (s) such that x(t) matches x_ref(t + L): cross-correlation on a common grid.
+
+    For angles (headings) the unit vectors are correlated so that wraps do not matter."""
+    ok_r, ok = np.isfinite(x_ref), np.isfinite(x)
+    t_ref, x_ref, t, x = t_ref[ok_r], x_ref[ok_r], t[ok], x[ok]
+    if len(t_ref) < 4 or len(t) < 4:
+        raise ValueError("too few samples to align")
+    g_ref = np.arange(t_ref[0], t_ref[-1], dt)
+    g = np.arange(t[0], t[-1], dt)
+
+    def chans(tt, xx, grid):
+        if angle:
+            return [np.interp(grid, tt, np.cos(xx)), np.interp(grid, tt, np.sin(xx))]
+        return [np.interp(grid, tt, xx)]
+
+    a = chans(t_ref, x_ref, g_ref)
+    b = chans(t, x, g)
+    nfft = 1 << int(np.ceil(np.log2(len(g_ref) + len(g))))
+    cc = np.zeros(nfft)
+    for ar, br in zip(a, b):
+        ar = ar - ar.mean()
+        br = br - br.mean()
+        cc += np.fft.irfft(np.fft.rfft(ar, nfft) * np.conj(np.fft.rfft(br, nfft)), nfft)
+    lags = np.concatenate([np.arange(0, nfft // 2), np.arange(-nfft // 2, 0)]) * dt
+    ok = np.abs(lags + (g_ref[0] - g[0])) <= max_lag_s
+    k = np.argmax(np.where(ok, cc, -np.inf))
+    return float(lags[k] + g_ref[0] - g[0])
