@@ -7,7 +7,7 @@ dives can be ingested independently (e.g. one Dask task per dive).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -79,6 +79,7 @@ def ingest_files(paths: list[str], rig: RigConfig, progress=None) -> Run:
     """Parse ``paths`` (one dive) into a Run. ``progress(path)`` is called per file."""
     results: list[tuple[str, str, bytes, Detected, ParseResult]] = []
     plc_files = []
+    opts = replace(rig.togsnav, latitude_deg=rig.latitude_deg)  # the rig's latitude is the one authority
     for k, path in enumerate(paths):
         data = _read(path)
         det = detect(path, data, rig)
@@ -88,7 +89,7 @@ def ingest_files(paths: list[str], rig: RigConfig, progress=None) -> Run:
         elif det.kind == "pd0":
             results.append((sid, path, data, det, parse_pd0(data, os.path.basename(path))))
         else:
-            results.append((sid, path, data, det, parse_togsnav(data, det.specs, os.path.basename(path), rig.togsnav)))
+            results.append((sid, path, data, det, parse_togsnav(data, det.specs, os.path.basename(path), opts)))
         if progress:
             progress(path)
     if plc_files:

@@ -173,19 +173,21 @@ def scan(data: bytes):
         nbytes = _header_ok(data, i)
         if nbytes is None:
             if bad_start is None:
-                bad_start, bad_reason = i, "bad_header"
+                bad_start, bad_reason = pos, ("garbage" if i > pos else "bad_header")
             pos = i + 1
             continue
         if i + nbytes + 2 > n:
             if bad_start is not None and bad_start < i:
                 yield ("reject", bad_start, i - bad_start, bad_reason, "")
+            elif bad_start is None and i > pos:
+                yield ("reject", pos, i - pos, "garbage", "")
             yield ("reject", i, n - i, "truncated_ensemble", f"header says {nbytes + 2} bytes, {n - i} left")
             return
         want = _u16(data, i + nbytes)
         got = int(np.frombuffer(data, np.uint8, nbytes, i).sum(dtype=np.uint64)) & 0xFFFF
         if got != want:
             if bad_start is None:
-                bad_start, bad_reason = i, "checksum_mismatch"
+                bad_start, bad_reason = pos, ("garbage" if i > pos else "checksum_mismatch")
             pos = i + 1
             continue
         if bad_start is not None:
@@ -300,7 +302,7 @@ def parse_pd0(data: bytes, source: str = "<bytes>", min_beams: int = 3) -> Parse
             idx = np.arange(n)
             t_abs[~known] = np.interp(idx[~known], idx[known], t_abs[known])
         t0 = t_abs[known][0]
-        start_utc = pd.Timestamp(t0, unit="s", tz="UTC").isoformat()
+        start_utc = pd.Timestamp(round(t0 * 1e6), unit="us", tz="UTC").isoformat()
         t = t_abs - t0
         time_source = "timestamp"
     else:

@@ -202,9 +202,8 @@ def parse_plc(files: list[tuple[str, bytes]], mapping: PlcMapping) -> ParseResul
 
 
 def align_offset(t_ref: np.ndarray, x_ref: np.ndarray, t: np.ndarray, x: np.ndarray, max_lag_s: float = 600.0, dt: float = 0.1, angle: bool = False) -> float:
-    """Lag L (s) such that x(t) matches x_ref(t + L): cross-correlation on a common grid.
-
-    For angles (headings) the unit vectors are correlated so that wraps do not matter."""
+    """Lag L (s) such that x(t) matches x_ref(t + L): cross-correlation of the
+    increments on a common grid (angles are unwrapped first)."""
     ok_r, ok = np.isfinite(x_ref), np.isfinite(x)
     t_ref, x_ref, t, x = t_ref[ok_r], x_ref[ok_r], t[ok], x[ok]
     if len(t_ref) < 4 or len(t) < 4:
@@ -213,9 +212,11 @@ def align_offset(t_ref: np.ndarray, x_ref: np.ndarray, t: np.ndarray, x: np.ndar
     g = np.arange(t[0], t[-1], dt)
 
     def chans(tt, xx, grid):
+        # correlate increments: a random-walk-like signal (a heading) has a flat,
+        # overlap-biased correlation; its increments give a sharp peak
         if angle:
-            return [np.interp(grid, tt, np.cos(xx)), np.interp(grid, tt, np.sin(xx))]
-        return [np.interp(grid, tt, xx)]
+            xx = np.unwrap(xx)
+        return [np.diff(np.interp(grid, tt, xx))]
 
     a = chans(t_ref, x_ref, g_ref)
     b = chans(t, x, g)

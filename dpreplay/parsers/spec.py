@@ -172,7 +172,7 @@ class Field:
         if self.format is None:
             if self.identifier is not None and self.identifier.kind == "hex":
                 return "%02X" % int(v)
-            if self.identifier is not None and self.identifier.kind == "int":
+            if self.identifier is not None and self.identifier.kind == "int" and not self.operators:
                 return "%d" % int(round(v))
             return repr(float(v))
         return self.format.render(v)

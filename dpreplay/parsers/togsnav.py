@@ -474,7 +474,7 @@ def parse_togsnav(
         df = pd.DataFrame({k: v[keep] for k, v in out.items()})
         df.insert(0, "line", nums[keep])
         frames.append(df)
-        fl = pd.DataFrame({k: v[keep] for k, v in flags.items() if (v[keep] != 0).any()})
+        fl = pd.DataFrame({k: v[keep] for k, v in flags.items() if (v[keep] != 0).any()}, index=pd.RangeIndex(int(keep.sum())))
         flag_frames.append(fl)
         if prefixes:
             pre = list(prefixes) + [""] * (len(nums) - len(prefixes))
@@ -512,8 +512,8 @@ def parse_togsnav(
     stats_time: dict = {}
     start_utc = None
     has_ts = pre.str.len().fillna(0).to_numpy() > 0
+    ts = parse_timestamps(pre).to_numpy(dtype=float).copy() if has_ts.any() else np.full(len(pre), np.nan)
     if has_ts.any():
-        ts = parse_timestamps(pre).to_numpy(dtype=float)
         bad_ts = has_ts & np.isnan(ts)
         if bad_ts.any():
             for ln in table["line"].to_numpy()[bad_ts]:
@@ -524,11 +524,12 @@ def parse_togsnav(
             table, fl, ts, line_idx = table[keep].reset_index(drop=True), fl[keep].reset_index(drop=True), ts[keep], line_idx[keep]
             has_ts = has_ts[keep]
             rej = rejections_frame(rej_pos, rej_reason, rej_detail).sort_values("position", kind="stable").reset_index(drop=True)
+    if np.isfinite(ts).any():
         known = ~np.isnan(ts)
         if (~known).any():  # lines without a timestamp inside a timestamped capture
             ts[~known] = np.interp(slot[line_idx[~known]], slot[line_idx[known]], ts[known])
         t0 = ts[known][0]
-        start_utc = pd.Timestamp(t0, unit="s", tz="UTC").isoformat()
+        start_utc = pd.Timestamp(round(t0 * 1e6), unit="us", tz="UTC").isoformat()
         t = ts - t0
         time_source = "timestamp"
         d = np.diff(t)

@@ -1,0 +1,82 @@
+import json
+import os
+
+import pandas as pd
+from click.testing import CliRunner
+
+from conftest import DATA, FIG41, REAL_DVL
+from dpreplay.cli import main
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_ingest_info_export(tmp_path):
+    out = tmp_path / "dive.mcap"
+    r = run("ingest", FIG41, os.path.join(REAL_DVL, "RDI_withBT.000"), "-o", out, "--rig", os.path.join(DATA, "thesis", "rig-sirevaag.toml"))
+    assert r.exit_code == 0, r.output
+    r = run("info", out, "--json")
+    s = json.loads(r.output)
+    assert s["lines_total"] == 13 + 1722
+    assert s["lines_accepted"] == 5 + 1721
+    assert s["lines_rejected"] == 9 == sum(s["rejected_by_reason"].values())
+    assert s["rejected_by_reason"] == {"damaged_header": 8, "truncated_ensemble": 1}
+    assert s["streams"]["pd0"]["bottom_lock"]["share"] > 0.4
+    csv = tmp_path / "x.csv"
+    assert run("export", out, "-o", csv, "--columns", "psi,depth,u_bt").exit_code == 0
+    df = pd.read_csv(csv)
+    assert list(df.columns) == ["t", "psi", "depth", "u_bt"]
+    pq = tmp_path / "x.parquet"
+    assert run("export", out, "-o", pq).exit_code == 0
+    assert "psi@pd0" in pd.read_parquet(pq).columns
+    assert "stream togsnav" in run("info", out).output
+
+
+def test_wrong_commands_exit_2(tmp_path):
+    bad_rig = tmp_path / "rig.toml"
+    bad_rig.write_text("[rig]\nlatitude_deg = 58.5\nlattitude = 3\n")
+    r = CliRunner().invoke(main, ["ingest", FIG41, "-o", str(tmp_path / "a.mcap"), "--rig", str(bad_rig)])
+    assert r.exit_code == 2 and "lattitude" in r.output and "rig.toml" in r.output
+    r = CliRunner().invoke(main, ["ingest", "missing.log", "-o", "a.mcap"])
+    assert r.exit_code == 2 and "missing.log" in r.output
+    r = CliRunner().invoke(main, ["ingest", FIG41, "-o", "a.mcap", "--nope"])
+    assert r.exit_code == 2
+    r = CliRunner().invoke(main, ["export", str(FIG41), "-o", str(tmp_path / "a.txt")])
+    assert r.exit_code == 2
+    spec = tmp_path / "s.spec"
+    spec.write_text("$X,%hea:f06.2%,%zzz%\n")
+    r = CliRunner().invoke(main, ["ingest", FIG41, "-o", str(tmp_path / "a.mcap"), "--format-spec", str(spec)])
+    assert r.exit_code == 2 and "zzz" in r.output and "s.spec" in r.output
+    r = CliRunner().invoke(main, ["info", str(FIG41)])
+    assert r.exit_code == 2 and "not" in r.output
+
+
+def test_empty_and_garbage_files_give_a_summary(tmp_path):
+    empty = tmp_path / "empty.log"
+    empty.write_bytes(b"")
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(bytes(range(256)) * 40)
+    for f in (empty, junk):
+        r = CliRunner().invoke(main, ["ingest", str(f), "-o", str(tmp_path / "o.mcap"), "--json"])
+        assert r.exit_code == 0, r.output
+        s = json.loads(r.stdout)
+        assert s["lines_total"] == s["lines_accepted"] + s["lines_rejected"]
+        assert s["lines_accepted"] == 0
+
+
+def test_custom_spec_from_file(tmp_path):
+    spec = tmp_path / "mini.spec"
+    spec.write_text("# heading and depth only\n$HD,%hea:f06.2%,%dep:f08.3%\n")
+    log = tmp_path / "hd.log"
+    log.write_text("$HD,010.00,0010.000\n$HD,020.00,0011.000\n")
+    out = tmp_path / "hd.mcap"
+    assert run("ingest", log, "-o", out, "--format-spec", spec, "--latitude", "60").exit_code == 0
+    s = json.loads(run("info", out, "--json").output)
+    assert s["lines_accepted"] == 2
+
+
+def test_python_dash_m_and_help():
+    r = run("--help")
+    assert "ingest" in r.output and "export" in r.output
+    assert "logger timestamp" in run("ingest", "--help").output
