@@ -30,11 +30,12 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-import zstandard
+import lz4.frame
 from mcap.reader import make_reader
 from mcap.records import Chunk, ChunkIndex
 from mcap.writer import CompressionType, Writer
 
+from dpreplay.io.jsonlines import encode_rows, message_records
 from dpreplay.run import Run, Source
 from dpreplay.signals import group_of, signal
 
@@ -76,27 +77,11 @@ class _BulkWriter(Writer):
 
     def _write_chunk(self, cid, lt, payload, bounds, lens):
         m = len(lt)
-        rec_len = lens + _HDR.itemsize
-        starts = np.concatenate([[0], np.cumsum(rec_len)[:-1]])
-        hdr = np.zeros(m, dtype=_HDR)
-        hdr["op"] = 0x05
-        hdr["len"] = lens + (_HDR.itemsize - 9)
-        hdr["ch"] = cid
-        hdr["lt"] = lt
-        hdr["pt"] = lt
-        out = np.empty(int(rec_len.sum()), dtype=np.uint8)
-        hb = hdr.view(np.uint8).reshape(m, _HDR.itemsize)
-        out[(starts[:, None] + np.arange(_HDR.itemsize)).ravel()] = hb.ravel()
-        src = np.frombuffer(payload, dtype=np.uint8)
-        total = int(lens.sum())
-        if total:
-            d0 = starts + _HDR.itemsize
-            within = np.arange(total, dtype=np.int64) - np.repeat(np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
-            out[np.repeat(d0, lens) + within] = src[np.repeat(bounds[:-1], lens) + within]
-        chunk_data = out.tobytes()
-        compressed = zstandard.compress(chunk_data)
+        recs, starts = message_records(np.frombuffer(payload, dtype=np.uint8), bounds, lt.astype(np.uint64), int(cid))
+        chunk_data = recs.tobytes()
+        compressed = lz4.frame.compress(chunk_data)  # 5x faster than zstd; Foxglove reads both
         chunk = Chunk(
-            compression="zstd",
+            compression="lz4",
             data=compressed,
             message_start_time=int(lt.min()),
             message_end_time=int(lt.max()),
@@ -125,7 +110,7 @@ class _BulkWriter(Writer):
                 chunk_length=chunk_len,
                 message_index_offsets={int(cid): mi_start},
                 message_index_length=len(msg_index),
-                compression="zstd",
+                compression="lz4",
                 compressed_size=len(compressed),
                 uncompressed_size=len(chunk_data),
             )
@@ -192,12 +177,8 @@ def _group_payload(df: pd.DataFrame, flags: pd.DataFrame, cols: list[str]) -> tu
     part = df[["t"] + cols].copy()
     for c in why:
         part[f"why_{c}"] = flags[c].to_numpy()
-    payload = part.to_json(orient="records", lines=True, double_precision=15).encode()
-    nl = np.flatnonzero(np.frombuffer(payload, dtype=np.uint8) == 10)  # JSON escapes newlines in strings
-    ends = nl if payload.endswith(b"\n") else np.concatenate([nl, [len(payload)]])
-    starts = np.concatenate([[0], ends[:-1] + 1])
-    lens = (ends - starts)[: len(part)]
-    return payload.replace(b"\n", b""), np.concatenate([[0], np.cumsum(lens)]).astype(np.int64), why
+    payload, bounds = encode_rows(part)
+    return payload, bounds, why
 
 
 def save_run(run: Run, path: str) -> None:

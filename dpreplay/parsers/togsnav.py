@@ -74,25 +74,27 @@ def _line_bounds(buf: np.ndarray):
     return starts, ends, terminated
 
 
-def _counts(mask: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    c = np.zeros(len(mask) + 1, dtype=np.int32)
-    np.cumsum(mask, dtype=np.int32, out=c[1:])
-    return c[ends] - c[starts]
+def _counts(positions: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """How many of the sorted byte ``positions`` fall in each line [start, end)."""
+    return (np.searchsorted(positions, ends) - np.searchsorted(positions, starts)).astype(np.int32)
 
 
 def _gather(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bytes:
-    """The byte ranges [starts, ends) joined by newlines (vectorized copy)."""
-    lens = (ends - starts).astype(np.int64)
-    if len(lens) == 0:
+    """The byte ranges [starts, ends) of non-overlapping, sorted lines, each followed by
+    a newline. ``ends`` may point at the line's \r or \n; what follows is replaced."""
+    if len(starts) == 0:
         return b""
-    dst0 = np.concatenate([[0], np.cumsum(lens + 1)[:-1]])
-    out = np.full(int(lens.sum() + len(lens)), 10, dtype=np.uint8)
-    total = int(lens.sum())
-    if total:
-        rep = np.repeat(starts - dst0, lens)
-        dst = np.arange(total, dtype=np.int64) + np.repeat(dst0 - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
-        out[dst] = buf[rep + dst]
-    return out.tobytes()
+    gaps = starts - np.concatenate([[0], ends[:-1]])
+    seg = np.empty(2 * len(starts) + 1, dtype=np.int64)
+    seg[0:-1:2], seg[1:-1:2], seg[-1] = gaps, ends - starts, len(buf) - ends[-1]
+    pattern = np.zeros(len(seg), dtype=bool)
+    pattern[1::2] = True
+    keep = np.repeat(pattern, seg)  # sorted, non-overlapping ranges: no cumulative sum needed
+    out = buf.copy()
+    out[ends[ends < len(buf)]] = 10  # the terminator of each kept line becomes \n
+    keep[ends[ends < len(buf)]] = True
+    data = out[keep].tobytes()
+    return data if data.endswith(b"\n") else data + b"\n"
 
 
 def _edit_distance(a: bytes, b: bytes) -> int:
@@ -197,6 +199,11 @@ def parse_timestamps(prefixes: pd.Series) -> pd.Series:
 
     Unix seconds, or ISO 8601 (a time without zone is taken as UTC)."""
     s = prefixes.astype("string")
+    try:  # the common case, all Unix seconds: pandas' C float parser
+        out = pd.Series(np.asarray(s, dtype=object).astype(float), index=s.index)
+        return out.where(s.str.fullmatch(_UNIX.pattern) | out.isna()) if (out > 1e12).any() else out
+    except (ValueError, TypeError):
+        pass
     out = pd.to_numeric(s.where(s.str.fullmatch(_UNIX.pattern)), errors="coerce").astype(float)
     rest = out.isna() & s.notna() & (s.str.len() > 0)
     if rest.any():
@@ -225,13 +232,13 @@ def _parse_block(data: bytes, line0: int, specs: Sequence[Spec], final: bool) ->
     if not final:
         terminated[:] = True
     nlines = len(starts)
-    bad = (buf < 32) & (buf != 9) | (buf > 126)
-    n_bad = _counts(bad, starts, ends)
-    n_dollar = _counts(buf == 36, starts, ends)
-    n_comma = _counts(buf == 44, starts, ends)
-    n_star = _counts(buf == 42, starts, ends)
-    del bad
+    bad = np.flatnonzero(((buf < 32) & (buf != 9) & (buf != 10) & (buf != 13)) | (buf > 126))
+    crs = np.flatnonzero(buf == 13)
+    n_bad = _counts(bad, starts, ends) + _counts(crs, starts, ends)  # a \r inside a line is noise
     dpos = np.flatnonzero(buf == 36)
+    n_dollar = _counts(dpos, starts, ends)
+    n_comma = _counts(np.flatnonzero(buf == 44), starts, ends)
+    n_star = _counts(np.flatnonzero(buf == 42), starts, ends)
     first = np.full(nlines, -1, dtype=np.int64)
     if len(dpos):
         j = np.searchsorted(dpos, starts)
@@ -254,7 +261,8 @@ def _parse_block(data: bytes, line0: int, specs: Sequence[Spec], final: bool) ->
         has_prefix = first[idx] > starts[idx]
         prefixes = None
         if has_prefix.any():
-            prefixes = [_strip_prefix(data[a:b]).decode("ascii") for a, b in zip(starts[idx], first[idx])]
+            blob = _gather(buf, starts[idx], first[idx]).decode("ascii")
+            prefixes = blob.split("\n")[: len(idx)]  # stripped later, vectorized
         body = _gather(buf, first[idx] + len(h), ends[idx])
         accepted.append([list((idx + line0 + 1).tolist()), prefixes, [body]])
     is_data = np.ones(nlines, dtype=bool)
@@ -319,21 +327,18 @@ def _read_fields(spec: Spec, body: bytes) -> pd.DataFrame:
 
 
 def _hex_column(s: pd.Series) -> tuple[np.ndarray, np.ndarray]:
-    """Hex strings -> float values and a 'bad' mask (unique values parsed once)."""
-    arr = s.fillna("").astype(str).str.strip().to_numpy()
-    uniq, inv = np.unique(arr, return_inverse=True)
-    vals = np.empty(len(uniq))
-    badu = np.zeros(len(uniq), dtype=bool)
+    """Hex strings -> float values and a 'bad' mask (each distinct value parsed once)."""
+    codes, uniq = pd.factorize(s.astype("string").str.strip(), use_na_sentinel=True)
+    vals = np.full(len(uniq) + 1, np.nan)
+    badu = np.zeros(len(uniq) + 1, dtype=bool)
     for k, u in enumerate(uniq):
         if u == "":
-            vals[k] = np.nan
             continue
         try:
             vals[k] = int(u, 16)
         except ValueError:
-            vals[k] = np.nan
             badu[k] = True
-    return vals[inv], badu[inv]
+    return vals[codes], badu[codes]  # code -1 (missing) picks the trailing NaN slot
 
 
 def _to_si(code: str, native: np.ndarray, opts: TogsnavOptions) -> np.ndarray:
@@ -511,6 +516,7 @@ def parse_togsnav(
     line_idx = table["line"].to_numpy() - 1
     stats_time: dict = {}
     start_utc = None
+    pre = pre.str.strip().str.strip(",;|\t[] ")
     has_ts = pre.str.len().fillna(0).to_numpy() > 0
     ts = parse_timestamps(pre).to_numpy(dtype=float).copy() if has_ts.any() else np.full(len(pre), np.nan)
     if has_ts.any():
