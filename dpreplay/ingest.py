@@ -203,7 +203,6 @@ def summarize(run: Run) -> dict:
 
 def _lock_stats(t: np.ndarray, lock: np.ndarray) -> dict:
     """Share of samples with bottom lock, number of dropouts, longest dropout."""
-    edges = np.diff(np.concatenate([[1], (~lock).astype(np.int8), [1]]))
     if lock.all():
         return {"share": 1.0, "dropouts": 0, "longest_dropout_s": 0.0}
     dropouts = []
@@ -212,5 +211,4 @@ def _lock_stats(t: np.ndarray, lock: np.ndarray) -> dict:
     for i, j in zip(a, b):
         t_end = t[j + 1] if j + 1 < len(t) else t[j]
         dropouts.append(t_end - t[i])
-    del edges
     return {"share": float(lock.mean()), "dropouts": len(dropouts), "longest_dropout_s": float(max(dropouts))}

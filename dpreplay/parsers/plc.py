@@ -103,7 +103,6 @@ def read_trace(data: bytes, source: str, mapping: PlcMapping) -> tuple[pd.DataFr
     if hdr_i is None:
         return pd.DataFrame(), rejections_frame([i + 1 for i in range(len(lines))], ["blank_line"] * len(lines), [""] * len(lines)), len(lines)
     header = [h.strip() for h in lines[hdr_i].split(",")]
-    body_idx = [i for i in range(hdr_i + 1, len(lines))]
     good_lines, good_idx = [], []
     for i in range(len(lines)):
         if i == hdr_i:
@@ -121,7 +120,6 @@ def read_trace(data: bytes, source: str, mapping: PlcMapping) -> tuple[pd.DataFr
             continue
         good_lines.append(ln)
         good_idx.append(i + 1)
-    del body_idx
     df = pd.read_csv(io.StringIO("\n".join(good_lines)), header=None, names=header, dtype=str) if good_lines else pd.DataFrame(columns=header)
     num = df.apply(lambda c: pd.to_numeric(c.str.strip(), errors="coerce"))
     bad = (num.isna() & df.notna() & (df.apply(lambda c: c.str.strip()) != "")).any(axis=1).to_numpy()
