@@ -17,19 +17,22 @@ _SCALE = 10**9
 
 
 @numba.njit(cache=True)
-def _write_uint(out, pos, x):
-    if x == 0:
-        out[pos] = 48
-        return pos + 1
-    n = 0
-    tmp = x
-    while tmp > 0:
-        tmp //= 10
-        n += 1
+def _write_digits(out, pos, x, n):
+    """The n lowest decimal digits of x >= 0, most significant first."""
     for k in range(n - 1, -1, -1):
         out[pos + k] = 48 + x % 10
         x //= 10
     return pos + n
+
+
+@numba.njit(cache=True)
+def _write_uint(out, pos, x):
+    n = 1
+    tmp = x // 10
+    while tmp > 0:
+        tmp //= 10
+        n += 1
+    return _write_digits(out, pos, x, n)
 
 
 @numba.njit(cache=True)
@@ -59,10 +62,7 @@ def _write_value(out, pos, v, kind):
     while digits > 1 and fp % 10 == 0:
         fp //= 10
         digits -= 1
-    for k in range(digits - 1, -1, -1):
-        out[pos + k] = 48 + fp % 10
-        fp //= 10
-    return pos + digits
+    return _write_digits(out, pos, fp, digits)
 
 
 @numba.njit(cache=True)
@@ -81,7 +81,7 @@ def _encode(values, kinds, keys, key_bounds):
             out[pos : pos + (b - a)] = keys[a:b]
             pos += b - a
             pos = _write_value(out, pos, values[i, j], kinds[j])
-        out[pos - 0] = 125
+        out[pos] = 125
         pos += 1
     bounds[n] = pos
     return out[:pos], bounds
@@ -91,8 +91,9 @@ def encode_rows(df: pd.DataFrame) -> tuple[bytes, np.ndarray]:
     """Rows of a numeric/bool table as concatenated JSON objects and their bounds."""
     cols = list(df.columns)
     kinds = np.array([BOOL if df[c].dtype == bool else INT if df[c].dtype.kind in "iu" else FLOAT for c in cols], dtype=np.int64)
-    keys = b"".join((b"," if j else b"") + b'"' + c.encode() + b'":' for j, c in enumerate(cols))
-    key_bounds = np.cumsum([0] + [len((b"," if j else b"") + b'"' + c.encode() + b'":') for j, c in enumerate(cols)]).astype(np.int64)
+    parts = [(b"," if j else b"") + b'"' + c.encode() + b'":' for j, c in enumerate(cols)]
+    keys = b"".join(parts)
+    key_bounds = np.cumsum([0] + [len(p) for p in parts]).astype(np.int64)
     values = np.empty((len(df), len(cols)), dtype=np.float64)
     for j, c in enumerate(cols):
         values[:, j] = df[c].to_numpy(dtype=np.float64, na_value=np.nan)

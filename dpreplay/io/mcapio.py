@@ -66,7 +66,7 @@ class _BulkWriter(Writer):
             base = csum[a - 1] if a else 0
             b = int(np.searchsorted(csum, base + CHUNK_TARGET, side="right"))
             b = max(b, a + 1)
-            self._write_chunk(channel_id, log_time[a:b], payload, bounds[a : b + 1], lens[a:b])
+            self._write_chunk(channel_id, log_time[a:b], payload, bounds[a : b + 1])
             a = b
         st = self._Writer__statistics
         st.channel_message_counts[channel_id] += n
@@ -75,7 +75,7 @@ class _BulkWriter(Writer):
         st.message_end_time = max(hi, st.message_end_time)
         st.message_count += n
 
-    def _write_chunk(self, cid, lt, payload, bounds, lens):
+    def _write_chunk(self, cid, lt, payload, bounds):
         m = len(lt)
         recs, starts = message_records(np.frombuffer(payload, dtype=np.uint8), bounds, lt.astype(np.uint64), int(cid))
         chunk_data = recs.tobytes()
