@@ -164,3 +164,112 @@ def formats():
     for code, i in IDENTIFIERS.items():
         click.echo(f"  {code}  {i.description} [{i.native_unit}] -> {i.signal}")
     click.echo("operators (Table 11): " + "; ".join(f"{k} {v}" for k, v in OPERATORS.items()))
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("scenario", required=False)
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="TOGSNAV log to write; LOG.truth.csv, LOG.plc.csv and LOG.rig.toml go next to it.")
+@click.option("--run", "run_out", type=click.Path(dir_okay=False), help="Also ingest the log and PLC trace into this Run (.mcap).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed: the same seed writes the same files.")
+@click.option("--duration", type=float, help="Seconds to simulate (default: the scenario's).")
+@click.option("--rate", type=float, default=10.0, show_default=True, help="Log rate in Hz.")
+@click.option("--latitude", type=float, default=58.5, show_default=True, help="Site latitude (pressure from depth, gravity).")
+@click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), default="ikm1", show_default=True)
+@click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Vehicle/config TOML (the simulated plant).")
+@click.option("--set", "sets", multiple=True, help="Override a config value, e.g. --set vehicle.outfits='[\"skid\"]'.")
+@click.option("--list", "list_", is_flag=True, help="List the scenarios and exit.")
+@click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
+def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, configs, sets, list_, as_json):
+    """Simulate a sea-trial scenario and write what the TOGSNAV would have logged.
+
+    \b
+    Scenarios (thesis ch. 8.1.3), see --list:
+      drift    vehicle gripped to an installation: estimates must not drift
+      tour     a 30 m x 15 m tour with a DVL outage, back to the start point
+      descent  descent from 5 m to 45 m; the DVL finds the bottom on the way
+
+    \b
+    Example:
+      dpreplay simulate tour -o tour.log --run tour.mcap --seed 1
+      dpreplay replay tour.mcap -o tour-replayed.mcap
+
+    The truth (position, velocity, current, forces) goes to LOG.truth.csv.
+    """
+    from dpreplay.sim.scenarios import SCENARIOS
+
+    if list_ or scenario is None:
+        for s in SCENARIOS.values():
+            click.echo(f"{s.name:10s} {s.test}: {s.description}")
+        if not list_:
+            raise click.UsageError("give a SCENARIO (one of the above) and -o LOG")
+        return
+    if scenario not in SCENARIOS:
+        raise click.UsageError(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)})")
+    if not output:
+        raise click.UsageError("give -o LOG, the TOGSNAV log to write")
+    if rate <= 0 or (duration is not None and duration <= 0):
+        raise click.UsageError("--rate and --duration must be > 0")
+    from dpreplay.sim.io import write_simulation
+
+    written = write_simulation(SCENARIOS[scenario], output, seed=seed, duration_s=duration, rate_hz=rate,
+                               latitude_deg=latitude, spec_name=fmt, configs=configs, sets=sets, run_out=run_out)
+    if as_json:
+        click.echo(json.dumps(written, indent=2))
+        return
+    for k, v in written.items():
+        click.echo(f"{k}: {v}")
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("run", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Run file to write (.mcap).")
+@click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Config TOML or tune fragment ([estimators], [vehicle]); several are applied in order.")
+@click.option("--set", "sets", multiple=True, help="Override one value: --set estimators.lock.uptime_s=10, --set estimators.horizontal.r='[1e-4,1e-4,4e-4,4e-4]'.")
+@click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="corrected (default): the consistent model; as-flown: the sea-trial configuration of thesis 6.1.")
+@click.option("--smooth", is_flag=True, help="Add an RTS smoother pass (stream 'smoothed'): the best offline estimate.")
+@click.option("--json", "as_json", is_flag=True, help="Print the diagnostics as JSON.")
+def replay(run, output, configs, sets, variant, smooth, as_json):
+    """Run the navigation system of the thesis offline on a Run.
+
+    Signal checks (wild points, frozen and stuttering signals), the DVL lock
+    logic (Figure 5.3), the horizontal EKF (N, E, surge, sway, current, bias) and
+    the vertical EKF (depth, depth rate, altitude, bias). The output Run gets the
+    streams checks, dvl_lock, estimates (with standard deviations), innovations
+    (with NIS) and, with --smooth, smoothed; replaying again replaces them.
+
+    The diagnostics give per sensor the share of NIS outside the chi-square 95%
+    bound, the innovation whiteness, gaps and dead-reckoning time, each with
+    pass / warn / fail.
+    """
+    from dpreplay.config import replay_settings
+    from dpreplay.io.mcapio import load_run, save_run
+    from dpreplay.replay import replay as do_replay
+
+    cfg, model = replay_settings(configs, sets, variant)
+    r = _load(run, load_run)
+    out = do_replay(r, cfg, model, smooth=smooth)
+    save_run(out, output)
+    d = out.meta["replay"].get("diagnostics", {})
+    if as_json:
+        click.echo(json.dumps({"output": output, "variant": cfg.variant, "diagnostics": d}, indent=2, default=str))
+        return
+    click.echo(f"wrote {output} ({cfg.variant}{', smoothed' if smooth else ''})")
+    _print_diagnostics(d)
+
+
+def _print_diagnostics(d: dict) -> None:
+    for k in ("bottom_track", "water_track", "depth", "altitude"):
+        m = d.get(k, {})
+        if not m.get("updates"):
+            click.echo(f"  {k:12s} no updates")
+            continue
+        wh = ", ".join(f"{n} rho1 {w.get('rho_1', float('nan')):+.2f} {w['whiteness_level']}" for n, w in m["whiteness"].items())
+        click.echo(f"  {k:12s} {m['updates']:>7} updates, NIS > chi2 95%: {100 * m['nis_outside_share']:5.1f}% "
+                   f"[{m['nis_outside_level']}], mean NIS {m['nis_mean']:.2f}, longest gap {m['longest_gap_s']:.1f} s; {wh}")
+    dv = d.get("dvl", {})
+    if dv:
+        click.echo(f"  DVL logic    suitable {100 * dv['suitable_share']:.1f}%, dead reckoning {dv['dead_reckoning_s']:.1f} s "
+                   f"[{dv['dead_reckoning_level']}], unsuitable {dv['unsuitable_s']:.1f} s [{dv['unsuitable_level']}]")
+    if d.get("checks"):
+        click.echo("  checks       " + ", ".join(f"{k} {v} samples" for k, v in d["checks"].items()))
+    click.echo(f"  overall      {d.get('overall', 'n/a')}")

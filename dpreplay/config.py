@@ -145,3 +145,173 @@ def as_dict(rig: RigConfig) -> dict:
     out = {f.name: getattr(rig, f.name) for f in fields(rig) if f.name not in ("togsnav", "plc")}
     out["togsnav"] = {f.name: getattr(rig.togsnav, f.name) for f in fields(rig.togsnav)}
     return out
+
+
+# ---------------------------------------------------------------- replay settings
+# A replay config (or a tune fragment) may hold [estimators], [vehicle] and the rig
+# sections; a fragment changes only what it names.
+
+def _from_dataclass(cls, d: dict, where: str, prefix: str, base):
+    """A frozen dataclass ``base`` with the keys of ``d`` replaced, typed like the defaults."""
+    fs = {f.name: f for f in fields(cls)}
+    _check(d, set(fs), where, prefix)
+    kw = {}
+    for k, v in d.items():
+        cur = getattr(base, k)
+        key = f"{prefix}{k}"
+        if isinstance(cur, bool):
+            if not isinstance(v, bool):
+                raise ConfigError(f"must be true or false, not {v!r}", where, key)
+        elif isinstance(cur, tuple):
+            if not isinstance(v, list) or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in v):
+                raise ConfigError(f"must be a list of numbers, not {v!r}", where, key)
+            if cur and len(v) != len(cur):
+                raise ConfigError(f"must have {len(cur)} entries, not {len(v)}", where, key)
+            if any(a < 0 for a in v) and k in ("q", "r", "P0"):
+                raise ConfigError("variances must be >= 0", where, key)
+            v = tuple(float(a) for a in v)
+        elif isinstance(cur, float):
+            v = _typed(v, float, where, key)
+        elif isinstance(cur, int):
+            v = _typed(v, int, where, key)
+        elif isinstance(cur, str):
+            v = _typed(v, str, where, key)
+        kw[k] = v
+    return replace(base, **kw)
+
+
+def estimator_config(d: dict, where: str, variant: str | None = None):
+    from dpreplay.estimators.params import VARIANTS, default_config
+
+    est = d.get("estimators", {})
+    v = variant or est.get("variant", "corrected")
+    if v not in VARIANTS:
+        raise ConfigError(f"must be one of {', '.join(VARIANTS)}", where, "estimators.variant")
+    cfg = default_config(v)
+    subs = {"horizontal", "vertical", "lock", "checks"}
+    _check(est, subs | {"variant", "h_max"}, where, "estimators.")
+    kw = {}
+    for s in subs & set(est):
+        part = getattr(cfg, s)
+        kw[s] = _from_dataclass(type(part), est[s], where, f"estimators.{s}.", part)
+    if "h_max" in est:
+        kw["h_max"] = _typed(est["h_max"], float, where, "estimators.h_max")
+        if kw["h_max"] <= 0:
+            raise ConfigError("must be > 0", where, "estimators.h_max")
+    return replace(cfg, **kw)
+
+
+def _vehicle_file(name: str) -> tuple[dict, str]:
+    from importlib import resources
+
+    if name.endswith(".toml"):
+        return load_toml(name), name
+    res = resources.files("dpreplay.data").joinpath("vehicles", f"{name}.toml")
+    if not res.is_file():
+        raise ConfigError(f"unknown vehicle '{name}' (built in: merlin-wr200; or a path to a .toml)", "vehicle.name")
+    return tomllib.loads(res.read_text()), f"<built-in {name}.toml>"
+
+
+def vehicle_from_dict(d: dict, where: str):
+    """VehicleModel from the vehicle TOML layout (dpreplay/data/vehicles/merlin-wr200.toml)."""
+    import numpy as np
+
+    from dpreplay.model.params import Outfit, ThrusterParams, VehicleModel
+
+    _check(d, {"vehicle", "mass", "damping", "restoring", "thrusters", "outfits"}, where, "")
+    kw = {}
+    ms = d.get("mass", {})
+    _check(ms, {"m", "M"}, where, "mass.")
+    if "m" in ms:
+        kw["m"] = _typed(ms["m"], float, where, "mass.m")
+    if "M" in ms:
+        M = np.array(ms["M"], float)
+        if M.shape != (6, 6) or not np.allclose(M, M.T, atol=1e-9) or np.any(np.linalg.eigvalsh(M) <= 0):
+            raise ConfigError("must be a symmetric positive definite 6x6 matrix", where, "mass.M")
+        kw["M"] = M
+    dm = d.get("damping", {})
+    _check(dm, {"quadratic", "quadratic_negative", "linear"}, where, "damping.")
+    for k, attr in (("quadratic", "D_q"), ("quadratic_negative", "D_q_neg"), ("linear", "D_l")):
+        if k in dm:
+            a = np.array(dm[k], float)
+            if a.shape != (6,) or np.any(a < 0):
+                raise ConfigError("must be 6 non-negative numbers", where, f"damping.{k}")
+            kw[attr] = a
+    rs = d.get("restoring", {})
+    _check(rs, {"g", "rho", "V", "weight_mass", "r_g", "r_b"}, where, "restoring.")
+    g, rho = float(rs.get("g", 9.81)), float(rs.get("rho", 1024.0))
+    kw["g"], kw["rho"] = g, rho
+    if "V" in rs:
+        kw["B"] = rho * g * float(rs["V"])  # eq. 3.26
+    if "weight_mass" in rs:
+        kw["W"] = float(rs["weight_mass"]) * g  # eq. 3.25
+    for k in ("r_g", "r_b"):
+        if k in rs:
+            kw[k] = np.array(rs[k], float)
+    th = d.get("thrusters", {})
+    if th:
+        tp = ThrusterParams()
+        th = dict(th)
+        if "l" in th:
+            th["l"] = list(th["l"])
+        kw["thrusters"] = _from_dataclass(ThrusterParams, th, where, "thrusters.", tp)
+    outs = {}
+    for name, o in d.get("outfits", {}).items():
+        _check(o, {"mass", "volume", "r_g", "r_b", "inertia"}, where, f"outfits.{name}.")
+        outs[name] = Outfit(name, float(o["mass"]), float(o["volume"]), tuple(o["r_g"]), tuple(o.get("inertia", (0, 0, 0))),
+                            tuple(o["r_b"]) if "r_b" in o else None)
+    kw["available_outfits"] = outs
+    kw["name"] = d.get("vehicle", {}).get("name", "vehicle")
+    return VehicleModel(**kw)
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def parse_sets(sets) -> dict:
+    """``--set a.b.c=value`` (value in TOML syntax; bare words are strings) -> nested dict."""
+    out: dict = {}
+    for s in sets or ():
+        if "=" not in s:
+            raise ConfigError("expected key=value", "--set", s)
+        key, val = s.split("=", 1)
+        try:
+            v = tomllib.loads(f"v = {val}")["v"]
+        except tomllib.TOMLDecodeError:
+            v = val
+        d = out
+        parts = key.strip().split(".")
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = v
+    return out
+
+
+def replay_settings(config_paths=(), sets=(), variant: str | None = None):
+    """(EstimatorConfig, VehicleModel) from config files (later ones win), --set and --variant."""
+    from dpreplay.model.params import with_outfits
+
+    d: dict = {}
+    where = "<defaults>"
+    for p in config_paths or ():
+        d = _merge(d, load_toml(p))
+        where = p
+    extra = parse_sets(sets)
+    if extra:
+        d = _merge(d, extra)
+        where = f"{where} + --set" if config_paths else "--set"
+    _check(d, {"estimators", "vehicle", "rig", "togsnav", "plc", "control"}, where, "")
+    cfg = estimator_config(d, where, variant)
+    veh = dict(d.get("vehicle", {}))
+    _check(veh, {"name", "outfits", "mass", "damping", "restoring", "thrusters"}, where, "vehicle.")
+    base, bwhere = _vehicle_file(veh.pop("name", "merlin-wr200"))
+    outfits = veh.pop("outfits", [])
+    model = vehicle_from_dict(_merge(base, veh), f"{bwhere} + {where}")
+    for o in outfits:
+        if o not in model.available_outfits:
+            raise ConfigError(f"unknown outfit '{o}' (known: {', '.join(model.available_outfits)})", where, "vehicle.outfits")
+    return cfg, with_outfits(model, outfits)

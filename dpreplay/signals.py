@@ -36,6 +36,7 @@ class Invalid(IntEnum):
     CLIPPED = 8  # a custom-string limit operator (M/m) clipped the value
     WILD_POINT = 9  # removed by a signal check
     FROZEN = 10  # removed by a signal check
+    UNSTABLE = 11  # kept, but the signal stuttered (valid/invalid toggling) here
 
 
 def _s(name, unit, frame, group, description, dtype="float64"):
@@ -118,8 +119,28 @@ CATALOGUE: dict[str, Signal] = {
         _s("D_dot_hat", "m/s", "NED", "estimates", "estimated depth rate"),
         _s("A_hat", "m", "NED", "estimates", "estimated altitude"),
         _s("b_Z_hat", "N", "NED", "estimates", "estimated bias force Z"),
+        # DVL logic (Figure 5.3)
+        _s("dvl_state", "1", "-", "dvl_lock", "DVL logic state: 0 no lock, 1 acquiring, 2 locked, 3 dead reckoning, 4 unsuitable", "int64"),
+        _s("dvl_suitable", "1", "-", "dvl_lock", "estimates approved by the DVL logic (locked or dead reckoning)", "bool"),
+        _s("dead_reckoning", "1", "-", "dvl_lock", "bottom lock lost for a tolerated short time", "bool"),
     ]
 }
+
+_ESTIMATED = {"N_hat": "m", "E_hat": "m", "u_s_hat": "m/s", "v_s_hat": "m/s", "N_c_hat": "m/s", "E_c_hat": "m/s",
+              "b_X_hat": "N", "b_Y_hat": "N", "D_hat": "m", "D_dot_hat": "m/s", "A_hat": "m", "b_Z_hat": "N"}
+#: measurements the EKFs use, with their units (innovation names are nu_<name>)
+MEASUREMENTS = {"u_bt": "m/s", "v_bt": "m/s", "u_wt": "m/s", "v_wt": "m/s", "depth": "m", "altitude": "m"}
+#: measurement groups for the normalised innovation squared (chi-square dof = group size)
+NIS_GROUPS = {"bt": ("u_bt", "v_bt"), "wt": ("u_wt", "v_wt"), "depth": ("depth",), "altitude": ("altitude",)}
+for _n, _u in _ESTIMATED.items():
+    CATALOGUE[f"{_n}_std"] = _s(f"{_n}_std", _u, "-", "covariance", f"standard deviation of {_n} (sqrt of P diagonal)")
+    CATALOGUE[f"{_n}_smooth"] = _s(f"{_n}_smooth", _u, "-", "smoothed", f"RTS-smoothed {_n}")
+    CATALOGUE[f"{_n}_smooth_std"] = _s(f"{_n}_smooth_std", _u, "-", "smoothed", f"standard deviation of the smoothed {_n}")
+for _n, _u in MEASUREMENTS.items():
+    CATALOGUE[f"nu_{_n}"] = _s(f"nu_{_n}", _u, "-", "innovations", f"innovation of {_n} (measured minus predicted)")
+    CATALOGUE[f"S_{_n}"] = _s(f"S_{_n}", f"({_u})^2", "-", "innovations", f"innovation variance of {_n}")
+for _g in NIS_GROUPS:
+    CATALOGUE[f"nis_{_g}"] = _s(f"nis_{_g}", "1", "-", "nis", f"normalised innovation squared, {_g}")
 
 GROUPS: tuple[str, ...] = tuple(dict.fromkeys(s.group for s in CATALOGUE.values()))
 
@@ -127,6 +148,8 @@ GROUPS: tuple[str, ...] = tuple(dict.fromkeys(s.group for s in CATALOGUE.values(
 def signal(name: str) -> Signal:
     """The catalogue entry of ``name``; names outside it (raw columns) get a generic entry."""
     base = name.split("@", 1)[0]
+    if base.startswith("check_") and base not in CATALOGUE:
+        return Signal(name, "1", "-", "checks", f"signal-check code of {base[6:]} (Invalid: 0 valid, 9 wild, 10 frozen, 11 unstable)", "int64")
     return CATALOGUE.get(base) or Signal(name, "", "-", "other", "uncatalogued signal")
 
 

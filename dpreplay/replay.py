@@ -1,0 +1,89 @@
+"""``dpreplay replay``: the DP system run offline on a Run.
+
+Replaying a replayed Run replaces the derived streams; it never stacks them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from dataclasses import asdict, replace
+
+from dpreplay.estimators.lock import transitions
+from dpreplay.estimators.params import EstimatorConfig
+from dpreplay.estimators.stack import INPUTS, run_stack
+from dpreplay.model.params import VehicleModel
+from dpreplay.run import Run
+
+DERIVED = ("checks", "dvl_lock", "estimates", "innovations", "smoothed")
+
+
+def without_derived(run: Run) -> Run:
+    streams = {k: v for k, v in run.streams.items() if k not in DERIVED}
+    flags = {k: v for k, v in run.flags.items() if k not in DERIVED}
+    ev = run.events
+    if len(ev):
+        ev = ev[~ev["stream"].isin(DERIVED)].reset_index(drop=True)
+    meta = {k: v for k, v in run.meta.items() if k != "replay"}
+    return replace(run, streams=streams, flags=flags, events=ev, meta=meta)
+
+
+def _hold(t_to: np.ndarray, t_from: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Zero-order hold of x(t_from) onto t_to (what the PLC last computed); NaN before."""
+    ok = np.isfinite(x)
+    t_from, x = t_from[ok], x[ok]
+    i = np.searchsorted(t_from, t_to, side="right") - 1
+    out = np.where(i >= 0, x[np.clip(i, 0, max(len(x) - 1, 0))] if len(x) else np.nan, np.nan)
+    return out.astype(float)
+
+
+def estimator_inputs(run: Run) -> pd.DataFrame:
+    """The estimator inputs on the primary stream's time base; signals the primary
+    stream lacks (tau from a PLC trace) are held from the stream that has them."""
+    prim = run.primary
+    if prim is None:
+        return pd.DataFrame({"t": []})
+    base = run.streams[prim]
+    t = base["t"].to_numpy(float)
+    out = {"t": t}
+    for c in INPUTS + ("phi", "theta", "acc_x", "acc_y", "acc_z"):
+        if c in base.columns:
+            out[c] = base[c].to_numpy(float)
+            continue
+        for name, df in run.streams.items():
+            if name not in DERIVED and c in df.columns:
+                out[c] = _hold(t, df["t"].to_numpy(float), df[c].to_numpy(float))
+                break
+    return pd.DataFrame(out)
+
+
+def _events(result, t0: float) -> pd.DataFrame:
+    rows = [(t, "dvl_lock", "dvl_state", f"{a} -> {b}") for t, a, b in
+            transitions(result.dvl_lock["t"].to_numpy(), result.dvl_lock["dvl_state"].to_numpy())]
+    rows += [(r.t_start, "checks", r.kind, f"{r.signal}: {r.samples} samples until t={r.t_end:.2f}")
+             for r in result.findings.itertuples()]
+    return pd.DataFrame(rows, columns=["t", "stream", "kind", "detail"])
+
+
+def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False) -> Run:
+    run = without_derived(run)
+    inputs = estimator_inputs(run)
+    if len(inputs) == 0:
+        return run.with_meta(replay={"variant": cfg.variant, "error": "the Run has no navigation stream"})
+    res = run_stack(inputs, cfg, model, smooth)
+    out = run.with_stream("checks", res.checks).with_stream("dvl_lock", res.dvl_lock)
+    out = out.with_stream("estimates", res.estimates).with_stream("innovations", res.innovations)
+    if res.smoothed is not None:
+        out = out.with_stream("smoothed", res.smoothed)
+    ev = pd.concat([out.events, _events(res, float(inputs["t"].iloc[0]))], ignore_index=True)
+    ev = ev.sort_values("t", kind="stable").reset_index(drop=True)
+    out = replace(out, events=ev)
+    used_tau = [c for c in ("tau_X", "tau_Y", "tau_Z") if c in inputs.columns]
+    return out.with_meta(replay={
+        "variant": cfg.variant,
+        "smoothed": bool(smooth),
+        "config": asdict(cfg),
+        "vehicle": model.name,
+        "outfits": list(model.outfits),
+        "tau_from_run": used_tau,
+        "diagnostics": res.diagnostics,
+    })

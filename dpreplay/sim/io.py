@@ -1,0 +1,41 @@
+"""Writing a simulation to disk: the edge where the simulator meets files."""
+
+from __future__ import annotations
+
+import os
+
+from dpreplay.io.mcapio import atomic_output
+
+
+def _write_text(path: str, text: str) -> None:
+    with atomic_output(path) as fh:
+        fh.write(text.encode())
+
+
+def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, latitude_deg: float, spec_name: str,
+                     configs=(), sets=(), run_out: str | None = None) -> dict:
+    from dpreplay.config import replay_settings, rig_from_dict
+    from dpreplay.sim.scenarios import rig_toml, run_scenario
+
+    _, model = replay_settings(configs, sets)
+    res = run_scenario(sc, model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg, duration_s=duration_s,
+                       spec_name=spec_name)
+    stem = output[:-4] if output.endswith((".log", ".txt")) else output
+    paths = {"log": output, "truth": f"{stem}.truth.csv", "plc": f"{stem}.plc.csv", "rig": f"{stem}.rig.toml"}
+    _write_text(paths["log"], "\n".join(res.lines) + "\n")
+    _write_text(paths["truth"], res.truth.to_csv(index=False, float_format="%.9g"))
+    _write_text(paths["plc"], f"# simulated PLC data trace, scenario {sc.name}, seed {seed}\n" + res.plc.to_csv(index=False))
+    rig_text = rig_toml(sc, rate_hz, latitude_deg, spec_name)
+    _write_text(paths["rig"], rig_text)
+    if run_out:
+        import tomllib
+
+        from dpreplay.ingest import ingest_files
+        from dpreplay.io.mcapio import save_run
+
+        rig = rig_from_dict(tomllib.loads(rig_text), paths["rig"])
+        run = ingest_files([paths["log"], paths["plc"]], rig)
+        run = run.with_meta(simulation={"scenario": sc.name, "test": sc.test, "seed": seed, "truth": os.path.basename(paths["truth"])})
+        save_run(run, run_out)
+        paths["run"] = run_out
+    return paths
