@@ -7,10 +7,12 @@ WILD_POINT / FROZEN); unstable stretches are kept and marked UNSTABLE."""
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from numba import njit
 
 from dpreplay.signals import Invalid
 
@@ -34,20 +36,79 @@ WILD_FLOOR = {"psi": np.radians(2.0), "phi": np.radians(2.0), "theta": np.radian
 FROZEN_SIGNALS = ("psi", "phi", "theta", "acc_x", "acc_y", "acc_z")
 
 
+@njit(cache=True)
+def running_median(x: np.ndarray, window: int, min_count: int) -> np.ndarray:
+    """Centred running median of the finite values in each window (NaN if fewer
+    than min_count). The window is kept sorted and updated by one insertion and
+    one removal per sample."""
+    n = x.shape[0]
+    half = window // 2
+    out = np.full(n, np.nan)
+    buf = np.empty(window + 1)
+    m = 0
+    for j in range(min(half, n)):  # prime with x[0 .. half-1]
+        m = _insert(buf, m, x[j])
+    for i in range(n):
+        j = i + half
+        if j < n:
+            m = _insert(buf, m, x[j])
+        j = i - half - 1
+        if j >= 0:
+            m = _remove(buf, m, x[j])
+        if m >= min_count:
+            out[i] = buf[m // 2] if m % 2 else 0.5 * (buf[m // 2 - 1] + buf[m // 2])
+    return out
+
+
+@njit(cache=True, inline="always")
+def _insert(buf, m, v):
+    if v != v:  # NaN stays out
+        return m
+    k = m
+    while k > 0 and buf[k - 1] > v:
+        buf[k] = buf[k - 1]
+        k -= 1
+    buf[k] = v
+    return m + 1
+
+
+@njit(cache=True, inline="always")
+def _remove(buf, m, v):
+    if v != v:
+        return m
+    k = 0
+    while k < m and buf[k] != v:
+        k += 1
+    for a in range(k, m - 1):
+        buf[a] = buf[a + 1]
+    return m - 1
+
+
+def block_median(x: np.ndarray, block: int) -> np.ndarray:
+    """Median of the finite values per block of ``block`` samples, spread back over the block."""
+    n = len(x)
+    nb = -(-n // block)
+    pad = np.full(nb * block, np.nan)
+    pad[:n] = x
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(pad.reshape(nb, block), axis=1)
+    return np.repeat(med, block)[:n]
+
+
 def wild_points(x: np.ndarray, window: int, k: float, floor: float, angle: bool = False) -> np.ndarray:
-    """|x - running median| > max(k * 1.4826 * running MAD, floor)."""
+    """|x - running median| > max(k * 1.4826 * MAD, floor), the MAD (median absolute
+    deviation from the running median) taken per block of 50 windows."""
     v = np.asarray(x, float)
     if angle:
         ok = np.isfinite(v)
         v = v.copy()
         v[ok] = np.unwrap(v[ok])
-    s = pd.Series(v)
-    med = s.rolling(window, center=True, min_periods=max(3, window // 2)).median()
-    dev = (s - med).abs()
-    mad = dev.rolling(window * 5, center=True, min_periods=3).median()
-    thr = np.maximum(k * 1.4826 * mad.to_numpy(), floor)
-    d = dev.to_numpy()
-    return np.isfinite(d) & (d > thr)
+    med = running_median(v, window, max(3, window // 2))
+    dev = np.abs(v - med)
+    mad = block_median(dev, 50 * window)
+    thr = np.maximum(k * 1.4826 * np.nan_to_num(mad, nan=0.0), floor)
+    return np.isfinite(dev) & (dev > thr)
 
 
 def frozen(t: np.ndarray, x: np.ndarray, frozen_s: float) -> np.ndarray:
@@ -94,9 +155,7 @@ def _runs(t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float, int]]:
 def check_signals(df: pd.DataFrame, signals, params: CheckParams = CheckParams()):
     """Apply the checks. Returns (cleaned table, codes table int8, findings table)."""
     t = df["t"].to_numpy(float)
-    clean = df.copy()
-    codes = pd.DataFrame(index=df.index)
-    rows = []
+    cleaned, code_cols, rows = {}, {}, []
     for name in signals:
         if name not in df.columns:
             continue
@@ -108,11 +167,11 @@ def check_signals(df: pd.DataFrame, signals, params: CheckParams = CheckParams()
         code[us] = Invalid.UNSTABLE
         code[fz] = Invalid.FROZEN
         code[w] = Invalid.WILD_POINT
-        x = x.copy()
-        x[w | fz] = np.nan
-        clean[name] = x
-        codes[name] = code
+        cleaned[name] = np.where(w | fz, np.nan, x)
+        code_cols[name] = code
         for kind, mask in (("wild_point", w), ("frozen", fz), ("unstable", us)):
             rows += [(name, kind, a, b, c) for a, b, c in _runs(t, mask)]
+    clean = df.assign(**cleaned)
+    codes = pd.DataFrame(code_cols, index=df.index)
     findings = pd.DataFrame(rows, columns=["signal", "kind", "t_start", "t_end", "samples"])
     return clean, codes, findings

@@ -138,7 +138,7 @@ def H_vertical(H):
     H[1, 2] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
 def _update(k, x, P, z, zok, Hfull, rvar, nz, groups, H, y, rr, S, K, A, tmp, col, work, rows,
             innov, Sd, nis_out):
     """Stack the valid rows of step k, update jointly, record innovations and NIS."""
@@ -171,10 +171,10 @@ def _update(k, x, P, z, zok, Hfull, rvar, nz, groups, H, y, rr, S, K, A, tmp, co
                     i0 = a
                 cnt += 1
         if cnt > 0:
-            nis_out[k, g] = group_nis(S, y, i0, cnt, work)
+            nis_out[k, g] = group_nis(S, y, i0, cnt, work, col)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True, nogil=True)
 def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store):
     """Run 6.1.1 over a log. z: (n, 4) measurements, zok: which are valid, tau:
     (n, 2) generalized force in the body-seabed frame (zeros when not used).
@@ -201,7 +201,7 @@ def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store
     S = np.zeros((NZ_H, NZ_H))
     K = np.zeros((NX_H, NZ_H))
     A, tmp, F = np.zeros((NX_H, NX_H)), np.zeros((NX_H, NX_H)), np.zeros((NX_H, NX_H))
-    Phi, Phit, work = np.zeros((NX_H, NX_H)), np.eye(NX_H), np.zeros((2, 2))
+    Phit, work = np.eye(NX_H), np.zeros((2, 2))
     xd, qd = np.zeros(NX_H), np.zeros(NX_H)
     for k in range(n):
         H_horizontal(psi[k], Hfull)
@@ -223,15 +223,13 @@ def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store
         for _ in range(nsub if h > 0.0 else 0):
             jac_horizontal(x, psi[k], r[k], prm, F)
             for i in range(NX_H):
-                for j in range(NX_H):
-                    Phi[i, j] = (1.0 if i == j else 0.0) + hs * F[i, j]  # eq. 5.6
                 qd[i] = hs * hs * q[i]  # Gamma Q Gamma^T, Gamma = h E (5.7)
             f_horizontal(x, psi[k], r[k], tau[k, 0], tau[k, 1], prm, xd)
             for i in range(NX_H):
                 x[i] += hs * xd[i]  # eq. 5.5
-            propagate_P(P, Phi, qd, tmp)
+            propagate_P(P, F, hs, qd, tmp)  # Phi = I + h F (5.6)
             if store:
-                Phit[:] = Phi @ Phit
+                Phit[:] = (np.eye(NX_H) + hs * F) @ Phit
         if store:
             XP[k] = x
             PP[k] = P
@@ -239,7 +237,7 @@ def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store
     return X, Pd, innov, Sd, nis, XP, PP, PF, PHI
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True, nogil=True)
 def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
     """Run 6.1.3 over a log. z: (n, 2) depth and altitude."""
     n = t.shape[0]
@@ -264,7 +262,7 @@ def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
     S = np.zeros((NZ_V, NZ_V))
     K = np.zeros((NX_V, NZ_V))
     A, tmp, F = np.zeros((NX_V, NX_V)), np.zeros((NX_V, NX_V)), np.zeros((NX_V, NX_V))
-    Phi, Phit, work = np.zeros((NX_V, NX_V)), np.eye(NX_V), np.zeros((1, 1))
+    Phit, work = np.eye(NX_V), np.zeros((1, 1))
     xd, qd = np.zeros(NX_V), np.zeros(NX_V)
     for k in range(n):
         _update(k, x, P, z, zok, Hfull, rvar, NZ_V, groups, H, y, rr, S, K, A, tmp, col, work, rows, innov, Sd, nis)
@@ -285,15 +283,13 @@ def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
         for _ in range(nsub if h > 0.0 else 0):
             jac_vertical(x, prm, F)
             for i in range(NX_V):
-                for j in range(NX_V):
-                    Phi[i, j] = (1.0 if i == j else 0.0) + hs * F[i, j]
                 qd[i] = hs * hs * q[i]
             f_vertical(x, tau_z[k], prm, xd)
             for i in range(NX_V):
                 x[i] += hs * xd[i]
-            propagate_P(P, Phi, qd, tmp)
+            propagate_P(P, F, hs, qd, tmp)
             if store:
-                Phit[:] = Phi @ Phit
+                Phit[:] = (np.eye(NX_V) + hs * F) @ Phit
         if store:
             XP[k] = x
             PP[k] = P

@@ -9,28 +9,36 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
-def propagate_P(P, Phi, qd, tmp):
-    """P <- Phi P Phi^T + Gamma Q Gamma^T with Gamma = h E, E = I (Table 5, eq. 5.7);
-    ``qd`` holds the diagonal h^2 Q."""
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+def propagate_P(P, F, hs, qd, G):
+    """P <- Phi P Phi^T + Gamma Q Gamma^T with Phi = I + h F (eq. 5.6) and
+    Gamma = h E, E = I (eq. 5.7); ``qd`` holds the diagonal h^2 Q.
+
+    Expanded as P + h (F P + P F^T) + h^2 F P F^T so the sparse continuous
+    Jacobian F is walked once per row (the same product, fewer operations)."""
     n = P.shape[0]
-    for i in range(n):
+    for i in range(n):  # G = F P
         for j in range(n):
-            s = 0.0
-            for k in range(n):
-                s += Phi[i, k] * P[k, j]
-            tmp[i, j] = s
+            G[i, j] = 0.0
+        for k in range(n):
+            f = F[i, k]
+            if f != 0.0:
+                for j in range(n):
+                    G[i, j] += f * P[k, j]
     for i in range(n):
         for j in range(i, n):
-            s = 0.0
+            s = 0.0  # (F P F^T)_ij = sum_k G_ik F_jk
             for k in range(n):
-                s += tmp[i, k] * Phi[j, k]
-            P[i, j] = s
-            P[j, i] = s
+                f = F[j, k]
+                if f != 0.0:
+                    s += G[i, k] * f
+            v = P[i, j] + hs * (G[i, j] + G[j, i]) + hs * hs * s
+            P[i, j] = v
+            P[j, i] = v
         P[i, i] += qd[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
 def cholesky_inplace(S, m):
     """Lower Cholesky factor of the leading m x m block of S, in place. False if not SPD."""
     for j in range(m):
@@ -49,7 +57,7 @@ def cholesky_inplace(S, m):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
 def chol_solve_vec(L, m, b):
     """Solve (L L^T) a = b in place for the leading m entries of b."""
     for i in range(m):
@@ -64,7 +72,7 @@ def chol_solve_vec(L, m, b):
         b[i] = s / L[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
 def joseph_update(x, P, y, H, r, m, S, K, A, tmp, col):
     """Measurement update of Table 5 with the Joseph form, for the first ``m`` rows
     of H (m x n), innovation y and diagonal R = diag(r).
@@ -112,41 +120,44 @@ def joseph_update(x, P, y, H, r, m, S, K, A, tmp, col):
         for j in range(m):
             s += K[i, j] * y[j]
         x[i] += s
-    # A = I - K H
-    for i in range(n):
-        for j in range(n):
-            s = 1.0 if i == j else 0.0
-            for k in range(m):
-                s -= K[i, k] * H[k, j]
-            A[i, j] = s
-    # P <- A P A^T + K R K^T
-    for i in range(n):
+    # Joseph form (I - K H) P (I - K H)^T + K R K^T, evaluated as
+    # B = P - K (H P);  P <- B - (B H^T) K^T + K R K^T
+    for k in range(m):
         for j in range(n):
             s = 0.0
-            for k in range(n):
-                s += A[i, k] * P[k, j]
+            for l in range(n):
+                s += H[k, l] * P[l, j]
+            A[k, j] = s  # rows 0..m-1 of A hold H P
+    for i in range(n):
+        for j in range(n):
+            s = P[i, j]
+            for k in range(m):
+                s -= K[i, k] * A[k, j]
             tmp[i, j] = s
+    for i in range(n):  # B H^T into A[:, :m] (H P no longer needed)
+        for k in range(m):
+            s = 0.0
+            for l in range(n):
+                s += tmp[i, l] * H[k, l]
+            A[i, k] = s
     for i in range(n):
         for j in range(i, n):
-            s = 0.0
-            for k in range(n):
-                s += tmp[i, k] * A[j, k]
+            s = tmp[i, j]
             for k in range(m):
-                s += K[i, k] * r[k] * K[j, k]
+                s += K[j, k] * (r[k] * K[i, k] - A[i, k])
             P[i, j] = s
             P[j, i] = s
     return nis
 
 
-@njit(cache=True)
-def group_nis(S, y, i0, cnt, work):
+@njit(cache=True, inline="always")
+def group_nis(S, y, i0, cnt, work, v):
     """y_g^T S_gg^-1 y_g for the rows i0..i0+cnt of a joint update (per-sensor NIS)."""
     for i in range(cnt):
         for j in range(cnt):
             work[i, j] = S[i0 + i, i0 + j]
     if not cholesky_inplace(work, cnt):
         return np.nan
-    v = np.empty(cnt)
     for i in range(cnt):
         v[i] = y[i0 + i]
     chol_solve_vec(work, cnt, v)

@@ -3,6 +3,7 @@ EKF -> (smoother) -> diagnostics. Pure: arrays and tables in, tables out."""
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,18 +81,21 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
     tau_xy = np.where(np.isfinite(tau_xy) & hp.use_tau, tau_xy, 0.0)
     x0h = np.zeros(8)
     x0h[1], x0h[3] = _first(np.where(lock, zh[:, 0], np.nan)), _first(np.where(lock, zh[:, 1], np.nan))
-    Xh, Pdh, innh, Sdh, nish, XPh, PPh, PFh, PHIh = horizontal_filter(
-        t, psi, r, zh, zok, tau_xy, horizontal_prm(model, cfg.variant), np.array(hp.q, float), np.array(hp.r, float),
-        x0h, np.diag(np.array(hp.P0, float)), cfg.h_max, smooth)
+    h_args = (t, psi, r, zh, zok, tau_xy, horizontal_prm(model, cfg.variant), np.array(hp.q, float),
+              np.array(hp.r, float), x0h, np.diag(np.array(hp.P0, float)), cfg.h_max, smooth)
 
     zv = np.column_stack([cc("depth"), cc("altitude")])
     zvok = np.isfinite(zv)
     zv = np.where(zvok, zv, 0.0)
     tau_z = np.where(np.isfinite(col("tau_Z")) & vp.use_tau, col("tau_Z"), 0.0)
     x0v = np.array([_first(np.where(zvok[:, 0], zv[:, 0], np.nan)), 0.0, _first(np.where(zvok[:, 1], zv[:, 1], np.nan)), 0.0])
-    Xv, Pdv, innv, Sdv, nisv, XPv, PPv, PFv, PHIv = vertical_filter(
-        t, zv, zvok, tau_z, vertical_prm(model, cfg.variant), np.array(vp.q, float), np.array(vp.r, float),
-        x0v, np.diag(np.array(vp.P0, float)), cfg.h_max, smooth)
+    v_args = (t, zv, zvok, tau_z, vertical_prm(model, cfg.variant), np.array(vp.q, float), np.array(vp.r, float),
+              x0v, np.diag(np.array(vp.P0, float)), cfg.h_max, smooth)
+    # the two filters are independent: run them side by side (compiled, GIL released)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        fh = pool.submit(horizontal_filter, *h_args)
+        Xv, Pdv, innv, Sdv, nisv, XPv, PPv, PFv, PHIv = vertical_filter(*v_args)
+        Xh, Pdh, innh, Sdh, nish, XPh, PPh, PFh, PHIh = fh.result()
 
     est = {"t": t}
     for names, X, Pd in ((H_STATES, Xh, Pdh), (V_STATES, Xv, Pdv)):

@@ -23,7 +23,7 @@ class SensorModel:
     heading_deg: float = 0.02
     attitude_deg: float = 0.02
     pressure_dbar: float = 0.005
-    bt_mm_s: float = 5.0
+    bt_mm_s: float = 3.0  # RDI Workhorse 1200 kHz bottom-track precision, about 0.3 cm/s
     wt_mm_s: float = 10.0
     range_cm: float = 2.0
     acc_m_s2: float = 0.01
