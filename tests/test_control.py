@@ -1,0 +1,86 @@
+"""Allocation and reference models against closed forms."""
+
+import numpy as np
+import pytest
+
+from dpreplay.config import replay_settings
+from dpreplay.control.allocation import allocate, pseudo_inverse
+from dpreplay.control.reference import low_pass, second_order
+from dpreplay.model.thrusters import configuration_matrix
+
+
+@pytest.fixture(scope="module")
+def T():
+    return configuration_matrix(replay_settings()[1].thrusters)
+
+
+def test_feasible_tau_is_reproduced_exactly(T):
+    rng = np.random.default_rng(21)
+    tau = rng.normal(0, [300, 300, 300, 50, 50, 100], (500, 6))
+    al = allocate(tau, T, 1900.0)
+    assert (al.scale == 1).all()
+    assert np.allclose(al.achieved, tau, atol=1e-9) and np.allclose(al.residual, 0, atol=1e-9)
+    # the unweighted solution is the pseudo-inverse of eq. 3.34
+    assert np.allclose(pseudo_inverse(T), T.T @ np.linalg.inv(T @ T.T))
+
+
+def test_infeasible_tau_is_scaled_keeping_its_direction(T):
+    rng = np.random.default_rng(22)
+    tau = rng.normal(0, 8000, (200, 6))
+    al = allocate(tau, T, 1900.0)
+    big = al.scale < 1
+    assert big.any()
+    assert np.allclose(np.abs(al.tau_u[big]).max(axis=1), 1900.0)
+    cos = np.sum(al.achieved * tau, axis=1) / (np.linalg.norm(al.achieved, axis=1) * np.linalg.norm(tau, axis=1))
+    assert np.allclose(cos, 1.0)
+    assert al.saturated[big].any(axis=1).all() and not al.saturated[~big].any()
+
+
+def test_a_failed_thruster_is_removed_and_the_rest_reallocated(T):
+    avail = np.ones(8, bool)
+    avail[4] = False  # horizontal thruster 5
+    tau = np.array([400.0, -200.0, 100.0, 10.0, -20.0, 150.0])
+    al = allocate(tau, T, 1900.0, available=avail)
+    assert al.tau_u[0, 4] == 0.0
+    # three horizontal thrusters still span surge, sway and yaw (and the small K, M coupling):
+    # the residual is what the failed thruster's loss makes unreachable
+    T7 = T[:, avail]
+    best = T7 @ np.linalg.lstsq(T7, tau, rcond=None)[0]
+    assert np.allclose(al.achieved[0], best, atol=1e-9)
+
+
+def test_weights_shift_effort_between_thrusters(T):
+    tau = np.array([500.0, 0, 0, 0, 0, 0])
+    w = np.ones(8)
+    w[[4, 5]] = 10.0  # make 5 and 6 expensive
+    a0, a1 = allocate(tau, T, 1900.0), allocate(tau, T, 1900.0, weights=w)
+    assert np.allclose(a1.achieved, tau) and abs(a1.tau_u[0, 4]) < abs(a0.tau_u[0, 4])
+
+
+@pytest.mark.parametrize("zeta", [1.0, 0.7])
+def test_reference_model_step_matches_the_analytic_second_order_response(zeta):
+    h, w = 0.001, 0.5
+    t = np.arange(0, 30, h)
+    x, v, a = second_order(np.ones_like(t), h, w, zeta, np.inf)
+    if zeta == 1.0:
+        exact = 1 - (1 + w * t) * np.exp(-w * t)
+    else:
+        wd = w * np.sqrt(1 - zeta ** 2)
+        exact = 1 - np.exp(-zeta * w * t) * (np.cos(wd * t) + zeta / np.sqrt(1 - zeta ** 2) * np.sin(wd * t))
+    assert np.max(np.abs(x - exact)) < 2e-3
+    assert np.allclose(v, np.gradient(x, h), atol=1e-3)
+
+
+def test_reference_model_acceleration_saturates():
+    h = 0.01
+    t = np.arange(0, 20, h)
+    _, v, a = second_order(np.full_like(t, 2.0), h, 1.0, 1.0, 0.1)
+    assert np.abs(a).max() <= 0.1 + 1e-12
+    assert v[:50] == pytest.approx(0.1 * t[:50], abs=1e-9)  # constant acceleration at first
+
+
+def test_low_pass_first_order_step():
+    h, T = 0.1, 4.0
+    t = np.arange(0, 40, h)
+    y = low_pass(np.ones_like(t), h, T)
+    assert np.allclose(y, 1 - np.exp(-t / T), atol=1e-12)
