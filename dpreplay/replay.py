@@ -56,7 +56,7 @@ def estimator_inputs(run: Run) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def _events(result, t0: float) -> pd.DataFrame:
+def _events(result) -> pd.DataFrame:
     rows = [(t, "dvl_lock", "dvl_state", f"{a} -> {b}") for t, a, b in
             transitions(result.dvl_lock["t"].to_numpy(), result.dvl_lock["dvl_state"].to_numpy())]
     rows += [(r.t_start, "checks", r.kind, f"{r.signal}: {r.samples} samples until t={r.t_end:.2f}")
@@ -74,7 +74,7 @@ def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = F
     out = out.with_stream("estimates", res.estimates).with_stream("innovations", res.innovations)
     if res.smoothed is not None:
         out = out.with_stream("smoothed", res.smoothed)
-    ev = pd.concat([out.events, _events(res, float(inputs["t"].iloc[0]))], ignore_index=True)
+    ev = pd.concat([out.events, _events(res)], ignore_index=True)
     ev = ev.sort_values("t", kind="stable").reset_index(drop=True)
     out = replace(out, events=ev)
     used_tau = [c for c in ("tau_X", "tau_Y", "tau_Z") if c in inputs.columns]

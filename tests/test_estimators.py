@@ -252,3 +252,14 @@ def test_as_flown_configuration_is_the_thesis_weights():
     assert AS_FLOWN.horizontal.q == (0.001, 1e-6, 0.001, 1e-6, 0.0, 0.0, 100.0, 100.0)
     assert AS_FLOWN.vertical.r == (0.01, 1.5) and AS_FLOWN.vertical.q == (0.001, 1e-6, 0.001, 1.5)
     assert not AS_FLOWN.horizontal.use_tau and not AS_FLOWN.horizontal.use_water_track
+
+
+def test_heading_rate_across_the_wrap_and_repeated_timestamps():
+    from dpreplay.estimators.stack import heading_rate
+
+    t = np.array([0.0, 0.1, 0.2, 0.2, 0.3, 0.4])
+    psi = np.mod(6.2 + 0.5 * t, 2 * np.pi)  # crosses 2 pi -> 0
+    psi[3] = np.nan
+    r = heading_rate(t, psi)
+    assert r[2] == 0.0  # the repeated timestamp
+    assert np.allclose(np.delete(r, 2), 0.5)

@@ -38,14 +38,15 @@ class StackResult:
 
 def heading_rate(t: np.ndarray, psi: np.ndarray) -> np.ndarray:
     """psi_dot from the logged heading (the rotation rate of the body-seabed
-    frame, eq. 3.9); NaN headings are bridged by interpolation."""
+    frame, eq. 3.9): forward differences of the unwrapped heading, 0 across
+    repeated timestamps; NaN headings are bridged by interpolation."""
     ok = np.isfinite(psi)
     if ok.sum() < 2:
         return np.zeros(len(t))
     un = np.interp(t, t[ok], np.unwrap(psi[ok]))
-    if len(np.unique(t)) < len(t):
-        return np.zeros(len(t))
-    return np.gradient(un, t)
+    dt = np.diff(t)
+    rate = np.where(dt > 0, np.diff(un) / np.where(dt > 0, dt, 1.0), 0.0)
+    return np.append(rate, rate[-1] if len(rate) else 0.0)
 
 
 def _fill_heading(t: np.ndarray, psi: np.ndarray) -> np.ndarray:
