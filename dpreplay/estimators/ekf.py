@@ -138,20 +138,32 @@ def H_vertical(H):
     H[1, 2] = 1.0
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
-def _update(k, x, P, z, zok, Hfull, rvar, nz, groups, H, y, rr, S, K, A, tmp, col, work, rows,
-            innov, Sd, nis_out):
-    """Stack the valid rows of step k, update jointly, record innovations and NIS."""
+_FAST = dict(cache=True, error_model="numpy", fastmath=True)
+
+
+@njit(**_FAST)
+def workspace(nx: int, nz: int):
+    """Scratch arrays of one filter (allocated once per run)."""
+    return (np.zeros((nz, nx)), np.zeros((nz, nx)), np.zeros(nz), np.zeros(nz), np.zeros(nz), np.zeros(nz, np.int64),
+            np.zeros((nz, nz)), np.zeros((nx, nz)), np.zeros((nx, nx)), np.zeros((nx, nx)), np.zeros((nx, nx)),
+            np.zeros((2, 2)), np.zeros(nx), np.zeros(nx), np.eye(nx))
+
+
+@njit(inline="always", **_FAST)
+def update(x, P, z, zok, Hfull, rvar, groups, ws, innov, Sd, nis_out):
+    """Stack the valid rows of one step, update jointly (Table 5, Joseph form), and
+    write innovations, their variances and the per-group NIS into the given rows."""
+    H, _, y, rr, col, rows, S, K, A, tmp, _, work, _, _, _ = ws
+    nx = x.shape[0]
     m = 0
-    for j in range(nz):
-        if zok[k, j]:
+    for j in range(z.shape[0]):
+        if zok[j]:
             rows[m] = j
-            for i in range(x.shape[0]):
-                H[m, i] = Hfull[j, i]
             s = 0.0
-            for i in range(x.shape[0]):
+            for i in range(nx):
+                H[m, i] = Hfull[j, i]
                 s += Hfull[j, i] * x[i]
-            y[m] = z[k, j] - s
+            y[m] = z[j] - s
             rr[m] = rvar[j]
             m += 1
     if m == 0:
@@ -159,10 +171,9 @@ def _update(k, x, P, z, zok, Hfull, rvar, nz, groups, H, y, rr, S, K, A, tmp, co
     if joseph_update(x, P, y, H, rr, m, S, K, A, tmp, col) < 0.0:
         return
     for a in range(m):
-        innov[k, rows[a]] = y[a]
-        Sd[k, rows[a]] = S[a, a]
-    # per-group NIS: groups[g] = (first row, count) in measurement numbering
-    for g in range(groups.shape[0]):
+        innov[rows[a]] = y[a]
+        Sd[rows[a]] = S[a, a]
+    for g in range(groups.shape[0]):  # groups[g] = (first row, count) in measurement numbering
         i0 = -1
         cnt = 0
         for a in range(m):
@@ -171,41 +182,79 @@ def _update(k, x, P, z, zok, Hfull, rvar, nz, groups, H, y, rr, S, K, A, tmp, co
                     i0 = a
                 cnt += 1
         if cnt > 0:
-            nis_out[k, g] = group_nis(S, y, i0, cnt, work, col)
+            nis_out[g] = group_nis(S, y, i0, cnt, work, col)
 
 
-@njit(cache=True, error_model="numpy", fastmath=True, nogil=True)
+@njit(inline="always", **_FAST)
+def horizontal_predict(x, P, psi, r, tau_x, tau_y, h, prm, q, h_max, ws, store):
+    """Propagate 6.1.1 over h seconds (Euler sub-steps of at most h_max, eq. 5.5-5.7).
+    With ``store`` the transition matrix of the whole step is left in ws[-1]."""
+    F, xd, qd, Phit, G = ws[10], ws[12], ws[13], ws[14], ws[9]
+    nx = x.shape[0]
+    if store:
+        Phit[:] = np.eye(nx)
+    if not h > 0.0:
+        return
+    nsub = max(1, int(np.ceil(h / h_max)))
+    hs = h / nsub
+    for _ in range(nsub):
+        jac_horizontal(x, psi, r, prm, F)
+        for i in range(nx):
+            qd[i] = hs * hs * q[i]  # Gamma Q Gamma^T, Gamma = h E (5.7)
+        f_horizontal(x, psi, r, tau_x, tau_y, prm, xd)
+        for i in range(nx):
+            x[i] += hs * xd[i]  # eq. 5.5
+        propagate_P(P, F, hs, qd, G)  # Phi = I + h F (5.6)
+        if store:
+            Phit[:] = (np.eye(nx) + hs * F) @ Phit
+
+
+@njit(inline="always", **_FAST)
+def vertical_predict(x, P, tau_z, h, prm, q, h_max, ws, store):
+    """Propagate 6.1.3 over h seconds."""
+    F, xd, qd, Phit, G = ws[10], ws[12], ws[13], ws[14], ws[9]
+    nx = x.shape[0]
+    if store:
+        Phit[:] = np.eye(nx)
+    if not h > 0.0:
+        return
+    nsub = max(1, int(np.ceil(h / h_max)))
+    hs = h / nsub
+    for _ in range(nsub):
+        jac_vertical(x, prm, F)
+        for i in range(nx):
+            qd[i] = hs * hs * q[i]
+        f_vertical(x, tau_z, prm, xd)
+        for i in range(nx):
+            x[i] += hs * xd[i]
+        propagate_P(P, F, hs, qd, G)
+        if store:
+            Phit[:] = (np.eye(nx) + hs * F) @ Phit
+
+
+H_GROUPS = np.array([[0, 2], [2, 2]])  # bottom track, water track
+V_GROUPS = np.array([[0, 1], [1, 1]])  # depth, altitude
+
+
+@njit(nogil=True, **_FAST)
 def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store):
     """Run 6.1.1 over a log. z: (n, 4) measurements, zok: which are valid, tau:
     (n, 2) generalized force in the body-seabed frame (zeros when not used).
     Returns estimates, P diagonals, innovations, innovation variances, NIS
     (bt, wt) and, if ``store``, what the RTS smoother needs."""
     n = t.shape[0]
-    X = np.empty((n, NX_H))
-    Pd = np.empty((n, NX_H))
-    innov = np.full((n, NZ_H), np.nan)
-    Sd = np.full((n, NZ_H), np.nan)
-    nis = np.full((n, 2), np.nan)
+    X, Pd = np.empty((n, NX_H)), np.empty((n, NX_H))
+    innov, Sd, nis = np.full((n, NZ_H), np.nan), np.full((n, NZ_H), np.nan), np.full((n, 2), np.nan)
     ns = n if store else 1
-    XP = np.zeros((ns, NX_H))
-    PP = np.zeros((ns, NX_H, NX_H))
-    PF = np.zeros((ns, NX_H, NX_H))
-    PHI = np.zeros((ns, NX_H, NX_H))
-    groups = np.array([[0, 2], [2, 2]])
-    x = x0.copy()
-    P = P0.copy()
-    Hfull = np.zeros((NZ_H, NX_H))
-    H = np.zeros((NZ_H, NX_H))
-    y, rr, col = np.zeros(NZ_H), np.zeros(NZ_H), np.zeros(NZ_H)
-    rows = np.zeros(NZ_H, np.int64)
-    S = np.zeros((NZ_H, NZ_H))
-    K = np.zeros((NX_H, NZ_H))
-    A, tmp, F = np.zeros((NX_H, NX_H)), np.zeros((NX_H, NX_H)), np.zeros((NX_H, NX_H))
-    Phit, work = np.eye(NX_H), np.zeros((2, 2))
-    xd, qd = np.zeros(NX_H), np.zeros(NX_H)
+    XP, PP = np.zeros((ns, NX_H)), np.zeros((ns, NX_H, NX_H))
+    PF, PHI = np.zeros((ns, NX_H, NX_H)), np.zeros((ns, NX_H, NX_H))
+    groups = H_GROUPS.copy()
+    x, P = x0.copy(), P0.copy()
+    ws = workspace(NX_H, NZ_H)
+    Hfull = ws[1]
     for k in range(n):
         H_horizontal(psi[k], Hfull)
-        _update(k, x, P, z, zok, Hfull, rvar, NZ_H, groups, H, y, rr, S, K, A, tmp, col, work, rows, innov, Sd, nis)
+        update(x, P, z[k], zok[k], Hfull, rvar, groups, ws, innov[k], Sd[k], nis[k])
         for i in range(NX_H):
             X[k, i] = x[i]
             Pd[k, i] = P[i, i]
@@ -213,59 +262,28 @@ def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store
             PF[k] = P
         if k == n - 1:
             break
-        h = t[k + 1] - t[k]
-        if not h > 0.0:
-            h = 0.0
-        nsub = max(1, int(np.ceil(h / h_max)))
-        hs = h / nsub
+        horizontal_predict(x, P, psi[k], r[k], tau[k, 0], tau[k, 1], t[k + 1] - t[k], prm, q, h_max, ws, store)
         if store:
-            Phit[:] = np.eye(NX_H)
-        for _ in range(nsub if h > 0.0 else 0):
-            jac_horizontal(x, psi[k], r[k], prm, F)
-            for i in range(NX_H):
-                qd[i] = hs * hs * q[i]  # Gamma Q Gamma^T, Gamma = h E (5.7)
-            f_horizontal(x, psi[k], r[k], tau[k, 0], tau[k, 1], prm, xd)
-            for i in range(NX_H):
-                x[i] += hs * xd[i]  # eq. 5.5
-            propagate_P(P, F, hs, qd, tmp)  # Phi = I + h F (5.6)
-            if store:
-                Phit[:] = (np.eye(NX_H) + hs * F) @ Phit
-        if store:
-            XP[k] = x
-            PP[k] = P
-            PHI[k] = Phit
+            XP[k], PP[k], PHI[k] = x, P, ws[14]
     return X, Pd, innov, Sd, nis, XP, PP, PF, PHI
 
 
-@njit(cache=True, error_model="numpy", fastmath=True, nogil=True)
+@njit(nogil=True, **_FAST)
 def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
     """Run 6.1.3 over a log. z: (n, 2) depth and altitude."""
     n = t.shape[0]
-    X = np.empty((n, NX_V))
-    Pd = np.empty((n, NX_V))
-    innov = np.full((n, NZ_V), np.nan)
-    Sd = np.full((n, NZ_V), np.nan)
-    nis = np.full((n, 2), np.nan)
+    X, Pd = np.empty((n, NX_V)), np.empty((n, NX_V))
+    innov, Sd, nis = np.full((n, NZ_V), np.nan), np.full((n, NZ_V), np.nan), np.full((n, 2), np.nan)
     ns = n if store else 1
-    XP = np.zeros((ns, NX_V))
-    PP = np.zeros((ns, NX_V, NX_V))
-    PF = np.zeros((ns, NX_V, NX_V))
-    PHI = np.zeros((ns, NX_V, NX_V))
-    groups = np.array([[0, 1], [1, 1]])
-    x = x0.copy()
-    P = P0.copy()
-    Hfull = np.zeros((NZ_V, NX_V))
+    XP, PP = np.zeros((ns, NX_V)), np.zeros((ns, NX_V, NX_V))
+    PF, PHI = np.zeros((ns, NX_V, NX_V)), np.zeros((ns, NX_V, NX_V))
+    groups = V_GROUPS.copy()
+    x, P = x0.copy(), P0.copy()
+    ws = workspace(NX_V, NZ_V)
+    Hfull = ws[1]
     H_vertical(Hfull)
-    H = np.zeros((NZ_V, NX_V))
-    y, rr, col = np.zeros(NZ_V), np.zeros(NZ_V), np.zeros(NZ_V)
-    rows = np.zeros(NZ_V, np.int64)
-    S = np.zeros((NZ_V, NZ_V))
-    K = np.zeros((NX_V, NZ_V))
-    A, tmp, F = np.zeros((NX_V, NX_V)), np.zeros((NX_V, NX_V)), np.zeros((NX_V, NX_V))
-    Phit, work = np.eye(NX_V), np.zeros((1, 1))
-    xd, qd = np.zeros(NX_V), np.zeros(NX_V)
     for k in range(n):
-        _update(k, x, P, z, zok, Hfull, rvar, NZ_V, groups, H, y, rr, S, K, A, tmp, col, work, rows, innov, Sd, nis)
+        update(x, P, z[k], zok[k], Hfull, rvar, groups, ws, innov[k], Sd[k], nis[k])
         for i in range(NX_V):
             X[k, i] = x[i]
             Pd[k, i] = P[i, i]
@@ -273,25 +291,7 @@ def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
             PF[k] = P
         if k == n - 1:
             break
-        h = t[k + 1] - t[k]
-        if not h > 0.0:
-            h = 0.0
-        nsub = max(1, int(np.ceil(h / h_max)))
-        hs = h / nsub
+        vertical_predict(x, P, tau_z[k], t[k + 1] - t[k], prm, q, h_max, ws, store)
         if store:
-            Phit[:] = np.eye(NX_V)
-        for _ in range(nsub if h > 0.0 else 0):
-            jac_vertical(x, prm, F)
-            for i in range(NX_V):
-                qd[i] = hs * hs * q[i]
-            f_vertical(x, tau_z[k], prm, xd)
-            for i in range(NX_V):
-                x[i] += hs * xd[i]
-            propagate_P(P, F, hs, qd, tmp)
-            if store:
-                Phit[:] = (np.eye(NX_V) + hs * F) @ Phit
-        if store:
-            XP[k] = x
-            PP[k] = P
-            PHI[k] = Phit
+            XP[k], PP[k], PHI[k] = x, P, ws[14]
     return X, Pd, innov, Sd, nis, XP, PP, PF, PHI
