@@ -177,16 +177,21 @@ def formats():
 @click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), default="ikm1", show_default=True)
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Vehicle/config TOML (the simulated plant).")
 @click.option("--set", "sets", multiple=True, help="Override a config value, e.g. --set vehicle.outfits='[\"skid\"]'.")
+@click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="Estimators and controller flown in closed loop (default corrected).")
 @click.option("--list", "list_", is_flag=True, help="List the scenarios and exit.")
 @click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
-def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, configs, sets, list_, as_json):
+def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, configs, sets, variant, list_, as_json):
     """Simulate a sea-trial scenario and write what the TOGSNAV would have logged.
 
     \b
-    Scenarios (thesis ch. 8.1.3), see --list:
+    Scenarios (thesis ch. 8.1.3), see --list. Estimator tests, flown by a pilot:
       drift    vehicle gripped to an installation: estimates must not drift
       tour     a 30 m x 15 m tour with a DVL outage, back to the start point
       descent  descent from 5 m to 45 m; the DVL finds the bottom on the way
+    Controller tests, flown in closed loop by dpreplay's DP system:
+      heading_old, heading_new, depth, depth_rate, roll_pitch, force_control,
+      station_keeping_seabed, station_keeping_wave_zone,
+      station_keeping_varying_depth, forced_disturbance
 
     \b
     Example:
@@ -195,11 +200,13 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
 
     The truth (position, velocity, current, forces) goes to LOG.truth.csv.
     """
-    from dpreplay.sim.scenarios import SCENARIOS
+    from dpreplay.sim.scenarios import SCENARIOS as OPEN
+    from dpreplay.sim.trials import TRIALS
 
+    SCENARIOS = {**OPEN, **TRIALS}
     if list_ or scenario is None:
         for s in SCENARIOS.values():
-            click.echo(f"{s.name:10s} {s.test}: {s.description}")
+            click.echo(f"{s.name:30s} {s.test}: {s.description}")
         if not list_:
             raise click.UsageError("give a SCENARIO (one of the above) and -o LOG")
         return
@@ -212,7 +219,8 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
     from dpreplay.sim.io import write_simulation
 
     written = write_simulation(SCENARIOS[scenario], output, seed=seed, duration_s=duration, rate_hz=rate,
-                               latitude_deg=latitude, spec_name=fmt, configs=configs, sets=sets, run_out=run_out)
+                               latitude_deg=latitude, spec_name=fmt, configs=configs, sets=sets, run_out=run_out,
+                               variant=variant)
     if as_json:
         click.echo(json.dumps(written, indent=2))
         return
@@ -227,8 +235,9 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
 @click.option("--set", "sets", multiple=True, help="Override one value: --set estimators.lock.uptime_s=10, --set estimators.horizontal.r='[1e-4,1e-4,4e-4,4e-4]'.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="corrected (default): the consistent model; as-flown: the sea-trial configuration of thesis 6.1.")
 @click.option("--smooth", is_flag=True, help="Add an RTS smoother pass (stream 'smoothed'): the best offline estimate.")
+@click.option("--no-control", is_flag=True, help="Run the estimators only (no controller and allocation).")
 @click.option("--json", "as_json", is_flag=True, help="Print the diagnostics as JSON.")
-def replay(run, output, configs, sets, variant, smooth, as_json):
+def replay(run, output, configs, sets, variant, smooth, no_control, as_json):
     """Run the navigation system of the thesis offline on a Run.
 
     Signal checks (wild points, frozen and stuttering signals), the DVL lock
@@ -237,24 +246,36 @@ def replay(run, output, configs, sets, variant, smooth, as_json):
     streams checks, dvl_lock, estimates (with standard deviations), innovations
     (with NIS) and, with --smooth, smoothed; replaying again replaces them.
 
+    Then the controller and the thrust allocation (stream control: tau, thrust
+    and frequency per thruster, saturation, allocation residual, setpoints,
+    mode), driven by the pilot inputs and mode the Run's PLC trace carries; a
+    Run without them is held at the position, depth and heading where it starts
+    (mode from --set control.mode=..., default dp).
+
     The diagnostics give per sensor the share of NIS outside the chi-square 95%
     bound, the innovation whiteness, gaps and dead-reckoning time, each with
     pass / warn / fail.
     """
-    from dpreplay.config import replay_settings
+    from dpreplay.config import control_settings, replay_settings
     from dpreplay.io.mcapio import load_run, save_run
     from dpreplay.replay import replay as do_replay
 
     cfg, model = replay_settings(configs, sets, variant)
+    ctrl = None if no_control else control_settings(configs, sets, variant)
     r = _load(run, load_run)
-    out = do_replay(r, cfg, model, smooth=smooth)
+    out = do_replay(r, cfg, model, smooth=smooth, control=ctrl)
     save_run(out, output)
     d = out.meta["replay"].get("diagnostics", {})
     if as_json:
-        click.echo(json.dumps({"output": output, "variant": cfg.variant, "diagnostics": d}, indent=2, default=str))
+        click.echo(json.dumps({"output": output, "variant": cfg.variant, "diagnostics": d,
+                               "control": out.meta["replay"].get("control")}, indent=2, default=str))
         return
     click.echo(f"wrote {output} ({cfg.variant}{', smoothed' if smooth else ''})")
     _print_diagnostics(d)
+    c = out.meta["replay"].get("control")
+    if c:
+        modes = ", ".join(f"{k} {100 * v:.0f}%" for k, v in c["mode_share"].items() if v > 0)
+        click.echo(f"  control      modes: {modes}; thrusters saturated {100 * c['saturated_share']:.1f}% of samples")
 
 
 def _print_diagnostics(d: dict) -> None:

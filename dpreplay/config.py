@@ -315,3 +315,38 @@ def replay_settings(config_paths=(), sets=(), variant: str | None = None):
         if o not in model.available_outfits:
             raise ConfigError(f"unknown outfit '{o}' (known: {', '.join(model.available_outfits)})", where, "vehicle.outfits")
     return cfg, with_outfits(model, outfits)
+
+
+def control_config(d: dict, where: str, variant: str | None = None, base_overrides: dict | None = None):
+    """ControlConfig from the [control] table (a fragment changes only what it names)."""
+    from dpreplay.control.params import MODES, default_control
+
+    ctl = d.get("control", {})
+    v = variant or d.get("estimators", {}).get("variant", "corrected")
+    base = default_control(v)
+    if base_overrides:
+        base = replace(base, **base_overrides)
+    cfg = _from_dataclass(type(base), {k: v for k, v in ctl.items() if k not in ("available", "mode")}, where, "control.", base)
+    if "mode" in ctl:
+        if ctl["mode"] not in MODES:
+            raise ConfigError(f"must be one of {', '.join(MODES)}", where, "control.mode")
+        cfg = replace(cfg, mode=ctl["mode"])
+    if "available" in ctl:
+        a = ctl["available"]
+        if not isinstance(a, list) or len(a) != 8 or not all(isinstance(x, bool) for x in a):
+            raise ConfigError("must be a list of 8 true/false", where, "control.available")
+        cfg = replace(cfg, available=tuple(a))
+    return cfg
+
+
+def control_settings(config_paths=(), sets=(), variant: str | None = None, base_overrides: dict | None = None):
+    d: dict = {}
+    where = "<defaults>"
+    for p in config_paths or ():
+        d = _merge(d, load_toml(p))
+        where = p
+    extra = parse_sets(sets)
+    if extra:
+        d = _merge(d, extra)
+        where = f"{where} + --set" if config_paths else "--set"
+    return control_config(d, where, variant, base_overrides)

@@ -50,15 +50,17 @@ def _looks_like_plc(path: str, data: bytes, rig: RigConfig) -> bool:
 
 
 def detect(path: str, data: bytes, rig: RigConfig) -> Detected:
-    """The format of one file, from its content where that is unambiguous."""
-    if rig.format_spec:
-        return Detected("togsnav", (load_spec_file(rig.format_spec),), "--format-spec")
-    if rig.format:
-        return Detected("togsnav", (builtin_spec(rig.format),), "--format")
+    """The format of one file, from its content where that is unambiguous. A PD0
+    file or a PLC trace with the mapped sync column is never a TOGSNAV string, so
+    --format / --format-spec only choose among TOGSNAV formats."""
     if looks_like_pd0(data):
         return Detected("pd0", (), "PD0 ensemble with a valid checksum")
     if _looks_like_plc(path, data, rig):
         return Detected("plc", (), "CSV header has the PLC sync column")
+    if rig.format_spec:
+        return Detected("togsnav", (load_spec_file(rig.format_spec),), "--format-spec")
+    if rig.format:
+        return Detected("togsnav", (builtin_spec(rig.format),), "--format")
     known = [builtin_spec(n) for n in BUILTIN]
     specs = detect_specs(data, known)
     if specs:

@@ -8,13 +8,14 @@ import numpy as np
 import pandas as pd
 from dataclasses import asdict, replace
 
+from dpreplay.control.stack import PILOT, mode_events, run_control
 from dpreplay.estimators.lock import transitions
 from dpreplay.estimators.params import EstimatorConfig
 from dpreplay.estimators.stack import INPUTS, run_stack
 from dpreplay.model.params import VehicleModel
 from dpreplay.run import Run
 
-DERIVED = ("checks", "dvl_lock", "estimates", "innovations", "smoothed")
+DERIVED = ("checks", "dvl_lock", "estimates", "innovations", "smoothed", "control")
 
 
 def without_derived(run: Run) -> Run:
@@ -45,7 +46,7 @@ def estimator_inputs(run: Run) -> pd.DataFrame:
     base = run.streams[prim]
     t = base["t"].to_numpy(float)
     out = {"t": t}
-    for c in INPUTS + ("phi", "theta", "acc_x", "acc_y", "acc_z"):
+    for c in INPUTS + ("phi", "theta", "p", "q", "r", "acc_x", "acc_y", "acc_z", "mode") + PILOT:
         if c in base.columns:
             out[c] = base[c].to_numpy(float)
             continue
@@ -64,7 +65,8 @@ def _events(result) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["t", "stream", "kind", "detail"])
 
 
-def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False) -> Run:
+def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False, control=None) -> Run:
+    """Estimators (and, with a ControlConfig, controller and allocation) on a Run."""
     run = without_derived(run)
     inputs = estimator_inputs(run)
     if len(inputs) == 0:
@@ -74,7 +76,14 @@ def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = F
     out = out.with_stream("estimates", res.estimates).with_stream("innovations", res.innovations)
     if res.smoothed is not None:
         out = out.with_stream("smoothed", res.smoothed)
-    ev = pd.concat([out.events, _events(res)], ignore_index=True)
+    ctrl_stats = None
+    extra = []
+    if control is not None:
+        cdf, ctrl_stats = run_control(inputs, res.estimates, res.dvl_lock["dvl_state"].to_numpy(), control, model)
+        out = out.with_stream("control", cdf)
+        extra = mode_events(cdf["t"].to_numpy(), cdf["mode"].to_numpy())
+    ev = pd.concat([out.events, _events(res), pd.DataFrame(extra, columns=["t", "stream", "kind", "detail"])],
+                   ignore_index=True)
     ev = ev.sort_values("t", kind="stable").reset_index(drop=True)
     out = replace(out, events=ev)
     used_tau = [c for c in ("tau_X", "tau_Y", "tau_Z") if c in inputs.columns]
@@ -86,4 +95,5 @@ def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = F
         "outfits": list(model.outfits),
         "tau_from_run": used_tau,
         "diagnostics": res.diagnostics,
+        **({"control": {"config": asdict(control), **ctrl_stats}} if control is not None else {}),
     })

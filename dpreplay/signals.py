@@ -139,6 +139,16 @@ for _n, _u in _ESTIMATED.items():
 for _n, _u in MEASUREMENTS.items():
     CATALOGUE[f"nu_{_n}"] = _s(f"nu_{_n}", _u, "-", "innovations", f"innovation of {_n} (measured minus predicted)")
     CATALOGUE[f"S_{_n}"] = _s(f"S_{_n}", f"({_u})^2", "-", "innovations", f"innovation variance of {_n}")
+for _n, _u, _d in (("N_d", "m", "north setpoint"), ("E_d", "m", "east setpoint"), ("D_d", "m", "depth setpoint"),
+                   ("psi_d", "rad", "heading setpoint"), ("phi_d_lp", "rad", "roll setpoint (knob, low-passed)"),
+                   ("theta_d_lp", "rad", "pitch setpoint (knob, low-passed)")):
+    CATALOGUE[_n] = _s(_n, _u, "NED", "setpoints", _d)
+for _i, _d in enumerate("XYZKMN"):
+    CATALOGUE[f"res_{_d}"] = _s(f"res_{_d}", "N" if _i < 3 else "N m", "body", "allocation", f"allocation residual {_d} (commanded minus achievable)")
+for _i in range(1, 9):
+    CATALOGUE[f"sat_{_i}"] = _s(f"sat_{_i}", "1", "-", "allocation", f"thruster {_i} at its limit", "bool")
+CATALOGUE["alloc_scale"] = _s("alloc_scale", "1", "-", "allocation", "infinity-norm scale factor of eq. 3.36 (1 = feasible)")
+CATALOGUE["mode_requested"] = _s("mode_requested", "1", "-", "control", "mode the pilot asked for", "int64")
 for _g in NIS_GROUPS:
     CATALOGUE[f"nis_{_g}"] = _s(f"nis_{_g}", "1", "-", "nis", f"normalised innovation squared, {_g}")
 

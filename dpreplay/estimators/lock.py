@@ -30,42 +30,55 @@ STATE_NAMES = ("no_lock", "acquiring", "locked", "dead_reckoning", "unsuitable")
 
 
 @njit(cache=True)
+def lock_memory(stutter_max_drops):
+    """State of the logic: [state, t_mark, ring head, loss times...]."""
+    m = np.full(3 + max(stutter_max_drops, 1) + 1, -np.inf)
+    m[0], m[1], m[2] = NO_LOCK, 0.0, 0.0
+    return m
+
+
+@njit(cache=True, inline="always")
+def dvl_step(mem, tk, lk, uptime_s, max_dropout_s, stutter_window_s, stutter_max_drops):
+    """Advance the logic by one sample (time tk, bottom lock lk); returns the state."""
+    s = int(mem[0])
+    ring = mem.shape[0] - 3
+    if s == NO_LOCK or s == UNSUITABLE:
+        if lk:
+            s = ACQUIRING
+            mem[1] = tk
+    elif s == ACQUIRING:
+        if not lk:
+            s = NO_LOCK
+        elif tk - mem[1] >= uptime_s:
+            s = LOCKED
+    elif s == LOCKED:
+        if not lk:
+            head = int(mem[2])
+            mem[3 + head] = tk
+            mem[2] = (head + 1) % ring
+            recent = 0
+            for i in range(ring):
+                if tk - mem[3 + i] <= stutter_window_s:
+                    recent += 1
+            s = UNSUITABLE if recent > stutter_max_drops else DEAD_RECKONING
+            mem[1] = tk
+    elif s == DEAD_RECKONING:
+        if lk:
+            s = LOCKED
+        elif tk - mem[1] > max_dropout_s:
+            s = UNSUITABLE
+    mem[0] = s
+    return s
+
+
+@njit(cache=True)
 def dvl_logic(t, lock, uptime_s, max_dropout_s, stutter_window_s, stutter_max_drops):
     """State per sample. ``lock``: bottom lock (bool array)."""
     n = t.shape[0]
     state = np.empty(n, np.int8)
-    drops = np.full(max(stutter_max_drops, 1) + 1, -np.inf)  # ring of recent loss times
-    head = 0
-    s = NO_LOCK
-    t_mark = 0.0
+    mem = lock_memory(stutter_max_drops)
     for k in range(n):
-        tk = t[k]
-        lk = lock[k]
-        if s == NO_LOCK or s == UNSUITABLE:
-            if lk:
-                s = ACQUIRING
-                t_mark = tk
-        elif s == ACQUIRING:
-            if not lk:
-                s = NO_LOCK
-            elif tk - t_mark >= uptime_s:
-                s = LOCKED
-        elif s == LOCKED:
-            if not lk:
-                drops[head] = tk
-                head = (head + 1) % drops.shape[0]
-                recent = 0
-                for d in drops:
-                    if tk - d <= stutter_window_s:
-                        recent += 1
-                s = UNSUITABLE if recent > stutter_max_drops else DEAD_RECKONING
-                t_mark = tk
-        elif s == DEAD_RECKONING:
-            if lk:
-                s = LOCKED
-            elif tk - t_mark > max_dropout_s:
-                s = UNSUITABLE
-        state[k] = s
+        state[k] = dvl_step(mem, t[k], lock[k], uptime_s, max_dropout_s, stutter_window_s, stutter_max_drops)
     return state
 
 

@@ -13,19 +13,29 @@ def _write_text(path: str, text: str) -> None:
 
 
 def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, latitude_deg: float, spec_name: str,
-                     configs=(), sets=(), run_out: str | None = None) -> dict:
-    from dpreplay.config import replay_settings, rig_from_dict
-    from dpreplay.sim.scenarios import rig_toml, run_scenario
+                     configs=(), sets=(), run_out: str | None = None, variant: str | None = None) -> dict:
+    """Simulate ``sc`` (an open-loop Scenario or a closed-loop Trial) and write the
+    TOGSNAV log, the PLC trace, the truth and the rig file that ingests them."""
+    from dpreplay.config import control_settings, replay_settings, rig_from_dict
+    from dpreplay.sim.scenarios import TAU_NAMES, rig_toml, run_scenario
+    from dpreplay.sim.trials import PLC_SIGNALS, Trial, run_trial
 
-    _, model = replay_settings(configs, sets)
-    res = run_scenario(sc, model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg, duration_s=duration_s,
-                       spec_name=spec_name)
+    est, model = replay_settings(configs, sets, variant)
+    if isinstance(sc, Trial):
+        ctrl = control_settings(configs, sets, variant, base_overrides=sc.control)
+        res = run_trial(sc, model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg, duration_s=duration_s,
+                        spec_name=spec_name, est=est, ctrl=ctrl)
+        signals = PLC_SIGNALS
+    else:
+        res = run_scenario(sc, model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg, duration_s=duration_s,
+                           spec_name=spec_name)
+        signals = TAU_NAMES + ("psi",)
     stem = output[:-4] if output.endswith((".log", ".txt")) else output
     paths = {"log": output, "truth": f"{stem}.truth.csv", "plc": f"{stem}.plc.csv", "rig": f"{stem}.rig.toml"}
     _write_text(paths["log"], "\n".join(res.lines) + "\n")
     _write_text(paths["truth"], res.truth.to_csv(index=False, float_format="%.9g"))
     _write_text(paths["plc"], f"# simulated PLC data trace, scenario {sc.name}, seed {seed}\n" + res.plc.to_csv(index=False))
-    rig_text = rig_toml(sc, rate_hz, latitude_deg, spec_name)
+    rig_text = rig_toml(sc, rate_hz, latitude_deg, spec_name, signals)
     _write_text(paths["rig"], rig_text)
     if run_out:
         import tomllib
@@ -35,7 +45,8 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
 
         rig = rig_from_dict(tomllib.loads(rig_text), paths["rig"])
         run = ingest_files([paths["log"], paths["plc"]], rig)
-        run = run.with_meta(simulation={"scenario": sc.name, "test": sc.test, "seed": seed, "truth": os.path.basename(paths["truth"])})
+        run = run.with_meta(simulation={"scenario": sc.name, "test": sc.test, "seed": seed, "variant": est.variant,
+                                        "truth": os.path.basename(paths["truth"])})
         save_run(run, run_out)
         paths["run"] = run_out
     return paths

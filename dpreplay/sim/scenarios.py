@@ -117,20 +117,41 @@ def run_scenario(sc: Scenario, model: VehicleModel, seed: int = 0, rate_hz: floa
     fields = native_fields(truth, sc.sensors, rng, latitude_deg, lost)
     truth["bottom_lock"] = fields["bvx"] > -30000
     lines = render_lines(builtin_spec(spec_name), fields, T0_UNIX + truth["t"].to_numpy())
-    plc = pd.DataFrame({"D1000": np.arange(len(k)) % 65536})
-    for i, a in enumerate(("tau_X", "tau_Y", "tau_Z", "tau_K", "tau_M", "tau_N")):
-        plc[f"D{1002 + 2 * i}"] = np.round(truth[a].to_numpy() * 1000).astype(np.int64)
-    plc["D1014"] = np.round(np.radians(fields["hea"]) * 1000).astype(np.int64)
+    plc = plc_trace({**{a: truth[a].to_numpy() for a in TAU_NAMES}, "psi": np.radians(fields["hea"])})
     return SimResult(sc, truth, lines, plc)
 
 
-def rig_toml(sc: Scenario, rate_hz: float, latitude_deg: float, spec_name: str = "ikm1") -> str:
-    """The rig file that ingests what ``run_scenario`` wrote (log + PLC trace)."""
+TAU_NAMES = ("tau_X", "tau_Y", "tau_Z", "tau_K", "tau_M", "tau_N")
+_UNITS = {"tau_X": "N", "tau_Y": "N", "tau_Z": "N", "tau_K": "N m", "tau_M": "N m", "tau_N": "N m"}
+_INT_SIGNALS = ("mode",)
+
+
+def plc_columns(signals) -> dict:
+    """signal -> data-trace address: D1000 is the sync value, then two words per value (6.4)."""
+    return {sig: f"D{1002 + 2 * i}" for i, sig in enumerate(signals)}
+
+
+def plc_trace(values: dict) -> pd.DataFrame:
+    """The DP PLC's data trace: floats logged times 1000 as integers (6.4)."""
+    n = len(next(iter(values.values())))
+    out = {"D1000": np.arange(n) % 65536}
+    for sig, col in plc_columns(values).items():
+        v = np.asarray(values[sig], float)
+        out[col] = np.round(v if sig in _INT_SIGNALS else v * 1000).astype(np.int64)
+    return pd.DataFrame(out)
+
+
+def rig_toml(sc, rate_hz: float, latitude_deg: float, spec_name: str = "ikm1", signals=TAU_NAMES + ("psi",)) -> str:
+    """The rig file that ingests what the simulator wrote (log + PLC trace)."""
     cols = ['D1000 = { signal = "sync" }']
-    for i, a in enumerate(("tau_X", "tau_Y", "tau_Z", "tau_K", "tau_M", "tau_N")):
-        unit = "N" if i < 3 else "N m"
-        cols.append(f'D{1002 + 2 * i} = {{ signal = "{a}", scale = 0.001, unit = "{unit}" }}')
-    cols.append('D1014 = { signal = "psi", scale = 0.001, align = true }')
+    for sig, col in plc_columns(signals).items():
+        if sig == "psi":
+            cols.append(f'{col} = {{ signal = "psi", scale = 0.001, align = true }}')
+        elif sig in _INT_SIGNALS:
+            cols.append(f'{col} = {{ signal = "{sig}" }}')
+        else:
+            unit = f', unit = "{_UNITS[sig]}"' if sig in _UNITS else ""
+            cols.append(f'{col} = {{ signal = "{sig}", scale = 0.001{unit} }}')
     return "\n".join([
         f"# written by dpreplay simulate {sc.name}",
         "[rig]", f'name = "simulated {sc.name}"', f"latitude_deg = {latitude_deg}", f'test = "{sc.test}"', "",

@@ -1,0 +1,275 @@
+"""The DP controller of thesis 5.7 as one compiled step.
+
+Per step: mode logic (5.7.3, Figure 5.4), reference models (5.8, low-pass knobs),
+the "active" test (5.6.4) with lock-on-release of position, depth and heading,
+position/attitude PID in NED through J^-1 (5.14-5.20), velocity PI with
+acceleration feed-forward (5.11-5.13), force control (5.27-5.28), feedback of
+damping on relative velocity and of restoring forces (5.21), all summed in the
+control law 5.29:
+
+    tau = M (a^b + J^-1 a^n + a_F) + D(nu + nu_F - nu_c)(nu + nu_F - nu_c) + g(eta)
+
+Integral soft reset and anti-windup as app. D. Controller memory is one float
+vector (``N_CSTATE``) so a Run is replayed with no Python in the loop."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from dpreplay.control.params import AUTO_ATTITUDE_DEPTH, AUTO_DEPTH, AUTO_HEADING, DP, SLICES
+from dpreplay.model.dynamics import _M, damping, restoring
+from dpreplay.model.kinematics import heading_error
+
+KP_ETA, KI_ETA, KD_ETA = SLICES["Kp_eta"][0], SLICES["Ki_eta"][0], SLICES["Kd_eta"][0]
+KP_NU, KI_NU = SLICES["Kp_nu"][0], SLICES["Ki_nu"][0]
+LIM_ETA, LIM_NU = SLICES["lim_eta"][0], SLICES["lim_nu"][0]
+OMEGA, ZETA, ACC, VTHR, ATHR = (SLICES[k][0] for k in ("omega", "zeta", "acc", "v_thr", "a_thr"))
+KNOB_T, RESET_RATE, RESET_ZERO = SLICES["knob_T"][0], SLICES["reset_rate"][0], SLICES["reset_zero"][0]
+WRAP_AS_FLOWN, USE_CURRENT, AS_FLOWN = SLICES["wrap_as_flown"][0], SLICES["use_current"][0], SLICES["as_flown"][0]
+
+# controller memory layout
+REF_X, REF_V, KNOB, ETA_D, LOCKED, I_ETA, I_NU, MODE_PREV, INIT = 0, 4, 8, 10, 16, 22, 28, 34, 35
+N_CSTATE = 36
+# per-step diagnostics layout
+D_MODE, D_ETA_D, D_NU_D, D_ACTIVE = 0, 1, 7, 11
+N_DIAG = 15
+
+_CH = (0, 1, 2, 5)  # reference-model channels -> body DOF (surge, sway, heave, yaw)
+
+
+@njit(cache=True, inline="always")
+def effective_mode(requested: int, suitable: bool) -> int:
+    """DP needs a suitable DVL; without it: auto attitude and depth with force control (5.7.3)."""
+    if requested == DP and not suitable:
+        return AUTO_ATTITUDE_DEPTH
+    return requested
+
+
+@njit(cache=True, inline="always")
+def _soft_reset(I, i, cp, dt, hard):
+    """App. D: I -= I * 0.5 * dt, zero below 0.01 (roll and pitch as flown: zeroed at once)."""
+    if hard:
+        I[i] = 0.0
+        return
+    I[i] -= I[i] * cp[RESET_RATE] * dt
+    if abs(I[i]) < cp[RESET_ZERO]:
+        I[i] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _pi_antiwindup(I, i, P, lim, clip_I):
+    """App. D: clamp P + I to +-lim by moving I; corrected also keeps |I| <= lim."""
+    if P + I[i] < -lim:
+        I[i] = -lim - P
+    elif P + I[i] > lim:
+        I[i] = lim - P
+    if clip_I:
+        I[i] = min(max(I[i], -lim), lim)
+
+
+@njit(cache=True)
+def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_req, tau, diag):
+    """One PLC cycle. eta: estimated [N, E, D, phi, theta, psi]; eta_dot its rate;
+    nu: body velocity [u, v, w, p, q, r]; nu_c: current in body axes; raw: pilot
+    [u_s_d, v_s_d, D_dot_d, phi_d, theta_d, psi_dot_d]; writes tau (6) and diag."""
+    as_flown = cp[AS_FLOWN] > 0.5
+    mode = effective_mode(mode_req, suitable)
+    if cs[INIT] == 0.0:
+        cs[KNOB], cs[KNOB + 1] = raw[3], raw[4]
+        cs[INIT] = 1.0
+    # -- reference models (5.8) on the raw stick input, and the knob low-pass
+    r4 = (raw[0], raw[1], raw[2], raw[5])
+    active = np.zeros(4, np.bool_)
+    for c in range(4):
+        w, z = cp[OMEGA + c], cp[ZETA + c]
+        x, v = cs[REF_X + c], cs[REF_V + c]
+        a = w * w * (r4[c] - x) - 2.0 * z * w * v
+        a = min(max(a, -cp[ACC + c]), cp[ACC + c])
+        cs[REF_V + c] = v + dt * a
+        cs[REF_X + c] = x + dt * cs[REF_V + c]
+        active[c] = abs(cs[REF_X + c]) > cp[VTHR + c] or abs(cs[REF_V + c]) > cp[ATHR + c]  # 5.6.4
+    lp = 1.0 - np.exp(-dt / cp[KNOB_T])
+    cs[KNOB] += lp * (raw[3] - cs[KNOB])
+    cs[KNOB + 1] += lp * (raw[4] - cs[KNOB + 1])
+    # -- which DOF the mode holds, and which the pilot is moving
+    hold = np.zeros(6, np.bool_)
+    hold[0] = hold[1] = mode == DP
+    hold[2] = mode == AUTO_DEPTH or mode == AUTO_ATTITUDE_DEPTH or mode == DP
+    hold[3] = hold[4] = mode == AUTO_ATTITUDE_DEPTH or mode == DP
+    hold[5] = mode == AUTO_HEADING or mode == AUTO_ATTITUDE_DEPTH or mode == DP
+    moving = np.zeros(6, np.bool_)
+    moving[0] = moving[1] = active[0] or active[1]
+    moving[2] = active[2]
+    moving[5] = active[3]
+    # -- position and attitude PID in NED (5.20), lock on release (5.25-5.26)
+    a_n = np.zeros(6)
+    for i in range(6):
+        if hold[i] and not moving[i]:
+            if i == 3 or i == 4:
+                cs[ETA_D + i] = cs[KNOB + i - 3]
+            elif cs[LOCKED + i] == 0.0:
+                cs[ETA_D + i] = eta[i]  # lock where the stick was released
+            cs[LOCKED + i] = 1.0
+            if i == 5:
+                e = heading_error(eta[5], cs[ETA_D + 5], cp[WRAP_AS_FLOWN] > 0.5)
+            else:
+                e = eta[i] - cs[ETA_D + i]
+            P = cp[KP_ETA + i] * e
+            cs[I_ETA + i] += cp[KI_ETA + i] * e * dt
+            _pi_antiwindup(cs[I_ETA:I_ETA + 6], i, P, cp[LIM_ETA + i], not as_flown)
+            a_n[i] = -(P + cs[I_ETA + i]) - cp[KD_ETA + i] * eta_dot[i]
+        else:
+            cs[LOCKED + i] = 0.0
+            cs[ETA_D + i] = eta[i]
+            _soft_reset(cs[I_ETA:I_ETA + 6], i, cp, dt, as_flown and (i == 3 or i == 4))
+    # a = J^-1 a^n (5.18): R^T for the translation, T_Theta^-1 for the rotation
+    cf, sf, ct, st, cp_, sp = np.cos(eta[3]), np.sin(eta[3]), np.cos(eta[4]), np.sin(eta[4]), np.cos(eta[5]), np.sin(eta[5])
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = cp_ * ct, -sp * cf + cp_ * st * sf, sp * sf + cp_ * cf * st
+    R[1, 0], R[1, 1], R[1, 2] = sp * ct, cp_ * cf + sf * st * sp, -cp_ * sf + st * sp * cf
+    R[2, 0], R[2, 1], R[2, 2] = -st, ct * sf, ct * cf
+    a_J = np.zeros(6)
+    for i in range(3):
+        a_J[i] = R[0, i] * a_n[0] + R[1, i] * a_n[1] + R[2, i] * a_n[2]
+    a_J[3] = a_n[3] - st * a_n[5]
+    a_J[4] = cf * a_n[4] + ct * sf * a_n[5]
+    a_J[5] = -sf * a_n[4] + ct * cf * a_n[5]
+    # -- desired body velocity and acceleration from the body-seabed reference (Table 8)
+    nu_d = np.zeros(6)
+    nu_dd = np.zeros(6)
+    # level frame -> body: (R_y(theta) R_x(phi))^T
+    for i in range(3):
+        Ry0, Ry1, Ry2 = (ct, 0.0, -st) if i == 0 else ((st * sf, cf, ct * sf) if i == 1 else (st * cf, -sf, ct * cf))
+        nu_d[i] = Ry0 * cs[REF_X] + Ry1 * cs[REF_X + 1] + Ry2 * cs[REF_X + 2]
+        nu_dd[i] = Ry0 * cs[REF_V] + Ry1 * cs[REF_V + 1] + Ry2 * cs[REF_V + 2]
+    nu_d[5] = cs[REF_X + 3] * ct * cf
+    nu_dd[5] = cs[REF_V + 3] * ct * cf
+    # -- velocity PI with feed-forward (5.13) on the DOF the pilot moves and can be measured
+    velctl = np.zeros(6, np.bool_)
+    velctl[0] = velctl[1] = mode == DP and moving[0]
+    velctl[2] = hold[2] and moving[2]
+    velctl[5] = hold[5] and moving[5]
+    forced = np.zeros(6, np.bool_)  # force control (5.27-5.28): no measurement, no hold
+    forced[0] = forced[1] = mode != DP
+    forced[2] = not hold[2]
+    forced[5] = not hold[5]
+    a_b = np.zeros(6)
+    a_F = np.zeros(6)
+    nu_fb = np.zeros(6)
+    for j in range(6):
+        if velctl[j]:
+            e = nu[j] - nu_d[j]
+            P = cp[KP_NU + j] * e
+            cs[I_NU + j] += cp[KI_NU + j] * e * dt
+            _pi_antiwindup(cs[I_NU:I_NU + 6], j, P, cp[LIM_NU + j], not as_flown)
+            a_b[j] = nu_dd[j] - P - cs[I_NU + j]
+        else:
+            _soft_reset(cs[I_NU:I_NU + 6], j, cp, dt, False)
+        if forced[j]:
+            a_F[j] = nu_dd[j]
+            nu_fb[j] = nu_d[j]  # nu_F, with the unmeasured nu set to zero (5.7.5)
+        else:
+            nu_fb[j] = nu[j]
+        if j < 3 and cp[USE_CURRENT] > 0.5:
+            nu_fb[j] -= nu_c[j]  # damping on the velocity relative to the water (5.21)
+    # -- the control law 5.29
+    d = damping(nu_fb, p)
+    g = restoring(eta, p)
+    if not as_flown and not hold[3]:
+        g[3] = 0.0  # corrected: a free roll/pitch keeps its natural righting moment
+        g[4] = 0.0
+    for i in range(6):
+        s = 0.0
+        for k in range(6):
+            s += p[_M + i * 6 + k] * (a_b[k] + a_J[k] + a_F[k])
+        tau[i] = s + d[i] + g[i]
+    cs[MODE_PREV] = mode
+    diag[D_MODE] = mode
+    for i in range(6):
+        diag[D_ETA_D + i] = cs[ETA_D + i]
+    for c in range(4):
+        diag[D_NU_D + c] = cs[REF_X + c]
+        diag[D_ACTIVE + c] = 1.0 if active[c] else 0.0
+
+
+@njit(cache=True, inline="always")
+def allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, u, freq, achieved):
+    """tau_u = T^+ tau (3.34), infinity-norm scaling (3.36), the thruster map (3.37).
+    Returns the scale factor (1 when feasible)."""
+    r = u.shape[0]
+    peak = 0.0
+    for i in range(r):
+        s = 0.0
+        for k in range(6):
+            s += Tp[i, k] * tau[k]
+        u[i] = s
+        peak = max(peak, abs(s))
+    scale = tau_max / peak if peak > tau_max else 1.0
+    for i in range(r):
+        u[i] *= scale
+        if map_kind == 0:
+            freq[i] = map_a * np.sin(map_b * u[i])  # eq. 3.37
+        else:
+            freq[i] = np.sign(u[i]) * np.interp(abs(u[i]), tab_F, tab_f)
+    for k in range(6):
+        s = 0.0
+        for i in range(r):
+            s += T[k, i] * u[i]
+        achieved[k] = s
+    return scale
+
+
+@njit(cache=True)
+def run_controller(t, eta, eta_dot, nu, nu_c, suitable, raw, mode_req, cp, p, Tp, T, tau_max, map_kind, map_a, map_b,
+                   tab_F, tab_f, cs0):
+    """The controller and allocation over a whole log (what the PLC would have computed)."""
+    n = t.shape[0]
+    r = T.shape[1]
+    TAU, ACH = np.zeros((n, 6)), np.zeros((n, 6))
+    U, FREQ = np.zeros((n, r)), np.zeros((n, r))
+    DIAG = np.zeros((n, N_DIAG))
+    SCALE = np.ones(n)
+    cs = cs0.copy()
+    tau = np.zeros(6)
+    for k in range(n):
+        dt = t[k] - t[k - 1] if k > 0 else 0.0
+        if not dt > 0.0:
+            dt = 0.0
+        controller_step(cs, cp, p, dt, eta[k], eta_dot[k], nu[k], nu_c[k], suitable[k], raw[k], mode_req[k], tau, DIAG[k])
+        TAU[k] = tau
+        SCALE[k] = allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, U[k], FREQ[k], ACH[k])
+    return TAU, U, FREQ, ACH, SCALE, DIAG
+
+
+@njit(cache=True, inline="always")
+def controller_inputs(xh, xv, phi, theta, psi, pqr, eta, eta_dot, nu, nu_c):
+    """Table 7 from the estimates: xh = [N, u_s, E, v_s, N_c, E_c, b_X, b_Y],
+    xv = [D, D_dot, A, b_Z], attitude and body rates from the AHRS."""
+    c, s = np.cos(psi), np.sin(psi)
+    cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+    eta[0], eta[1], eta[2], eta[3], eta[4], eta[5] = xh[0], xh[2], xv[0], phi, theta, psi
+    eta_dot[0] = c * xh[1] - s * xh[3]  # 6.1
+    eta_dot[1] = s * xh[1] + c * xh[3]
+    eta_dot[2] = xv[1]
+    tt = st / ct
+    eta_dot[3] = pqr[0] + sf * tt * pqr[1] + cf * tt * pqr[2]  # T_Theta (5.1)
+    eta_dot[4] = cf * pqr[1] - sf * pqr[2]
+    eta_dot[5] = (sf * pqr[1] + cf * pqr[2]) / ct
+    uc, vc = c * xh[4] + s * xh[5], -s * xh[4] + c * xh[5]
+    for i, (a, b, d) in enumerate(((xh[1], xh[3], xv[1]), (uc, vc, 0.0))):
+        out = nu if i == 0 else nu_c
+        out[0] = ct * a - st * d  # (R_y(theta) R_x(phi))^T [level frame]
+        out[1] = st * sf * a + cf * b + ct * sf * d
+        out[2] = st * cf * a - sf * b + ct * cf * d
+    nu[3], nu[4], nu[5] = pqr[0], pqr[1], pqr[2]
+    nu_c[3] = nu_c[4] = nu_c[5] = 0.0
+
+
+@njit(cache=True)
+def controller_inputs_log(XH, XV, phi, theta, psi, pqr):
+    n = XH.shape[0]
+    eta, eta_dot, nu, nu_c = np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 6))
+    for k in range(n):
+        controller_inputs(XH[k], XV[k], phi[k], theta[k], psi[k], pqr[k], eta[k], eta_dot[k], nu[k], nu_c[k])
+    return eta, eta_dot, nu, nu_c

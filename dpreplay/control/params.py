@@ -1,0 +1,91 @@
+"""Controller configuration (thesis 5.6-5.7, 6.2, app. D): typed, frozen, packed
+into one float vector for the compiled controller step."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MODES = ("manual", "auto_heading", "auto_depth", "auto_attitude_depth", "dp")
+MANUAL, AUTO_HEADING, AUTO_DEPTH, AUTO_ATTITUDE_DEPTH, DP = range(5)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    variant: str = "corrected"
+    mode: str = "dp"  # requested mode when the Run has no mode channel
+    # position and attitude PID from Lambda (5.20): Kd = kd_mult Lambda, Kp = kp_mult Lambda^2, Ki = ki_mult Lambda^3
+    lambda_eta: tuple = (0.3, 0.3, 0.3, 1.0, 1.0, 0.6)  # N, E, D, phi, theta, psi (rad/s)
+    kp_mult: tuple = (3.0, 3.0, 3.0, 3.0, 3.0, 3.0)  # 5.7.2: triple pole at -Lambda
+    ki_mult: tuple = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    kd_mult: tuple = (3.0, 3.0, 3.0, 3.0, 3.0, 3.0)
+    # velocity PI (5.13): Kp = 2 Lambda, Ki = Lambda^2. The thesis gives none (6.2.1); the
+    # default is 2.5x the open-loop surge bandwidth 2 X|u|u |u| / M11 = 0.4 rad/s at 0.5 m/s
+    lambda_nu: tuple = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)  # u, v, w, p, q, r
+    # anti-windup limits on P + I (commanded accelerations, 6.2.3; roll and pitch 0 = decoupled)
+    eta_antiwindup: tuple = (0.25, 0.25, 0.20, 0.2, 0.2, 0.18)
+    nu_antiwindup: tuple = (0.20, 0.20, 0.35, 0.2, 0.2, 0.4)
+    # reference model 5.8 for surge, sway, heave rate, yaw rate (slower than the loop)
+    ref_omega: tuple = (0.2, 0.2, 0.2, 0.2)
+    ref_zeta: tuple = (1.0, 1.0, 1.0, 1.0)
+    ref_acc_max: tuple = (0.1, 0.1, 0.1, 0.05)  # m/s^2, rad/s^2
+    knob_T: float = 5.0  # s, roll/pitch knob low-pass
+    # "active" (5.6.4): an axis is commanded while |nu_d| or |nu_d_dot| exceeds these
+    active_v: tuple = (0.01, 0.01, 0.01, 0.005)
+    active_a: tuple = (0.005, 0.005, 0.005, 0.002)
+    reset_rate: float = 0.5  # app. D soft integral reset: I -= I * 0.5 * dt
+    reset_zero: float = 0.01
+    heading_wrap_as_flown: bool = False  # app. D's sign error
+    use_current: bool = True  # feed back damping on relative velocity with the estimated current
+    available: tuple = (True,) * 8  # thruster availability mask
+    weights: tuple = (1.0,) * 8  # allocation weights
+
+
+AS_FLOWN = ControlConfig(
+    variant="as-flown",
+    # app. D: Kp 3,3,3,1,1,3 Lambda^2; Ki 1,1,1,0,0,1 Lambda^3; Kd 3,3,3,8,7,5 Lambda
+    kp_mult=(3.0, 3.0, 3.0, 1.0, 1.0, 3.0), ki_mult=(1.0, 1.0, 1.0, 0.0, 0.0, 1.0), kd_mult=(3.0, 3.0, 3.0, 8.0, 7.0, 5.0),
+    # 6.2.3, five numbers printed for six axes: roll and pitch 0 ("decoupled")
+    eta_antiwindup=(0.25, 0.25, 0.20, 0.0, 0.0, 0.18), nu_antiwindup=(0.20, 0.20, 0.35, 0.0, 0.0, 0.4),
+    heading_wrap_as_flown=True, use_current=False,
+)
+
+
+def default_control(variant: str) -> ControlConfig:
+    return AS_FLOWN if variant == "as-flown" else ControlConfig()
+
+
+# layout of the packed vector
+_LAYOUT = [("Kp_eta", 6), ("Ki_eta", 6), ("Kd_eta", 6), ("Kp_nu", 6), ("Ki_nu", 6), ("lim_eta", 6), ("lim_nu", 6),
+           ("omega", 4), ("zeta", 4), ("acc", 4), ("v_thr", 4), ("a_thr", 4), ("knob_T", 1), ("reset_rate", 1),
+           ("reset_zero", 1), ("wrap_as_flown", 1), ("use_current", 1), ("as_flown", 1)]
+SLICES = {}
+_o = 0
+for _n, _k in _LAYOUT:
+    SLICES[_n] = (_o, _o + _k)
+    _o += _k
+N_CPACK = _o
+
+
+def gains(cfg: ControlConfig) -> dict:
+    """Pole placement of 5.7.2 with the configured multipliers."""
+    L, Lv = np.array(cfg.lambda_eta), np.array(cfg.lambda_nu)
+    return {"Kp_eta": np.array(cfg.kp_mult) * L ** 2, "Ki_eta": np.array(cfg.ki_mult) * L ** 3,
+            "Kd_eta": np.array(cfg.kd_mult) * L, "Kp_nu": 2 * Lv, "Ki_nu": Lv ** 2}
+
+
+def pack_control(cfg: ControlConfig) -> np.ndarray:
+    v = dict(gains(cfg))
+    v.update(lim_eta=cfg.eta_antiwindup, lim_nu=cfg.nu_antiwindup, omega=cfg.ref_omega, zeta=cfg.ref_zeta,
+             acc=cfg.ref_acc_max, v_thr=cfg.active_v, a_thr=cfg.active_a, knob_T=cfg.knob_T, reset_rate=cfg.reset_rate,
+             reset_zero=cfg.reset_zero, wrap_as_flown=float(cfg.heading_wrap_as_flown), use_current=float(cfg.use_current),
+             as_flown=float(cfg.variant == "as-flown"))
+    out = np.empty(N_CPACK)
+    for n, (a, b) in SLICES.items():
+        out[a:b] = np.asarray(v[n], float).ravel()
+    return out
+
+
+def mode_code(name: str) -> int:
+    return MODES.index(name)
