@@ -9,6 +9,7 @@ import os
 import sys
 
 import click
+import numpy as np
 
 from dpreplay import __version__
 from dpreplay.errors import DpreplayError
@@ -294,3 +295,41 @@ def _print_diagnostics(d: dict) -> None:
     if d.get("checks"):
         click.echo("  checks       " + ", ".join(f"{k} {v} samples" for k, v in d["checks"].items()))
     click.echo(f"  overall      {d.get('overall', 'n/a')}")
+
+
+@main.command(context_settings=CONTEXT)
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Polar plot to write (.png, .svg, .pdf).")
+@click.option("--failed", multiple=True, type=click.IntRange(1, 8), help="A failed thruster (1-8); repeat for several. The plot shows intact and failed.")
+@click.option("--directions", type=click.IntRange(8, 3600), default=360, show_default=True, help="Number of directions.")
+@click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Vehicle/config TOML (damping, thrusters).")
+@click.option("--set", "sets", multiple=True, help="Override a value, e.g. --set vehicle.thrusters.tau_max=1500.")
+@click.option("--json", "as_json", is_flag=True, help="Print the limits per direction as JSON.")
+def capability(output, failed, directions, configs, sets, as_json):
+    """DP capability plot (thesis 3.5, app. E): the largest current the thrusters
+    can hold the vehicle against, from the thruster limit, T (3.31), the
+    allocation and the tow-tank damping.
+
+    \b
+    Example:
+      dpreplay capability -o capability.png --failed 5
+    """
+    from dpreplay.config import replay_settings
+    from dpreplay.control.capability import capability as cap
+
+    _, model = replay_settings(configs, sets)
+    cases = {"all thrusters": cap(model, directions)}
+    if failed:
+        avail = [i + 1 not in failed for i in range(8)]
+        cases[f"thruster {', '.join(map(str, failed))} failed"] = cap(model, directions, avail)
+    if output:
+        from dpreplay.report.figures import capability_polar, save
+
+        save(capability_polar(cases, f"DP capability, {model.name}"), output)
+    if as_json:
+        click.echo(json.dumps({k: v.as_dict() for k, v in cases.items()}, indent=2))
+        return
+    for k, v in cases.items():
+        i = int(np.argmin(v.v_max))
+        click.echo(f"{k}: {v.v_max.min():.2f} m/s at {np.degrees(v.beta[i]):.0f} deg (worst) to {v.v_max.max():.2f} m/s")
+    if output:
+        click.echo(f"wrote {output}")

@@ -58,14 +58,23 @@ def _soft_reset(I, i, cp, dt, hard):
 
 
 @njit(cache=True, inline="always")
-def _pi_antiwindup(I, i, P, lim, clip_I):
-    """App. D: clamp P + I to +-lim by moving I; corrected also keeps |I| <= lim."""
-    if P + I[i] < -lim:
-        I[i] = -lim - P
-    elif P + I[i] > lim:
-        I[i] = lim - P
-    if clip_I:
-        I[i] = min(max(I[i], -lim), lim)
+def _pi_antiwindup(I, i, P, inc, lim, as_flown):
+    """P + I limited to +-lim (the anti-windup of app. D, 6.2.3); returns P + I.
+    As flown: integrate, then move I so that P + I sits on the limit (I can
+    then grow to lim - P). Corrected: integrate only while the output is not
+    saturated in the same direction, keep |I| <= lim, and saturate the sum."""
+    if as_flown:
+        I[i] += inc
+        if P + I[i] < -lim:
+            I[i] = -lim - P
+        elif P + I[i] > lim:
+            I[i] = lim - P
+        return P + I[i]
+    trial = I[i] + inc
+    if abs(P + trial) <= lim or (P + trial) * inc < 0.0:
+        I[i] = trial  # conditional integration
+    I[i] = min(max(I[i], -lim), lim)
+    return min(max(P + I[i], -lim), lim)
 
 
 @njit(cache=True)
@@ -115,10 +124,9 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
                 e = heading_error(eta[5], cs[ETA_D + 5], cp[WRAP_AS_FLOWN] > 0.5)
             else:
                 e = eta[i] - cs[ETA_D + i]
-            P = cp[KP_ETA + i] * e
-            cs[I_ETA + i] += cp[KI_ETA + i] * e * dt
-            _pi_antiwindup(cs[I_ETA:I_ETA + 6], i, P, cp[LIM_ETA + i], not as_flown)
-            a_n[i] = -(P + cs[I_ETA + i]) - cp[KD_ETA + i] * eta_dot[i]
+            PI = _pi_antiwindup(cs[I_ETA:I_ETA + 6], i, cp[KP_ETA + i] * e, cp[KI_ETA + i] * e * dt, cp[LIM_ETA + i],
+                                as_flown)
+            a_n[i] = -PI - cp[KD_ETA + i] * eta_dot[i]  # 5.20
         else:
             cs[LOCKED + i] = 0.0
             cs[ETA_D + i] = eta[i]
@@ -160,10 +168,8 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
     for j in range(6):
         if velctl[j]:
             e = nu[j] - nu_d[j]
-            P = cp[KP_NU + j] * e
-            cs[I_NU + j] += cp[KI_NU + j] * e * dt
-            _pi_antiwindup(cs[I_NU:I_NU + 6], j, P, cp[LIM_NU + j], not as_flown)
-            a_b[j] = nu_dd[j] - P - cs[I_NU + j]
+            PI = _pi_antiwindup(cs[I_NU:I_NU + 6], j, cp[KP_NU + j] * e, cp[KI_NU + j] * e * dt, cp[LIM_NU + j], as_flown)
+            a_b[j] = nu_dd[j] - PI  # 5.13
         else:
             _soft_reset(cs[I_NU:I_NU + 6], j, cp, dt, False)
         if forced[j]:

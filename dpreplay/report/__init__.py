@@ -1,0 +1,1 @@
+"""Reports and figures (matplotlib lives here, never in the math modules)."""
