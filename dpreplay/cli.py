@@ -333,3 +333,124 @@ def capability(output, failed, directions, configs, sets, as_json):
         click.echo(f"{k}: {v.v_max.min():.2f} m/s at {np.degrees(v.beta[i]):.0f} deg (worst) to {v.v_max.max():.2f} m/s")
     if output:
         click.echo(f"wrote {output}")
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("inputs", nargs=-1, type=click.Path(exists=True, dir_okay=False))
+@click.option("--target", required=True, type=click.Choice(["ekf", "damping", "thruster", "controller"]), help="What to fit.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Config fragment to write (.toml); replay --config takes it.")
+@click.option("--truth", "truths", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Ground truth CSV (from simulate), one per Run, in order: fit to the truth instead of the likelihood.")
+@click.option("--holdout", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Runs only scored, not fitted (cross-validation).")
+@click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Config/fragments to start from (e.g. the identified damping for --target controller).")
+@click.option("--set", "sets", multiple=True, help="Override a starting value.")
+@click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="Model variant of the filters being tuned.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulations (--target controller).")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False), help="Write a fit report (self-contained HTML).")
+@click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
+def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, report_path, as_json):
+    """Fit what the data can tell and write it as a config fragment.
+
+    \b
+      ekf         Q and R of both EKFs from Runs: maximum likelihood of the
+                  innovations (or, with --truth, least estimation error);
+                  per value an uncertainty, and a warning when the data
+                  cannot tell it (flat objective)
+      damping     quadratic damping from a tow-tank table (CSV, as
+                  datasets/thesis/tow-tank-drag.csv) or from Runs (eq. 3.14
+                  with M known; also the thrust gain of the thruster map)
+      thruster    frequency-thrust map from a pull-test table (CSV), compared
+                  with the thesis' sine map on the same points
+      controller  Lambda gains by closed-loop simulation of ch. 8 scenarios
+
+    \b
+    Example:
+      dpreplay tune datasets/thesis/tow-tank-drag.csv --target damping -o damping.toml
+      dpreplay tune dive.mcap --target ekf -o ekf.toml --report ekf-fit.html
+      dpreplay replay dive.mcap -o tuned.mcap --config ekf.toml
+
+    A fit that does not converge says so and exits with status 1.
+    """
+    from dpreplay.config import control_settings, replay_settings, to_toml
+    from dpreplay.io.mcapio import atomic_output, load_run
+    from dpreplay.tune.run import tune as do_tune
+
+    cfg, model = replay_settings(configs, sets, variant)
+    ctrl = control_settings(configs, sets, variant)
+    runs = [_load(p, load_run, raw=False) for p in inputs if p.lower().endswith(".mcap")]
+    tables = [_read_csv(p) for p in inputs if p.lower().endswith(".csv")]
+    other = [p for p in inputs if not p.lower().endswith((".mcap", ".csv"))]
+    if other:
+        raise click.UsageError(f"inputs must be Runs (.mcap) or tables (.csv): {', '.join(other)}")
+    if truths and len(truths) != len(runs):
+        raise click.UsageError(f"give one --truth per Run ({len(runs)} Runs, {len(truths)} truths)")
+    tr = [_read_csv(p) for p in truths] if truths else None
+    hold = [_load(p, load_run, raw=False) for p in holdout]
+    res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed)
+    header = f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}\nconverged: {res.converged}"
+    with atomic_output(output) as fh:
+        fh.write(to_toml(res.fragment, header).encode())
+    if report_path:
+        from dpreplay.report.fit import fit_report
+
+        with atomic_output(report_path) as fh:
+            fh.write(fit_report(res, list(inputs)).encode())
+    if as_json:
+        click.echo(json.dumps({"target": target, "output": output, "converged": res.converged, "warnings": res.warnings,
+                               "fragment": res.fragment, "summary": res.summary}, indent=2, default=_json_default))
+    else:
+        click.echo(f"wrote {output}" + (f" and {report_path}" if report_path else ""))
+        _print_fit(res)
+    if not res.converged:
+        click.echo(f"dpreplay: the {target} fit did not converge; the fragment is the best point found", err=True)
+        sys.exit(1)
+
+
+def _json_default(o):
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    return str(o)
+
+
+def _read_csv(path):
+    import pandas as pd
+
+    try:
+        return pd.read_csv(path, comment="#")
+    except Exception as e:  # noqa: BLE001 - any parse error is the user's file
+        raise click.UsageError(f"{path}: not a readable CSV table ({e})")
+
+
+def _print_fit(res) -> None:
+    s = res.summary
+    if res.target == "damping":
+        for k, f in s["fits"].items():
+            if isinstance(f, dict) and "d_q" in f:
+                extra = f", R^2 {f['r2']:.4f}, RMSE {f['rmse_N']:.1f} N" if "r2" in f else ""
+                click.echo(f"  {k:24s} d = {f['d_q']:.1f} +- {f['d_q_std']:.1f}{extra}")
+        for ax, g in s.get("thrust_gain", {}).items():
+            if g.get("identifiable"):
+                click.echo(f"  {ax} thrust gain k = {g['k']:.3f} +- {g['k_std']:.3f} (1 = the thruster map is right)")
+    elif res.target == "thruster":
+        fit = s["fits"].get("positive") or s["fits"]["negative"]
+        click.echo(f"  fitted F = {fit['k']:.4f} (|f| - {fit['f0']:.2f})^2: RMSE {s['fitted_map']['rmse_N']:.1f} N, "
+                   f"max {s['fitted_map']['max_abs_error_N']:.1f} N on {s['points']} points")
+        click.echo(f"  thesis sine map (3.29):  RMSE {s['sine_map']['rmse_N']:.1f} N, max {s['sine_map']['max_abs_error_N']:.1f} N")
+    elif res.target == "ekf":
+        for f in ("horizontal", "vertical"):
+            for k, p in s[f]["params"].items():
+                sd = f"x/ {10 ** p['log10_std']:.2f}" if p["log10_std"] is not None and p["log10_std"] < 3 else "flat"
+                click.echo(f"  {f:10s} {k:16s} {p['value']:.3g} ({sd}){'' if p['identifiable'] else '  NOT IDENTIFIABLE'}")
+        for k in s["nis_before"]:
+            b, a = s["nis_before"][k], s["nis_after"].get(k, {})
+            click.echo(f"  NIS {k:12s} mean/dof {b['nis_mean'] / b['dof']:.2f} -> {a.get('nis_mean', float('nan')) / b['dof']:.2f}, "
+                       f"outside 95%: {100 * b['nis_outside_share']:.1f}% -> {100 * a.get('nis_outside_share', float('nan')):.1f}%")
+        if "holdout" in s:
+            h = s["holdout"]
+            click.echo(f"  held-out Runs: NLL/update {h['nll_per_update_before']:.3f} -> {h['nll_per_update_after']:.3f}")
+    elif res.target == "controller":
+        b, a = s["before"], s["after"]
+        click.echo(f"  Lambda {s['lambda_before']} -> {s['lambda_after']}")
+        for k in ("position_rms_m", "heading_rms_deg", "disturbance_recovery_s", "effort", "saturation_share", "cost"):
+            click.echo(f"  {k:24s} {b[k]:.4g} -> {a[k]:.4g}")
+    for w in res.warnings:
+        click.echo(f"  warning: {w}")

@@ -87,8 +87,11 @@ def test_horizontal_filter_agrees_with_filterpy_to_1e9(merlin):
     prm = horizontal_prm(merlin, "corrected")
     q, rv = np.array(cfg.horizontal.q), np.array(cfg.horizontal.r)
     x0, P0 = np.zeros(8), np.diag(np.array(cfg.horizontal.P0) + 0.01)
-    X, Pd, innov, *_ = horizontal_filter(t, psi, r, z, zok, tau, prm, q, rv, x0, P0, 0.2, False)
+    X, Pd, innov, *_, LL = horizontal_filter(t, psi, r, z, zok, tau, prm, q, rv, x0, P0, 0.2, False)
 
+    from scipy.stats import multivariate_normal
+
+    nll = 0.0
     ekf = ExtendedKalmanFilter(dim_x=8, dim_z=4)
     ekf.x, ekf.P = x0.copy(), P0.copy()
     ref = np.empty_like(X)
@@ -99,6 +102,7 @@ def test_horizontal_filter_agrees_with_filterpy_to_1e9(merlin):
         if rows.any():
             H = Hfull[rows].copy()
             ekf.update(z[k, rows], HJacobian=lambda _x, H=H: H, Hx=lambda x, H=H: H @ x, R=np.diag(rv[rows]))
+            nll -= multivariate_normal.logpdf(ekf.y, cov=ekf.S)
         ref[k] = ekf.x
         if k == len(t) - 1:
             break
@@ -114,6 +118,7 @@ def test_horizontal_filter_agrees_with_filterpy_to_1e9(merlin):
         ekf.predict()
     assert np.max(np.abs(X - ref) / (1 + np.abs(ref))) < 1e-9
     assert np.allclose(Pd[-1], np.diag(ekf.P), rtol=1e-9, atol=1e-12)
+    assert np.nansum(LL) == pytest.approx(nll, rel=1e-9)  # the likelihood the tuner maximises
 
 
 def test_linear_special_case_equals_a_linear_kalman_filter(merlin):

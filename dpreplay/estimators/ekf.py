@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from dpreplay.estimators.kalman import group_nis, joseph_update, propagate_P
+from dpreplay.estimators.kalman import cholesky_inplace, group_nis, joseph_update, propagate_P
 
 # horizontal parameter layout
 HPRM = ("m_u", "m_v", "m_in", "X_u", "X_uu", "X_uu_neg", "Y_v", "Y_vv", "Y_vv_neg", "relative", "coupling")
@@ -150,9 +150,10 @@ def workspace(nx: int, nz: int):
 
 
 @njit(inline="always", **_FAST)
-def update(x, P, z, zok, Hfull, rvar, groups, ws, innov, Sd, nis_out):
+def update(x, P, z, zok, Hfull, rvar, groups, ws, innov, Sd, nis_out, ll_out):
     """Stack the valid rows of one step, update jointly (Table 5, Joseph form), and
-    write innovations, their variances and the per-group NIS into the given rows."""
+    write innovations, their variances, the per-group NIS and the step's negative
+    log-likelihood 0.5 (log det S + nu^T S^-1 nu + m log 2 pi) into the given rows."""
     H, _, y, rr, col, rows, S, K, A, tmp, _, work, _, _, _ = ws
     nx = x.shape[0]
     m = 0
@@ -168,8 +169,17 @@ def update(x, P, z, zok, Hfull, rvar, groups, ws, innov, Sd, nis_out):
             m += 1
     if m == 0:
         return
-    if joseph_update(x, P, y, H, rr, m, S, K, A, tmp, col) < 0.0:
+    nis = joseph_update(x, P, y, H, rr, m, S, K, A, tmp, col)
+    if nis < 0.0:
         return
+    for a in range(m):
+        for b in range(m):
+            tmp[a, b] = S[a, b]
+    cholesky_inplace(tmp, m)
+    logdet = 0.0
+    for a in range(m):
+        logdet += 2.0 * np.log(tmp[a, a])
+    ll_out[0] = 0.5 * (logdet + nis + m * np.log(2.0 * np.pi))
     for a in range(m):
         innov[rows[a]] = y[a]
         Sd[rows[a]] = S[a, a]
@@ -241,10 +251,12 @@ def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store
     """Run 6.1.1 over a log. z: (n, 4) measurements, zok: which are valid, tau:
     (n, 2) generalized force in the body-seabed frame (zeros when not used).
     Returns estimates, P diagonals, innovations, innovation variances, NIS
-    (bt, wt) and, if ``store``, what the RTS smoother needs."""
+    (bt, wt), if ``store`` what the RTS smoother needs, and the negative
+    log-likelihood of each update (NaN without one)."""
     n = t.shape[0]
     X, Pd = np.empty((n, NX_H)), np.empty((n, NX_H))
     innov, Sd, nis = np.full((n, NZ_H), np.nan), np.full((n, NZ_H), np.nan), np.full((n, 2), np.nan)
+    LL = np.full(n, np.nan)
     ns = n if store else 1
     XP, PP = np.zeros((ns, NX_H)), np.zeros((ns, NX_H, NX_H))
     PF, PHI = np.zeros((ns, NX_H, NX_H)), np.zeros((ns, NX_H, NX_H))
@@ -254,7 +266,7 @@ def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store
     Hfull = ws[1]
     for k in range(n):
         H_horizontal(psi[k], Hfull)
-        update(x, P, z[k], zok[k], Hfull, rvar, groups, ws, innov[k], Sd[k], nis[k])
+        update(x, P, z[k], zok[k], Hfull, rvar, groups, ws, innov[k], Sd[k], nis[k], LL[k:k + 1])
         for i in range(NX_H):
             X[k, i] = x[i]
             Pd[k, i] = P[i, i]
@@ -265,7 +277,7 @@ def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store
         horizontal_predict(x, P, psi[k], r[k], tau[k, 0], tau[k, 1], t[k + 1] - t[k], prm, q, h_max, ws, store)
         if store:
             XP[k], PP[k], PHI[k] = x, P, ws[14]
-    return X, Pd, innov, Sd, nis, XP, PP, PF, PHI
+    return X, Pd, innov, Sd, nis, XP, PP, PF, PHI, LL
 
 
 @njit(nogil=True, **_FAST)
@@ -274,6 +286,7 @@ def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
     n = t.shape[0]
     X, Pd = np.empty((n, NX_V)), np.empty((n, NX_V))
     innov, Sd, nis = np.full((n, NZ_V), np.nan), np.full((n, NZ_V), np.nan), np.full((n, 2), np.nan)
+    LL = np.full(n, np.nan)
     ns = n if store else 1
     XP, PP = np.zeros((ns, NX_V)), np.zeros((ns, NX_V, NX_V))
     PF, PHI = np.zeros((ns, NX_V, NX_V)), np.zeros((ns, NX_V, NX_V))
@@ -283,7 +296,7 @@ def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
     Hfull = ws[1]
     H_vertical(Hfull)
     for k in range(n):
-        update(x, P, z[k], zok[k], Hfull, rvar, groups, ws, innov[k], Sd[k], nis[k])
+        update(x, P, z[k], zok[k], Hfull, rvar, groups, ws, innov[k], Sd[k], nis[k], LL[k:k + 1])
         for i in range(NX_V):
             X[k, i] = x[i]
             Pd[k, i] = P[i, i]
@@ -294,4 +307,4 @@ def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
         vertical_predict(x, P, tau_z[k], t[k + 1] - t[k], prm, q, h_max, ws, store)
         if store:
             XP[k], PP[k], PHI[k] = x, P, ws[14]
-    return X, Pd, innov, Sd, nis, XP, PP, PF, PHI
+    return X, Pd, innov, Sd, nis, XP, PP, PF, PHI, LL

@@ -61,8 +61,21 @@ def _first(x: np.ndarray, default: float = 0.0) -> float:
     return float(x[ok[0]]) if len(ok) else default
 
 
-def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False) -> StackResult:
-    """``df``: t and the ``INPUTS`` columns present (missing ones are treated as never measured)."""
+@dataclass(frozen=True)
+class FilterInputs:
+    """Everything the two filters take, built once from a Run's table (tuning
+    re-runs the filters on it with other Q and R)."""
+
+    h_args: tuple  # horizontal_filter(*h_args): t, psi, r, z, zok, tau, prm, q, r, x0, P0, h_max, store
+    v_args: tuple  # vertical_filter(*v_args)
+    state: np.ndarray  # DVL logic state per sample
+    codes: pd.DataFrame
+    findings: pd.DataFrame
+
+
+def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False) -> FilterInputs:
+    """Signal checks, DVL logic and the filter arguments. ``df``: t and the ``INPUTS``
+    columns present (missing ones are treated as never measured)."""
     n = len(df)
     t = df["t"].to_numpy(float)
     col = lambda c: df[c].to_numpy(float) if c in df.columns else np.full(n, np.nan)  # noqa: E731
@@ -92,11 +105,20 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
     x0v = np.array([_first(np.where(zvok[:, 0], zv[:, 0], np.nan)), 0.0, _first(np.where(zvok[:, 1], zv[:, 1], np.nan)), 0.0])
     v_args = (t, zv, zvok, tau_z, vertical_prm(model, cfg.variant), np.array(vp.q, float), np.array(vp.r, float),
               x0v, np.diag(np.array(vp.P0, float)), cfg.h_max, smooth)
+    return FilterInputs(h_args, v_args, state, codes, findings)
+
+
+def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False) -> StackResult:
+    """The whole stack on one table (see ``prepare``)."""
+    fi = prepare(df, cfg, model, smooth)
+    h_args, v_args, state, codes, findings = fi.h_args, fi.v_args, fi.state, fi.codes, fi.findings
+    t = df["t"].to_numpy(float)
+    n = len(t)
     # the two filters are independent: run them side by side (compiled, GIL released)
     with ThreadPoolExecutor(max_workers=2) as pool:
         fh = pool.submit(horizontal_filter, *h_args)
-        Xv, Pdv, innv, Sdv, nisv, XPv, PPv, PFv, PHIv = vertical_filter(*v_args)
-        Xh, Pdh, innh, Sdh, nish, XPh, PPh, PFh, PHIh = fh.result()
+        Xv, Pdv, innv, Sdv, nisv, XPv, PPv, PFv, PHIv, LLv = vertical_filter(*v_args)
+        Xh, Pdh, innh, Sdh, nish, XPh, PPh, PFh, PHIh, LLh = fh.result()
 
     est = {"t": t}
     for names, X, Pd in ((H_STATES, Xh, Pdh), (V_STATES, Xv, Pdv)):
@@ -132,6 +154,7 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
         "altitude": dg.measurement_summary(t, {"altitude": innv[:, 1]}, nisv[:, 1], 1),
         "dvl": dg.lock_summary(t, state),
         "finite": bool(np.isfinite(Xh).all() and np.isfinite(Xv).all()),
+        "nll_horizontal": float(np.nansum(LLh)), "nll_vertical": float(np.nansum(LLv)),
         "checks": {k: int(v) for k, v in findings.groupby("kind")["samples"].sum().items()} if len(findings) else {},
     }
     levels = []

@@ -17,6 +17,7 @@ class ThrusterParams:
     map_b: float = 0.0007909
     table_thrust: tuple = ()  # N, increasing (map = "table")
     table_freq: tuple = ()  # Hz
+    thrust_gain_fitted: float = 1.0  # what tune found the old map to give (kept for the record)
 
 
 @dataclass(frozen=True)

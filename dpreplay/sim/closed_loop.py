@@ -60,6 +60,7 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
     zh, zokh = np.zeros(NZ_H), np.zeros(NZ_H, np.bool_)
     zv, zokv = np.zeros(NZ_V), np.zeros(NZ_V, np.bool_)
     pqr = np.zeros(3)
+    ll = np.zeros(1)
     applied = np.zeros(6)
     psi_prev = 0.0
     for k in range(n):
@@ -100,14 +101,14 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
             if not zokh[j]:
                 zh[j] = 0.0
         H_horizontal(m[M_PSI], wsh[1])
-        update(xh, Ph, zh, zokh, wsh[1], hr, gh, wsh, innov_h, S_h, nis_h)
+        update(xh, Ph, zh, zokh, wsh[1], hr, gh, wsh, innov_h, S_h, nis_h, ll)
         zv[0], zv[1] = m[M_DEPTH], m[M_ALT] if bottom else 0.0
         zokv[0], zokv[1] = True, bottom
         if k == 0:
             xv[0] = m[M_DEPTH]
             xv[2] = m[M_ALT] if bottom else 0.0
             psi_prev = m[M_PSI]
-        update(xv, Pv, zv, zokv, wsv[1], vr, gv, wsv, innov_v, S_v, nis_v)
+        update(xv, Pv, zv, zokv, wsv[1], vr, gv, wsv, innov_v, S_v, nis_v, ll)
         XH[k], XV[k] = xh, xv
         # ---- the DP controller and the allocation
         pqr[0], pqr[1], pqr[2] = m[M_P], m[M_Q], m[M_R]

@@ -16,8 +16,8 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
                      configs=(), sets=(), run_out: str | None = None, variant: str | None = None) -> dict:
     """Simulate ``sc`` (an open-loop Scenario or a closed-loop Trial) and write the
     TOGSNAV log, the PLC trace, the truth and the rig file that ingests them."""
-    from dpreplay.config import control_settings, replay_settings, rig_from_dict
-    from dpreplay.sim.scenarios import TAU_NAMES, rig_toml, run_scenario
+    from dpreplay.config import control_settings, replay_settings
+    from dpreplay.sim.scenarios import TAU_NAMES, run_scenario
     from dpreplay.sim.trials import PLC_SIGNALS, Trial, run_trial
 
     est, model = replay_settings(configs, sets, variant)
@@ -30,6 +30,16 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
         res = run_scenario(sc, model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg, duration_s=duration_s,
                            spec_name=spec_name)
         signals = TAU_NAMES + ("psi",)
+    return save_result(res, sc, output, rate_hz=rate_hz, latitude_deg=latitude_deg, spec_name=spec_name,
+                       signals=signals, run_out=run_out, seed=seed, variant=est.variant)
+
+
+def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, spec_name: str, signals, run_out=None,
+                seed: int = 0, variant: str = "corrected") -> dict:
+    """Write a SimResult: log, truth, PLC trace, rig file, and optionally the ingested Run."""
+    from dpreplay.config import rig_from_dict
+    from dpreplay.sim.scenarios import rig_toml
+
     stem = output[:-4] if output.endswith((".log", ".txt")) else output
     paths = {"log": output, "truth": f"{stem}.truth.csv", "plc": f"{stem}.plc.csv", "rig": f"{stem}.rig.toml"}
     _write_text(paths["log"], "\n".join(res.lines) + "\n")
@@ -45,7 +55,7 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
 
         rig = rig_from_dict(tomllib.loads(rig_text), paths["rig"])
         run = ingest_files([paths["log"], paths["plc"]], rig)
-        run = run.with_meta(simulation={"scenario": sc.name, "test": sc.test, "seed": seed, "variant": est.variant,
+        run = run.with_meta(simulation={"scenario": sc.name, "test": sc.test, "seed": seed, "variant": variant,
                                         "truth": os.path.basename(paths["truth"])})
         save_run(run, run_out)
         paths["run"] = run_out

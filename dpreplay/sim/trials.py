@@ -72,6 +72,11 @@ TRIALS = {s.name: s for s in [
     Trial("station_keeping_varying_depth", "station keeping test III", "DP in N and E while ascending 20 m "
           "and descending again", 300.0, "dp", start=(0.0, 0.0, 26.0, 30.0), seabed_depth=28.0,
           pilot=((20.0, 100.0, "D_dot_d", -0.25), (160.0, 240.0, "D_dot_d", 0.25))),
+    Trial("speed_steps", "identification run (for tune --target damping)", "surge and sway speed steps in "
+          "both directions under velocity control, for damping and thrust identification", 380.0, "dp",
+          seabed_depth=24.0, pilot=((10, 40, "u_s_d", 0.2), (50, 80, "u_s_d", 0.4), (90, 120, "u_s_d", 0.6),
+                                    (130, 160, "u_s_d", -0.3), (170, 200, "u_s_d", -0.5), (210, 240, "v_s_d", 0.2),
+                                    (250, 280, "v_s_d", 0.4), (290, 320, "v_s_d", -0.3), (330, 360, "v_s_d", -0.45))),
     Trial("forced_disturbance", "station keeping test IV", "DP in free water; the tether pulls 1500 N for 30 s "
           "(the TMS reels in), then slackens", 240.0, "dp", seabed_depth=35.0, tether=((60.0, 90.0, 1500.0, 200.0),)),
 ]}

@@ -1,0 +1,70 @@
+"""Self-contained HTML: figures embedded as base64 PNG, no network, and every
+text from a log escaped (a log cannot inject markup)."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+
+CSS = """body{font-family:system-ui,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222}
+h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.6em}
+table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:left;font-size:.92em}
+th{background:#f3f3f3}.pass{background:#d9f2d9}.warn{background:#fff2cc}.fail{background:#f8d0d0}.n\\/a{color:#888}
+figure{margin:1em 0}figcaption{font-size:.9em;color:#555}.note{border:1px dashed #999;min-height:4em;padding:.4em}
+code{background:#f5f5f5;padding:0 .2em}"""
+
+
+def esc(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def fig_tag(fig, caption: str = "", alt: str = "") -> str:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    data = base64.b64encode(buf.getvalue()).decode()
+    cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
+    return f'<figure><img alt="{esc(alt or caption)}" src="data:image/png;base64,{data}">{cap}</figure>'
+
+
+def table(rows, header=None, level_col: int | None = None) -> str:
+    out = ["<table>"]
+    if header:
+        out.append("<tr>" + "".join(f"<th>{esc(h)}</th>" for h in header) + "</tr>")
+    for r in rows:
+        cells = []
+        for i, c in enumerate(r):
+            cls = f' class="{esc(c)}"' if level_col is not None and i == level_col else ""
+            cells.append(f"<td{cls}>{esc(_fmt(c))}</td>")
+        out.append("<tr>" + "".join(cells) + "</tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def page(title: str, body: list[str]) -> str:
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{esc(title)}</title><style>{CSS}</style></head><body>\n<h1>{esc(title)}</h1>\n"
+            + "\n".join(body) + "\n</body></html>\n")
+
+
+def flat(d: dict, prefix: str = "") -> list[tuple[str, object]]:
+    """Nested summary -> (dotted key, value) rows (lists of numbers are left out)."""
+    rows = []
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            rows += flat(v, key + ".")
+        elif isinstance(v, (list, tuple)) and len(v) > 8:
+            continue
+        else:
+            rows.append((key, v))
+    return rows

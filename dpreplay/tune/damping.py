@@ -1,0 +1,123 @@
+"""Damping fits (thesis 3.2.2, app. C).
+
+From tow-tank tables: least squares through the origin, F = d |u| u (the thesis'
+curve fits C.1-C.3), or F = d_l u + d_q |u| u. From logs: eq. 3.14 as a linear
+regression with M known (``fit_log_dynamics``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from dpreplay.tune import FitResult
+
+TOW_COLUMNS = {"drag_surge_pos_N": (0, "quadratic"), "drag_surge_neg_N": (0, "quadratic_negative"),
+               "drag_sway_pos_N": (1, "quadratic")}
+
+
+def fit_quadratic(u: np.ndarray, F: np.ndarray, linear: bool = False) -> dict:
+    """Least squares of F = d_q |u| u (+ d_l u). Returns coefficients, R^2, RMSE, residuals."""
+    u, F = np.abs(np.asarray(u, float)), np.abs(np.asarray(F, float))
+    A = np.column_stack([u * u, u]) if linear else (u * u)[:, None]
+    coef, *_ = np.linalg.lstsq(A, F, rcond=None)
+    pred = A @ coef
+    res = F - pred
+    ss_tot = float(np.sum((F - F.mean()) ** 2))
+    out = {"d_q": float(coef[0]), "r2": 1.0 - float(res @ res) / ss_tot if ss_tot > 0 else float("nan"),
+           "rmse_N": float(np.sqrt(np.mean(res ** 2))), "points": int(len(u)), "u": u.tolist(), "F": F.tolist(),
+           "residual_N": res.tolist()}
+    if linear:
+        out["d_l"] = float(coef[1])
+    # standard error of d_q from the residual variance
+    dof = max(len(u) - A.shape[1], 1)
+    cov = np.linalg.pinv(A.T @ A) * float(res @ res) / dof
+    out["d_q_std"] = float(np.sqrt(cov[0, 0]))
+    return out
+
+
+def fit_tow_tank(df: pd.DataFrame, linear: bool = False) -> FitResult:
+    """A tow-tank table (velocity column and drag columns per direction, as
+    datasets/thesis/tow-tank-drag.csv) -> damping fragment."""
+    vcol = next((c for c in df.columns if c.startswith("velocity")), None)
+    if vcol is None:
+        raise ValueError("the table needs a velocity_m_s column")
+    fits, damping = {}, {}
+    for c in df.columns:
+        if c not in TOW_COLUMNS:
+            continue
+        m = df[c].notna() & df[vcol].notna()
+        if m.sum() < 2:
+            continue
+        f = fit_quadratic(df[vcol][m].to_numpy(), df[c][m].to_numpy(), linear)
+        fits[c] = f
+        axis, key = TOW_COLUMNS[c]
+        damping.setdefault(key, {})[axis] = round(f["d_q"], 1)
+    if not fits:
+        raise ValueError(f"no drag column found (expected some of {', '.join(TOW_COLUMNS)})")
+    return FitResult("damping", {"damping_axes": damping}, {"source": "tow-tank table", "fits": fits})
+
+
+def fit_log_dynamics(table: pd.DataFrame, model, min_points: int = 200, fit_gain: bool = False) -> FitResult:
+    """From a replayed Run (rows with t, tau_X, tau_Y, u_r, v_r, u_dot, v_dot):
+    per axis the regression of 3.14 with M known,
+
+        M_ii nu_dot = k tau - d+ |u_r| u_r [u_r > 0] - d- |u_r| u_r [u_r < 0] - c,
+
+    giving the quadratic damping per direction and a constant force c (tether,
+    bias); the thrust gain k (1 = the thruster map is right) only with
+    ``fit_gain``. A direction the log does not excite is reported and left out."""
+    fits, damping, warnings, gains = {}, {}, [], {}
+    for axis, (tau, ur, acc) in enumerate((("tau_X", "u_r", "u_dot"), ("tau_Y", "v_r", "v_dot"))):
+        name = "surge" if axis == 0 else "sway"
+        F = table[tau].to_numpy(float)
+        u = table[ur].to_numpy(float)
+        y = model.M[axis, axis] * table[acc].to_numpy(float)
+        ok = np.isfinite(F) & np.isfinite(u) & np.isfinite(y)
+        F, u, y = F[ok], u[ok], y[ok]
+        cols, names = [], []
+        for sign, key in ((1, "quadratic"), (-1, "quadratic_negative")):
+            m = sign * u > 0.05
+            if m.sum() >= min_points and np.ptp(np.abs(u[m])) >= 0.1:
+                cols.append(-np.where(m, np.abs(u) * u, 0.0))
+                names.append(key)
+            else:
+                warnings.append(f"{name}{'+' if sign > 0 else '-'}: the log does not excite this direction enough "
+                                f"({int(m.sum())} samples above 0.05 m/s, speed range "
+                                f"{np.ptp(np.abs(u[m])) if m.any() else 0.0:.2f} m/s)")
+        if not names:
+            continue
+        # k and d are nearly collinear (in steady motion tau = d |u| u): only the
+        # short accelerations tell them apart, too weakly to trust without a thrust
+        # measurement. k is fixed to 1 (the map of the pull test) unless asked for.
+        k_free = fit_gain and len(F) > 0 and np.std(F) > 10.0
+        A = np.column_stack(([F] if k_free else []) + cols + [-np.ones(len(F))])
+        rhs = y if k_free else y - F
+        coef, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+        res = rhs - A @ coef
+        cov = np.linalg.pinv(A.T @ A) * float(res @ res) / max(len(rhs) - A.shape[1], 1)
+        std = np.sqrt(np.diag(cov))
+        i0 = 1 if k_free else 0
+        k = float(coef[0]) if k_free else 1.0
+        # the damping the thruster map sees: divide by k so that the model's tau (map units) balances it
+        for j, key in enumerate(names):
+            d_true = float(coef[i0 + j])
+            damping.setdefault(key, {})[axis] = round(d_true, 1)
+            fits[f"{name} {key}"] = {"d_q": d_true, "d_q_std": float(std[i0 + j])}
+        gains[name] = {"k": k, "k_std": float(std[0]) if k_free else None, "identifiable": bool(k_free)}
+        fits[f"{name} constant force"] = {"c_N": float(coef[-1]), "c_std": float(std[-1])}
+        fits[f"{name} residual_rms_N"] = float(np.sqrt(np.mean(res ** 2)))
+    summary = {"source": "log", "fits": fits, "thrust_gain": gains}
+    frag = {"damping_axes": damping, "thrust_gain": gains}
+    return FitResult("damping", frag, summary, bool(fits), warnings)
+
+
+def damping_fragment(model, axes: dict) -> dict:
+    """Turn {"quadratic": {axis: d}} into full 6-vectors on top of the model's."""
+    out = {}
+    for key, attr in (("quadratic", "D_q"), ("quadratic_negative", "D_q_neg"), ("linear", "D_l")):
+        if key in axes:
+            v = np.array(getattr(model, attr), float)
+            for axis, d in axes[key].items():
+                v[int(axis)] = d
+            out[key] = [float(x) for x in v]
+    return {"vehicle": {"damping": out}}

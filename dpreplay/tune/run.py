@@ -1,0 +1,76 @@
+"""``dpreplay tune``: one call per target; inputs already loaded (Runs or tables)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from dpreplay.errors import UsageError
+from dpreplay.tune import FitResult
+
+
+def thruster_table(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Pull-test table -> (frequency Hz, thrust N per thruster). Accepts Table 3's
+    frequency_Hz, thrust_N, or app. C's output_frequency_Hz, pull_force_kg (four
+    horizontal thrusters at 45 deg: F = kg 9.81 / (4 cos 45), as app. E does)."""
+    if {"frequency_Hz", "thrust_N"} <= set(df.columns):
+        d = df[["frequency_Hz", "thrust_N"]].dropna()
+        return d.frequency_Hz.to_numpy(float), d.thrust_N.to_numpy(float)
+    if {"output_frequency_Hz", "pull_force_kg"} <= set(df.columns):
+        d = df[["output_frequency_Hz", "pull_force_kg"]].dropna()
+        return d.output_frequency_Hz.to_numpy(float), d.pull_force_kg.to_numpy(float) * 9.81 / (4 * np.cos(np.radians(45)))
+    raise UsageError("a pull-test table needs columns frequency_Hz, thrust_N (or output_frequency_Hz, pull_force_kg)")
+
+
+def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, holdout=None, seed: int = 0) -> FitResult:
+    if target == "ekf":
+        from dpreplay.replay import estimator_inputs
+        from dpreplay.tune.ekf import fit_ekf
+        from dpreplay.tune.inputs import truth_on
+
+        if not runs:
+            raise UsageError("--target ekf needs Runs (.mcap)")
+        inputs = [estimator_inputs(r) for r in runs]
+        tr = [truth_on(df, t) for df, t in zip(inputs, truths)] if truths else None
+        return fit_ekf(inputs, cfg, model, tr, [estimator_inputs(r) for r in holdout or []], seed)
+    if target == "damping":
+        from dpreplay.tune.damping import damping_fragment, fit_log_dynamics, fit_tow_tank
+
+        if tables:
+            res = fit_tow_tank(pd.concat(tables, ignore_index=True))
+        elif runs:
+            from dpreplay.tune.inputs import dynamics_table
+
+            res = fit_log_dynamics(pd.concat([dynamics_table(r, cfg, model) for r in runs], ignore_index=True), model)
+        else:
+            raise UsageError("--target damping needs a tow-tank table (.csv) or Runs (.mcap)")
+        frag = damping_fragment(model, res.fragment["damping_axes"])
+        gains = res.fragment.get("thrust_gain", {})
+        ks = [g["k"] for g in gains.values() if g.get("identifiable")]
+        if ks:  # the thrusters give k times what the map promises: rescale the map
+            frag["vehicle"]["thrusters"] = _scaled_map(model, float(np.mean(ks)))
+        res.fragment = frag
+        return res
+    if target == "thruster":
+        from dpreplay.tune.thruster import fit_pull_test
+
+        if not tables:
+            raise UsageError("--target thruster needs a pull-test table (.csv)")
+        f, F = thruster_table(pd.concat(tables, ignore_index=True))
+        return fit_pull_test(f, F, model.thrusters.tau_max)
+    if target == "controller":
+        from dpreplay.tune.controller import fit_controller
+
+        return fit_controller(ctrl, model, seed, est=cfg)
+    raise UsageError(f"unknown target '{target}'")
+
+
+def _scaled_map(model, k: float, n: int = 41) -> dict:
+    """A table map that commands f(F / k): the frequency the old map gives for F / k."""
+    from dpreplay.model.thrusters import freq_from_thrust
+
+    tp = model.thrusters
+    F = np.linspace(0.0, tp.tau_max, n)
+    f = freq_from_thrust(np.minimum(F / k, tp.tau_max), tp)
+    return {"map": "table", "table_thrust": [round(x, 3) for x in F], "table_freq": [round(float(x), 4) for x in f],
+            "thrust_gain_fitted": round(k, 4)}

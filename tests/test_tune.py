@@ -1,0 +1,185 @@
+"""tune: thesis tables reproduced, noise and damping recovered from simulated logs."""
+
+import json
+import tomllib
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from conftest import DATA, simulated
+from dpreplay.cli import main
+from dpreplay.config import replay_settings
+from dpreplay.control.params import ControlConfig
+from dpreplay.tune.damping import fit_tow_tank
+from dpreplay.tune.run import tune
+from dpreplay.tune.thruster import fit_pull_test
+
+TOW = f"{DATA}/thesis/tow-tank-drag.csv"
+PULL = f"{DATA}/thesis/pull-test-single-thruster.csv"
+
+
+@pytest.fixture(scope="module")
+def merlin():
+    return replay_settings()
+
+
+def test_tow_tank_fit_reproduces_table_10_coefficients():
+    r = fit_tow_tank(pd.read_csv(TOW, comment="#"))
+    f = r.summary["fits"]
+    # app. C, C.1-C.3: 1321 |u|u, 1221 |u|u, 2525 |v|v (printed as integers)
+    assert round(f["drag_surge_pos_N"]["d_q"]) == 1321
+    assert round(f["drag_surge_neg_N"]["d_q"]) == 1221
+    assert round(f["drag_sway_pos_N"]["d_q"]) == 2525
+    assert all(v["r2"] > 0.998 for v in f.values())
+
+
+def test_pull_test_fit_beats_the_sine_map_and_feeds_the_allocation(tmp_path, merlin):
+    d = pd.read_csv(PULL, comment="#")
+    r = fit_pull_test(d.frequency_Hz.to_numpy(), d.thrust_N.to_numpy())
+    assert r.converged
+    assert r.summary["fitted_map"]["rmse_N"] < 0.6 * r.summary["sine_map"]["rmse_N"]
+    th = r.fragment["vehicle"]["thrusters"]
+    assert np.all(np.diff(th["table_freq"]) > 0)  # monotone
+    from dpreplay.config import to_toml
+    from dpreplay.model.thrusters import freq_from_thrust
+
+    p = tmp_path / "thr.toml"
+    p.write_text(to_toml(r.fragment))
+    _, model = replay_settings([str(p)])
+    assert model.thrusters.map == "table"
+    f = freq_from_thrust(np.array([500.0, -500.0]), model.thrusters)
+    k, f0 = r.summary["fits"]["positive"]["k"], r.summary["fits"]["positive"]["f0"]
+    assert f[0] == pytest.approx(f0 + np.sqrt(500 / k), rel=1e-3) and f[1] == -f[0]
+
+
+def test_ekf_fit_recovers_the_simulated_sensor_noise(tmp_path_factory, merlin):
+    """The tour log was simulated with known sensor noise: the likelihood fit finds
+    R within a factor 1.5 and the filter becomes consistent (NIS mean / dof near 1)."""
+    cfg, model = merlin
+    run, truth, _ = simulated(tmp_path_factory, "tour", seed=1)
+    r = tune("ekf", [run], [], cfg, ControlConfig(), model)
+    assert r.converged
+    from dpreplay.sim.sensors import SensorModel
+
+    sm = SensorModel()
+    q = 0.01 ** 2 / 12  # the string's 0.01 m/s (and 1 cm range) quantisation
+    true = {"r_bottom_track": (sm.bt_mm_s / 1000) ** 2 + q, "r_water_track": (sm.wt_mm_s / 1000) ** 2 + q,
+            "r_altitude": (sm.range_cm / 100) ** 2 / 4 + q / 4}
+    par = {**r.summary["horizontal"]["params"], **r.summary["vertical"]["params"]}
+    for k, v in true.items():
+        assert 1 / 1.5 < par[k]["value"] / v < 1.5, (k, par[k]["value"], v)
+    for k, a in r.summary["nis_after"].items():
+        assert 0.8 < a["nis_mean"] / a["dof"] < 1.25, k
+    assert any("q_position" in w and "not identifiable" in w for w in r.warnings)
+
+
+def test_ekf_tuned_filter_is_as_good_as_the_true_noise_and_better_than_as_flown(tmp_path_factory, merlin):
+    from dpreplay.estimators.params import AS_FLOWN
+    from dpreplay.replay import replay
+
+    cfg, model = merlin
+    run, truth, _ = simulated(tmp_path_factory, "tour", seed=1)
+    r = tune("ekf", [run], [], cfg, ControlConfig(), model)
+    h = r.fragment["estimators"]["horizontal"]
+    tuned = replace(cfg, horizontal=replace(cfg.horizontal, q=tuple(h["q"]), r=tuple(h["r"])))
+    from dpreplay.sim.sensors import SensorModel
+
+    sm = SensorModel()
+    qz = 0.01 ** 2 / 12
+    r_true = ((sm.bt_mm_s / 1000) ** 2 + qz,) * 2 + ((sm.wt_mm_s / 1000) ** 2 + qz,) * 2
+    true_noise = replace(cfg, horizontal=replace(cfg.horizontal, r=r_true))
+    as_flown_weights = replace(cfg, horizontal=replace(cfg.horizontal, q=AS_FLOWN.horizontal.q[:4] + (1e-4, 1e-4) +
+                                                       AS_FLOWN.horizontal.q[6:], r=(0.01, 0.01, 4e-4, 4e-4)))
+
+    def vel_rmse(c):
+        e = pd.merge_asof(replay(run, c, model).streams["estimates"], truth, on="t")
+        return float(np.sqrt(np.mean((e.u_s_hat - e.u_s) ** 2 + (e.v_s_hat - e.v_s) ** 2)))
+
+    t, ref, flown = vel_rmse(tuned), vel_rmse(true_noise), vel_rmse(as_flown_weights)
+    assert t <= 1.10 * ref  # stated margin: 10 % of the filter with the true R
+    assert t < 0.5 * flown  # the as-flown weights are wrong for this DVL
+
+
+def test_ekf_fit_with_truth_and_a_holdout(tmp_path_factory, merlin):
+    cfg, model = merlin
+    run, truth, _ = simulated(tmp_path_factory, "tour", seed=1)
+    drift, _, _ = simulated(tmp_path_factory, "drift", seed=3)
+    s = tune("ekf", [run], [], cfg, ControlConfig(), model, truths=[truth]).summary
+    assert s["rmse_after"]["velocity_m_s"] <= s["rmse_before"]["velocity_m_s"] + 1e-12
+    assert np.isfinite(s["nees_before"]) and np.isfinite(s["nees_after"])
+    # cross-validation: fitted on the tour, scored on the drift test
+    s = tune("ekf", [run], [], cfg, ControlConfig(), model, holdout=[drift]).summary
+    assert s["holdout"]["nll_per_update_after"] < s["holdout"]["nll_per_update_before"]
+
+
+def test_ekf_fit_is_deterministic(tmp_path_factory, merlin):
+    cfg, model = merlin
+    run, _, _ = simulated(tmp_path_factory, "drift", seed=3)
+    a = tune("ekf", [run], [], cfg, ControlConfig(), model).fragment
+    b = tune("ekf", [run], [], cfg, ControlConfig(), model).fragment
+    assert a == b
+
+
+def test_damping_recovered_from_a_simulated_identification_log(tmp_path, merlin):
+    """A plant with 20 % more surge+ and 10 % more sway damping than the model,
+    flown through speed steps without unmodelled forces: the log fit finds it
+    within 5 %. (With the default 20 N slowly varying disturbance the 30 s steps
+    carry 10-20 % errors: identification runs need longer steps.)"""
+    from dpreplay.io.mcapio import load_run
+    from dpreplay.sim.io import save_result
+    from dpreplay.sim.trials import PLC_SIGNALS, TRIALS, run_trial
+
+    cfg, model = merlin
+    plant = replace(model, D_q=model.D_q * np.array([1.2, 1.1, 1, 1, 1, 1]), D_q_neg=model.D_q_neg * np.array([1.0, 1.1, 1, 1, 1, 1]))
+    tr = replace(TRIALS["speed_steps"], disturbance=(0.0, 0.0, 20.0))
+    res = run_trial(tr, model, seed=2, plant=plant)
+    paths = save_result(res, tr, str(tmp_path / "ss.log"), rate_hz=10.0, latitude_deg=58.5, spec_name="ikm1",
+                        signals=PLC_SIGNALS, run_out=str(tmp_path / "ss.mcap"))
+    r = tune("damping", [load_run(paths["run"])], [], cfg, ControlConfig(), model)
+    d = r.fragment["vehicle"]["damping"]
+    assert d["quadratic"][0] == pytest.approx(1.2 * 1321, rel=0.05)
+    assert d["quadratic_negative"][0] == pytest.approx(1221, rel=0.05)
+    assert d["quadratic"][1] == pytest.approx(1.1 * 2525, rel=0.05)
+    assert d["quadratic_negative"][1] == pytest.approx(1.1 * 2525, rel=0.05)
+
+
+def test_damping_from_a_log_that_does_not_excite_says_so(tmp_path_factory, merlin):
+    cfg, model = merlin
+    run, _, _ = simulated(tmp_path_factory, "drift", seed=3)
+    r = tune("damping", [run], [], cfg, ControlConfig(), model)
+    assert not r.converged and any("does not excite" in w for w in r.warnings)
+
+
+def test_controller_tuning_improves_the_cost_deterministically(merlin):
+    from dpreplay.tune.controller import fit_controller
+
+    cfg, model = merlin
+    a = fit_controller(ControlConfig(), model, seed=0, maxfev=8)
+    b = fit_controller(ControlConfig(), model, seed=0, maxfev=8)
+    assert a.fragment == b.fragment
+    assert a.summary["after"]["cost"] <= a.summary["before"]["cost"]
+    la = a.summary["lambda_after"]
+    assert la["velocity"] >= la["position"] >= 1.5 * a.summary["reference_model_omega"]
+
+
+def test_cli_tune_writes_a_fragment_that_replay_takes(tmp_path, tmp_path_factory):
+    r = CliRunner()
+    frag = tmp_path / "d.toml"
+    res = r.invoke(main, ["tune", TOW, "--target", "damping", "-o", str(frag), "--report", str(tmp_path / "d.html"), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    assert out["converged"] and round(out["summary"]["fits"]["drag_surge_neg_N"]["d_q"]) == 1221
+    d = tomllib.loads(frag.read_text())
+    assert set(d) == {"vehicle"} and set(d["vehicle"]) == {"damping"}  # a fragment changes only what it names
+    html = (tmp_path / "d.html").read_text()
+    assert html.count("data:image/png;base64,") == 3
+    run, _, paths = simulated(tmp_path_factory, "drift", seed=3)
+    res = r.invoke(main, ["replay", paths["run"], "-o", str(tmp_path / "o.mcap"), "--config", str(frag), "--no-control"])
+    assert res.exit_code == 0, res.output
+    res = r.invoke(main, ["tune", paths["run"], "--target", "damping", "-o", str(tmp_path / "x.toml")])
+    assert res.exit_code == 1 and "did not converge" in res.output
+    res = r.invoke(main, ["tune", PULL.replace(".csv", ".txt") if False else TOW, "--target", "thruster", "-o", str(tmp_path / "t.toml")])
+    assert res.exit_code == 2 and "pull-test table" in res.output
