@@ -130,16 +130,36 @@ def _load(path, load_run, **kw):
 
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="OUT.csv or OUT.parquet.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="OUT.csv or OUT.parquet.")
 @click.option("--columns", help="Comma-separated signal names to export (default: all).")
-def export(run, output, columns):
-    """Write the signal table of a Run: a t column (s from the Run's start) and the catalogue names."""
+@click.option("--rerun", "rrd", type=click.Path(dir_okay=False), help="Write a Rerun recording (.rrd): 3D pose, track, setpoint, seabed, all series.")
+def export(run, output, columns, rrd):
+    """Write the signal table of a Run (a t column, s from the Run's start, and
+    the catalogue names), or a Rerun recording to scrub through:
+
+    \b
+      dpreplay export dive-replayed.mcap -o dive.parquet --columns N_hat,E_hat
+      dpreplay export dive-replayed.mcap --rerun dive.rrd && rerun dive.rrd
+    """
     from dpreplay.io.mcapio import atomic_output, load_run
 
+    if not output and not rrd:
+        raise click.UsageError("give -o OUT.csv|OUT.parquet and/or --rerun OUT.rrd")
+    r = _load(run, load_run, raw=False)
+    if rrd:
+        if not rrd.lower().endswith(".rrd"):
+            raise click.UsageError(f"{rrd}: a Rerun recording ends in .rrd")
+        from dpreplay.export.rerun import write_rrd
+
+        tmp = rrd + ".tmp-rrd"
+        ents = write_rrd(r, tmp)
+        os.replace(tmp, rrd)
+        click.echo(f"wrote {rrd}: {len(ents)} entities" + ("" if "estimates" in r.streams else " (not replayed: raw series only)"))
+        if not output:
+            return
     ext = os.path.splitext(output)[1].lower()
     if ext not in (".csv", ".parquet"):
         raise click.UsageError(f"{output}: the output must end in .csv or .parquet")
-    r = _load(run, load_run, raw=False)
     cols = [c.strip() for c in columns.split(",") if c.strip()] if columns else None
     try:
         table = r.table(cols)
@@ -454,3 +474,89 @@ def _print_fit(res) -> None:
             click.echo(f"  {k:24s} {b[k]:.4g} -> {a[k]:.4g}")
     for w in res.warnings:
         click.echo(f"  warning: {w}")
+
+
+@main.group(context_settings=CONTEXT, cls=_Group)
+def report():
+    """Test plans and results reports (self-contained HTML, Markdown, JSON)."""
+
+
+@report.command("plan", context_settings=CONTEXT)
+@click.argument("plan_file", required=False, type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="PLAN.html, or PLAN.md for Markdown.")
+def report_plan(plan_file, output):
+    """The test plan as the document a team takes to sea: ordered tests, a
+    checklist per procedure, what to log (signal names), acceptance criteria,
+    space for notes. Without PLAN_FILE: the ch. 8 programme of the thesis."""
+    from dpreplay.io.mcapio import atomic_output
+    from dpreplay.report.plan import plan_html, plan_markdown
+
+    plan = _plan(plan_file)
+    text = plan_markdown(plan) if output.lower().endswith(".md") else plan_html(plan)
+    with atomic_output(output) as fh:
+        fh.write(text.encode())
+    click.echo(f"wrote {output} ({len(plan.tests)} tests)")
+
+
+def _plan(path):
+    from dpreplay.config import load_toml
+    from dpreplay.report.plan import default_plan, plan_from_dict
+
+    return default_plan() if path is None else plan_from_dict(load_toml(path), path)
+
+
+@report.command("results", context_settings=CONTEXT)
+@click.argument("runs", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="REPORT.html to write.")
+@click.option("--plan", "plan_file", type=click.Path(exists=True, dir_okay=False), help="Plan TOML (default: the ch. 8 plan).")
+@click.option("--test", "test_id", help="Which plan test the Runs are (default: from each Run's metadata).")
+@click.option("--compare", "compare_cfg", type=click.Path(exists=True, dir_okay=False), help="A config fragment: replay each Run with it too and plot both.")
+@click.option("--truth", "truths", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Truth CSV per Run (simulations): drawn in the North-East plot.")
+@click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the summary of every metric as JSON ('-' for standard output).")
+def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_out):
+    """Results of Runs against a test plan: per test the metrics with pass /
+    warn / fail, the generic station-keeping and estimator metrics, figures
+    (North-East with the 0.2 m circle, estimates with +-2 sigma, innovations
+    and NIS, DVL and mode timelines, forces and thrusters, DP capability) and
+    the overall verdict. Runs that have not been replayed are replayed first
+    (corrected variant). Exit status 0 whatever the verdict; read --json."""
+    import pandas as pd
+
+    from dpreplay.config import control_settings, replay_settings
+    from dpreplay.control.capability import capability as cap
+    from dpreplay.io.mcapio import atomic_output, load_run
+    from dpreplay.replay import replay as do_replay
+    from dpreplay.report.results import results_html, summary
+
+    plan = _plan(plan_file)
+    if test_id and plan.find(test_id) is None:
+        raise click.UsageError(f"--test {test_id}: not in the plan ({', '.join(t.id for t in plan.tests)})")
+    cfg, model = replay_settings()
+    ctrl = control_settings()
+    loaded = []
+    for p in runs:
+        r = _load(p, load_run, raw=False)
+        if "estimates" not in r.streams:
+            r = do_replay(r, cfg, model, control=ctrl)
+        loaded.append(r)
+    compares = None
+    if compare_cfg:
+        c2, m2 = replay_settings([compare_cfg])
+        compares = [do_replay(r, c2, m2, control=control_settings([compare_cfg])) for r in loaded]
+    tr = [pd.read_csv(t) for t in truths] if truths else None
+    names = [os.path.basename(p) for p in runs]
+    summ = summary(loaded, names, plan, test_id)
+    html = results_html(loaded, names, plan, summ, {"all thrusters": cap(model, 180)}, compares, tr)
+    with atomic_output(output) as fh:
+        fh.write(html.encode())
+    if json_out:
+        text = json.dumps(summ, indent=2, sort_keys=True)
+        if json_out == "-":
+            click.echo(text)
+        else:
+            with atomic_output(json_out) as fh:
+                fh.write((text + "\n").encode())
+    if json_out != "-":
+        click.echo(f"wrote {output}: overall {summ['overall']}")
+        for r in summ["runs"]:
+            click.echo(f"  {r['file']}: {r['test'] or 'no test'} -> {r['verdict']}")

@@ -212,6 +212,7 @@ def save_run(run: Run, path: str) -> None:
             for c in flags.columns:
                 table[f"flag:{c}"] = flags[c].to_numpy()
             w.add_attachment(0, t0, f"streams/{name}.parquet", "application/vnd.apache.parquet", _parquet_bytes(table))
+        _add_pose(w, run, t0)
         w.add_attachment(0, t0, "rejections.parquet", "application/vnd.apache.parquet", _parquet_bytes(run.rejections))
         w.add_attachment(0, t0, "events.parquet", "application/vnd.apache.parquet", _parquet_bytes(run.events))
         raw_schema = w.register_schema(
@@ -245,6 +246,42 @@ def save_run(run: Run, path: str) -> None:
             tt = int(_log_times(np.array([row.t], dtype=float), t0)[0])
             w.add_message(ecid, tt, json.dumps({"t": float(row.t), "stream": str(row.stream), "kind": str(row.kind), "detail": str(row.detail)}).encode(), tt)
         w.finish()
+
+
+_POSE_SCHEMA = {
+    "title": "foxglove.PoseInFrame", "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+        "frame_id": {"type": "string"},
+        "pose": {"type": "object", "properties": {
+            "position": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
+            "orientation": {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}}},
+    },
+}
+
+
+def _add_pose(w, run: Run, t0: int) -> None:
+    """/vehicle/pose as foxglove.PoseInFrame (frame "ned": x north, y east, z down)
+    from the estimates and the AHRS attitude, so Foxglove's 3D panel shows the vehicle."""
+    est, nav = run.streams.get("estimates"), run.streams.get(run.primary) if run.primary else None
+    if est is None or nav is None or len(est) != len(nav) or len(est) == 0:
+        return
+    from dpreplay.export.rerun import quaternion_xyzw
+
+    pos = est[["N_hat", "E_hat", "D_hat"]].to_numpy(float)
+    att = [np.nan_to_num(nav[c].to_numpy(float)) if c in nav else np.zeros(len(nav)) for c in ("phi", "theta", "psi")]
+    q = quaternion_xyzw(*att)
+    lt = _log_times(est["t"].to_numpy(float), t0)
+    ok = np.isfinite(pos).all(axis=1)
+    parts = [b'{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"ned","pose":{"position":{"x":%.4f,"y":%.4f,"z":%.4f},'
+             b'"orientation":{"x":%.6f,"y":%.6f,"z":%.6f,"w":%.6f}}}'
+             % (int(t) // 1_000_000_000, int(t) % 1_000_000_000, *p, *qq) for t, p, qq in zip(lt[ok], pos[ok], q[ok])]
+    if not parts:
+        return
+    bounds = np.cumsum([0] + [len(x) for x in parts]).astype(np.int64)
+    sid = w.register_schema("foxglove.PoseInFrame", "jsonschema", json.dumps(_POSE_SCHEMA).encode())
+    cid = w.register_channel("/vehicle/pose", "json", sid, {"frame": "ned"})
+    w.add_messages(cid, lt[ok], b"".join(parts), bounds)
 
 
 def load_run(path: str, raw: bool = True) -> Run:

@@ -51,8 +51,8 @@ SCENARIOS = {
                  "the estimated N, E should not drift", 600.0, ((0, 0, 0, 20, 30), (600, 0, 0, 20, 30)), 22.0,
                  held=((0.0, 600.0),)),
         Scenario("tour", "movement estimator test", "held 30 s, a 30 m x 15 m tour at 0.35 m/s with a 20 s DVL "
-                 "outage, back to the start point and held again", 480.0, _square_tour(), 22.0,
-                 held=((0.0, 30.0), (400.0, 480.0)), outages=((200.0, 220.0),)),
+                 "outage, back to the start point and held again", 520.0, _square_tour(), 22.0,
+                 held=((0.0, 30.0), (460.0, 520.0)), outages=((200.0, 220.0),)),
         Scenario("descent", "movement estimator test for depth", "descent from 5 m to 45 m over a 50 m seabed; the "
                  "DVL finds the bottom below 20 m depth", 300.0, ((0, 0, 0, 5, 0), (20, 0, 0, 5, 0), (220, 0, 0, 45, 0),
                                                                   (300, 0, 0, 45, 0)), 50.0),

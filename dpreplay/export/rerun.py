@@ -1,0 +1,114 @@
+"""A Run as a Rerun recording: the vehicle as a 3D box with its pose, its track,
+the setpoint, the seabed point under it, the DVL lock state, and every time
+series (raw, estimated with +-2 sigma as series of their own, commanded) on one
+timeline, with a blueprint that opens on a sensible layout.
+
+World frame: NED as x = North, y = East, z = Down (the viewer is told z is down)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+BOX_HALF = (1.3, 0.85, 0.8)  # m, roughly the frame of Merlin WR200 (Table 1: 2.6 x 1.7 x 1.6)
+
+
+def quaternion_xyzw(phi, theta, psi) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of R_b^n = R_z(psi) R_y(theta) R_x(phi)."""
+    cf, sf = np.cos(phi / 2), np.sin(phi / 2)
+    ct, st = np.cos(theta / 2), np.sin(theta / 2)
+    cp, sp = np.cos(psi / 2), np.sin(psi / 2)
+    w = cf * ct * cp + sf * st * sp
+    x = sf * ct * cp - cf * st * sp
+    y = cf * st * cp + sf * ct * sp
+    z = cf * ct * sp - sf * st * cp
+    return np.column_stack([x, y, z, w])
+
+
+def _series(rec, rr, path, t, values):
+    v = np.asarray(values, float)
+    ok = np.isfinite(v)
+    if ok.any():
+        rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=t[ok])], columns=rr.Scalars.columns(scalars=v[ok]))
+
+
+def blueprint():
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name="vehicle (NED)", origin="/world"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="position", origin="/timeseries/position"),
+                rrb.TimeSeriesView(name="velocity", origin="/timeseries/velocity"),
+                rrb.TimeSeriesView(name="depth and altitude", origin="/timeseries/depth"),
+                rrb.TimeSeriesView(name="heading", origin="/timeseries/heading"),
+                rrb.TimeSeriesView(name="control", origin="/timeseries/control"),
+                rrb.TimeSeriesView(name="DVL and mode", origin="/timeseries/state"),
+            ),
+            column_shares=[2, 3],
+        ),
+        collapse_panels=True,
+    )
+
+
+def write_rrd(run, path: str, application_id: str = "dpreplay") -> list[str]:
+    """Write ``run`` (replayed or not) to ``path``; returns the entity paths written."""
+    import rerun as rr
+
+    rec = rr.RecordingStream(application_id)
+    rec.save(path, default_blueprint=blueprint())
+    nav = run.streams.get(run.primary)
+    est, ctl, lock = run.streams.get("estimates"), run.streams.get("control"), run.streams.get("dvl_lock")
+    written = []
+    rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+    t = nav["t"].to_numpy(float)
+    if est is not None:
+        te = est["t"].to_numpy(float)
+        N, E, D = (est[c].to_numpy(float) for c in ("N_hat", "E_hat", "D_hat"))
+        phi = np.nan_to_num(nav["phi"].to_numpy(float)) if "phi" in nav else np.zeros(len(te))
+        theta = np.nan_to_num(nav["theta"].to_numpy(float)) if "theta" in nav else np.zeros(len(te))
+        psi = np.nan_to_num(nav["psi"].to_numpy(float)) if "psi" in nav else np.zeros(len(te))
+        n = min(len(te), len(phi))
+        rec.log("/world/vehicle", rr.Boxes3D(half_sizes=[BOX_HALF], colors=[[230, 160, 30]]), static=True)
+        rec.send_columns("/world/vehicle", indexes=[rr.TimeColumn("time", duration=te[:n])],
+                         columns=rr.Transform3D.columns(translation=np.column_stack([N, E, D])[:n],
+                                                        quaternion=quaternion_xyzw(phi[:n], theta[:n], psi[:n])))
+        step = max(1, len(te) // 2000)
+        track = np.column_stack([N, E, D])[::step]
+        rec.log("/world/track", rr.LineStrips3D([track[np.isfinite(track).all(axis=1)]], colors=[[40, 120, 220]]), static=True)
+        A = est["A_hat"].to_numpy(float)
+        seabed = np.column_stack([N, E, D + A])[::step]
+        ok = np.isfinite(seabed).all(axis=1)
+        rec.log("/world/seabed", rr.Points3D(seabed[ok], radii=0.05, colors=[[120, 90, 60]]), static=True)
+        written += ["/world/vehicle", "/world/track", "/world/seabed"]
+        for c, grp in (("N_hat", "position"), ("E_hat", "position"), ("u_s_hat", "velocity"), ("v_s_hat", "velocity"),
+                       ("D_hat", "depth"), ("A_hat", "depth")):
+            x, sd = est[c].to_numpy(float), est[f"{c}_std"].to_numpy(float)
+            _series(rec, rr, f"/timeseries/{grp}/{c}", te, x)
+            _series(rec, rr, f"/timeseries/{grp}/{c}_plus_2sigma", te, x + 2 * sd)
+            _series(rec, rr, f"/timeseries/{grp}/{c}_minus_2sigma", te, x - 2 * sd)
+            written.append(f"/timeseries/{grp}/{c}")
+    for c, grp in (("u_bt", "velocity"), ("v_bt", "velocity"), ("depth", "depth"), ("altitude", "depth")):
+        if c in nav:
+            _series(rec, rr, f"/timeseries/{grp}/raw_{c}", t, nav[c].to_numpy(float))
+    if "psi" in nav:
+        _series(rec, rr, "/timeseries/heading/psi_deg", t, np.degrees(nav["psi"].to_numpy(float)))
+    if ctl is not None:
+        tc = ctl["t"].to_numpy(float)
+        sp = np.column_stack([ctl[c].to_numpy(float) for c in ("N_d", "E_d", "D_d")])
+        dp = ctl["mode"].to_numpy() == 4
+        if dp.any():
+            rec.send_columns("/world/setpoint", indexes=[rr.TimeColumn("time", duration=tc[dp])],
+                             columns=rr.Points3D.columns(positions=sp[dp]))
+            written.append("/world/setpoint")
+        _series(rec, rr, "/timeseries/heading/psi_d_deg", tc, np.degrees(ctl["psi_d"].to_numpy(float)))
+        for c in ("tau_X", "tau_Y", "tau_Z", "tau_N"):
+            _series(rec, rr, f"/timeseries/control/{c}", tc, ctl[c].to_numpy(float))
+        _series(rec, rr, "/timeseries/state/mode", tc, ctl["mode"].to_numpy(float))
+        written.append("/timeseries/control/tau_X")
+    if lock is not None:
+        _series(rec, rr, "/timeseries/state/dvl_state", lock["t"].to_numpy(float), lock["dvl_state"].to_numpy(float))
+        written.append("/timeseries/state/dvl_state")
+    rec.flush()
+    rec.disconnect()
+    return written

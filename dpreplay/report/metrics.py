@@ -1,0 +1,155 @@
+"""Sea-trial metrics (thesis ch. 9) as small pure functions of arrays, and
+``run_metrics`` that computes them from a replayed Run."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dpreplay.control.params import MODES
+
+LEVELS = ("pass", "warn", "fail")
+
+
+def footprint(dN: np.ndarray, dE: np.ndarray) -> dict:
+    """Station-keeping footprint: 50 % and 95 % radius and the largest excursion."""
+    r = np.hypot(dN, dE)
+    r = r[np.isfinite(r)]
+    if len(r) == 0:
+        return {}
+    return {"r50": float(np.percentile(r, 50)), "r95": float(np.percentile(r, 95)), "max": float(r.max())}
+
+
+def last_window(t: np.ndarray, mask: np.ndarray, window_s: float | None) -> np.ndarray:
+    """``mask`` restricted to the last ``window_s`` seconds in which it holds."""
+    if window_s is None or not mask.any():
+        return mask
+    t_end = t[mask][-1]
+    return mask & (t >= t_end - window_s)
+
+
+def wrap_deg(a: np.ndarray) -> np.ndarray:
+    return (np.asarray(a, float) + 180.0) % 360.0 - 180.0
+
+
+def longest_run(t: np.ndarray, mask: np.ndarray) -> float:
+    """Duration (s) of the longest stretch where ``mask`` holds (sample spacing counted)."""
+    if not mask.any():
+        return 0.0
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    a, b = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    dt = np.median(np.diff(t)) if len(t) > 1 else 0.0
+    return float(max(t[j - 1] - t[i] + dt for i, j in zip(a, b)))
+
+
+def drift(t: np.ndarray, N: np.ndarray, E: np.ndarray) -> dict:
+    d = np.hypot(N - N[0], E - E[0])
+    span_min = (t[-1] - t[0]) / 60.0 if len(t) > 1 else 0.0
+    return {"max": float(np.nanmax(d)), "rate_per_min": float(d[-1] / span_min) if span_min > 0 else float("nan")}
+
+
+def return_to_start(t: np.ndarray, N: np.ndarray, E: np.ndarray, avg_s: float = 10.0) -> float:
+    a, b = t <= t[0] + avg_s, t >= t[-1] - avg_s
+    return float(np.hypot(np.nanmean(N[b]) - np.nanmean(N[a]), np.nanmean(E[b]) - np.nanmean(E[a])))
+
+
+def overshoot(dN: np.ndarray, dE: np.ndarray) -> float:
+    """After the largest excursion, how far the vehicle goes past the setpoint on
+    the other side (projection on the direction opposite the excursion)."""
+    r = np.hypot(dN, dE)
+    if not np.isfinite(r).any() or np.nanmax(r) == 0:
+        return 0.0
+    k = int(np.nanargmax(r))
+    u = np.array([dN[k], dE[k]]) / r[k]
+    after = -(dN[k:] * u[0] + dE[k:] * u[1])
+    return float(max(np.nanmax(after), 0.0))
+
+
+def level(value, limit, warn=None, comparator: str = "<=") -> str:
+    """pass / warn / fail of a value against its limit (levels compare by rank)."""
+    if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        return "n/a"
+    if isinstance(limit, str):
+        rank = {x: i for i, x in enumerate(LEVELS)}
+        if value not in rank:
+            return "n/a"
+        if rank[value] <= rank[limit]:
+            return "pass"
+        return "warn" if warn is not None and rank[value] <= rank[warn] else "fail"
+    ok = (lambda v, lim: v <= lim) if comparator == "<=" else (lambda v, lim: v >= lim)
+    if ok(value, limit):
+        return "pass"
+    return "warn" if warn is not None and ok(value, warn) else "fail"
+
+
+def worst(levels) -> str:
+    ls = [x for x in levels if x in LEVELS]
+    return max(ls, key=LEVELS.index) if ls else "n/a"
+
+
+def _col(df, c):
+    return df[c].to_numpy(float) if df is not None and c in df.columns else None
+
+
+def run_metrics(run, windows: dict | None = None) -> dict:
+    """Every metric the Run allows (a replayed Run: estimates, control, dvl_lock)."""
+    windows = windows or {}
+    est, ctl, lock = run.streams.get("estimates"), run.streams.get("control"), run.streams.get("dvl_lock")
+    inn = run.streams.get("innovations")
+    nav = run.streams.get(run.primary) if run.primary else None
+    m: dict = {}
+    if est is None or len(est) == 0:
+        return m
+    t = est["t"].to_numpy(float)
+    N, E, D = _col(est, "N_hat"), _col(est, "E_hat"), _col(est, "D_hat")
+    m["duration_s"] = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    dr = drift(t, N, E)
+    m["drift_max_m"], m["drift_rate_m_per_min"] = dr["max"], dr["rate_per_min"]
+    m["return_to_start_m"] = return_to_start(t, N, E)
+    if ctl is not None and len(ctl) == len(est):
+        mode = ctl["mode"].to_numpy()
+        for i, nm in enumerate(MODES):
+            m[f"mode_share_{nm}"] = float(np.mean(mode == i))
+        dp = mode == 4
+        dN, dE, dD = N - _col(ctl, "N_d"), E - _col(ctl, "E_d"), D - _col(ctl, "D_d")
+        if dp.any():
+            fp = footprint(dN[dp], dE[dp])
+            m.update({f"sk_{k}_m": v for k, v in fp.items()})
+            m["sk_sphere_max_m"] = float(np.nanmax(np.sqrt(dN[dp] ** 2 + dE[dp] ** 2 + dD[dp] ** 2)))
+            m["overshoot_m"] = overshoot(dN[dp], dE[dp])
+            w = last_window(t, dp, windows.get("final_error_m", 20.0))
+            m["final_error_m"] = float(np.nanmax(np.hypot(dN[w], dE[w])))
+        held_psi = np.isin(mode, (1, 3, 4))
+        psi = _col(nav, "psi") if nav is not None and len(nav) == len(est) else None
+        if held_psi.any() and psi is not None:
+            w = last_window(t, held_psi, windows.get("heading_error_max_deg", 90.0))
+            he = wrap_deg(np.degrees(psi - _col(ctl, "psi_d")))[w]
+            m["heading_error_max_deg"] = float(np.nanmax(np.abs(he)))
+            m["heading_error_rms_deg"] = float(np.sqrt(np.nanmean(he ** 2)))
+        held_d = np.isin(mode, (2, 3, 4))
+        if held_d.any():
+            w = last_window(t, held_d, windows.get("depth_error_max_m", 90.0))
+            m["depth_error_max_m"] = float(np.nanmax(np.abs(dD[w])))
+            m["depth_error_rms_m"] = float(np.sqrt(np.nanmean(dD[w] ** 2)))
+        held_att = np.isin(mode, (3, 4))
+        if held_att.any() and nav is not None and len(nav) == len(est) and "phi" in nav:
+            ep = np.degrees(np.abs(_col(nav, "phi") - _col(ctl, "phi_d_lp")))[held_att]
+            et = np.degrees(np.abs(_col(nav, "theta") - _col(ctl, "theta_d_lp")))[held_att]
+            m["attitude_error_max_deg"] = float(np.nanmax(np.concatenate([ep, et])))
+        sat = np.column_stack([ctl[c].to_numpy(bool) for c in ctl.columns if c.startswith("sat_")])
+        m["saturation_share"] = float(np.mean(sat.any(axis=1)))
+        m["allocation_residual_rms_N"] = float(np.sqrt(np.nanmean(_col(ctl, "res_X") ** 2 + _col(ctl, "res_Y") ** 2)))
+    if lock is not None and nav is not None and "bottom_lock" in nav:
+        bl = nav["bottom_lock"].to_numpy(float) > 0.5
+        tn = nav["t"].to_numpy(float)
+        m["dvl_availability"] = float(np.mean(bl))
+        m["dvl_longest_outage_s"] = longest_run(tn, ~bl)
+        st = lock["dvl_state"].to_numpy()
+        m["dvl_suitable_share"] = float(np.mean(np.isin(st, (2, 3))))
+    if inn is not None:
+        v = _col(inn, "nu_depth")
+        if v is not None and np.isfinite(v).any():
+            m["depth_innovation_rms_m"] = float(np.sqrt(np.nanmean(v ** 2)))
+    diag = run.meta.get("replay", {}).get("diagnostics", {})
+    if diag:
+        m["estimator_level"] = diag.get("overall", "n/a")
+    return m
