@@ -23,7 +23,7 @@ def fig_tag(fig, caption: str = "", alt: str = "") -> str:
     import matplotlib.pyplot as plt
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
+    fig.savefig(buf, format="png", dpi=72)
     plt.close(fig)
     data = base64.b64encode(buf.getvalue()).decode()
     cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
