@@ -18,8 +18,6 @@ in blocks so that temporary memory stays bounded.
 
 from __future__ import annotations
 
-import io
-import math
 import re
 from dataclasses import dataclass
 from typing import Sequence
@@ -27,6 +25,7 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
+from dpreplay.parsers.fastscan import scan, spec_tables
 from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame
 from dpreplay.parsers.spec import Spec
 from dpreplay.seawater import depth_from_pressure
@@ -55,46 +54,6 @@ _UNIX = re.compile(r"^\d{9,11}(\.\d*)?$")
 
 
 # ----------------------------------------------------------------- helpers
-
-
-def _line_bounds(buf: np.ndarray):
-    """Start, end (exclusive, without \\r\\n) and terminated flag of every line."""
-    n = len(buf)
-    nl = np.flatnonzero(buf == 10)
-    starts = np.concatenate([[0], nl + 1]).astype(np.int64)
-    ends = np.concatenate([nl, [n]]).astype(np.int64)
-    terminated = np.ones(len(starts), dtype=bool)
-    terminated[-1] = False
-    if n == 0 or (len(nl) and nl[-1] == n - 1):
-        starts, ends, terminated = starts[:-1], ends[:-1], terminated[:-1]
-    if len(starts):
-        last = np.maximum(ends - 1, 0)
-        cr = (ends > starts) & (buf[last] == 13)
-        ends = ends - cr
-    return starts, ends, terminated
-
-
-def _counts(positions: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """How many of the sorted byte ``positions`` fall in each line [start, end)."""
-    return (np.searchsorted(positions, ends) - np.searchsorted(positions, starts)).astype(np.int32)
-
-
-def _gather(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bytes:
-    """The byte ranges [starts, ends) of non-overlapping, sorted lines, each followed by
-    a newline. ``ends`` may point at the line's \r or \n; what follows is replaced."""
-    if len(starts) == 0:
-        return b""
-    gaps = starts - np.concatenate([[0], ends[:-1]])
-    seg = np.empty(2 * len(starts) + 1, dtype=np.int64)
-    seg[0:-1:2], seg[1:-1:2], seg[-1] = gaps, ends - starts, len(buf) - ends[-1]
-    pattern = np.zeros(len(seg), dtype=bool)
-    pattern[1::2] = True
-    keep = np.repeat(pattern, seg)  # sorted, non-overlapping ranges: no cumulative sum needed
-    out = buf.copy()
-    out[ends[ends < len(buf)]] = 10  # the terminator of each kept line becomes \n
-    keep[ends[ends < len(buf)]] = True
-    data = out[keep].tobytes()
-    return data if data.endswith(b"\n") else data + b"\n"
 
 
 def _edit_distance(a: bytes, b: bytes) -> int:
@@ -215,80 +174,6 @@ def parse_timestamps(prefixes: pd.Series) -> pd.Series:
 # --------------------------------------------------------- block parsing
 
 
-@dataclass
-class _Block:
-    line0: int
-    n_lines: int
-    is_data: np.ndarray  # line holds a sentence attempt (not blank, not chatter)
-    accepted: list  # per spec: (line numbers, prefixes or None, body bytes)
-    rej_pos: list
-    rej_reason: list
-    rej_detail: list
-
-
-def _parse_block(data: bytes, line0: int, specs: Sequence[Spec], final: bool) -> _Block:
-    buf = np.frombuffer(data, dtype=np.uint8)
-    starts, ends, terminated = _line_bounds(buf)
-    if not final:
-        terminated[:] = True
-    nlines = len(starts)
-    bad = np.flatnonzero(((buf < 32) & (buf != 9) & (buf != 10) & (buf != 13)) | (buf > 126))
-    crs = np.flatnonzero(buf == 13)
-    n_bad = _counts(bad, starts, ends) + _counts(crs, starts, ends)  # a \r inside a line is noise
-    dpos = np.flatnonzero(buf == 36)
-    n_dollar = _counts(dpos, starts, ends)
-    n_comma = _counts(np.flatnonzero(buf == 44), starts, ends)
-    n_star = _counts(np.flatnonzero(buf == 42), starts, ends)
-    first = np.full(nlines, -1, dtype=np.int64)
-    if len(dpos):
-        j = np.searchsorted(dpos, starts)
-        ok = j < len(dpos)
-        cand = np.where(ok, dpos[np.minimum(j, len(dpos) - 1)], -1)
-        first = np.where(ok & (cand < ends), cand, -1)
-    fast_any = np.zeros(nlines, dtype=bool)
-    accepted = []
-    for spec in specs:
-        h = np.frombuffer(spec.header.encode() + b",", dtype=np.uint8)
-        m = (first >= 0) & (n_bad == 0) & (n_dollar == 1) & (n_star == 0) & (n_comma == spec.n_fields)
-        m &= first + len(h) <= ends
-        idx = np.flatnonzero(m)
-        for jj, ch in enumerate(h):
-            pos = np.minimum(first[idx] + jj, len(buf) - 1)
-            idx = idx[buf[pos] == ch]
-        sel = np.zeros(nlines, dtype=bool)
-        sel[idx] = True
-        fast_any |= sel
-        has_prefix = first[idx] > starts[idx]
-        prefixes = None
-        if has_prefix.any():
-            blob = _gather(buf, starts[idx], first[idx]).decode("ascii")
-            prefixes = blob.split("\n")[: len(idx)]  # stripped later, vectorized
-        body = _gather(buf, first[idx] + len(h), ends[idx])
-        accepted.append([list((idx + line0 + 1).tolist()), prefixes, [body]])
-    is_data = np.ones(nlines, dtype=bool)
-    rej_pos, rej_reason, rej_detail = [], [], []
-    for i in np.flatnonzero(~fast_any):
-        line = data[starts[i] : ends[i]]
-        res = classify_line(line, specs, bool(terminated[i]))
-        if res[0] == "accept":
-            _, k, prefix, body = res
-            acc = accepted[k]
-            acc[0].append(int(i) + line0 + 1)
-            if prefix or acc[1] is not None:
-                if acc[1] is None:
-                    acc[1] = [""] * (len(acc[0]) - 1)
-                acc[1].append(prefix.decode("ascii"))
-            acc[2].append(body + b"\n")
-            continue
-        reason, detail = res
-        if reason in ("blank_line", "device_chatter"):
-            is_data[i] = False
-        rej_pos.append(int(i) + line0 + 1)
-        rej_reason.append(reason)
-        rej_detail.append(detail)
-    return _Block(line0, nlines, is_data, accepted, rej_pos, rej_reason, rej_detail)
-
-
 def _blocks(data: bytes, block_bytes: int):
     """Split at newlines into blocks of about ``block_bytes``."""
     pos = 0
@@ -303,42 +188,6 @@ def _blocks(data: bytes, block_bytes: int):
 
 
 # -------------------------------------------------------- field decoding
-
-
-def _read_fields(spec: Spec, body: bytes) -> pd.DataFrame:
-    cols = [i for i, _ in spec.value_fields]
-    names = [f"f{i}" for i in range(spec.n_fields)]
-    dtypes = {f"f{i}": str for i, f in spec.value_fields if f.identifier.kind == "hex"}
-    if not body:
-        return pd.DataFrame({f"f{i}": pd.Series(dtype=float) for i in cols})
-    return pd.read_csv(
-        io.BytesIO(body),
-        header=None,
-        names=names,
-        usecols=[f"f{i}" for i in cols],
-        dtype=dtypes,
-        quoting=3,
-        skipinitialspace=True,
-        keep_default_na=False,
-        na_values=["", "nan", "NaN", "NAN"],
-        skip_blank_lines=False,
-        engine="c",
-    )
-
-
-def _hex_column(s: pd.Series) -> tuple[np.ndarray, np.ndarray]:
-    """Hex strings -> float values and a 'bad' mask (each distinct value parsed once)."""
-    codes, uniq = pd.factorize(s.astype("string").str.strip(), use_na_sentinel=True)
-    vals = np.full(len(uniq) + 1, np.nan)
-    badu = np.zeros(len(uniq) + 1, dtype=bool)
-    for k, u in enumerate(uniq):
-        if u == "":
-            continue
-        try:
-            vals[k] = int(u, 16)
-        except ValueError:
-            badu[k] = True
-    return vals[codes], badu[codes]  # code -1 (missing) picks the trailing NaN slot
 
 
 def _to_si(code: str, native: np.ndarray, opts: TogsnavOptions) -> np.ndarray:
@@ -360,45 +209,39 @@ def _to_si(code: str, native: np.ndarray, opts: TogsnavOptions) -> np.ndarray:
     return native
 
 
-def decode_fields(spec: Spec, raw: pd.DataFrame, opts: TogsnavOptions):
-    """Parsed text columns -> (signals, flags, bad_rows mask with the bad column name)."""
-    n = len(raw)
+def _decode_field(f, printed: np.ndarray, opts: TogsnavOptions):
+    """One value field: printed numbers -> (SI value, Invalid code)."""
+    ident = f.identifier
+    code = np.where(np.isnan(printed), Invalid.EMPTY_FIELD, Invalid.VALID).astype(np.int8)
+    sat = f.format.saturation if f.format is not None else None
+    if sat is not None:
+        half = 0.5 * 10.0 ** (-(f.format.precision or 0))
+        code[(np.abs(printed) >= sat - half) & (code == 0)] = Invalid.SATURATED
+    for lim in f.limits():
+        code[(np.abs(printed - lim) < 1e-9) & (code == 0)] = Invalid.CLIPPED
+    native = f.invert(printed)
+    if ident.code.startswith("br"):
+        code[(native == 0) & (code == 0)] = Invalid.ZERO_RANGE
+    value = _to_si(ident.code, native, opts)
+    return np.where(code == 0, value, np.nan), code
+
+
+def decode_fields(spec: Spec, raw, opts: TogsnavOptions):
+    """Printed numbers -> (signals in SI, Invalid codes). ``raw``: a 2-D array with
+    one column per value field (NaN where empty), or a table with columns f<i>.
+    Fields are independent and numpy releases the GIL: two at a time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cols = [raw[:, j] if isinstance(raw, np.ndarray) else raw[f"f{i}"].to_numpy(dtype=float)
+            for j, (i, _) in enumerate(spec.value_fields)]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        res = list(pool.map(lambda a: _decode_field(a[0], a[1], opts), [(f, c) for (_, f), c in zip(spec.value_fields, cols)]))
     out: dict[str, np.ndarray] = {}
     flags: dict[str, np.ndarray] = {}
-    bad_rows = np.zeros(n, dtype=bool)
-    bad_col = np.full(n, "", dtype=object)
-    for i, f in spec.value_fields:
-        col = raw[f"f{i}"]
-        ident = f.identifier
-        if ident.kind == "hex":
-            printed, bad = _hex_column(col)
-        elif col.dtype.kind in "fiu":
-            printed, bad = col.to_numpy(dtype=float), np.zeros(n, dtype=bool)
-        else:
-            s = col.astype("string").str.strip()
-            printed = pd.to_numeric(s, errors="coerce").to_numpy(dtype=float)
-            bad = np.isnan(printed) & s.notna().to_numpy() & ~s.isin(["", "nan", "NaN", "NAN"]).fillna(True).to_numpy()
-        bad_col[bad & ~bad_rows] = ident.code
-        bad_rows |= bad
-        code = np.where(np.isnan(printed), Invalid.EMPTY_FIELD, Invalid.VALID).astype(np.int8)
-        sat = f.format.saturation if f.format is not None else None
-        if sat is not None:
-            half = 0.5 * 10.0 ** (-(f.format.precision or 0))
-            code[(np.abs(printed) >= sat - half) & (code == 0)] = Invalid.SATURATED
-        for lim in f.limits():
-            code[(np.abs(printed - lim) < 1e-9) & (code == 0)] = Invalid.CLIPPED
-        native = f.invert(printed)
-        if ident.code.startswith("br"):
-            code[(native == 0) & (code == 0)] = Invalid.ZERO_RANGE
-        value = _to_si(ident.code, native, opts)
-        value = np.where(code == 0, value, np.nan)
-        if ident.code == "dep":
-            if opts.depth_units == "m":
-                out["depth"], flags["depth"] = value, code
-                continue
-        out[ident.signal] = value
-        flags[ident.signal] = code
-    return out, flags, bad_rows, bad_col
+    for (_, f), (value, code) in zip(spec.value_fields, res):
+        name = "depth" if f.identifier.code == "dep" and opts.depth_units == "m" else f.identifier.signal
+        out[name], flags[name] = value, code
+    return out, flags
 
 
 def derive_dvl(out: dict, flags: dict, opts: TogsnavOptions, n: int) -> None:
@@ -429,6 +272,49 @@ def derive_depth(out: dict, flags: dict, latitude: float) -> None:
 # ----------------------------------------------------------------- entry
 
 
+def _scan_blocks(data: bytes, specs: Sequence[Spec], block_bytes: int):
+    """Run the compiled scan block by block (split at newlines), two blocks at a
+    time (the scan releases the GIL); line indices are global."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    tabs = spec_tables(specs)
+    spans = list(_blocks(data, block_bytes))
+
+    def one(span):
+        a, b, _ = span
+        return a, scan(np.frombuffer(data, dtype=np.uint8, count=b - a, offset=a), *tabs)
+
+    with ThreadPoolExecutor(max_workers=min(2, max(1, len(spans)))) as pool:
+        results = list(pool.map(one, spans))
+    parts = []
+    line0 = 0
+    for a, (nl, spec_i, st, en, dollar, vals, badf, ts, pk) in results:
+        parts.append((line0, a, nl, spec_i, st + a, en + a, np.where(dollar >= 0, dollar + a, -1), vals, badf, ts, pk))
+        line0 += nl
+    return parts, line0
+
+
+def _slow_path(data: bytes, specs, lines, starts, ends, n_total: int, ends_with_nl: bool):
+    """Lines the scan did not vet: the per-line classifier. Returns accepted
+    (spec -> [(line index, prefix, body)]), rejections, and the non-data lines."""
+    accepted = {k: [] for k in range(len(specs))}
+    rej_pos, rej_reason, rej_detail, not_data = [], [], [], []
+    for i, a, b in zip(lines, starts, ends):
+        terminated = i < n_total - 1 or ends_with_nl
+        res = classify_line(data[a:b], specs, bool(terminated))
+        if res[0] == "accept":
+            _, k, prefix, body = res
+            accepted[k].append((int(i), prefix, body))
+            continue
+        reason, detail = res
+        if reason in ("blank_line", "device_chatter"):
+            not_data.append(int(i))
+        rej_pos.append(int(i) + 1)
+        rej_reason.append(reason)
+        rej_detail.append(detail)
+    return accepted, rej_pos, rej_reason, rej_detail, not_data
+
+
 def parse_togsnav(
     data: bytes,
     specs: Sequence[Spec],
@@ -436,66 +322,95 @@ def parse_togsnav(
     opts: TogsnavOptions = TogsnavOptions(),
     block_bytes: int = BLOCK_BYTES,
 ) -> ParseResult:
-    lines_seen = 0
-    per_spec: list[list] = [[[], [], []] for _ in specs]  # line numbers, prefixes, bodies
-    is_data_parts = []
-    rej_pos, rej_reason, rej_detail = [], [], []
-    for a, b, final in _blocks(data, block_bytes):
-        blk = _parse_block(data[a:b], lines_seen, specs, final)
-        lines_seen += blk.n_lines
-        is_data_parts.append(blk.is_data)
-        rej_pos += blk.rej_pos
-        rej_reason += blk.rej_reason
-        rej_detail += blk.rej_detail
-        for k, (nums, prefixes, bodies) in enumerate(blk.accepted):
-            tgt = per_spec[k]
-            if prefixes is not None:
-                tgt[1].extend([""] * (len(tgt[0]) - len(tgt[1])))
-                tgt[1].extend(prefixes)
-            tgt[0].extend(nums)
-            tgt[2].extend(bodies)
-    is_data = np.concatenate(is_data_parts) if is_data_parts else np.zeros(0, dtype=bool)
+    parts, lines_seen = _scan_blocks(data, specs, block_bytes)
+    cat = lambda j: np.concatenate([p[j] for p in parts]) if parts else np.zeros(0)  # noqa: E731
+    spec_i, starts, ends, dollar = cat(3).astype(np.int8), cat(4).astype(np.int64), cat(5).astype(np.int64), cat(6).astype(np.int64)
+    nval = max(len(s.value_fields) for s in specs)
+    badf, ts_all, pk_all = cat(8).astype(np.int16), cat(9).astype(float), cat(10).astype(np.int8)
+    slow = np.flatnonzero(spec_i < 0)
+    slow_acc, rej_pos, rej_reason, rej_detail, not_data = _slow_path(
+        data, specs, slow, starts[slow], ends[slow], lines_seen, data.endswith(b"\n"))
+    is_data = np.ones(lines_seen, dtype=bool)
+    is_data[not_data] = False
 
-    frames, flag_frames, prefix_parts = [], [], []
+    frames, flag_frames, ts_parts, pk_parts, text_parts = [], [], [], [], []
     latitude = opts.latitude_deg if opts.latitude_deg is not None else DEFAULT_LATITUDE
-    for spec, (nums, prefixes, bodies) in zip(specs, per_spec):
-        if not nums:
+    for k, spec in enumerate(specs):
+        idx = np.flatnonzero(spec_i == k)
+        nvf = len(spec.value_fields)
+        blocks = [p[7][p[3] == k, :nvf] for p in parts]  # one copy of the values, block by block
+        V = np.concatenate(blocks) if blocks else np.zeros((0, nvf))
+        B, T, PK = badf[idx], ts_all[idx], pk_all[idx]
+        tj = np.flatnonzero(pk_all[idx] == 2)
+        text = {int(j): data[starts[idx[j]]:dollar[idx[j]]].decode("ascii") for j in tj}
+        nums = idx + 1
+        if slow_acc[k]:  # classifier-accepted lines: parse their fields with the same kernel
+            blob = b"".join(spec.header.encode() + b"," + body + b"\n" for _, _, body in slow_acc[k])
+            _, sp2, _, _, _, v2, b2, _, _ = scan(np.frombuffer(blob, dtype=np.uint8), *spec_tables([spec]))
+            too_long = sp2 < 0
+            b2 = np.where(too_long, 0, b2).astype(np.int16)
+            lines2 = np.array([i for i, _, _ in slow_acc[k]], dtype=np.int64)
+            pre2 = [p.decode("ascii") for _, p, _ in slow_acc[k]]
+            base = len(nums)
+            for j, p in enumerate(pre2):
+                if p:
+                    text[base + j] = p
+            V = np.vstack([V, v2[:, : len(spec.value_fields)]])
+            B = np.concatenate([B, b2])
+            T = np.concatenate([T, np.full(len(lines2), np.nan)])
+            PK = np.concatenate([PK, np.where([bool(p) for p in pre2], 2, 0).astype(np.int8)])
+            nums = np.concatenate([nums, lines2 + 1])
+            for ln in lines2[too_long] + 1:
+                rej_pos.append(int(ln))
+                rej_reason.append("unparseable_number")
+                rej_detail.append("a number with more digits than a float holds")
+            keep2 = np.concatenate([np.ones(base, bool), ~too_long])
+            V, B, T, PK, nums = V[keep2], B[keep2], T[keep2], PK[keep2], nums[keep2]
+            text = {j: v for j, v in text.items() if keep2[j]}
+            remap = np.cumsum(keep2) - 1
+            text = {int(remap[j]): v for j, v in text.items()}
+        if len(nums) == 0:
             continue
-        body = b"".join(bodies)
-        raw = _read_fields(spec, body)
-        if len(raw) != len(nums):  # cannot happen for vetted lines; keep the counts honest if it does
-            raise RuntimeError(f"{source}: {spec.header}: {len(raw)} rows parsed from {len(nums)} lines")
-        out, flags, bad_rows, bad_col = decode_fields(spec, raw, opts)
-        n = len(raw)
+        out, flags = decode_fields(spec, V, opts)
+        bad_rows = B >= 0
+        codes = [f.identifier.code for _, f in spec.value_fields]
+        n = len(V)
         derive_dvl(out, flags, opts, n)
         if opts.depth_units == "dbar":
             derive_depth(out, flags, latitude)
-        nums = np.asarray(nums, dtype=np.int64)
-        for ln, c in zip(nums[bad_rows], bad_col[bad_rows]):
+        for ln, c in zip(nums[bad_rows], B[bad_rows]):
             rej_pos.append(int(ln))
             rej_reason.append("unparseable_number")
-            rej_detail.append(f"field {c}")
+            rej_detail.append(f"field {codes[int(c)]}")
         keep = ~bad_rows
-        df = pd.DataFrame({k: v[keep] for k, v in out.items()})
-        df.insert(0, "line", nums[keep])
+        sel = (lambda v: v) if keep.all() else (lambda v: v[keep])  # no copy when every line is good
+        df = pd.DataFrame({"line": sel(nums), **{kk: sel(v) for kk, v in out.items()}}, copy=False)
         frames.append(df)
-        fl = pd.DataFrame({k: v[keep] for k, v in flags.items() if (v[keep] != 0).any()}, index=pd.RangeIndex(int(keep.sum())))
+        fl = pd.DataFrame({kk: sel(v) for kk, v in flags.items() if (sel(v) != 0).any()}, index=pd.RangeIndex(int(keep.sum())))
         flag_frames.append(fl)
-        if prefixes:
-            pre = list(prefixes) + [""] * (len(nums) - len(prefixes))
-            prefix_parts.append(pd.Series(pre, dtype="string")[keep])
-        else:
-            prefix_parts.append(pd.Series([""] * int(keep.sum()), dtype="string"))
+        kept_pos = np.cumsum(keep) - 1
+        ts_parts.append(T[keep])
+        pk_parts.append(PK[keep])
+        text_parts.append({int(kept_pos[j]): v for j, v in text.items() if keep[j]})
 
     rej = rejections_frame(rej_pos, rej_reason, rej_detail).sort_values("position", kind="stable").reset_index(drop=True)
     if frames:
-        table = pd.concat(frames, ignore_index=True)
-        fl = pd.concat(flag_frames, ignore_index=True).fillna(Invalid.NOT_MEASURED).astype(np.int8)
-        pre = pd.concat(prefix_parts, ignore_index=True)
-        order = np.argsort(table["line"].to_numpy(), kind="stable")
-        table = table.iloc[order].reset_index(drop=True)
-        fl = fl.iloc[order].reset_index(drop=True)
-        pre = pre.iloc[order].reset_index(drop=True)
+        table = frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True)
+        fl = flag_frames[0] if len(frames) == 1 else pd.concat(flag_frames, ignore_index=True)
+        fl = fl.fillna(Invalid.NOT_MEASURED).astype(np.int8)
+        ts = np.concatenate(ts_parts)
+        pk = np.concatenate(pk_parts)
+        offs = np.cumsum([0] + [len(f) for f in frames])
+        if any(text_parts):  # text timestamps (ISO 8601 ...): parsed once, vectorized
+            where = np.array([o + j for o, tp in zip(offs, text_parts) for j in tp], dtype=np.int64)
+            strs = pd.Series([v for tp in text_parts for v in tp.values()], dtype="string")
+            ts[where] = parse_timestamps(strs.str.strip().str.strip(",;|\t[] ")).to_numpy(dtype=float)
+        lines_ = table["line"].to_numpy()
+        if len(lines_) > 1 and (np.diff(lines_) < 0).any():  # several specs: back into file order
+            order = np.argsort(lines_, kind="stable")
+            table = table.iloc[order].reset_index(drop=True)
+            fl = fl.iloc[order].reset_index(drop=True)
+            ts, pk = ts[order], pk[order]
         for c in table.columns:  # signals one spec has and another lacks
             if c in ("line",) or table[c].dtype == bool:
                 continue
@@ -509,16 +424,14 @@ def parse_togsnav(
     else:
         table = pd.DataFrame({"line": pd.Series(dtype=np.int64)})
         fl = pd.DataFrame(index=table.index)
-        pre = pd.Series([], dtype="string")
+        ts, pk = np.zeros(0), np.zeros(0, np.int8)
 
     # time: logger timestamps if the lines have them, else the nominal rate
     slot = np.cumsum(is_data) - 1  # sample slot of every line; rejected sentences keep theirs
     line_idx = table["line"].to_numpy() - 1
     stats_time: dict = {}
     start_utc = None
-    pre = pre.str.strip().str.strip(",;|\t[] ")
-    has_ts = pre.str.len().fillna(0).to_numpy() > 0
-    ts = parse_timestamps(pre).to_numpy(dtype=float).copy() if has_ts.any() else np.full(len(pre), np.nan)
+    has_ts = pk > 0
     if has_ts.any():
         bad_ts = has_ts & np.isnan(ts)
         if bad_ts.any():
