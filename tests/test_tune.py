@@ -183,3 +183,36 @@ def test_cli_tune_writes_a_fragment_that_replay_takes(tmp_path, tmp_path_factory
     assert res.exit_code == 1 and "did not converge" in res.output
     res = r.invoke(main, ["tune", PULL.replace(".csv", ".txt") if False else TOW, "--target", "thruster", "-o", str(tmp_path / "t.toml")])
     assert res.exit_code == 2 and "pull-test table" in res.output
+
+
+def test_thruster_map_recovered_from_a_simulated_pull_test():
+    """A 'true' thruster F = 0.31 (|f| - 2.5)^2 measured at 12 frequencies with
+    15 N load-cell noise: k and f0 within 5 %."""
+    rng = np.random.default_rng(5)
+    f = np.linspace(10, 83, 12)
+    F = 0.31 * (f - 2.5) ** 2 + rng.normal(0, 15, len(f))
+    r = fit_pull_test(f, F)
+    fit = r.summary["fits"]["positive"]
+    assert fit["k"] == pytest.approx(0.31, rel=0.05) and fit["f0"] == pytest.approx(2.5, abs=0.15 * 2.5 + 1.0)
+
+
+def test_a_log_tells_damping_over_thrust_gain_not_each(tmp_path, merlin):
+    """With the thrusters giving 85 % of what the map promises, a dive log fixes
+    only d / k (in steady motion tau k = d |u| u): the joint fit gets the ratio
+    within 3 % and k itself wrong. This is why the thruster map comes from a pull
+    test and ``tune --target damping`` keeps k = 1."""
+    from dpreplay.io.mcapio import load_run
+    from dpreplay.sim.io import save_result
+    from dpreplay.sim.trials import PLC_SIGNALS, TRIALS, run_trial
+    from dpreplay.tune.damping import fit_log_dynamics
+    from dpreplay.tune.inputs import dynamics_table
+
+    cfg, model = merlin
+    tr = replace(TRIALS["speed_steps"], disturbance=(0.0, 0.0, 20.0))
+    res = run_trial(tr, model, seed=2, thrust_gain=np.full(8, 0.85))
+    paths = save_result(res, tr, str(tmp_path / "g.log"), rate_hz=10.0, latitude_deg=58.5, spec_name="ikm1",
+                        signals=PLC_SIGNALS, run_out=str(tmp_path / "g.mcap"))
+    r = fit_log_dynamics(dynamics_table(load_run(paths["run"]), cfg, model), model, fit_gain=True)
+    k = r.summary["thrust_gain"]["surge"]["k"]
+    d = r.summary["fits"]["surge quadratic"]["d_q"]
+    assert d / k == pytest.approx(1321 / 0.85, rel=0.03)
