@@ -196,23 +196,24 @@ def test_thruster_map_recovered_from_a_simulated_pull_test():
     assert fit["k"] == pytest.approx(0.31, rel=0.05) and fit["f0"] == pytest.approx(2.5, abs=0.15 * 2.5 + 1.0)
 
 
-def test_a_log_tells_damping_over_thrust_gain_not_each(tmp_path, merlin):
-    """With the thrusters giving 85 % of what the map promises, a dive log fixes
-    only d / k (in steady motion tau k = d |u| u): the joint fit gets the ratio
-    within 3 % and k itself wrong. This is why the thruster map comes from a pull
-    test and ``tune --target damping`` keeps k = 1."""
+def test_damping_and_thrust_gain_recovered_together_from_a_simulated_log(tmp_path, merlin):
+    """The thrusters give 85 % of what the map promises and the surge damping is 20 %
+    higher: from the speed steps of a log both come out within 5 %, and the
+    fragment rescales the thruster map (k significantly below 1)."""
     from dpreplay.io.mcapio import load_run
     from dpreplay.sim.io import save_result
     from dpreplay.sim.trials import PLC_SIGNALS, TRIALS, run_trial
-    from dpreplay.tune.damping import fit_log_dynamics
-    from dpreplay.tune.inputs import dynamics_table
 
     cfg, model = merlin
+    plant = replace(model, D_q=model.D_q * np.array([1.2, 1.0, 1, 1, 1, 1]))
     tr = replace(TRIALS["speed_steps"], disturbance=(0.0, 0.0, 20.0))
-    res = run_trial(tr, model, seed=2, thrust_gain=np.full(8, 0.85))
+    res = run_trial(tr, model, seed=2, plant=plant, thrust_gain=np.full(8, 0.85))
     paths = save_result(res, tr, str(tmp_path / "g.log"), rate_hz=10.0, latitude_deg=58.5, spec_name="ikm1",
                         signals=PLC_SIGNALS, run_out=str(tmp_path / "g.mcap"))
-    r = fit_log_dynamics(dynamics_table(load_run(paths["run"]), cfg, model), model, fit_gain=True)
-    k = r.summary["thrust_gain"]["surge"]["k"]
-    d = r.summary["fits"]["surge quadratic"]["d_q"]
-    assert d / k == pytest.approx(1321 / 0.85, rel=0.03)
+    r = tune("damping", [load_run(paths["run"])], [], cfg, ControlConfig(), model)
+    g = r.summary["thrust_gain"]
+    assert g["surge"]["k"] == pytest.approx(0.85, rel=0.05) and g["sway"]["k"] == pytest.approx(0.85, rel=0.05)
+    d = r.fragment["vehicle"]["damping"]
+    assert d["quadratic"][0] == pytest.approx(1.2 * 1321, rel=0.05) and d["quadratic"][1] == pytest.approx(2525, rel=0.05)
+    th = r.fragment["vehicle"]["thrusters"]
+    assert th["map"] == "table" and th["thrust_gain_fitted"] == pytest.approx(0.85, rel=0.05)

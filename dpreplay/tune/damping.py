@@ -86,9 +86,8 @@ def fit_log_dynamics(table: pd.DataFrame, model, min_points: int = 200, fit_gain
                                 f"{np.ptp(np.abs(u[m])) if m.any() else 0.0:.2f} m/s)")
         if not names:
             continue
-        # k and d are nearly collinear (in steady motion tau = d |u| u): only the
-        # short accelerations tell them apart, too weakly to trust without a thrust
-        # measurement. k is fixed to 1 (the map of the pull test) unless asked for.
+        # k and d are collinear in steady motion (tau k = d |u| u); the accelerations
+        # of the speed steps tell them apart. Without a varying tau k stays 1.
         k_free = fit_gain and len(F) > 0 and np.std(F) > 10.0
         A = np.column_stack(([F] if k_free else []) + cols + [-np.ones(len(F))])
         rhs = y if k_free else y - F

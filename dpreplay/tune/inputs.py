@@ -15,34 +15,48 @@ def truth_on(df: pd.DataFrame, truth: pd.DataFrame) -> dict:
             for c in ("N", "E", "u_s", "v_s", "D", "D_dot") if c in truth.columns}
 
 
-def dynamics_table(run, cfg, model) -> pd.DataFrame:
-    """t, tau_X, tau_Y, relative velocity (water track where the DVL gives it,
-    else the estimate minus the estimated current) and the acceleration, in the
-    body-seabed frame. The acceleration is the forward difference of the raw
-    bottom-track velocity, which pairs it with the force of the same step and
-    does not lean on the model (a smoothed estimate would carry the model's own
-    damping into the fit)."""
+def dynamics_table(run, cfg, model, window_s: float = 1.0) -> pd.DataFrame:
+    """Rows for ``fit_log_dynamics``: over windows of ``window_s`` the mean force
+    tau_X, tau_Y, the mean relative velocity (water track where the DVL gives it,
+    else the estimate minus the estimated current) and the acceleration as the
+    velocity change of the raw bottom track across the window, all in the
+    body-seabed frame.
+
+    Why a window and the raw DVL: a smoothed estimate would carry the model's own
+    damping into the fit, and a one-step difference correlates with the force the
+    closed loop computed from the same noisy sample (the controller reacts to the
+    noise), which biases the thrust gain. Over a second both effects are small."""
     out = replay(run, cfg, model, smooth=True)
     inp = estimator_inputs(out)
     s = out.streams["smoothed"]
-    t = s["t"].to_numpy(float)
-    psi = np.interp(t, inp["t"], np.unwrap(np.nan_to_num(inp["psi"].to_numpy(float))))
+    t = inp["t"].to_numpy(float)
+    psi = np.unwrap(np.nan_to_num(inp["psi"].to_numpy(float)))
     c, sn = np.cos(psi), np.sin(psi)
     us, vs = s["u_s_hat_smooth"].to_numpy(), s["v_s_hat_smooth"].to_numpy()
     uc = c * s["N_c_hat_smooth"].to_numpy() + sn * s["E_c_hat_smooth"].to_numpy()
     vc = -sn * s["N_c_hat_smooth"].to_numpy() + c * s["E_c_hat_smooth"].to_numpy()
-    ur = inp["u_wt"].to_numpy(float) if "u_wt" in inp else np.full(len(t), np.nan)
-    vr = inp["v_wt"].to_numpy(float) if "v_wt" in inp else np.full(len(t), np.nan)
+    col = lambda name, fallback: inp[name].to_numpy(float) if name in inp else fallback  # noqa: E731
+    ur = col("u_wt", np.full(len(t), np.nan))
+    vr = col("v_wt", np.full(len(t), np.nan))
     ur = np.where(np.isfinite(ur), ur, us - uc)
     vr = np.where(np.isfinite(vr), vr, vs - vc)
-    def fwd(x):
-        d = np.full(len(t), np.nan)
-        d[:-1] = np.diff(x) / np.diff(t)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.1
+    m = max(1, int(round(window_s / dt)))
+
+    def diff(x):
+        d = np.full(len(x), np.nan)
+        if len(x) > m:
+            d[:-m] = (x[m:] - x[:-m]) / (t[m:] - t[:-m])
         return d
 
-    ubt = inp["u_bt"].to_numpy(float) if "u_bt" in inp else us
-    vbt = inp["v_bt"].to_numpy(float) if "v_bt" in inp else vs
-    tab = pd.DataFrame({"t": t, "u_r": ur, "v_r": vr, "u_dot": fwd(ubt), "v_dot": fwd(vbt)})
+    def mean(x):
+        out_ = np.full(len(x), np.nan)
+        if len(x) > m:
+            cs = np.concatenate([[0.0], np.cumsum(np.nan_to_num(x))])
+            out_[:-m] = (cs[m:-1] - cs[:-m - 1]) / m if m > 1 else x[:-1]
+        return out_
+
+    tab = pd.DataFrame({"t": t, "u_r": mean(ur), "v_r": mean(vr), "u_dot": diff(col("u_bt", us)), "v_dot": diff(col("v_bt", vs))})
     for a in ("tau_X", "tau_Y"):
-        tab[a] = inp[a].to_numpy(float) if a in inp else np.nan
+        tab[a] = mean(inp[a].to_numpy(float)) if a in inp else np.nan
     return tab

@@ -41,13 +41,14 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
         elif runs:
             from dpreplay.tune.inputs import dynamics_table
 
-            res = fit_log_dynamics(pd.concat([dynamics_table(r, cfg, model) for r in runs], ignore_index=True), model)
+            res = fit_log_dynamics(pd.concat([dynamics_table(r, cfg, model) for r in runs], ignore_index=True), model,
+                                   fit_gain=True)
         else:
             raise UsageError("--target damping needs a tow-tank table (.csv) or Runs (.mcap)")
         frag = damping_fragment(model, res.fragment["damping_axes"])
         gains = res.fragment.get("thrust_gain", {})
-        ks = [g["k"] for g in gains.values() if g.get("identifiable")]
-        if ks:  # the thrusters give k times what the map promises: rescale the map
+        ks = [g["k"] for g in gains.values() if g.get("identifiable") and abs(g["k"] - 1) > 3 * g["k_std"]]
+        if ks:  # the thrusters give k times what the map promises (significantly): rescale the map
             frag["vehicle"]["thrusters"] = _scaled_map(model, float(np.mean(ks)))
         res.fragment = frag
         return res
