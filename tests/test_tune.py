@@ -181,7 +181,7 @@ def test_cli_tune_writes_a_fragment_that_replay_takes(tmp_path, tmp_path_factory
     assert res.exit_code == 0, res.output
     res = r.invoke(main, ["tune", paths["run"], "--target", "damping", "-o", str(tmp_path / "x.toml")])
     assert res.exit_code == 1 and "did not converge" in res.output
-    res = r.invoke(main, ["tune", PULL.replace(".csv", ".txt") if False else TOW, "--target", "thruster", "-o", str(tmp_path / "t.toml")])
+    res = r.invoke(main, ["tune", TOW, "--target", "thruster", "-o", str(tmp_path / "t.toml")])  # a drag table is no pull test
     assert res.exit_code == 2 and "pull-test table" in res.output
 
 
