@@ -37,12 +37,20 @@ def main():
 
     \b
     A typical session:
-      dpreplay ingest capture.log dvl.pd0 -o dive.mcap --rig rig.toml
+      dpreplay ingest capture.log plc.csv -o dive.mcap --rig rig.toml
       dpreplay info dive.mcap
-      dpreplay export dive.mcap -o dive.parquet
+      dpreplay replay dive.mcap -o dive-replayed.mcap        # estimators, controller
+      dpreplay tune dive.mcap --target ekf -o ekf.toml       # fit Q and R
+      dpreplay replay dive.mcap -o tuned.mcap --config ekf.toml
+      dpreplay report results tuned.mcap -o report.html --json summary.json
+      dpreplay export tuned.mcap --rerun dive.rrd
+
+    \b
+    Rehearse ashore: dpreplay simulate --list; dpreplay report plan -o plan.html
 
     A Run (.mcap) opens in Foxglove: one channel per sensor group, the raw lines
-    on /raw/<source>, parser statistics in the metadata.
+    on /raw/<source>, the vehicle pose on /vehicle/pose after replay
+    (layout: docs/foxglove-layout.json), parser statistics in the metadata.
     """
 
 
@@ -259,7 +267,7 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
 @click.option("--no-control", is_flag=True, help="Run the estimators only (no controller and allocation).")
 @click.option("--json", "as_json", is_flag=True, help="Print the diagnostics as JSON.")
 def replay(run, output, configs, sets, variant, smooth, no_control, as_json):
-    """Run the navigation system of the thesis offline on a Run.
+    """Run the thesis' DP system offline on a Run: estimators, then controller.
 
     Signal checks (wild points, frozen and stuttering signals), the DVL lock
     logic (Figure 5.3), the horizontal EKF (N, E, surge, sway, current, bias) and
@@ -325,9 +333,10 @@ def _print_diagnostics(d: dict) -> None:
 @click.option("--set", "sets", multiple=True, help="Override a value, e.g. --set vehicle.thrusters.tau_max=1500.")
 @click.option("--json", "as_json", is_flag=True, help="Print the limits per direction as JSON.")
 def capability(output, failed, directions, configs, sets, as_json):
-    """DP capability plot (thesis 3.5, app. E): the largest current the thrusters
-    can hold the vehicle against, from the thruster limit, T (3.31), the
-    allocation and the tow-tank damping.
+    """The DP capability polar plot: the largest current held, per direction.
+
+    Thesis 3.5 and app. E: from the thruster limit, T (3.31), the allocation and
+    the tow-tank damping.
 
     \b
     Example:
