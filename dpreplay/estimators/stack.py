@@ -164,4 +164,4 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
         levels += [w.get("whiteness_level", "n/a") for w in d.get("whiteness", {}).values()]
     levels += [diag["dvl"]["dead_reckoning_level"], diag["dvl"]["unsuitable_level"]]
     diag["overall"] = dg.worst(levels) if diag["finite"] else "fail"
-    return StackResult(pd.DataFrame(est), pd.DataFrame(inn), lock_df, checks_df, findings, smoothed, diag)
+    return StackResult(pd.DataFrame(est, copy=False), pd.DataFrame(inn, copy=False), lock_df, checks_df, findings, smoothed, diag)

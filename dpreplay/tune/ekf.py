@@ -101,7 +101,7 @@ def fit_filter(runs_args: list, spec: dict, truth_fun=None, seed: int = 0) -> di
             return vals[0], (np.array(vals[1:]) - vals[0]) / h
 
         best = minimize(fun_grad, theta0, jac=True, method="L-BFGS-B", bounds=[BOUNDS] * len(theta0),
-                        options={"maxiter": 200, "ftol": 1e-10})
+                        options={"maxiter": 200, "ftol": 1e-9})
     curv = curvature(fun, best.x)
     out = {}
     for (name, _), v, c in zip(spec.items(), best.x, curv):
