@@ -414,7 +414,11 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
         raise click.UsageError(f"give one --truth per Run ({len(runs)} Runs, {len(truths)} truths)")
     tr = [_read_csv(p) for p in truths] if truths else None
     hold = [_load(p, load_run, raw=False) for p in holdout]
-    res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed)
+    show = sys.stderr.isatty() and not as_json
+    with click.progressbar(length=1, label=f"fitting {target}", file=sys.stderr, hidden=not show,
+                           show_eta=False) as bar:  # the optimisers report no length: a spinner line
+        res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed)
+        bar.update(1)
     header = f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}\nconverged: {res.converged}"
     with atomic_output(output) as fh:
         fh.write(to_toml(res.fragment, header).encode())
@@ -543,11 +547,13 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
     cfg, model = replay_settings()
     ctrl = control_settings()
     loaded = []
-    for p in runs:
-        r = _load(p, load_run, raw=False)
-        if "estimates" not in r.streams:
-            r = do_replay(r, cfg, model, control=ctrl)
-        loaded.append(r)
+    show = sys.stderr.isatty() and json_out != "-"
+    with click.progressbar(runs, label="loading and replaying", file=sys.stderr, hidden=not show) as bar:
+        for p in bar:
+            r = _load(p, load_run, raw=False)
+            if "estimates" not in r.streams:
+                r = do_replay(r, cfg, model, control=ctrl)
+            loaded.append(r)
     compares = None
     if compare_cfg:
         c2, m2 = replay_settings([compare_cfg])
