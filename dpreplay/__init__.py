@@ -4,7 +4,12 @@ The reference system is the Merlin WR200 DP system (Knausgård, NTNU 2013).
 Library entry points:
 
     from dpreplay.ingest import ingest_files
-    from dpreplay.run import Run, load_run, save_run
+    from dpreplay.io.mcapio import load_run, save_run
+    from dpreplay.replay import replay
 """
+
+from dpreplay._cache import configure as _configure_cache
+
+_configure_cache()  # before any module imports numba
 
 __version__ = "0.1.0"

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from dpreplay.cli import main
 from dpreplay.config import replay_settings
 from dpreplay.control.capability import capability
-from dpreplay.control.controller import I_ETA, I_NU, N_CSTATE, N_DIAG, controller_step
+from dpreplay.control.controller import I_ETA, I_NU, N_DIAG, controller_step, initial_memory
 from dpreplay.control.params import AS_FLOWN, ControlConfig, pack_control
 from dpreplay.model.dynamics import pack
 from dpreplay.sim.trials import TRIALS, run_trial
@@ -141,7 +141,7 @@ def test_no_tau_step_larger_than_the_bound_at_a_mode_change(ne, D, rp, psi, vel,
     (a position error of metres) breaks this bound."""
     merlin = replay_settings()[1]
     cp, p = pack_control(ControlConfig()), pack(merlin)
-    cs = np.zeros(N_CSTATE)
+    cs = initial_memory(ControlConfig())
     eta = np.array([ne[0], ne[1], D, rp[0], rp[1], psi])
     eta_dot = np.array(vel)
     nu = np.array(vel)
@@ -162,7 +162,7 @@ def test_anti_windup_keeps_integrals_inside_their_limits(err, mode):
     merlin = replay_settings()[1]
     cfg = ControlConfig()
     cp, p = pack_control(cfg), pack(merlin)
-    cs = np.zeros(N_CSTATE)
+    cs = initial_memory(ControlConfig())
     _step(cs, cp, p, np.array([0, 0, 20, 0, 0, 0.5]), np.zeros(6), np.zeros(6), mode)  # lock here
     eta = np.array([err[0], err[1], 20 + err[2], 0.01 * err[3], 0.01 * err[4], 0.5 + 0.1 * err[5]])
     for _ in range(600):  # a minute with a large, constant error
@@ -222,3 +222,20 @@ def test_replay_without_pilot_or_mode_holds_station_where_the_log_starts(tmp_pat
     assert c.N_d[first] == pytest.approx(e.N_hat[first])
     # heading and depth were held from the first sample (auto attitude and depth while the DVL acquired)
     assert c["mode"][0] == 3 and (c.psi_d[: first + 1] == run.streams["togsnav"].psi[0]).all()
+
+
+def test_replay_holds_setpoints_given_with_set(tmp_path_factory, merlin):
+    from dataclasses import replace as rp
+
+    from conftest import simulated
+    from dpreplay.config import control_settings
+    from dpreplay.estimators.params import EstimatorConfig
+    from dpreplay.replay import replay
+
+    run, _, _ = simulated(tmp_path_factory, "drift", seed=3)
+    ctrl = control_settings(sets=["control.setpoint_N=2.0", "control.setpoint_psi_deg=90"])
+    c = replay(run, EstimatorConfig(), merlin, control=ctrl).streams["control"]
+    dp = c["mode"] == 4
+    assert (c.N_d[dp] == 2.0).all() and (c.psi_d == np.radians(90)).all()
+    assert (c.tau_X[dp] > 0).mean() > 0.9 or (c.tau_Y[dp].abs() > 0).mean() > 0.9  # pushing towards 2 m north
+    assert not np.isfinite(rp(ctrl, setpoint_N=float("nan")).setpoint_N)

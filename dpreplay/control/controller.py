@@ -29,8 +29,8 @@ KNOB_T, RESET_RATE, RESET_ZERO = SLICES["knob_T"][0], SLICES["reset_rate"][0], S
 WRAP_AS_FLOWN, USE_CURRENT, AS_FLOWN = SLICES["wrap_as_flown"][0], SLICES["use_current"][0], SLICES["as_flown"][0]
 
 # controller memory layout
-REF_X, REF_V, KNOB, ETA_D, LOCKED, I_ETA, I_NU, MODE_PREV, INIT = 0, 4, 8, 10, 16, 22, 28, 34, 35
-N_CSTATE = 36
+REF_X, REF_V, KNOB, ETA_D, LOCKED, I_ETA, I_NU, MODE_PREV, INIT, FIXED = 0, 4, 8, 10, 16, 22, 28, 34, 35, 36
+N_CSTATE = 42  # FIXED: a setpoint given for the first lock of each DOF (NaN: where the vehicle is)
 # per-step diagnostics layout
 D_MODE, D_ETA_D, D_NU_D, D_ACTIVE = 0, 1, 7, 11
 N_DIAG = 15
@@ -118,7 +118,9 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
             if i == 3 or i == 4:
                 cs[ETA_D + i] = cs[KNOB + i - 3]
             elif cs[LOCKED + i] == 0.0:
-                cs[ETA_D + i] = eta[i]  # lock where the stick was released
+                fixed = cs[FIXED + i]
+                cs[ETA_D + i] = fixed if fixed == fixed else eta[i]  # lock where the stick was released
+                cs[FIXED + i] = np.nan  # a given setpoint holds until the pilot moves the axis
             cs[LOCKED + i] = 1.0
             if i == 5:
                 e = heading_error(eta[5], cs[ETA_D + 5], cp[WRAP_AS_FLOWN] > 0.5)
@@ -279,3 +281,12 @@ def controller_inputs_log(XH, XV, phi, theta, psi, pqr):
     for k in range(n):
         controller_inputs(XH[k], XV[k], phi[k], theta[k], psi[k], pqr[k], eta[k], eta_dot[k], nu[k], nu_c[k])
     return eta, eta_dot, nu, nu_c
+
+
+def initial_memory(cfg) -> np.ndarray:
+    """Controller memory at the start, with the configured setpoints
+    (``--set control.setpoint_N=...``) waiting for the first lock."""
+    cs = np.zeros(N_CSTATE)
+    for i, v in zip(range(6), (cfg.setpoint_N, cfg.setpoint_E, cfg.setpoint_D, np.nan, np.nan, np.radians(cfg.setpoint_psi_deg))):
+        cs[FIXED + i] = v
+    return cs

@@ -38,6 +38,11 @@ class ControlConfig:
     reset_zero: float = 0.01
     heading_wrap_as_flown: bool = False  # app. D's sign error
     use_current: bool = True  # feed back damping on relative velocity with the estimated current
+    # fixed setpoints for a replay (NaN: lock where the vehicle is when the axis is first held)
+    setpoint_N: float = float("nan")
+    setpoint_E: float = float("nan")
+    setpoint_D: float = float("nan")
+    setpoint_psi_deg: float = float("nan")
     available: tuple = (True,) * 8  # thruster availability mask
     weights: tuple = (1.0,) * 8  # allocation weights
 

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from dpreplay.control.allocation import pseudo_inverse
-from dpreplay.control.controller import N_CSTATE
+from dpreplay.control.controller import initial_memory
 from dpreplay.control.params import ControlConfig, default_control, mode_code, pack_control
 from dpreplay.estimators.params import EstimatorConfig, horizontal_prm, vertical_prm
 from dpreplay.model.dynamics import pack
@@ -147,7 +147,7 @@ def run_trial(tr: Trial, model: VehicleModel, seed: int = 0, rate_hz: float = 10
     out = closed_loop(
         x0, sub, SIM_DT, cur, _tether(tr, ts, x0[5]) + _disturbance(tr, rng, ns, SIM_DT), wave, _pilot_arrays(tr, t), np.full(n, mode_code(tr.mode), np.int64),
         lost, noise, tr.seabed_depth, np.array([sm.altitude_min, sm.altitude_max]), pack(plant), pack(model),
-        pack_control(ctrl), np.zeros(N_CSTATE), horizontal_prm(model, est.variant), np.array(hp.q), np.array(hp.r),
+        pack_control(ctrl), initial_memory(ctrl), horizontal_prm(model, est.variant), np.array(hp.q), np.array(hp.r),
         np.diag(hp.P0), hp.use_water_track, vertical_prm(model, est.variant), np.array(vp.q), np.array(vp.r),
         np.diag(vp.P0), float(hp.use_tau), est.h_max,
         np.array([est.lock.uptime_s, est.lock.max_dropout_s, est.lock.stutter_window_s, est.lock.stutter_max_drops], float),

@@ -1,0 +1,28 @@
+"""Where numba keeps dpreplay's compiled kernels.
+
+numba's own cache checks only the file that defines a function, not the files of
+the functions it calls or inlines, so after an edit or an upgrade it can load a
+kernel built from older code. dpreplay therefore keys the cache directory by a
+hash of all its sources: new code, new directory. A user's NUMBA_CACHE_DIR wins."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+
+def source_hash() -> str:
+    h = hashlib.sha256()
+    root = Path(__file__).parent
+    for p in sorted(root.rglob("*.py")):
+        h.update(str(p.relative_to(root)).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def configure() -> None:
+    if "NUMBA_CACHE_DIR" in os.environ:
+        return
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    os.environ["NUMBA_CACHE_DIR"] = os.path.join(base, "dpreplay", "numba", source_hash())
