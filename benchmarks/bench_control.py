@@ -12,8 +12,6 @@
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 
 
@@ -22,9 +20,6 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=10.0)
     ap.add_argument("--filterpy-steps", type=int, default=20000)
     a = ap.parse_args()
-    here = os.path.dirname(os.path.abspath(__file__))
-    sys.path.insert(0, os.path.dirname(here))
-    sys.path.insert(0, here)
     from bench_estimators import filterpy_rate, make_inputs
 
     from dpreplay.config import replay_settings

@@ -151,14 +151,23 @@ def as_dict(rig: RigConfig) -> dict:
 # A replay config (or a tune fragment) may hold [estimators], [vehicle] and the rig
 # sections; a fragment changes only what it names.
 
-def _from_dataclass(cls, d: dict, where: str, prefix: str, base):
-    """A frozen dataclass ``base`` with the keys of ``d`` replaced, typed like the defaults."""
+def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict | None = None):
+    """A frozen dataclass ``base`` with the keys of ``d`` replaced, typed like the
+    defaults (tuples keep their length and element type); ``choices`` names the
+    allowed values of string fields."""
     fs = {f.name: f for f in fields(cls)}
     _check(d, set(fs), where, prefix)
     kw = {}
     for k, v in d.items():
         cur = getattr(base, k)
         key = f"{prefix}{k}"
+        if choices and k in choices and v not in choices[k]:
+            raise ConfigError(f"must be one of {', '.join(choices[k])}", where, key)
+        if isinstance(cur, tuple) and cur and all(isinstance(a, bool) for a in cur):
+            if not isinstance(v, list) or len(v) != len(cur) or not all(isinstance(a, bool) for a in v):
+                raise ConfigError(f"must be a list of {len(cur)} true/false", where, key)
+            kw[k] = tuple(v)
+            continue
         if isinstance(cur, bool):
             if not isinstance(v, bool):
                 raise ConfigError(f"must be true or false, not {v!r}", where, key)
@@ -291,10 +300,8 @@ def parse_sets(sets) -> dict:
     return out
 
 
-def replay_settings(config_paths=(), sets=(), variant: str | None = None):
-    """(EstimatorConfig, VehicleModel) from config files (later ones win), --set and --variant."""
-    from dpreplay.model.params import with_outfits
-
+def layered(config_paths=(), sets=()) -> tuple[dict, str]:
+    """Config files merged in order (later ones win), then ``--set``; and where it came from."""
     d: dict = {}
     where = "<defaults>"
     for p in config_paths or ():
@@ -304,6 +311,14 @@ def replay_settings(config_paths=(), sets=(), variant: str | None = None):
     if extra:
         d = _merge(d, extra)
         where = f"{where} + --set" if config_paths else "--set"
+    return d, where
+
+
+def replay_settings(config_paths=(), sets=(), variant: str | None = None):
+    """(EstimatorConfig, VehicleModel) from config files (later ones win), --set and --variant."""
+    from dpreplay.model.params import with_outfits
+
+    d, where = layered(config_paths, sets)
     _check(d, {"estimators", "vehicle", "rig", "togsnav", "plc", "control"}, where, "")
     cfg = estimator_config(d, where, variant)
     veh = dict(d.get("vehicle", {}))
@@ -321,35 +336,15 @@ def control_config(d: dict, where: str, variant: str | None = None, base_overrid
     """ControlConfig from the [control] table (a fragment changes only what it names)."""
     from dpreplay.control.params import MODES, default_control
 
-    ctl = d.get("control", {})
-    v = variant or d.get("estimators", {}).get("variant", "corrected")
-    base = default_control(v)
+    name = variant or d.get("estimators", {}).get("variant", "corrected")
+    base = default_control(name)
     if base_overrides:
         base = replace(base, **base_overrides)
-    cfg = _from_dataclass(type(base), {k: v for k, v in ctl.items() if k not in ("available", "mode")}, where, "control.", base)
-    if "mode" in ctl:
-        if ctl["mode"] not in MODES:
-            raise ConfigError(f"must be one of {', '.join(MODES)}", where, "control.mode")
-        cfg = replace(cfg, mode=ctl["mode"])
-    if "available" in ctl:
-        a = ctl["available"]
-        if not isinstance(a, list) or len(a) != 8 or not all(isinstance(x, bool) for x in a):
-            raise ConfigError("must be a list of 8 true/false", where, "control.available")
-        cfg = replace(cfg, available=tuple(a))
-    return cfg
+    return _from_dataclass(type(base), d.get("control", {}), where, "control.", base, {"mode": MODES})
 
 
 def control_settings(config_paths=(), sets=(), variant: str | None = None, base_overrides: dict | None = None):
-    d: dict = {}
-    where = "<defaults>"
-    for p in config_paths or ():
-        d = _merge(d, load_toml(p))
-        where = p
-    extra = parse_sets(sets)
-    if extra:
-        d = _merge(d, extra)
-        where = f"{where} + --set" if config_paths else "--set"
-    return control_config(d, where, variant, base_overrides)
+    return control_config(*layered(config_paths, sets), variant, base_overrides)
 
 
 def _toml_value(v) -> str:

@@ -242,6 +242,15 @@ def vertical_predict(x, P, tau_z, h, prm, q, h_max, ws, store):
             Phit[:] = (np.eye(nx) + hs * F) @ Phit
 
 
+@njit(**_FAST)
+def _outputs(n, nx, nz, store):
+    """Per-sample results of a filter run; the smoother's arrays only with ``store``."""
+    ns = n if store else 1
+    return (np.empty((n, nx)), np.empty((n, nx)), np.full((n, nz), np.nan), np.full((n, nz), np.nan),
+            np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros((ns, nx)), np.zeros((ns, nx, nx)),
+            np.zeros((ns, nx, nx)), np.zeros((ns, nx, nx)))
+
+
 H_GROUPS = np.array([[0, 2], [2, 2]])  # bottom track, water track
 V_GROUPS = np.array([[0, 1], [1, 1]])  # depth, altitude
 
@@ -254,12 +263,7 @@ def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store
     (bt, wt), if ``store`` what the RTS smoother needs, and the negative
     log-likelihood of each update (NaN without one)."""
     n = t.shape[0]
-    X, Pd = np.empty((n, NX_H)), np.empty((n, NX_H))
-    innov, Sd, nis = np.full((n, NZ_H), np.nan), np.full((n, NZ_H), np.nan), np.full((n, 2), np.nan)
-    LL = np.full(n, np.nan)
-    ns = n if store else 1
-    XP, PP = np.zeros((ns, NX_H)), np.zeros((ns, NX_H, NX_H))
-    PF, PHI = np.zeros((ns, NX_H, NX_H)), np.zeros((ns, NX_H, NX_H))
+    X, Pd, innov, Sd, nis, LL, XP, PP, PF, PHI = _outputs(n, NX_H, NZ_H, store)
     groups = H_GROUPS.copy()
     x, P = x0.copy(), P0.copy()
     ws = workspace(NX_H, NZ_H)
@@ -284,12 +288,7 @@ def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store
 def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
     """Run 6.1.3 over a log. z: (n, 2) depth and altitude."""
     n = t.shape[0]
-    X, Pd = np.empty((n, NX_V)), np.empty((n, NX_V))
-    innov, Sd, nis = np.full((n, NZ_V), np.nan), np.full((n, NZ_V), np.nan), np.full((n, 2), np.nan)
-    LL = np.full(n, np.nan)
-    ns = n if store else 1
-    XP, PP = np.zeros((ns, NX_V)), np.zeros((ns, NX_V, NX_V))
-    PF, PHI = np.zeros((ns, NX_V, NX_V)), np.zeros((ns, NX_V, NX_V))
+    X, Pd, innov, Sd, nis, LL, XP, PP, PF, PHI = _outputs(n, NX_V, NZ_V, store)
     groups = V_GROUPS.copy()
     x, P = x0.copy(), P0.copy()
     ws = workspace(NX_V, NZ_V)

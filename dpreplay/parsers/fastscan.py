@@ -23,13 +23,20 @@ def _is_space(c):
     return c == 32 or c == 9
 
 
-@njit(cache=True)
-def _parse_num(buf, a, b):
-    """(value, status) of buf[a:b]: status 0 ok, 1 empty/nan, 2 bad, 3 too long for the fast path."""
+@njit(cache=True, inline="always")
+def _trim(buf, a, b):
+    """buf[a:b] without leading and trailing blanks (skipinitialspace, both ends)."""
     while a < b and _is_space(buf[a]):
         a += 1
     while b > a and _is_space(buf[b - 1]):
         b -= 1
+    return a, b
+
+
+@njit(cache=True)
+def _parse_num(buf, a, b):
+    """(value, status) of buf[a:b]: status 0 ok, 1 empty/nan, 2 bad, 3 too long for the fast path."""
+    a, b = _trim(buf, a, b)
     if a == b:
         return np.nan, 1
     if b - a == 3 and (buf[a] | 32) == 110 and (buf[a + 1] | 32) == 97 and (buf[a + 2] | 32) == 110:
@@ -87,10 +94,7 @@ def _parse_num(buf, a, b):
 
 @njit(cache=True)
 def _parse_hex(buf, a, b):
-    while a < b and _is_space(buf[a]):
-        a += 1
-    while b > a and _is_space(buf[b - 1]):
-        b -= 1
+    a, b = _trim(buf, a, b)
     if a == b:
         return np.nan, 1
     v = 0
