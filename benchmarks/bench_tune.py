@@ -22,8 +22,7 @@ def main() -> None:
 
     from dpreplay.config import replay_settings
     from dpreplay.control.params import ControlConfig
-    from dpreplay.estimators.ekf import horizontal_filter
-    from dpreplay.estimators.stack import prepare
+    from dpreplay.estimators.stack import prepare, run_filter
     from dpreplay.replay import estimator_inputs
     from dpreplay.sim.scenarios import SCENARIOS, run_scenario
     from dpreplay.tune.run import tune
@@ -48,11 +47,11 @@ def main() -> None:
     t0 = time.perf_counter()
     r = tune("ekf", [run], [], cfg, ControlConfig(), model)
     wall = time.perf_counter() - t0
-    args = prepare(df, cfg, model).h_args
+    args = prepare(df, cfg, model).horizontal
     t0 = time.perf_counter()
     k = 20
     for _ in range(k):
-        horizontal_filter(*args)
+        run_filter(args)
     ev = k / (time.perf_counter() - t0)
     fp_steps = filterpy_rate(df.assign(u_bt=np.where(df.bottom_lock > 0.5, df.u_bt, np.nan)), model, min(n, 20000))
     fp_ev = fp_steps / n

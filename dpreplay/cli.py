@@ -116,6 +116,10 @@ def info(run, as_json):
     click.echo(f"{run}: start {s['start_time_utc'] or 'unknown (no timestamps)'}")
     for src in s["sources"]:
         click.echo(f"  source {src['id']}: {src['path']} [{src['kind']}] sha256 {src['sha256'][:16]}... ({src['detected']})")
+        for cs, n in (src.get("coordinates") or {}).items():
+            click.echo(f"    {n} ensembles in {cs} coordinates: {src['coordinate_handling'][cs]}")
+        if src.get("coordinates"):
+            click.echo(f"    {src.get('three_beam_solutions', 0)} 3-beam solutions, {src.get('waves_packets', 0)} waves packets")
     _print_counts(s)
     for name, st in s["streams"].items():
         rate = f"{st['rate_hz']:.2f} Hz" if st["rate_hz"] else "-"
@@ -264,9 +268,13 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
 @click.option("--set", "sets", multiple=True, help="Override one value: --set estimators.lock.uptime_s=10, --set estimators.horizontal.r='[1e-4,1e-4,4e-4,4e-4]'.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="corrected (default): the consistent model; as-flown: the sea-trial configuration of thesis 6.1.")
 @click.option("--smooth", is_flag=True, help="Add an RTS smoother pass (stream 'smoothed'): the best offline estimate.")
-@click.option("--no-control", is_flag=True, help="Run the estimators only (no controller and allocation).")
+@click.option("--control", "control_mode", type=click.Choice(["auto", "hold", "off"]), default="auto", show_default=True,
+              help="auto: run the controller where the Run says what the pilot did (a PLC trace with the mode or "
+                   "pilot inputs, or a rig with dp_vehicle = true); hold: always, holding station where the log "
+                   "starts (a counterfactual without DP information); off: estimators only.")
+@click.option("--no-control", is_flag=True, help="Same as --control off.")
 @click.option("--json", "as_json", is_flag=True, help="Print the diagnostics as JSON.")
-def replay(run, output, configs, sets, variant, smooth, no_control, as_json):
+def replay(run, output, configs, sets, variant, smooth, control_mode, no_control, as_json):
     """Run the thesis' DP system offline on a Run: estimators, then controller.
 
     Signal checks (wild points, frozen and stuttering signals), the DVL lock
@@ -277,9 +285,11 @@ def replay(run, output, configs, sets, variant, smooth, no_control, as_json):
 
     Then the controller and the thrust allocation (stream control: tau, thrust
     and frequency per thruster, saturation, allocation residual, setpoints,
-    mode), driven by the pilot inputs and mode the Run's PLC trace carries; a
-    Run without them is held at the position, depth and heading where it starts
-    (mode from --set control.mode=..., default dp).
+    mode), driven by the pilot inputs and mode the Run's PLC trace carries. A
+    Run without them (a DVL file alone) gets no controller unless --control
+    hold asks for one: it then holds station where the log starts (mode from
+    --set control.mode=..., default dp) and the Run and its report say that this
+    is a counterfactual, not what the vehicle did.
 
     The diagnostics give per sensor the share of NIS outside the chi-square 95%
     bound, the innovation whiteness, gaps and dead-reckoning time, each with
@@ -290,9 +300,10 @@ def replay(run, output, configs, sets, variant, smooth, no_control, as_json):
     from dpreplay.replay import replay as do_replay
 
     cfg, model = replay_settings(configs, sets, variant)
-    ctrl = None if no_control else control_settings(configs, sets, variant)
+    control_mode = "off" if no_control else control_mode
+    ctrl = None if control_mode == "off" else control_settings(configs, sets, variant)
     r = _load(run, load_run)
-    out = do_replay(r, cfg, model, smooth=smooth, control=ctrl)
+    out = do_replay(r, cfg, model, smooth=smooth, control=ctrl, control_mode=control_mode)
     save_run(out, output)
     d = out.meta["replay"].get("diagnostics", {})
     if as_json:

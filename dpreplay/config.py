@@ -39,6 +39,9 @@ class RigConfig:
     format_spec: str | None = None
     togsnav: TogsnavOptions = field(default_factory=TogsnavOptions)
     plc: PlcMapping | None = None
+    dvl_mounting_yaw_deg: float = 0.0  # [dvl]: the DVL's forward axis, clockwise from the vehicle's x axis
+    dvl_min_beams: int = 0  # [dvl]: beams with a range bottom lock needs (0: the DVL's own verdict)
+    dp_vehicle: bool = False  # [rig]: the vehicle flew DP (replay runs the controller without a PLC trace)
     source: str = "<defaults>"
 
 
@@ -70,7 +73,7 @@ def _typed(value, typ, where, key):
     return value
 
 
-_TOGSNAV_TYPES = {"rate_hz": float, "latitude_deg": float, "depth_units": str, "gyro_units": str, "imu_rate_hz": float, "min_beams": int}
+_TOGSNAV_TYPES = {"rate_hz": float, "latitude_deg": float, "depth_units": str, "gyro_units": str, "imu_rate_hz": float}
 _CHOICES = {"depth_units": ("dbar", "m"), "gyro_units": ("rad/sample", "rad/s")}
 
 
@@ -89,9 +92,11 @@ def togsnav_options(d: dict, where: str, base: TogsnavOptions = TogsnavOptions()
 
 
 def rig_from_dict(d: dict, where: str) -> RigConfig:
-    _check(d, {"rig", "togsnav", "plc"}, where, "")
+    _check(d, {"rig", "togsnav", "plc", "dvl"}, where, "")
     rig = d.get("rig", {})
-    _check(rig, {"name", "vehicle", "latitude_deg", "test"}, where, "rig.")
+    _check(rig, {"name", "vehicle", "latitude_deg", "test", "pressure_tare_dbar", "dp_vehicle"}, where, "rig.")
+    dvl = d.get("dvl", {})
+    _check(dvl, {"mounting_yaw_deg", "min_beams"}, where, "dvl.")
     tog = d.get("togsnav", {})
     _check(tog, set(_TOGSNAV_TYPES) - {"latitude_deg"} | {"format", "format_spec"}, where, "togsnav.")
     lat = rig.get("latitude_deg")
@@ -101,6 +106,25 @@ def rig_from_dict(d: dict, where: str) -> RigConfig:
             raise ConfigError("must be within -90..90", where, "rig.latitude_deg")
     opts = togsnav_options(tog, where)
     opts = replace(opts, latitude_deg=lat)
+    tare = rig.get("pressure_tare_dbar", 0.0)
+    if tare == "auto":
+        opts = replace(opts, pressure_tare_auto=True)
+    else:
+        tare = _typed(tare, float, where, "rig.pressure_tare_dbar")
+        if not -1.0 <= tare <= 20.0:
+            raise ConfigError("must be within -1..20 dbar (the reading at the surface), or \"auto\"", where,
+                              "rig.pressure_tare_dbar")
+        opts = replace(opts, pressure_tare_dbar=tare)
+    yaw = _typed(dvl.get("mounting_yaw_deg", 0.0), float, where, "dvl.mounting_yaw_deg")
+    if not -360.0 <= yaw <= 360.0:
+        raise ConfigError("must be within -360..360 degrees", where, "dvl.mounting_yaw_deg")
+    mb = _typed(dvl.get("min_beams", 0), int, where, "dvl.min_beams")
+    if not 0 <= mb <= 4:
+        raise ConfigError("must be 0..4", where, "dvl.min_beams")
+    opts = replace(opts, min_beams=mb)
+    dp = rig.get("dp_vehicle", False)
+    if not isinstance(dp, bool):
+        raise ConfigError(f"must be true or false, not {dp!r}", where, "rig.dp_vehicle")
     plc = mapping_from_dict(d["plc"], where) if "plc" in d else None
     return RigConfig(
         name=_typed(rig.get("name", "unnamed rig"), str, where, "rig.name"),
@@ -111,6 +135,9 @@ def rig_from_dict(d: dict, where: str) -> RigConfig:
         format_spec=tog.get("format_spec"),
         togsnav=opts,
         plc=plc,
+        dvl_mounting_yaw_deg=yaw,
+        dvl_min_beams=mb,
+        dp_vehicle=dp,
         source=where,
     )
 
@@ -163,6 +190,22 @@ def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict |
         key = f"{prefix}{k}"
         if choices and k in choices and v not in choices[k]:
             raise ConfigError(f"must be one of {', '.join(choices[k])}", where, key)
+        if isinstance(cur, dict):
+            if isinstance(v, list):
+                raise ConfigError(f"is a table keyed by name since dpreplay 0.2 ({', '.join(f'{n} = ...' for n in cur)}); "
+                                  "a positional list is not read (re-run tune for a fragment)", where, key)
+            if not isinstance(v, dict):
+                raise ConfigError(f"must be a table ({', '.join(cur)}), not {v!r}", where, key)
+            new = dict(cur)
+            for n, x in v.items():
+                if n not in cur:
+                    raise ConfigError(f"unknown name (known: {', '.join(cur)})", where, f"{key}.{n}")
+                x = _typed(x, float, where, f"{key}.{n}")
+                if not (x >= 0):
+                    raise ConfigError("must be >= 0", where, f"{key}.{n}")
+                new[n] = x
+            kw[k] = new
+            continue
         if isinstance(cur, tuple) and cur and all(isinstance(a, bool) for a in cur):
             if not isinstance(v, list) or len(v) != len(cur) or not all(isinstance(a, bool) for a in v):
                 raise ConfigError(f"must be a list of {len(cur)} true/false", where, key)

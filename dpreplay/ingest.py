@@ -89,7 +89,8 @@ def ingest_files(paths: list[str], rig: RigConfig, progress=None) -> Run:
         if det.kind == "plc":
             plc_files.append((sid, path, data, det))
         elif det.kind == "pd0":
-            results.append((sid, path, data, det, parse_pd0(data, os.path.basename(path))))
+            results.append((sid, path, data, det, parse_pd0(data, os.path.basename(path), rig.dvl_min_beams,
+                                                            rig.dvl_mounting_yaw_deg)))
         else:
             results.append((sid, path, data, det, parse_togsnav(data, det.specs, os.path.basename(path), opts)))
         if progress:
@@ -123,7 +124,8 @@ def ingest_files(paths: list[str], rig: RigConfig, progress=None) -> Run:
         table = res.table.drop(columns=[c for c in ("line", "offset") if c in res.table.columns])
         streams[name] = _shift(table, offset)
         flags[name] = res.flags
-        stream_meta[name] = {"source": sid, "time_source": res.time_source, "offset_s": offset}
+        stream_meta[name] = {"source": sid, "time_source": res.time_source, "offset_s": offset,
+                             "resolution": res.stats.get("resolution", {})}
 
     if "plc" in streams and rig.plc is not None:
         stream_meta["plc"].update(_align_plc(streams, rig))
@@ -171,6 +173,9 @@ def summarize(run: Run) -> dict:
             "size": s.size,
             "detected": s.stats.get("detected"),
             "rejected_by_reason": s.stats.get("rejected_by_reason", {}),
+            **({"coordinates": s.stats.get("coordinates_by_ensemble"), "coordinate_handling": s.stats.get("coordinate_handling"),
+                "three_beam_solutions": s.stats.get("three_beam_solutions"), "waves_packets": s.stats.get("waves_packets")}
+               if s.kind == "pd0" else {}),
         }
         for s in run.sources
     ]

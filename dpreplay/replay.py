@@ -8,8 +8,7 @@ import numpy as np
 import pandas as pd
 from dataclasses import asdict, replace
 
-from dpreplay.control.stack import PILOT, mode_events, run_control
-from dpreplay.estimators.lock import transitions
+from dpreplay.control.stack import PILOT, has_dp_information, mode_events, run_control
 from dpreplay.estimators.params import EstimatorConfig
 from dpreplay.estimators.stack import INPUTS, run_stack
 from dpreplay.model.params import VehicleModel
@@ -37,6 +36,11 @@ def _hold(t_to: np.ndarray, t_from: np.ndarray, x: np.ndarray) -> np.ndarray:
     return out.astype(float)
 
 
+def resolution_of(run: Run) -> dict:
+    """The print step of the primary stream's signals (from its parser)."""
+    return dict(run.meta.get("stream_meta", {}).get(run.primary or "", {}).get("resolution") or {})
+
+
 def estimator_inputs(run: Run) -> pd.DataFrame:
     """The estimator inputs on the primary stream's time base; signals the primary
     stream lacks (tau from a PLC trace) are held from the stream that has them."""
@@ -58,26 +62,41 @@ def estimator_inputs(run: Run) -> pd.DataFrame:
 
 
 def _events(result) -> pd.DataFrame:
-    rows = [(t, "dvl_lock", "dvl_state", f"{a} -> {b}") for t, a, b in
-            transitions(result.dvl_lock["t"].to_numpy(), result.dvl_lock["dvl_state"].to_numpy())]
-    rows += [(r.t_start, "checks", r.kind, f"{r.signal}: {r.samples} samples until t={r.t_end:.2f}")
-             for r in result.findings.itertuples()]
-    return pd.DataFrame(rows, columns=["t", "stream", "kind", "detail"])
+    return pd.DataFrame(result.events, columns=["t", "stream", "kind", "detail"])
 
 
-def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False, control=None) -> Run:
-    """Estimators (and, with a ControlConfig, controller and allocation) on a Run."""
+CONTROL_MODES = ("auto", "hold", "off")
+
+
+def runs_control(run: Run, inputs: pd.DataFrame, how: str) -> bool:
+    """Whether ``replay`` runs the controller: ``auto`` where the Run says what the
+    pilot did (a PLC trace with the mode or pilot inputs) or its rig declares a DP
+    vehicle, ``hold`` always (holding station where the log starts: a
+    counterfactual when the Run has no DP information), ``off`` never."""
+    if how == "off":
+        return False
+    if how == "hold":
+        return True
+    return has_dp_information(inputs) or bool(run.meta.get("rig", {}).get("dp_vehicle"))
+
+
+def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False, control=None,
+           control_mode: str = "auto") -> Run:
+    """Estimators (and, with a ControlConfig, controller and allocation, see
+    ``runs_control``) on a Run."""
     run = without_derived(run)
     inputs = estimator_inputs(run)
     if len(inputs) == 0:
         return run.with_meta(replay={"variant": cfg.variant, "error": "the Run has no navigation stream"})
-    res = run_stack(inputs, cfg, model, smooth)
+    res = run_stack(inputs, cfg, model, smooth, resolution_of(run))
     out = run.with_stream("checks", res.checks).with_stream("dvl_lock", res.dvl_lock)
     out = out.with_stream("estimates", res.estimates).with_stream("innovations", res.innovations)
     if res.smoothed is not None:
         out = out.with_stream("smoothed", res.smoothed)
     ctrl_stats = None
     extra = []
+    if control is not None and not runs_control(run, inputs, control_mode):
+        control = None
     if control is not None:
         cdf, ctrl_stats = run_control(inputs, res.estimates, res.dvl_lock["dvl_state"].to_numpy(), control, model)
         out = out.with_stream("control", cdf)

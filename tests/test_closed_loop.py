@@ -213,7 +213,9 @@ def test_replay_without_pilot_or_mode_holds_station_where_the_log_starts(tmp_pat
     from dpreplay.replay import replay
 
     run, truth, _ = simulated(tmp_path_factory, "drift", seed=3)
-    out = replay(run, EstimatorConfig(), merlin, control=ControlConfig())
+    assert "control" not in replay(run, EstimatorConfig(), merlin, control=ControlConfig()).streams  # no DP information
+    out = replay(run, EstimatorConfig(), merlin, control=ControlConfig(), control_mode="hold")
+    assert out.meta["replay"]["control"]["counterfactual"]
     c = out.streams["control"]
     dp = c["mode"] == 4
     assert dp.any() and (c.mode_requested == 4).all()
@@ -234,8 +236,12 @@ def test_replay_holds_setpoints_given_with_set(tmp_path_factory, merlin):
 
     run, _, _ = simulated(tmp_path_factory, "drift", seed=3)
     ctrl = control_settings(sets=["control.setpoint_N=2.0", "control.setpoint_psi_deg=90"])
-    c = replay(run, EstimatorConfig(), merlin, control=ctrl).streams["control"]
-    dp = c["mode"] == 4
+    out = replay(run, EstimatorConfig(), merlin, control=ctrl, control_mode="hold")
+    c = out.streams["control"]
+    dp = (c["mode"] == 4).to_numpy()
     assert (c.N_d[dp] == 2.0).all() and (c.psi_d == np.radians(90)).all()
-    assert (c.tau_X[dp] > 0).mean() > 0.9 or (c.tau_Y[dp].abs() > 0).mean() > 0.9  # pushing towards 2 m north
+    # pushing towards 2 m north: the commanded force, rotated to NED (eq. 3.9), points north
+    psi = run.streams["togsnav"].psi.to_numpy()
+    F_N = np.cos(psi) * c.tau_X.to_numpy() - np.sin(psi) * c.tau_Y.to_numpy()
+    assert (F_N[dp] > 0).mean() > 0.9
     assert not np.isfinite(rp(ctrl, setpoint_N=float("nan")).setpoint_N)

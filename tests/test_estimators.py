@@ -1,16 +1,23 @@
-"""EKFs against finite differences, a linear Kalman filter, and filterpy; the
+"""EKFs against finite differences, a linear Kalman filter, closed forms and
+filterpy; time, not samples (resampled logs, holes, sub-steps); the gates; the
 DVL logic against its transition table; the signal checks on planted faults."""
 
 import numpy as np
+import pandas as pd
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
 from dpreplay.config import replay_settings
-from dpreplay.estimators.checks import check_signals, frozen, unstable, wild_points
-from dpreplay.estimators.ekf import (H_horizontal, f_horizontal, f_vertical, horizontal_filter, jac_horizontal,
-                                     jac_vertical, vertical_filter)
-from dpreplay.estimators.lock import ACQUIRING, DEAD_RECKONING, LOCKED, NO_LOCK, UNSUITABLE, dvl_logic
-from dpreplay.estimators.params import AS_FLOWN, EstimatorConfig, horizontal_prm, vertical_prm
+from dpreplay.estimators.checks import check_signals, frozen, unit_alive, unstable, wild_points
+from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
+from dpreplay.estimators import ekf
+from dpreplay.estimators.ekf import (ACCEPTED, REJECTED, H_horizontal, f_horizontal, f_vertical, jac_horizontal,
+                                     jac_vertical, options_record)
+from dpreplay.estimators.lock import (ACQUIRING, DEAD_RECKONING, LOCKED, NO_LOCK, STATE_NAMES, UNSUITABLE, dvl_logic,
+                                      transitions)
+from dpreplay.estimators.params import (AS_FLOWN, EstimatorConfig, HModel, horizontal_model, step_options,
+                                        vertical_model)
+from dpreplay.estimators.stack import prepare, run_filter
 
 
 @pytest.fixture(scope="module")
@@ -31,17 +38,17 @@ def _fd(fun, x, eps=1e-6):
 
 @pytest.mark.parametrize("variant", ["corrected", "as-flown"])
 def test_horizontal_jacobian_matches_finite_differences(merlin, variant):
-    prm = horizontal_prm(merlin, variant)
+    m = horizontal_model(merlin, variant)
     rng = np.random.default_rng(11)
     for _ in range(200):
         x = rng.normal(0, [5, 0.8, 5, 0.8, 0.4, 0.4, 300, 300])
         psi, r = rng.uniform(0, 2 * np.pi), rng.normal(0, 0.1)
         F = np.zeros((8, 8))
-        jac_horizontal(x, psi, r, prm, F)
+        jac_horizontal(x, psi, r, m, F)
 
         def f(xx):
             out = np.zeros(8)
-            f_horizontal(xx, psi, r, 120.0, -80.0, prm, out)
+            f_horizontal(xx, psi, r, 120.0, -80.0, m, out)
             return out
 
         assert np.allclose(F, _fd(f, x), rtol=1e-6, atol=1e-7)
@@ -49,127 +56,255 @@ def test_horizontal_jacobian_matches_finite_differences(merlin, variant):
 
 @pytest.mark.parametrize("variant", ["corrected", "as-flown"])
 def test_vertical_jacobian_matches_finite_differences(merlin, variant):
-    prm = vertical_prm(merlin, variant)
+    m = vertical_model(merlin, variant)
     rng = np.random.default_rng(12)
     for _ in range(200):
         x = rng.normal(0, [20, 0.6, 5, 400])
         F = np.zeros((4, 4))
-        jac_vertical(x, prm, F)
+        jac_vertical(x, m, F)
 
         def f(xx):
             out = np.zeros(4)
-            f_vertical(xx, 50.0, prm, out)
+            f_vertical(xx, 50.0, m, out)
             return out
 
         assert np.allclose(F, _fd(f, x), rtol=1e-6, atol=1e-7)
 
 
-def _synthetic(n=600, seed=5):
+def _synthetic(n=600, seed=5, dt=0.1):
     """Arrays the horizontal filter eats: a turning vehicle, lock dropouts, water track."""
     rng = np.random.default_rng(seed)
-    t = np.arange(n) * 0.1
+    t = np.arange(n) * dt
     psi = np.mod(0.3 + 0.02 * t + 0.3 * np.sin(0.05 * t), 2 * np.pi)
-    r = np.gradient(np.unwrap(psi), t)
     u, v = 0.3 * np.sin(0.02 * t), 0.1 * np.cos(0.03 * t)
     z = np.column_stack([u + rng.normal(0, 0.01, n), v + rng.normal(0, 0.01, n), u - 0.1 + rng.normal(0, 0.02, n),
                          v + 0.05 + rng.normal(0, 0.02, n)])
     lock = rng.uniform(size=n) > 0.1
-    lock[200:260] = False
+    lock[200:225] = False  # 2.5 s: dead reckoning, no soft reset
     zok = np.column_stack([lock, lock, np.ones(n, bool), rng.uniform(size=n) > 0.05])
     tau = np.column_stack([200 * np.sin(0.02 * t), 100 * np.cos(0.03 * t)])
-    return t, psi, r, np.where(zok, z, 0.0), zok, tau
+    return t, psi, np.where(zok, z, 0.0), zok, tau
+
+
+def _opts(decl, cfg, **kw):
+    return step_options(decl, getattr(cfg, decl.name), cfg)._replace(**kw)
+
+
+def horizontal_filter(t, psi, z, zok, tau, m, o, store):
+    return ekf.horizontal_filter(t, psi, z, zok, tau, m, options_record(o), store)
+
+
+def vertical_filter(t, z, zok, tau, m, o, store):
+    return ekf.vertical_filter(t, z, zok, tau, m, options_record(o), store)
+
+
+def _taylor_Q(F, q, h):
+    """Van Loan's series to first order in F (the corrected discretisation)."""
+    Q = np.diag(q)
+    return Q * h + (F @ Q + Q @ F.T) * h * h / 2 + F @ Q @ F.T * h ** 3 / 3
 
 
 def test_horizontal_filter_agrees_with_filterpy_to_1e9(merlin):
-    """filterpy's ExtendedKalmanFilter driven with the same f, F, H, Q, R."""
-    t, psi, r, z, zok, tau = _synthetic()
+    """filterpy's ExtendedKalmanFilter driven with the same f, F, H, Q, R: from the
+    posterior after the first sample (which initialises the velocity from bottom
+    track), no gates, water track updating every state."""
+    t, psi, z, zok, tau = _synthetic()
     cfg = EstimatorConfig()
-    prm = horizontal_prm(merlin, "corrected")
-    q, rv = np.array(cfg.horizontal.q), np.array(cfg.horizontal.r)
-    x0, P0 = np.zeros(8), np.diag(np.array(cfg.horizontal.P0) + 0.01)
-    X, Pd, innov, *_, LL = horizontal_filter(t, psi, r, z, zok, tau, prm, q, rv, x0, P0, 0.2, False)
+    m = horizontal_model(merlin, "corrected")
+    o = _opts(HORIZONTAL, cfg, gate2=np.full(2, np.inf), wt_current_only=False)
+    out, _ = horizontal_filter(t, psi, z, zok, tau, m, o, True)
 
     from scipy.stats import multivariate_normal
 
     nll = 0.0
     ekf = ExtendedKalmanFilter(dim_x=8, dim_z=4)
-    ekf.x, ekf.P = x0.copy(), P0.copy()
-    ref = np.empty_like(X)
+    ekf.x, ekf.P = out.x[0].copy(), out.Pf[0].copy()
+    ref = np.empty_like(out.x)
+    ref[0] = ekf.x
     Hfull = np.zeros((4, 8))
-    for k in range(len(t)):
+    for k in range(1, len(t)):
+        h = t[k] - t[k - 1]
+        dpsi = np.angle(np.exp(1j * (psi[k] - psi[k - 1])))
+        psi_mid, r = psi[k - 1] + 0.5 * dpsi, dpsi / h  # one sub-step (h <= h_max): the heading at its middle
+        F = np.zeros((8, 8))
+        jac_horizontal(ekf.x, psi_mid, r, m, F)
+        xd = np.zeros(8)
+        f_horizontal(ekf.x, psi_mid, r, tau[k - 1, 0], tau[k - 1, 1], m, xd)
+        ekf.F = np.eye(8) + h * F  # eq. 5.6
+        ekf.Q = _taylor_Q(F, o.q, h)
+        x_next = ekf.x + h * xd  # eq. 5.5
+        ekf.predict_x = lambda u=0, x_next=x_next: setattr(ekf, "x", x_next)
+        ekf.predict()
         H_horizontal(psi[k], Hfull)
         rows = zok[k]
         if rows.any():
             H = Hfull[rows].copy()
-            ekf.update(z[k, rows], HJacobian=lambda _x, H=H: H, Hx=lambda x, H=H: H @ x, R=np.diag(rv[rows]))
+            ekf.update(z[k, rows], HJacobian=lambda _x, H=H: H, Hx=lambda x, H=H: H @ x, R=np.diag(o.r[rows]))
             nll -= multivariate_normal.logpdf(ekf.y, cov=ekf.S)
         ref[k] = ekf.x
-        if k == len(t) - 1:
-            break
-        h = t[k + 1] - t[k]
-        F = np.zeros((8, 8))
-        jac_horizontal(ekf.x, psi[k], r[k], prm, F)
-        xd = np.zeros(8)
-        f_horizontal(ekf.x, psi[k], r[k], tau[k, 0], tau[k, 1], prm, xd)
-        ekf.F = np.eye(8) + h * F  # eq. 5.6
-        ekf.Q = np.diag(h * h * q)  # Gamma Q Gamma^T, Gamma = h E (5.7)
-        x_next = ekf.x + h * xd  # eq. 5.5
-        ekf.predict_x = lambda u=0, x_next=x_next: setattr(ekf, "x", x_next)
-        ekf.predict()
-    assert np.max(np.abs(X - ref) / (1 + np.abs(ref))) < 1e-9
-    assert np.allclose(Pd[-1], np.diag(ekf.P), rtol=1e-9, atol=1e-12)
-    assert np.nansum(LL) == pytest.approx(nll, rel=1e-9)  # the likelihood the tuner maximises
+    assert np.max(np.abs(out.x - ref) / (1 + np.abs(ref))) < 1e-9
+    assert np.allclose(out.Pd[-1], np.diag(ekf.P), rtol=1e-9, atol=1e-12)
+    assert np.nansum(out.ll[1:]) == pytest.approx(nll, rel=1e-9)  # the likelihood the tuner maximises
 
 
 def test_linear_special_case_equals_a_linear_kalman_filter(merlin):
-    """No damping, no frame rotation: f is linear and the EKF is a Kalman filter."""
-    t, psi, _, z, zok, tau = _synthetic(seed=8)
-    psi = np.full_like(psi, 0.7)  # constant heading: F constant
-    r = np.zeros_like(t)
-    prm = horizontal_prm(merlin, "corrected")
-    prm[3:9] = 0.0
-    prm[10] = 0.0
+    """No damping, no frame rotation, constant heading: f is linear and the EKF is a Kalman filter."""
+    t, psi, z, zok, tau = _synthetic(seed=8)
+    psi = np.full_like(psi, 0.7)
+    m = horizontal_model(merlin, "corrected")._replace(X_u=0.0, X_uu=0.0, X_uu_neg=0.0, Y_v=0.0, Y_vv=0.0,
+                                                        Y_vv_neg=0.0, coupling=0.0)
     cfg = EstimatorConfig()
-    q, rv = np.array(cfg.horizontal.q), np.array(cfg.horizontal.r)
-    x0, P0 = np.zeros(8), np.eye(8)
-    X, *_ = horizontal_filter(t, psi, r, z, zok, tau, prm, q, rv, x0, P0, 0.2, False)
+    o = _opts(HORIZONTAL, cfg, gate2=np.full(2, np.inf), wt_current_only=False, P0=np.ones(8))
+    out, _ = horizontal_filter(t, psi, z, zok, tau, m, o, True)
     F = np.zeros((8, 8))
-    jac_horizontal(x0, 0.7, 0.0, prm, F)
+    jac_horizontal(np.zeros(8), 0.7, 0.0, m, F)
     h = 0.1
     Phi = np.eye(8) + h * F
+    Qd = _taylor_Q(F, o.q, h)
     B = np.zeros((8, 2))
-    B[1, 0] = B[3, 1] = h / prm[2]
+    B[1, 0] = B[3, 1] = h / m.m_in
     Hfull = np.zeros((4, 8))
     H_horizontal(0.7, Hfull)
-    x, P = x0.copy(), P0.copy()
-    for k in range(len(t)):
+    x, P = out.x[0].copy(), out.Pf[0].copy()
+    for k in range(1, len(t)):
+        x = Phi @ x + B @ tau[k - 1]
+        P = Phi @ P @ Phi.T + Qd
         rows = zok[k]
         if rows.any():
-            H, R = Hfull[rows], np.diag(rv[rows])
+            H, R = Hfull[rows], np.diag(o.r[rows])
             K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
             x = x + K @ (z[k, rows] - H @ x)
             P = (np.eye(8) - K @ H) @ P  # the short form: equal to Joseph's in exact arithmetic
-        assert np.allclose(X[k], x, rtol=1e-8, atol=1e-9)
-        x = Phi @ x + B @ tau[k]
-        P = Phi @ P @ Phi.T + np.diag(h * h * q)
+        assert np.allclose(out.x[k], x, rtol=1e-8, atol=1e-9)
 
 
-def test_covariances_stay_symmetric_positive_definite_through_a_long_outage(merlin):
-    t, psi, r, z, zok, tau = _synthetic(n=3000, seed=9)
-    zok[:, :2] = zok[:, :2] & ~((t > 50) & (t < 250))[:, None]  # 200 s without bottom track
+def _cv_setup(merlin):
+    """The horizontal filter as a constant-velocity model: position N integrates a
+    random-walk velocity u (heading 0, no damping, no bias, no current)."""
+    m = horizontal_model(merlin, "corrected")._replace(X_u=0.0, X_uu=0.0, X_uu_neg=0.0, Y_v=0.0, Y_vv=0.0,
+                                                        Y_vv_neg=0.0, coupling=0.0)
+    cfg = EstimatorConfig()
+    q = np.array([3e-4, 2e-3, 3e-4, 2e-3, 0, 0, 0, 0])
+    P0 = np.array([0.5, 0.04, 0.5, 0.04, 0, 0, 0, 0])
+    return m, cfg, q, P0
+
+
+@pytest.mark.parametrize("h_max", [0.005, 0.2, 1.0, 7.0])
+def test_covariance_after_a_gap_is_the_closed_form_whatever_the_sub_step(merlin, h_max):
+    """A 7 s hole after one update: P_NN = P_NN+ + 2 T P_Nu+ + T^2 P_uu+ + q_u T^3 / 3 + q_N T,
+    P_uu = P_uu+ + q_u T, whatever h_max (to 1e-9)."""
+    m, cfg, q, P0 = _cv_setup(merlin)
+    o = _opts(HORIZONTAL, cfg, q=q, P0=P0, h_max=h_max, reset_after_s=np.inf, coast_after_s=np.inf)
+    t = np.array([0.0, 7.0])
+    z = np.zeros((2, 4))
+    z[0, :2] = [0.2, -0.1]
+    zok = np.zeros((2, 4), bool)
+    zok[0, :2] = True
+    out, _ = horizontal_filter(t, np.zeros(2), z, zok, np.zeros((2, 2)), m, o, True)
+    Pp = out.Pf[0]
+    T = 7.0
+    qN, qu = q[0], q[1]
+    want_NN = Pp[0, 0] + 2 * T * Pp[0, 1] + T * T * Pp[1, 1] + qu * T ** 3 / 3 + qN * T
+    assert out.Pd[1, 0] == pytest.approx(want_NN, rel=1e-9)
+    assert out.Pd[1, 1] == pytest.approx(Pp[1, 1] + qu * T, rel=1e-9)
+    assert out.x[1, 0] == pytest.approx(out.x[0, 0] + T * out.x[0, 1], rel=1e-12)
+
+
+def test_process_noise_is_a_density_per_second(merlin):
+    """A 2 s gap adds q_b * 2 s to the bias variance at 0.2 s sub-steps and at 10 Hz alike."""
+    cfg = EstimatorConfig()
+    m = horizontal_model(merlin, "corrected")
+    o = _opts(HORIZONTAL, cfg, reset_after_s=np.inf)
+    t10 = np.arange(21) * 0.1
+    zok10 = np.zeros((21, 4), bool)
+    zok10[0, :2] = True
+    z10 = np.zeros((21, 4))
+    a, _ = horizontal_filter(t10, np.zeros(21), z10, zok10, np.zeros((21, 2)), m, o, False)
+    b, _ = horizontal_filter(np.array([0.0, 2.0]), np.zeros(2), z10[[0, 20]], zok10[[0, 20]], np.zeros((2, 2)), m, o, False)
+    grow_a = a.Pd[20, 6] - a.Pd[0, 6]
+    grow_b = b.Pd[1, 6] - b.Pd[0, 6]
+    assert grow_a == pytest.approx(o.q[6] * 2.0, rel=1e-6) and grow_b == pytest.approx(grow_a, rel=1e-9)
+
+
+def test_heading_is_interpolated_through_the_sub_steps(merlin):
+    """A 10 s hole while the heading turns 90 deg at constant surge: the position
+    follows the arc (R (1 - cos, sin)), not the chord of a held heading."""
+    m, cfg, q, P0 = _cv_setup(merlin)
+    o = _opts(HORIZONTAL, cfg, q=q * 0, P0=P0, h_max=0.01, reset_after_s=np.inf, coast_after_s=np.inf)
+    t = np.array([0.0, 10.0])
+    psi = np.array([0.0, np.pi / 2])
+    z = np.zeros((2, 4))
+    z[0, :2] = [0.5, 0.0]
+    zok = np.zeros((2, 4), bool)
+    zok[0, :2] = True
+    out, _ = horizontal_filter(t, psi, z, zok, np.zeros((2, 2)), m, o, False)
+    Rr = 0.5 * 10 / (np.pi / 2)  # radius of the arc
+    u0 = out.x[0, 1]
+    assert out.x[1, 0] == pytest.approx(Rr * np.sin(np.pi / 2) * u0 / 0.5, abs=1e-3)
+    assert out.x[1, 2] == pytest.approx(Rr * (1 - np.cos(np.pi / 2)) * u0 / 0.5, abs=1e-3)
+
+
+def test_covariances_stay_symmetric_positive_definite_and_bounded_through_a_long_outage(merlin):
+    """200 s without bottom track: P stays SPD, the position sigma grows like a random
+    walk of the coasting velocity error (2 sigma^2 tau per second), not without bound."""
+    t, psi, z, zok, tau = _synthetic(n=3000, seed=9)
+    zok[:, :2] = zok[:, :2] & ~((t > 50) & (t < 250))[:, None]
     zok[:, 2:] = False
     cfg = EstimatorConfig()
-    out = horizontal_filter(t, psi, r, z, zok, tau, horizontal_prm(merlin, "corrected"), np.array(cfg.horizontal.q),
-                            np.array(cfg.horizontal.r), np.zeros(8), np.diag(cfg.horizontal.P0), 0.2, True)
-    X, Pd, PF = out[0], out[1], out[7]
-    assert np.isfinite(X).all() and np.isfinite(PF).all()
+    o = _opts(HORIZONTAL, cfg)
+    out, _ = horizontal_filter(t, psi, z, zok, tau, horizontal_model(merlin, "corrected"), o, True)
+    assert np.isfinite(out.x).all() and np.isfinite(out.Pf).all()
     for k in range(0, len(t), 50):
-        P = PF[k]
+        P = out.Pf[k]
         assert np.allclose(P, P.T)
         assert np.linalg.eigvalsh(P).min() > -1e-9 * max(1.0, np.abs(P).max())
-    # position uncertainty grows while dead reckoning and shrinks... never below what it was
-    i_in, i_out = np.searchsorted(t, 60), np.searchsorted(t, 240)
-    assert Pd[i_out, 0] > Pd[i_in, 0]
+    i_in, i_out = np.searchsorted(t, 60), np.searchsorted(t, 249)
+    assert out.Pd[i_out, 0] > out.Pd[i_in, 0]
+    # the bound: DR with the model for coast_after_s, then the Gauss-Markov random walk
+    sig = cfg.horizontal.coast_sigma_v
+    rw = 2 * sig ** 2 * cfg.horizontal.coast_tau_s * 200.0
+    assert out.Pd[i_out, 0] < 2 * rw + 100.0
+    assert np.sqrt(out.Pd[i_out, 1]) < 2 * sig  # the velocity sigma settles at the coasting sigma
+
+
+def test_no_jump_when_bottom_track_returns_after_an_outage(merlin):
+    """After 60 s of dead reckoning the returning bottom track disagrees with the
+    estimate by 0.4 m/s: the filter resets the velocity and moves the position by no
+    more than the velocity allows over one step."""
+    n = 1200
+    t = np.arange(n) * 0.1
+    u_true = np.where(t < 30, 0.2, 0.6)  # the vehicle speeds up while the DVL is out
+    z = np.column_stack([u_true, np.zeros(n), np.zeros(n), np.zeros(n)])
+    zok = np.zeros((n, 4), bool)
+    zok[:, :2] = ((t < 30) | (t >= 90))[:, None]
+    cfg = EstimatorConfig()
+    out, mem = horizontal_filter(t, np.zeros(n), z, zok, np.zeros((n, 2)), horizontal_model(merlin, "corrected"),
+                                 _opts(HORIZONTAL, cfg), False)
+    k = np.searchsorted(t, 90.0)
+    step = np.abs(np.diff(out.x[:, 0]))
+    vel = np.abs(out.x[1:, 1])
+    assert (step <= (vel + 0.5) * 0.1 + 1.0).all()
+    assert step[k - 1] < 0.1  # the return moved the position by a few centimetres, not by 0.4 m/s x 60 s
+    assert out.x[k, 1] == pytest.approx(0.6, abs=0.01)  # the velocity took the measurement
+    assert mem[0]["n_reset"][0] == 1
+
+
+def test_a_long_hole_restarts_velocity_current_and_bias(merlin):
+    cfg = EstimatorConfig()
+    t = np.concatenate([np.arange(100) * 0.1, 3600.0 + np.arange(100) * 0.1])
+    n = len(t)
+    z = np.zeros((n, 4))
+    z[:, 0] = 0.3
+    zok = np.zeros((n, 4), bool)
+    zok[:, :2] = True
+    out, mem = horizontal_filter(t, np.zeros(n), z, zok, np.zeros((n, 2)), horizontal_model(merlin, "corrected"),
+                                 _opts(HORIZONTAL, cfg), False)
+    assert mem[0]["n_gaps"] == 1
+    jump = out.x[100, 0] - out.x[99, 0]
+    tau_c = cfg.horizontal.coast_tau_s
+    assert jump == pytest.approx(0.3 * tau_c * (1 - np.exp(-(3600 - 9.9) / tau_c)), rel=0.05)  # the Gauss-Markov travel
+    assert np.sqrt(out.Pd[100, 0]) < np.sqrt(2 * cfg.horizontal.coast_sigma_v ** 2 * tau_c * 3600) * 1.1
+    assert np.isfinite(out.x).all()
 
 
 def test_vertical_filter_tracks_a_constant_descent(merlin):
@@ -181,11 +316,75 @@ def test_vertical_filter_tracks_a_constant_descent(merlin):
     zok = np.ones((n, 2), bool)
     zok[:, 1] = (60 - D) < 30
     cfg = EstimatorConfig()
-    X, Pd, innov, Sd, nis, *_ = vertical_filter(t, np.where(zok, z, 0), zok, np.zeros(n), vertical_prm(merlin, "corrected"),
-                                                np.array(cfg.vertical.q), np.array(cfg.vertical.r),
-                                                np.array([5.0, 0, 0, 0]), np.diag(cfg.vertical.P0), 0.2, False)
-    assert X[-1, 1] == pytest.approx(0.25, abs=0.01)
-    assert abs(X[-1, 0] - D[-1]) < 0.02 and abs(X[-1, 2] - (60 - D[-1])) < 0.1
+    out, _ = vertical_filter(t, np.where(zok, z, 0), zok, np.zeros(n), vertical_model(merlin, "corrected"),
+                             _opts(VERTICAL, cfg), False)
+    assert out.x[-1, 1] == pytest.approx(0.25, abs=0.01)
+    assert abs(out.x[-1, 0] - D[-1]) < 0.02 and abs(out.x[-1, 2] - (60 - D[-1])) < 0.1
+    assert out.x[0, 0] == pytest.approx(z[0, 0], abs=1e-3)  # the first depth initialises the state
+
+
+# ------------------------------------------------------------------ gates
+def _station_keeping_log(seed, wt_noise, wt_bias=0.0, n=6000):
+    """A vehicle wandering slowly about a point (10 Hz), heading constant; bottom
+    track 5 mm/s noise; water track with its own noise and bias."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.1
+    u = 0.05 * np.sin(0.05 * t) + 0.02 * np.sin(0.013 * t + 1)
+    v = 0.04 * np.cos(0.031 * t)
+    psi = np.full(n, 0.4)
+    c, s = np.cos(psi), np.sin(psi)
+    N = np.concatenate([[0], np.cumsum((c * u - s * v)[:-1] * 0.1)])
+    E = np.concatenate([[0], np.cumsum((s * u + c * v)[:-1] * 0.1)])
+    uc, vc = 0.1, -0.05  # current in the body-seabed frame (constant heading)
+    df = pd.DataFrame({"t": t, "psi": psi, "u_bt": u + rng.normal(0, 0.005, n), "v_bt": v + rng.normal(0, 0.005, n),
+                       "u_wt": u - uc + wt_bias + rng.normal(0, wt_noise, n), "v_wt": v - vc + rng.normal(0, wt_noise, n),
+                       "bottom_lock": np.ones(n, bool), "depth": 20 + rng.normal(0, 0.01, n)})
+    return df, N, E
+
+
+def _dead_reckoning(df):
+    t = df.t.to_numpy()
+    c, s = np.cos(df.psi.to_numpy()), np.sin(df.psi.to_numpy())
+    u, v = df.u_bt.to_numpy(), df.v_bt.to_numpy()
+    N = np.concatenate([[0], np.cumsum((c * u - s * v)[:-1] * np.diff(t))])
+    E = np.concatenate([[0], np.cumsum((s * u + c * v)[:-1] * np.diff(t))])
+    return N, E
+
+
+@pytest.mark.parametrize("noise,bias", [(0.15, 0.0), (0.04, 0.3), (0.3, -0.2)])
+def test_a_mis_specified_water_track_cannot_make_the_filter_worse_than_bottom_track(merlin, noise, bias):
+    """Water track four to eight times noisier than R says, or biased: the gate
+    counts what it rejects, and the position stays within dead reckoning's error."""
+    df, N, E = _station_keeping_log(3, noise, bias)
+    cfg = EstimatorConfig()
+    fi = prepare(df, cfg, merlin)
+    out, mem = run_filter(fi.horizontal)
+    e_f = np.sqrt(np.mean((out.x[:, 0] - N) ** 2 + (out.x[:, 2] - E) ** 2))
+    Nd, Ed = _dead_reckoning(df)
+    e_dr = np.sqrt(np.mean((Nd - N) ** 2 + (Ed - E) ** 2))
+    assert e_f <= 1.05 * e_dr + 1e-3, (e_f, e_dr)
+    if noise > 0.1:
+        rej = (out.flag[:, 1] == REJECTED).sum()
+        assert rej > 0 and mem[0]["n_rejected"][1] == rej
+
+
+def test_a_bottom_track_outlier_is_rejected_and_a_real_step_readmitted(merlin):
+    df, N, E = _station_keeping_log(4, 0.04, n=3000)
+    df.loc[1000, "u_bt"] += 1.5  # one outlier
+    df.loc[2000:, "u_bt"] += 0.5  # a real change (a tether takes the vehicle away)
+    from dataclasses import replace
+
+    from dpreplay.estimators.checks import CheckParams
+
+    cfg = replace(EstimatorConfig(), checks=CheckParams(wild_k=1e12))  # the gate alone, no wild-point check
+    fi = prepare(df.drop(columns=["u_wt", "v_wt"]), cfg, merlin)
+    out, mem = run_filter(fi.horizontal)
+    assert out.flag[1000, 0] == REJECTED and out.flag[1001, 0] == ACCEPTED
+    assert abs(out.x[1000, 1] - df.u_bt[999]) < 0.05  # the outlier did not move the velocity
+    assert out.x[-1, 1] == pytest.approx(df.u_bt.iloc[-100:].mean(), abs=0.02)  # the step was taken in
+    # the position caught up with the velocity the rejected measurements had
+    k = 2000 + int(np.argmax(out.flag[2000:, 0] != REJECTED))
+    assert k > 2000 and out.x[k, 0] - out.x[1999, 0] == pytest.approx((k - 1999) * 0.1 * df.u_bt[2000:k].mean() * np.cos(0.4), rel=0.2)
 
 
 # ------------------------------------------------------------------ DVL logic
@@ -202,21 +401,84 @@ LOCK_TABLE = [
     ([(2.0, True), (0.5, False)], [ACQUIRING, NO_LOCK]),
     # stuttering: five short losses within 30 s make it unsuitable although each is short
     ([(6.0, True)] + [(0.3, False), (1.0, True)] * 5, [LOCKED] + [DEAD_RECKONING, LOCKED] * 4 + [UNSUITABLE, ACQUIRING]),
+    # re-approval clears the loss memory: after the stutter and a full uptime, one dropout is a dropout
+    ([(6.0, True)] + [(0.3, False), (1.0, True)] * 5 + [(6.0, True), (0.3, False), (1.0, True)],
+     [LOCKED] + [DEAD_RECKONING, LOCKED] * 4 + [UNSUITABLE, ACQUIRING, LOCKED, DEAD_RECKONING, LOCKED]),
 ]
 
 
-@pytest.mark.parametrize("pattern,expected", LOCK_TABLE)
-def test_dvl_logic_follows_the_transition_table(pattern, expected):
-    dt = 0.1
+def _pattern(pattern, dt=0.1):
     lock, ends = [], []
     for secs, lk in pattern:
         lock += [lk] * int(round(secs / dt))
         ends.append(len(lock) - 1)
-    lock = np.array(lock)
-    t = np.arange(len(lock)) * dt
+    return np.arange(len(lock)) * dt, np.array(lock), ends
+
+
+def _logic(t, lock):
     lp = EstimatorConfig().lock
-    s = dvl_logic(t, lock, lp.uptime_s, lp.max_dropout_s, lp.stutter_window_s, lp.stutter_max_drops)
+    return dvl_logic(t, lock, lp.uptime_s, lp.max_dropout_s, lp.stutter_window_s, lp.stutter_max_drops)
+
+
+@pytest.mark.parametrize("pattern,expected", LOCK_TABLE)
+def test_dvl_logic_follows_the_transition_table(pattern, expected):
+    t, lock, ends = _pattern(pattern)
+    s, _ = _logic(t, lock)
     assert [int(s[i]) for i in ends] == expected
+
+
+def test_dvl_logic_counts_seconds_not_samples():
+    """A loss at t = 10.0 and the next locked sample at 14.0: 4 s > max_dropout_s,
+    so UNSUITABLE (at 13.0) then ACQUIRING, not back to LOCKED."""
+    t = np.concatenate([np.arange(0, 10, 0.5), [10.0, 14.0, 14.5]])
+    lock = np.concatenate([np.ones(20, bool), [False, True, True]])
+    s, tu = _logic(t, lock)
+    assert int(s[19]) == LOCKED and int(s[20]) == DEAD_RECKONING and int(s[21]) == ACQUIRING
+    tr = transitions(t, s, tu)
+    assert ("dead_reckoning", "unsuitable") in [(a, b) for _, a, b in tr]
+    assert [x for x in tr if x[2] == "unsuitable"][0][0] == pytest.approx(13.0)
+
+
+def test_a_hole_in_the_log_is_a_loss():
+    """Lock on both sides of a 10 s hole: not LOCKED through it."""
+    t = np.concatenate([np.arange(0, 20, 0.1), 30 + np.arange(0, 10, 0.1)])
+    s, tu = _logic(t, np.ones(len(t), bool))
+    k = np.searchsorted(t, 30.0)
+    assert int(s[k - 1]) == LOCKED and int(s[k]) == ACQUIRING and int(s[k + 60]) == LOCKED
+    assert tu[k] == pytest.approx(t[k - 1] + 3.0)
+
+
+@pytest.mark.parametrize("rate", [0.5, 1.0, 2.0, 10.0])
+def test_dvl_logic_gives_the_same_state_sequence_at_any_rate(rate):
+    """One lock history sampled at 0.5, 1, 2 and 10 Hz: the same states in the same
+    order, each entered within one sample interval of the 10 Hz time."""
+    def lock_at(tt):
+        return ~(((tt >= 20) & (tt < 21)) | ((tt >= 40) & (tt < 50)))
+
+    def sequence(dt):
+        t = np.arange(0, 70, dt)
+        s, tu = _logic(t, lock_at(t))
+        return [(b, a) for a, _, b in transitions(t, s, tu)]
+
+    ref, got = sequence(0.1), sequence(1.0 / rate)
+    assert [s for s, _ in got] == [s for s, _ in ref]
+    for (_, a), (_, b) in zip(got, ref):
+        assert abs(a - b) <= 1.0 / rate + 1e-9
+
+
+@pytest.mark.parametrize("rate", [0.5, 1.0, 2.0, 10.0])
+def test_the_filter_integrates_the_same_track_at_any_rate(merlin, rate):
+    """A vehicle circling at 0.3 m/s for 120 s, bottom track at 0.5..10 Hz: the
+    estimated track ends within 2 % of the travel of the 10 Hz one."""
+    def run(dt):
+        t = np.arange(0, 120 + 1e-9, dt)
+        psi = np.mod(0.01 * t, 2 * np.pi)
+        df = pd.DataFrame({"t": t, "psi": psi, "u_bt": np.full(len(t), 0.3), "v_bt": np.zeros(len(t)),
+                           "bottom_lock": np.ones(len(t), bool)})
+        out, _ = run_filter(prepare(df, EstimatorConfig(), merlin).horizontal)
+        return out.x[-1, [0, 2]]
+    ref, got = run(0.1), run(1.0 / rate)
+    assert np.hypot(*(got - ref)) < 0.02 * 0.3 * 120
 
 
 # ------------------------------------------------------------------ checks
@@ -226,7 +488,9 @@ def test_wild_points_frozen_and_unstable_are_found():
     t = np.arange(n) * 0.1
     x = 0.2 * np.sin(0.01 * t) + rng.normal(0, 0.005, n)
     x[[400, 1234, 2001]] += [3.0, -2.0, 5.0]
-    assert set(np.flatnonzero(wild_points(x, 11, 8.0, 0.15))) == {400, 1234, 2001}
+    assert set(np.flatnonzero(wild_points(t, x, 1.0, 5, 8.0, 0.15))) == {400, 1234, 2001}
+    # the same samples 4 s apart: no window holds five of them, nothing is judged wild
+    assert not wild_points(t * 40, x, 1.0, 5, 8.0, 0.15).any()
     y = rng.normal(0, 0.01, n)
     y[1000:1200] = y[1000]
     fz = frozen(t, y, 10.0)
@@ -237,9 +501,21 @@ def test_wild_points_frozen_and_unstable_are_found():
     assert us[2000:2090].all() and not us[:1900].any()
 
 
-def test_check_signals_removes_wild_points_and_reports_them():
-    import pandas as pd
+def test_a_still_vehicle_is_not_a_frozen_sensor():
+    """A gripped vehicle prints one 0.01 deg heading for minutes while its
+    accelerometers change every sample: alive, not frozen. When the whole unit
+    repeats itself, it is frozen."""
+    rng = np.random.default_rng(3)
+    n = 3000
+    t = np.arange(n) * 0.1
+    df = pd.DataFrame({"t": t, "psi": np.full(n, np.radians(123.45)), "acc_x": rng.normal(0, 0.01, n).round(5)})
+    assert not frozen(t, df.psi.to_numpy(), 10.0, unit_alive(df, "psi")).any()
+    df.loc[1000:1300, "acc_x"] = df.acc_x[1000]  # the unit hangs for 30 s
+    fz = frozen(t, df.psi.to_numpy(), 10.0, unit_alive(df, "psi"))
+    assert fz[1001:1301].all() and fz.sum() == 300
 
+
+def test_check_signals_removes_wild_points_and_reports_them():
     rng = np.random.default_rng(6)
     n = 1000
     t = np.arange(n) * 0.1
@@ -253,10 +529,25 @@ def test_check_signals_removes_wild_points_and_reports_them():
 
 
 def test_as_flown_configuration_is_the_thesis_weights():
-    assert AS_FLOWN.horizontal.r[:2] == (0.01, 0.01)
-    assert AS_FLOWN.horizontal.q == (0.001, 1e-6, 0.001, 1e-6, 0.0, 0.0, 100.0, 100.0)
-    assert AS_FLOWN.vertical.r == (0.01, 1.5) and AS_FLOWN.vertical.q == (0.001, 1e-6, 0.001, 1.5)
-    assert not AS_FLOWN.horizontal.use_tau and not AS_FLOWN.horizontal.use_water_track
+    """6.1.2 and 6.1.4 discrete, per 0.1 s cycle with Gamma = h E: the density is h Q."""
+    h = AS_FLOWN.horizontal
+    assert [h.r[k] for k in ("u_bt", "v_bt")] == [0.01, 0.01]
+    assert [h.q[k] / 0.1 for k in HORIZONTAL.state_names] == pytest.approx([0.001, 1e-6, 0.001, 1e-6, 0, 0, 100, 100])
+    v = AS_FLOWN.vertical
+    assert [v.r[k] for k in ("depth", "altitude")] == [0.01, 1.5]
+    assert [v.q[k] / 0.1 for k in VERTICAL.state_names] == pytest.approx([0.001, 1e-6, 0.001, 1.5])
+    assert not h.use_tau and not h.use_water_track and h.discretization == "euler"
+
+
+def test_as_flown_at_10_hz_adds_h_squared_q_per_step_as_table_5(merlin):
+    cfg = AS_FLOWN
+    o = _opts(HORIZONTAL, cfg)
+    t = np.arange(11) * 0.1
+    zok = np.zeros((11, 4), bool)
+    zok[0, :2] = True
+    out, _ = horizontal_filter(t, np.zeros(11), np.zeros((11, 4)), zok, np.zeros((11, 2)),
+                               horizontal_model(merlin, "as-flown"), o, False)
+    assert out.Pd[10, 6] - out.Pd[0, 6] == pytest.approx(10 * 0.1 ** 2 * 100.0, rel=1e-9)
 
 
 def test_heading_rate_across_the_wrap_and_repeated_timestamps():
@@ -264,7 +555,13 @@ def test_heading_rate_across_the_wrap_and_repeated_timestamps():
 
     t = np.array([0.0, 0.1, 0.2, 0.2, 0.3, 0.4])
     psi = np.mod(6.2 + 0.5 * t, 2 * np.pi)  # crosses 2 pi -> 0
-    psi[3] = np.nan
     r = heading_rate(t, psi)
-    assert r[2] == 0.0  # the repeated timestamp
-    assert np.allclose(np.delete(r, 2), 0.5)
+    assert r[0] == 0.0 and r[3] == 0.0  # the first sample and the repeated timestamp
+    assert np.allclose(np.delete(r, [0, 3]), 0.5)
+
+
+def test_state_names_come_from_the_declaration():
+    assert HORIZONTAL.columns()[:2] == ("N_hat", "u_s_hat")
+    assert [g.name for g in HORIZONTAL.groups] == ["bottom_track", "water_track"]
+    assert STATE_NAMES[UNSUITABLE] == "unsuitable"
+    assert isinstance(horizontal_model(replay_settings()[1], "corrected"), HModel)

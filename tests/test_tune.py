@@ -69,8 +69,10 @@ def test_ekf_fit_recovers_the_simulated_sensor_noise(tmp_path_factory, merlin):
     true = {"r_bottom_track": (sm.bt_mm_s / 1000) ** 2 + q, "r_water_track": (sm.wt_mm_s / 1000) ** 2 + q,
             "r_altitude": (sm.range_cm / 100) ** 2 / 4 + q / 4}
     par = {**r.summary["horizontal"]["params"], **r.summary["vertical"]["params"]}
+    # the fit gives the sensor's part; the string's quantisation is added as known (stack.prepare)
     for k, v in true.items():
-        assert 1 / 1.5 < par[k]["value"] / v < 1.5, (k, par[k]["value"], v)
+        got = par[k]["value"] + (q if k != "r_altitude" else q / 4)
+        assert 1 / 1.5 < got / v < 1.5, (k, got, v)
     for k, a in r.summary["nis_after"].items():
         assert 0.8 < a["nis_mean"] / a["dof"] < 1.25, k
     assert any("q_position" in w and "not identifiable" in w for w in r.warnings)
@@ -84,15 +86,16 @@ def test_ekf_tuned_filter_is_as_good_as_the_true_noise_and_better_than_as_flown(
     run, truth, _ = simulated(tmp_path_factory, "tour", seed=1)
     r = tune("ekf", [run], [], cfg, ControlConfig(), model)
     h = r.fragment["estimators"]["horizontal"]
-    tuned = replace(cfg, horizontal=replace(cfg.horizontal, q=tuple(h["q"]), r=tuple(h["r"])))
+    tuned = replace(cfg, horizontal=replace(cfg.horizontal, q=h["q"], r=h["r"]))
     from dpreplay.sim.sensors import SensorModel
 
     sm = SensorModel()
-    qz = 0.01 ** 2 / 12
-    r_true = ((sm.bt_mm_s / 1000) ** 2 + qz,) * 2 + ((sm.wt_mm_s / 1000) ** 2 + qz,) * 2
+    # the sensor's part of R (the string's quantisation is added by prepare)
+    r_true = dict(zip(("u_bt", "v_bt", "u_wt", "v_wt"), ((sm.bt_mm_s / 1000) ** 2,) * 2 + ((sm.wt_mm_s / 1000) ** 2,) * 2))
     true_noise = replace(cfg, horizontal=replace(cfg.horizontal, r=r_true))
-    as_flown_weights = replace(cfg, horizontal=replace(cfg.horizontal, q=AS_FLOWN.horizontal.q[:4] + (1e-4, 1e-4) +
-                                                       AS_FLOWN.horizontal.q[6:], r=(0.01, 0.01, 4e-4, 4e-4)))
+    q_flown = dict(AS_FLOWN.horizontal.q, N_c=1e-5, E_c=1e-5)  # the thesis' weights, the current allowed to move
+    as_flown_weights = replace(cfg, horizontal=replace(cfg.horizontal, q=q_flown,
+                                                       r=dict(u_bt=0.01, v_bt=0.01, u_wt=4e-4, v_wt=4e-4)))
 
     def vel_rmse(c):
         e = pd.merge_asof(replay(run, c, model).streams["estimates"], truth, on="t")

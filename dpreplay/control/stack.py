@@ -18,10 +18,45 @@ DOF = ("X", "Y", "Z", "K", "M", "N")
 
 
 def _col(df: pd.DataFrame, c: str, fill: float) -> np.ndarray:
+    """A signal with its gaps held from the last valid sample (the first valid one
+    before it), never filled with a number that was not measured; ``fill`` only
+    where the Run has no valid sample at all."""
     if c not in df.columns:
         return np.full(len(df), fill)
-    v = df[c].to_numpy(float)
+    v = pd.Series(df[c].to_numpy(float)).ffill().bfill().to_numpy()
     return np.where(np.isfinite(v), v, fill)
+
+
+def _angle(df: pd.DataFrame, c: str) -> np.ndarray:
+    """An angle held through gaps on its unwrapped track (so a held 359 deg stays 359 deg)."""
+    if c not in df.columns:
+        return np.zeros(len(df))
+    v = df[c].to_numpy(float)
+    ok = np.isfinite(v)
+    if not ok.any():
+        return np.zeros(len(df))
+    out = v.copy()
+    out[ok] = np.unwrap(v[ok])
+    return np.mod(_col(pd.DataFrame({c: out}), c, 0.0), 2 * np.pi) if c == "psi" else _col(pd.DataFrame({c: out}), c, 0.0)
+
+
+def _rate(df: pd.DataFrame, c: str, angle: str) -> np.ndarray:
+    """A body rate as measured, or, where the Run has no gyro, the backward difference
+    of its attitude angle (small-angle T_Theta, eq. 3.4): never 0 for want of a value."""
+    if c in df.columns and np.isfinite(df[c].to_numpy(float)).any():
+        return _col(df, c, 0.0)
+    a = np.unwrap(_angle(df, angle))
+    t = df["t"].to_numpy(float)
+    out = np.zeros(len(t))
+    if len(t) > 1:
+        dt = np.diff(t)
+        out[1:] = np.where(dt > 0, np.diff(a) / np.where(dt > 0, dt, 1.0), 0.0)
+    return out
+
+
+def has_dp_information(inputs: pd.DataFrame) -> bool:
+    """The Run says what the pilot did: a mode channel or pilot inputs (a PLC trace)."""
+    return any(c in inputs.columns and np.isfinite(inputs[c].to_numpy(float)).any() for c in ("mode",) + PILOT)
 
 
 def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.ndarray, cfg: ControlConfig,
@@ -36,9 +71,9 @@ def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.nda
     if not cfg.use_current:
         XH = XH.copy()
         XH[:, 4:6] = 0.0
-    pqr = np.column_stack([_col(inputs, c, 0.0) for c in ("p", "q", "r")])
-    psi = _col(inputs, "psi", 0.0)
-    eta, eta_dot, nu, nu_c = controller_inputs_log(XH, XV, _col(inputs, "phi", 0.0), _col(inputs, "theta", 0.0), psi, pqr)
+    psi = _angle(inputs, "psi")
+    pqr = np.column_stack([_rate(inputs, c, a) for c, a in (("p", "phi"), ("q", "theta"), ("r", "psi"))])
+    eta, eta_dot, nu, nu_c = controller_inputs_log(XH, XV, _angle(inputs, "phi"), _angle(inputs, "theta"), psi, pqr)
     raw = np.column_stack([_col(inputs, c, 0.0) for c in PILOT])
     has_mode = "mode" in inputs.columns and np.isfinite(inputs["mode"].to_numpy(float)).any()
     mode_req = (_col(inputs, "mode", mode_code(cfg.mode)).astype(np.int64) if has_mode
@@ -67,6 +102,7 @@ def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.nda
     df = pd.DataFrame(out)
     mode_s = {MODES[m]: float(np.mean(DIAG[:, 0] == m)) for m in range(len(MODES))}
     stats = {"pilot_from_run": [c for c in PILOT if c in inputs.columns], "mode_from_run": bool(has_mode),
+             "counterfactual": not has_dp_information(inputs),
              "requested_mode": cfg.mode if not has_mode else "from the Run",
              "saturated_share": float(np.mean(sat.any(axis=1))) if n else 0.0,
              "residual_rms": {d: float(np.sqrt(np.mean((TAU[:, i] - ACH[:, i]) ** 2))) if n else 0.0 for i, d in enumerate(DOF)},

@@ -21,7 +21,8 @@ ANGLES = ("psi",)
 
 @dataclass(frozen=True)
 class CheckParams:
-    wild_window: int = 11  # samples of the running median
+    wild_window_s: float = 1.0  # the running median's window (centred), seconds
+    wild_min_samples: int = 5  # fewer samples in a window (slow logs): no wild-point test there
     wild_k: float = 8.0  # a wild point is further than k robust sigmas from the median...
     wild_floor: float = 0.0  # ...and further than this absolute margin (per-signal override below)
     frozen_s: float = 10.0  # identical values for this long are a frozen signal
@@ -32,29 +33,32 @@ class CheckParams:
 # margins below which a jump is never wild (about the sensors' resolution times a few)
 WILD_FLOOR = {"psi": np.radians(2.0), "phi": np.radians(2.0), "theta": np.radians(2.0), "depth": 0.3,
               "u_bt": 0.15, "v_bt": 0.15, "u_wt": 0.3, "v_wt": 0.3, "altitude": 1.0, "r": 0.2}
-# signals whose noise makes long identical runs impossible unless the sensor hangs
+# signals checked for freezing, and the unit each belongs to: a run of identical
+# values is frozen only when the unit's other outputs stopped changing too (a
+# gripped vehicle prints the same 0.01 deg heading for minutes while its
+# accelerometers, five decimals, never repeat)
 FROZEN_SIGNALS = ("psi", "phi", "theta", "acc_x", "acc_y", "acc_z")
+SENSOR_UNITS = (("psi", "phi", "theta", "p", "q", "r", "acc_x", "acc_y", "acc_z"),)
 
 
-@njit(cache=True)
-def running_median(x: np.ndarray, window: int, min_count: int) -> np.ndarray:
-    """Centred running median of the finite values in each window (NaN if fewer
-    than min_count). The window is kept sorted and updated by one insertion and
-    one removal per sample."""
+@njit(cache=True, nogil=True)
+def running_median(t: np.ndarray, x: np.ndarray, half_s: float, min_count: int) -> np.ndarray:
+    """Centred running median over |t_j - t_i| <= half_s of the finite values (NaN
+    with fewer than min_count). The window is kept sorted and updated by
+    insertions and removals as it slides (time stamps must not decrease)."""
     n = x.shape[0]
-    half = window // 2
     out = np.full(n, np.nan)
-    buf = np.empty(window + 1)
+    buf = np.empty(n + 1)
     m = 0
-    for j in range(min(half, n)):  # prime with x[0 .. half-1]
-        m = _insert(buf, m, x[j])
+    lo = 0
+    hi = 0  # the window holds samples lo .. hi - 1
     for i in range(n):
-        j = i + half
-        if j < n:
-            m = _insert(buf, m, x[j])
-        j = i - half - 1
-        if j >= 0:
-            m = _remove(buf, m, x[j])
+        while hi < n and t[hi] <= t[i] + half_s:
+            m = _insert(buf, m, x[hi])
+            hi += 1
+        while lo < hi and t[lo] < t[i] - half_s:
+            m = _remove(buf, m, x[lo])
+            lo += 1
         if m >= min_count:
             out[i] = buf[m // 2] if m % 2 else 0.5 * (buf[m // 2 - 1] + buf[m // 2])
     return out
@@ -84,46 +88,103 @@ def _remove(buf, m, v):
     return m - 1
 
 
-def block_median(x: np.ndarray, block: int) -> np.ndarray:
-    """Median of the finite values per block of ``block`` samples, spread back over the block."""
-    n = len(x)
-    nb = -(-n // block)
-    pad = np.full(nb * block, np.nan)
-    pad[:n] = x
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        med = np.nanmedian(pad.reshape(nb, block), axis=1)
-    return np.repeat(med, block)[:n]
+@njit(cache=True, nogil=True)
+def block_median(t: np.ndarray, x: np.ndarray, block_s: float) -> np.ndarray:
+    """Median of the finite values per block of ``block_s`` seconds, spread back over
+    the block (NaN for a block without one)."""
+    n = x.shape[0]
+    out = np.full(n, np.nan)
+    buf = np.empty(n)
+    a = 0
+    while a < n:
+        b = a
+        lim = t[a] + block_s
+        while b < n and t[b] < lim:
+            b += 1
+        m = 0
+        for i in range(a, b):
+            if x[i] == x[i]:
+                buf[m] = x[i]
+                m += 1
+        if m > 0:
+            v = np.sort(buf[:m])
+            med = v[m // 2] if m % 2 else 0.5 * (v[m // 2 - 1] + v[m // 2])
+            for i in range(a, b):
+                out[i] = med
+        a = b
+    return out
 
 
-def wild_points(x: np.ndarray, window: int, k: float, floor: float, angle: bool = False) -> np.ndarray:
-    """|x - running median| > max(k * 1.4826 * MAD, floor), the MAD (median absolute
-    deviation from the running median) taken per block of 50 windows."""
+def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int, k: float, floor: float,
+                angle: bool = False) -> np.ndarray:
+    """|x - running median| > max(k * 1.4826 * MAD, floor) over a window of
+    ``window_s`` seconds, the MAD (median absolute deviation from the running
+    median) taken per block of 50 windows. Where a window holds fewer than
+    ``min_samples`` samples (a log slower than the test can judge) nothing is wild."""
     v = np.asarray(x, float)
     if angle:
         ok = np.isfinite(v)
         v = v.copy()
         v[ok] = np.unwrap(v[ok])
-    med = running_median(v, window, max(3, window // 2))
+    tt = np.maximum.accumulate(np.asarray(t, float)) if len(t) else np.asarray(t, float)
+    med = running_median(tt, v, 0.5 * window_s, min_samples)
     dev = np.abs(v - med)
-    mad = block_median(dev, 50 * window)
+    mad = block_median(tt, dev, 50 * window_s) if len(tt) else np.zeros(0)
     thr = np.maximum(k * 1.4826 * np.nan_to_num(mad, nan=0.0), floor)
     return np.isfinite(dev) & (dev > thr)
 
 
-def frozen(t: np.ndarray, x: np.ndarray, frozen_s: float) -> np.ndarray:
-    """Runs of identical finite values lasting at least ``frozen_s`` (first sample kept)."""
+def changes(x: np.ndarray) -> np.ndarray:
+    """changed[i]: sample i holds another finite value than sample i - 1."""
+    x = np.asarray(x, float)
+    out = np.zeros(len(x), bool)
+    if len(x) > 1:
+        out[1:] = np.isfinite(x[1:]) & np.isfinite(x[:-1]) & (x[1:] != x[:-1])
+    return out
+
+
+def frozen(t: np.ndarray, x: np.ndarray, frozen_s: float, alive: np.ndarray | None = None,
+           lookback_s: float = 60.0) -> np.ndarray:
+    """Runs of identical finite values lasting at least ``frozen_s`` (first sample
+    kept) in which the sensor shows no sign of life beyond this signal's resolution.
+
+    ``alive[i]``: another output of the same unit changed at sample i; a run during
+    which the unit stayed alive is a still vehicle, not a hung sensor. Without
+    companions (``alive`` None) a run is frozen only if the signal was changing in
+    most samples of the ``lookback_s`` before it (its noise exceeded its resolution,
+    then it stopped)."""
     n = len(x)
     out = np.zeros(n, bool)
     if n < 2:
         return out
     same = np.isfinite(x[1:]) & (x[1:] == x[:-1])
+    if alive is not None:  # stuck: neither this signal nor any other output of its unit changed
+        same &= ~alive[1:]
     start = np.flatnonzero(np.diff(np.concatenate([[0], same.astype(np.int8), [0]])) == 1)
     stop = np.flatnonzero(np.diff(np.concatenate([[0], same.astype(np.int8), [0]])) == -1)
+    ch = changes(x) if alive is None else None
     for a, b in zip(start, stop):  # samples a+1 .. b repeat sample a
-        if t[b] - t[a] >= frozen_s:
-            out[a + 1:b + 1] = True
+        if t[b] - t[a] < frozen_s:
+            continue
+        if alive is None:
+            lo = np.searchsorted(t, t[a] - lookback_s)
+            if a - lo < 3 or ch[lo + 1:a + 1].mean() <= 0.5:
+                continue
+        out[a + 1:b + 1] = True
     return out
+
+
+def unit_alive(df: pd.DataFrame, name: str) -> np.ndarray | None:
+    """Where another output of ``name``'s sensor unit changed (None: no companion)."""
+    for unit in SENSOR_UNITS:
+        if name in unit:
+            comp = [c for c in unit if c != name and c in df.columns]
+            if comp:
+                alive = np.zeros(len(df), bool)
+                for c in comp:
+                    alive |= changes(df[c].to_numpy(float))
+                return alive
+    return None
 
 
 def unstable(t: np.ndarray, valid: np.ndarray, window_s: float, toggles: int) -> np.ndarray:
@@ -152,26 +213,34 @@ def _runs(t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float, int]]:
     return [(float(t[i]), float(t[j]), int(j - i + 1)) for i, j in zip(a, b)]
 
 
+def check_signal(t: np.ndarray, df: pd.DataFrame, name: str, params: CheckParams):
+    """One signal's checks: (cleaned values, codes, findings rows)."""
+    x = df[name].to_numpy(float)
+    code = np.zeros(len(x), np.int8)
+    w = wild_points(t, x, params.wild_window_s, params.wild_min_samples, params.wild_k,
+                    WILD_FLOOR.get(name, params.wild_floor), name in ANGLES)
+    fz = frozen(t, x, params.frozen_s, unit_alive(df, name)) if name in FROZEN_SIGNALS else np.zeros(len(x), bool)
+    us = unstable(t, np.isfinite(x), params.stutter_window_s, params.stutter_toggles)
+    code[us] = Invalid.UNSTABLE
+    code[fz] = Invalid.FROZEN
+    code[w] = Invalid.WILD_POINT
+    rows = [(name, kind, a, b, c) for kind, mask in (("wild_point", w), ("frozen", fz), ("unstable", us))
+            for a, b, c in _runs(t, mask)]
+    return np.where(w | fz, np.nan, x), code, rows
+
+
 def check_signals(df: pd.DataFrame, signals, params: CheckParams = CheckParams()):
-    """Apply the checks. Returns (cleaned table, codes table int8, findings table)."""
+    """Apply the checks (signals side by side: the compiled parts release the GIL).
+    Returns (cleaned table, codes table int8, findings table)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     t = df["t"].to_numpy(float)
-    cleaned, code_cols, rows = {}, {}, []
-    for name in signals:
-        if name not in df.columns:
-            continue
-        x = df[name].to_numpy(float)
-        code = np.zeros(len(x), np.int8)
-        w = wild_points(x, params.wild_window, params.wild_k, WILD_FLOOR.get(name, params.wild_floor), name in ANGLES)
-        fz = frozen(t, x, params.frozen_s) if name in FROZEN_SIGNALS else np.zeros(len(x), bool)
-        us = unstable(t, np.isfinite(x), params.stutter_window_s, params.stutter_toggles)
-        code[us] = Invalid.UNSTABLE
-        code[fz] = Invalid.FROZEN
-        code[w] = Invalid.WILD_POINT
-        cleaned[name] = np.where(w | fz, np.nan, x)
-        code_cols[name] = code
-        for kind, mask in (("wild_point", w), ("frozen", fz), ("unstable", us)):
-            rows += [(name, kind, a, b, c) for a, b, c in _runs(t, mask)]
+    names = [n for n in signals if n in df.columns]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(lambda n: check_signal(t, df, n, params), names))
+    cleaned = {n: r[0] for n, r in zip(names, results)}
+    codes = pd.DataFrame({n: r[1] for n, r in zip(names, results)}, index=df.index)
+    rows = [row for r in results for row in r[2]]
     clean = df.assign(**cleaned)
-    codes = pd.DataFrame(code_cols, index=df.index)
     findings = pd.DataFrame(rows, columns=["signal", "kind", "t_start", "t_end", "samples"])
     return clean, codes, findings

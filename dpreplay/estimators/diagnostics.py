@@ -1,33 +1,52 @@
 """Consistency diagnostics of a filter run, in the spirit of PX4's EKF analysis.
 
-Per measurement group: the share of updates with NIS above the chi-square 95%
-quantile (a consistent filter has about 5%), the mean NIS against its 95% band,
-the whiteness of the innovations (autocorrelation at lags 1..L against the
-+-1.96/sqrt(n) band), the longest gap between updates; and for the DVL the
-dead-reckoning and unsuitable time. Each figure gets a pass / warn / fail level
-with the limits written next to it, so a report can quote both."""
+Per measurement group: the share of measurements whose NIS lies above the
+chi-square 95% quantile (a consistent filter has about 5%), the mean NIS per
+degree of freedom against its band, the whiteness of the innovations
+(autocorrelation at lags 1..L against +-1.96/sqrt(n)), the share of updates the
+gate rejected and the longest run of rejections, the longest gap between
+updates; and for the DVL the dead-reckoning and unsuitable time. Every figure
+carries its level (pass / warn / fail, or n/a when it cannot be computed) and
+the band that gives it, so a report quotes both. Missing values are None (strict
+JSON), never NaN."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy import stats
 
+from dpreplay.estimators.ekf import ACCEPTED, READMITTED, REJECTED, RESET, SKIPPED
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED, UNSUITABLE
 
+#: name -> (pass if <=, warn if <=, what it is); a figure above the second is a fail
 LIMITS = {
-    "nis_outside_share": (0.10, 0.25),  # pass <=, warn <=, else fail (expected 0.05)
-    "whiteness_outside_share": (0.20, 0.50),  # share of lags 1..L outside the band (expected 0.05)
-    "longest_gap_s": (5.0, 30.0),
-    "dead_reckoning_share": (0.05, 0.20),
-    "unsuitable_share": (0.02, 0.10),
+    "nis_outside_share": (0.10, 0.25, "share of NIS above the chi-square 95% quantile (consistent: 0.05)"),
+    "nis_mean_over": (1.5, 3.0, "mean NIS per dof above 1: the filter is overconfident (consistent: 1)"),
+    "nis_mean_under": (2.0, 10.0, "1 / (mean NIS per dof) above 1: the filter is conservative (safe, not optimal)"),
+    "whiteness_outside_share": (0.20, 0.50, "share of lags 1..20 outside +-1.96/sqrt(n) (white: 0.05)"),
+    "gate_rejected_share": (0.01, 0.10, "share of measurements the gate rejected"),
+    "longest_gap_s": (5.0, 30.0, "longest time without an update"),
+    "dead_reckoning_share": (0.05, 0.20, "share of the time in dead reckoning"),
+    "unsuitable_share": (0.02, 0.10, "share of the time the DVL logic says unsuitable"),
 }
+MIN_UPDATES = 20  # fewer: no statistics, level n/a
 
 
-def level(name: str, value: float) -> str:
+def _num(v):
+    """A float for JSON: None when not finite."""
+    return float(v) if v is not None and np.isfinite(v) else None
+
+
+def level(name: str, value) -> str:
     if value is None or not np.isfinite(value):
         return "n/a"
-    p, w = LIMITS[name]
+    p, w, _ = LIMITS[name]
     return "pass" if value <= p else ("warn" if value <= w else "fail")
+
+
+def band(name: str) -> dict:
+    p, w, what = LIMITS[name]
+    return {"pass_max": p, "warn_max": w, "what": what}
 
 
 def autocorrelation(x: np.ndarray, lags: int) -> np.ndarray:
@@ -46,30 +65,32 @@ def autocorrelation(x: np.ndarray, lags: int) -> np.ndarray:
 def nis_summary(nis: np.ndarray, dof: int) -> dict:
     v = nis[np.isfinite(nis)]
     n = len(v)
-    if n == 0:
-        return {"updates": 0}
+    if n < MIN_UPDATES:
+        return {"measurements": int(n), "dof": dof, "nis_outside_share": None, "nis_outside_level": "n/a",
+                "nis_mean": _num(v.mean()) if n else None, "nis_mean_level": "n/a", "nis_mean_band": None}
     upper = float(stats.chi2.ppf(0.95, dof))
     share = float(np.mean(v > upper))
-    lo, hi = stats.chi2.ppf([0.025, 0.975], dof * n) / n  # band of the mean NIS
+    lo, hi = stats.chi2.ppf([0.025, 0.975], dof * n) / n  # 95% band of the mean of a consistent filter
+    mean = float(v.mean())
+    per = mean / dof
+    lv = level("nis_mean_over", per) if per >= 1 else level("nis_mean_under", 1.0 / per if per > 0 else np.inf)
     return {
-        "updates": int(n),
-        "dof": dof,
-        "chi2_95": upper,
-        "nis_outside_share": share,
-        "nis_outside_level": level("nis_outside_share", share),
-        "nis_mean": float(v.mean()),
-        "nis_mean_band": [float(lo), float(hi)],
+        "measurements": int(n), "dof": dof, "chi2_95": upper,
+        "nis_outside_share": share, "nis_outside_level": level("nis_outside_share", share),
+        "nis_mean": mean, "nis_mean_per_dof": per, "nis_mean_level": lv,
+        "nis_mean_band": [float(lo), float(hi)],  # 95 % band of the mean of a consistent filter
+        "nis_mean_level_band": "pass 1/2..1.5, warn 1/10..3 (per dof), else fail",
     }
 
 
 def whiteness(innov: np.ndarray, lags: int = 20) -> dict:
     v = innov[np.isfinite(innov)]
     rho = autocorrelation(v, lags)
-    if not np.isfinite(rho).all():
-        return {"lags": lags, "rho": [], "whiteness_outside_share": float("nan"), "whiteness_level": "n/a"}
-    band = 1.96 / np.sqrt(len(v))
-    share = float(np.mean(np.abs(rho) > band))
-    return {"lags": lags, "band": float(band), "rho_1": float(rho[0]), "whiteness_outside_share": share,
+    if len(v) < MIN_UPDATES or not np.isfinite(rho).all():
+        return {"lags": lags, "whiteness_outside_share": None, "whiteness_level": "n/a"}
+    bnd = 1.96 / np.sqrt(len(v))
+    share = float(np.mean(np.abs(rho) > bnd))
+    return {"lags": lags, "band": float(bnd), "rho_1": float(rho[0]), "whiteness_outside_share": share,
             "whiteness_level": level("whiteness_outside_share", share)}
 
 
@@ -79,6 +100,15 @@ def longest_gap(t: np.ndarray, used: np.ndarray) -> float:
         return float(t[-1] - t[0]) if len(t) else 0.0
     edges = np.concatenate([[t[0]], tu, [t[-1]]])
     return float(np.max(np.diff(edges)))
+
+
+def longest_run_s(t: np.ndarray, mask: np.ndarray) -> float:
+    """Longest stretch of consecutive samples where ``mask`` holds, first to last sample."""
+    if not mask.any():
+        return 0.0
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    a, b = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+    return float(max(t[j] - t[i] for i, j in zip(a, b)))
 
 
 def _time_share(t: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
@@ -94,23 +124,44 @@ def lock_summary(t: np.ndarray, state: np.ndarray) -> dict:
     dr_s, dr = _time_share(t, state == DEAD_RECKONING)
     un_s, un = _time_share(t, state == UNSUITABLE)
     ok_s, ok = _time_share(t, (state == LOCKED) | (state == DEAD_RECKONING))
+    known = len(t) > 1 and t[-1] > t[0]
     return {
-        "suitable_s": ok_s, "suitable_share": ok,
-        "dead_reckoning_s": dr_s, "dead_reckoning_share": dr, "dead_reckoning_level": level("dead_reckoning_share", dr),
-        "unsuitable_s": un_s, "unsuitable_share": un, "unsuitable_level": level("unsuitable_share", un),
+        "suitable_s": ok_s, "suitable_share": ok if known else None,
+        "dead_reckoning_s": dr_s, "dead_reckoning_share": dr if known else None,
+        "dead_reckoning_level": level("dead_reckoning_share", dr) if known and ok_s > 0 else "n/a",
+        "unsuitable_s": un_s, "unsuitable_share": un if known else None,
+        "unsuitable_level": level("unsuitable_share", un) if known and ok_s > 0 else "n/a",
+        "approved_ever": bool(ok_s > 0),
     }
 
 
-def measurement_summary(t, innov_cols: dict, nis: np.ndarray, dof: int) -> dict:
-    """innov_cols: name -> innovation array (NaN where not updated)."""
-    used = np.zeros(len(t), bool)
-    for v in innov_cols.values():
-        used |= np.isfinite(v)
+def measurement_summary(t, innov_cols: dict, nis: np.ndarray, dof: int, flags: np.ndarray | None = None,
+                        gate_sigma: float | None = None) -> dict:
+    """innov_cols: name -> innovation array (NaN where not measured); ``flags``: the
+    filter's per-sample outcome of the group (``ekf.ACCEPTED`` ...)."""
     out = nis_summary(nis, dof)
     out["whiteness"] = {k: whiteness(v) for k, v in innov_cols.items()}
+    if flags is None:
+        used = np.zeros(len(t), bool)
+        for v in innov_cols.values():
+            used |= np.isfinite(v)
+        flags = np.where(used, ACCEPTED, 0)
+    used = np.isin(flags, (ACCEPTED, READMITTED, RESET))
+    rejected = flags == REJECTED
+    measured = used | rejected | (flags == SKIPPED)
+    out["updates"] = int(used.sum())
+    out["gate_sigma"] = gate_sigma if gate_sigma and gate_sigma > 0 else None
+    out["gate_rejected"] = int(rejected.sum())
+    out["gate_readmitted"] = int((flags == READMITTED).sum())
+    out["resets"] = int((flags == RESET).sum())
+    out["skipped_updates"] = int((flags == SKIPPED).sum())
+    share = float(rejected.sum() / measured.sum()) if measured.sum() >= MIN_UPDATES else None
+    out["gate_rejected_share"] = share
+    out["gate_rejected_level"] = level("gate_rejected_share", share) if share is not None else "n/a"
+    out["longest_rejection_s"] = longest_run_s(t, rejected) if len(t) else 0.0
     gap = longest_gap(t, used) if len(t) else 0.0
     out["longest_gap_s"] = gap
-    out["longest_gap_level"] = level("longest_gap_s", gap) if out.get("updates") else "n/a"
+    out["longest_gap_level"] = level("longest_gap_s", gap) if out["updates"] else "n/a"
     return out
 
 
@@ -120,3 +171,24 @@ _ORDER = {"n/a": 0, "pass": 1, "warn": 2, "fail": 3}
 def worst(levels) -> str:
     levels = [x for x in levels if x != "n/a"]
     return max(levels, key=_ORDER.get) if levels else "n/a"
+
+
+SENSORS = ("bottom_track", "water_track", "depth", "altitude")
+
+
+def overall(diag: dict) -> str:
+    """The worst level of the figures of every sensor that was measured."""
+    levels = []
+    for k in SENSORS:
+        d = diag.get(k) or {}
+        levels += [d.get("nis_outside_level", "n/a"), d.get("nis_mean_level", "n/a"), d.get("longest_gap_level", "n/a"),
+                   d.get("gate_rejected_level", "n/a")]
+        levels += [w.get("whiteness_level", "n/a") for w in d.get("whiteness", {}).values()]
+    dv = diag.get("dvl", {})
+    levels += [dv.get("dead_reckoning_level", "n/a"), dv.get("unsuitable_level", "n/a")]
+    return worst(levels)
+
+
+def limits_table() -> dict:
+    """Every limit with its meaning (reports print it)."""
+    return {k: band(k) for k in LIMITS}

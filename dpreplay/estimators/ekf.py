@@ -1,4 +1,5 @@
-"""The two EKFs of thesis 6.1 (discrete form of Table 5, Joseph update).
+"""The two EKFs of thesis 6.1 (discrete form of Table 5, Joseph update) as
+step functions on time stamps.
 
 Horizontal, 6.1.1:  x = [N, u_s, E, v_s, N_c, E_c, b_X, b_Y]
     N_dot = c(psi) u_s - s(psi) v_s,   E_dot = s(psi) u_s + c(psi) v_s      (6.1)
@@ -9,63 +10,210 @@ Horizontal, 6.1.1:  x = [N, u_s, E, v_s, N_c, E_c, b_X, b_Y]
             input tau / m, bottom track only;
   corrected: d_X(u) = X_u u_r + X|u|u |u_r| u_r on u_r = u_s - u_c (3.12), M11/M22 of
             3.4, input tau / M11, rotation of the body-seabed frame (r), water track.
-  Measurements: rows 0, 1 bottom track [u_s, v_s]; rows 2, 3 water track
-  [u_s - u_c, v_s - v_c] with [u_c, v_c] = R_z(psi)^T [N_c, E_c].
+  Measurements: bottom track [u_s, v_s]; water track [u_s - u_c, v_s - v_c] with
+  [u_c, v_c] = R_z(psi)^T [N_c, E_c].
 
 Vertical, 6.1.3:  x = [D, D_dot, A, b_Z]
     D_dot' = (-d_Z(D_dot) + b_Z + tau_Z) / m_w,   A_dot = -D_dot (flat seabed)
   Measurements: depth D and altitude A.
 
-All parameters arrive as flat arrays (see ``HPRM`` / ``VPRM``) so the loops
-compile once for every configuration."""
+One step (``horizontal_step``, ``vertical_step``) takes a sample at time t: it
+propagates the state from the previous sample (sub-steps of at most h_max, the
+heading interpolated through them, the force of the previous sample held), then
+updates with the measurement groups of the declaration, each behind a
+chi-square gate. The same steps run the log loops of ``replay``, the closed-loop
+simulator and ``live``. What happens on real logs (docs/estimators.md):
+
+- a hole longer than ``gap_s``: velocity, current and bias restart; the
+  position is carried with a random-walk growth of its variance;
+- no velocity over ground for ``coast_after_s``: the velocity becomes a
+  Gauss-Markov process (correlation time tau, standard deviation sigma) and the
+  position a random walk of density 2 sigma^2 tau, cut loose from the rest;
+- bottom track back after an outage of more than ``reset_after_s``: soft reset
+  (velocity from the measurement, position decorrelated), so the position never
+  jumps through correlations built up while it was gone;
+- a group rejected by its gate for ``readmit_s`` without a break is re-admitted
+  with a reset of its states (a real jump is not ignored forever);
+- water track updates only the current while bottom track is valid (Schmidt's
+  consider filter), so a bad water track cannot spoil the position."""
 
 from __future__ import annotations
+
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
-from dpreplay.estimators.kalman import cholesky_inplace, group_nis, joseph_update, propagate_P
+from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
+from dpreplay.estimators.kalman import KERNEL, innovation_stats, joseph_update, propagate_P
+from dpreplay.model.dynamics import damping_axis, damping_axis_slope
+from dpreplay.model.kinematics import wrap_pi
 
-# horizontal parameter layout
-HPRM = ("m_u", "m_v", "m_in", "X_u", "X_uu", "X_uu_neg", "Y_v", "Y_vv", "Y_vv_neg", "relative", "coupling")
-VPRM = ("m_w", "m_in", "Z_w", "Z_ww", "Z_ww_neg")
-NX_H, NZ_H, NX_V, NZ_V = 8, 4, 4, 2
+NX_H, NZ_H, NX_V, NZ_V = HORIZONTAL.nx, HORIZONTAL.nz, VERTICAL.nx, VERTICAL.nz
+NG = 2  # measurement groups per filter
+LOG_2PI = np.log(2.0 * np.pi)
+
+# per-group outcome of a step (the ``flag`` output)
+NONE, ACCEPTED, REJECTED, READMITTED, RESET, SKIPPED = 0, 1, 2, 3, 4, 5
+FLAG_NAMES = ("none", "accepted", "rejected", "readmitted", "reset", "skipped")
+# what else happened in a step (the ``event`` bit mask)
+EV_GAP, EV_COAST, EV_SOFT_RESET = 1, 2, 4
+
+#: a filter's memory between steps (one record)
+MEMORY = np.dtype([
+    ("started", "?"), ("t_prev", "f8"), ("psi_prev", "f8"), ("has_psi", "?"),
+    ("t_vel", "f8"),  # last accepted velocity over ground (bottom track)
+    ("t_bt_seen", "f8"),  # last valid bottom-track measurement, accepted or not
+    ("seen", "u1", (NG,)), ("rej_since", "f8", (NG,)),
+    ("n_accepted", "i8", (NG,)), ("n_rejected", "i8", (NG,)), ("n_readmitted", "i8", (NG,)), ("n_reset", "i8", (NG,)),
+    ("n_skipped", "i8"), ("n_gaps", "i8"), ("coast_s", "f8"),
+    ("debt", "f8", (2,)),  # N, E the rejected bottom track would have moved the vehicle (paid if it was real)
+    ("rej_mean", "f8", (2,)), ("rej_n", "i8"),  # the mean rejected innovation of the present run
+], align=True)
+
+def _workspace_dtype(nx, nz):
+    """Scratch arrays of one filter as one record: a kernel call passes one pointer
+    (a named tuple of two dozen arrays costs ~0.3 us of copies per call)."""
+    f, i = "f8", "i8"
+    return np.dtype([("H", f, (nz, nx)), ("Hfull", f, (nz, nx)), ("y", f, (nz,)), ("rr", f, (nz,)), ("v", f, (nz,)),
+                     ("S", f, (nz, nz)), ("L", f, (nx, nx)), ("K", f, (nx, nz)), ("A", f, (nx, nx)), ("tmp", f, (nx, nx)),
+                     ("F", f, (nx, nx)), ("G", f, (nx, nx)), ("xd", f, (nx,)), ("Phit", f, (nx, nx)),
+                     ("kmask", "u1", (nx,)), ("rows", i, (nz,)), ("M", f, (nz, nz)), ("b", f, (nz,)), ("qc", f, (nx,)),
+                     ("hc", i, (nz, nx)), ("hn", i, (nz,)), ("C", f, (nx, nz)), ("fc", i, (nx, nx)), ("fn", i, (nx,))],
+                    align=True)
 
 
-@njit(cache=True, inline="always")
-def _d(v, lin, quad, quad_neg):
-    """Damping force on one axis, d(v) = lin v + quad |v| v (asymmetric)."""
-    return lin * v + (quad if v >= 0.0 else quad_neg) * abs(v) * v
+def _row_dtype(nx, nz):
+    """One sample's results (``store_row`` copies them into a ``FilterOutput``)."""
+    f = "f8"
+    return np.dtype([("x", f, (nx,)), ("Pd", f, (nx,)), ("innov", f, (nz,)), ("S", f, (nz,)), ("nis", f, (NG,)),
+                     ("flag", "i1", (NG,)), ("ll", f), ("event", "i1"), ("xp", f, (nx,)), ("Pp", f, (nx, nx)),
+                     ("Pf", f, (nx, nx)), ("Phi", f, (nx, nx))], align=True)
 
 
-@njit(cache=True, inline="always")
-def _dd(v, lin, quad, quad_neg):
-    """d'(v) = lin + 2 quad |v|."""
-    return lin + 2.0 * (quad if v >= 0.0 else quad_neg) * abs(v)
+def _options_dtype(nx, nz):
+    """``params.StepOptions`` as the record the kernels take (``options_record``)."""
+    f, u = "f8", "u1"
+    return np.dtype([("q", f, (nx,)), ("r", f, (nz,)), ("P0", f, (nx,)), ("gate2", f, (NG,)), ("readmit_s", f, (NG,)),
+                     ("groups", "i8", (NG, 2)), ("resets", u, (NG, nx)), ("h_max", f), ("gap_s", f), ("taylor", "?"),
+                     ("reset_after_s", f), ("coast_after_s", f), ("coast_tau_s", f), ("coast_q_v", f),
+                     ("coast_q_pos", f), ("wt_current_only", "?"), ("vel_group", "i8"), ("cur_group", "i8"),
+                     ("decorrelate", u, (NG, nx)), ("releases", u, (NG, nx)), ("kept", u, (nx,))], align=True)
+
+
+WS_H, WS_V = _workspace_dtype(NX_H, NZ_H), _workspace_dtype(NX_V, NZ_V)
+ROW_H, ROW_V = _row_dtype(NX_H, NZ_H), _row_dtype(NX_V, NZ_V)
+OPT_H, OPT_V = _options_dtype(NX_H, NZ_H), _options_dtype(NX_V, NZ_V)
+#: per-sample results of a filter run (xp, Pp, Pf, Phi only when the smoother needs them)
+FilterOutput = namedtuple("FilterOutput", ["x", "Pd", "innov", "S", "nis", "flag", "ll", "event",
+                                           "xp", "Pp", "Pf", "Phi"])
+
+
+def options_record(o) -> np.ndarray:
+    """``params.StepOptions`` as a 1-element record array for the kernels."""
+    rec = np.zeros(1, OPT_H if len(o.q) == NX_H else OPT_V)
+    for name in rec.dtype.names:
+        rec[name][0] = getattr(o, name)
+    return rec
 
 
 @njit(cache=True)
-def f_horizontal(x, psi, r, tau_x, tau_y, prm, out):
-    """x_dot = f(x) + B u of 6.1.1 (variant chosen by prm)."""
+def new_memory():
+    mem = np.zeros(1, MEMORY)
+    r = mem[0]
+    r.t_vel = -np.inf
+    r.t_bt_seen = -np.inf
+    for g in range(NG):
+        r.rej_since[g] = np.nan
+    return mem
+
+
+@njit(cache=True)
+def new_state_h(P0):
+    """x, P, workspace and result row of the horizontal filter at its start (``live``
+    and the log loops begin here)."""
+    ws = np.zeros(1, WS_H)
+    ws[0].kmask[:] = 1  # every state is corrected unless a step says otherwise
+    return np.zeros(NX_H), np.diag(P0.copy()), ws, np.zeros(1, ROW_H)
+
+
+@njit(cache=True)
+def new_state_v(P0):
+    """As ``new_state_h``, for the vertical filter."""
+    ws = np.zeros(1, WS_V)
+    ws[0].kmask[:] = 1
+    return np.zeros(NX_V), np.diag(P0.copy()), ws, np.zeros(1, ROW_V)
+
+
+@njit(cache=True)
+def outputs(n, nx, nz, store):
+    """Result arrays for n samples (every row is written by ``store_row``)."""
+    ns = n if store else 1
+    return FilterOutput(np.empty((n, nx)), np.empty((n, nx)), np.empty((n, nz)), np.empty((n, nz)), np.empty((n, NG)),
+                        np.empty((n, NG), np.int8), np.empty(n), np.empty(n, np.int8), np.zeros((ns, nx)),
+                        np.zeros((ns, nx, nx)), np.zeros((ns, nx, nx)), np.zeros((ns, nx, nx)))
+
+
+@njit(**KERNEL)
+def store_row(row, out, k, store):
+    """Row k of ``out`` from one step's results."""
+    nx = row.x.shape[0]
+    for i in range(nx):
+        out.x[k, i] = row.x[i]
+        out.Pd[k, i] = row.Pd[i]
+    for i in range(row.innov.shape[0]):
+        out.innov[k, i] = row.innov[i]
+        out.S[k, i] = row.S[i]
+    for g in range(NG):
+        out.nis[k, g] = row.nis[g]
+        out.flag[k, g] = row.flag[g]
+    out.ll[k] = row.ll
+    out.event[k] = row.event
+    if store:
+        for i in range(nx):
+            out.xp[k, i] = row.xp[i]
+            for j in range(nx):
+                out.Pp[k, i, j] = row.Pp[i, j]
+                out.Pf[k, i, j] = row.Pf[i, j]
+                out.Phi[k, i, j] = row.Phi[i, j]
+
+
+@njit(**KERNEL)
+def _clear_row(row):
+    for i in range(row.innov.shape[0]):
+        row.innov[i] = np.nan
+        row.S[i] = np.nan
+    for g in range(NG):
+        row.nis[g] = np.nan
+        row.flag[g] = 0
+    row.ll = np.nan
+    row.event = 0
+
+
+# ------------------------------------------------------------------ models
+
+@njit(**KERNEL)
+def f_horizontal(x, psi, r, tau_x, tau_y, m, out):
+    """x_dot = f(x) + B u of 6.1.1 (the variant is in the model m, ``params.HModel``)."""
     c, s = np.cos(psi), np.sin(psi)
     u, v, Nc, Ec, bX, bY = x[1], x[3], x[4], x[5], x[6], x[7]
     uc, vc = c * Nc + s * Ec, -s * Nc + c * Ec  # R_z^T [N_c, E_c]
-    if prm[9] > 0.0:  # corrected: damping on relative velocity (3.12)
-        dX = _d(u - uc, prm[3], prm[4], prm[5])
-        dY = _d(v - vc, prm[6], prm[7], prm[8])
+    if m.relative > 0.0:  # corrected: damping on relative velocity (3.12)
+        dX = damping_axis(u - uc, m.X_u, m.X_uu, m.X_uu_neg)
+        dY = damping_axis(v - vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
     else:  # as printed in 6.3
-        dX = _d(u, prm[3], prm[4], prm[5]) - _d(uc, prm[3], prm[4], prm[5])
-        dY = _d(v, prm[6], prm[7], prm[8]) - _d(vc, prm[6], prm[7], prm[8])
+        dX = damping_axis(u, m.X_u, m.X_uu, m.X_uu_neg) - damping_axis(uc, m.X_u, m.X_uu, m.X_uu_neg)
+        dY = damping_axis(v, m.Y_v, m.Y_vv, m.Y_vv_neg) - damping_axis(vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
     out[0] = c * u - s * v  # 6.1
-    out[1] = (-dX + bX) / prm[0] + tau_x / prm[2] + prm[10] * r * v  # 6.3
+    out[1] = (-dX + bX) / m.m_u + tau_x / m.m_in + m.coupling * r * v  # 6.3
     out[2] = s * u + c * v
-    out[3] = (-dY + bY) / prm[1] + tau_y / prm[2] - prm[10] * r * u
+    out[3] = (-dY + bY) / m.m_v + tau_y / m.m_in - m.coupling * r * u
     for i in range(4, 8):
         out[i] = 0.0
 
 
-@njit(cache=True)
-def jac_horizontal(x, psi, r, prm, F):
+@njit(**KERNEL)
+def jac_horizontal(x, psi, r, m, F):
     """df/dx of ``f_horizontal`` (the continuous Jacobian; Phi = I + h F, eq. 5.6)."""
     c, s = np.cos(psi), np.sin(psi)
     u, v, Nc, Ec = x[1], x[3], x[4], x[5]
@@ -75,29 +223,54 @@ def jac_horizontal(x, psi, r, prm, F):
             F[i, j] = 0.0
     F[0, 1], F[0, 3] = c, -s
     F[2, 1], F[2, 3] = s, c
-    if prm[9] > 0.0:
-        gu = _dd(u - uc, prm[3], prm[4], prm[5]) / prm[0]
-        gv = _dd(v - vc, prm[6], prm[7], prm[8]) / prm[1]
+    if m.relative > 0.0:
+        gu = damping_axis_slope(u - uc, m.X_u, m.X_uu, m.X_uu_neg) / m.m_u
+        gv = damping_axis_slope(v - vc, m.Y_v, m.Y_vv, m.Y_vv_neg) / m.m_v
         F[1, 1] = -gu
         F[1, 4], F[1, 5] = gu * c, gu * s  # d u_r / d N_c = -c, d u_r / d E_c = -s
         F[3, 3] = -gv
         F[3, 4], F[3, 5] = -gv * s, gv * c  # d v_r / d N_c = s, d v_r / d E_c = -c
     else:
-        gu = _dd(u, prm[3], prm[4], prm[5]) / prm[0]
-        gv = _dd(v, prm[6], prm[7], prm[8]) / prm[1]
-        guc = _dd(uc, prm[3], prm[4], prm[5]) / prm[0]
-        gvc = _dd(vc, prm[6], prm[7], prm[8]) / prm[1]
+        gu = damping_axis_slope(u, m.X_u, m.X_uu, m.X_uu_neg) / m.m_u
+        gv = damping_axis_slope(v, m.Y_v, m.Y_vv, m.Y_vv_neg) / m.m_v
+        guc = damping_axis_slope(uc, m.X_u, m.X_uu, m.X_uu_neg) / m.m_u
+        gvc = damping_axis_slope(vc, m.Y_v, m.Y_vv, m.Y_vv_neg) / m.m_v
         F[1, 1] = -gu
         F[1, 4], F[1, 5] = guc * c, guc * s
         F[3, 3] = -gv
         F[3, 4], F[3, 5] = -gvc * s, gvc * c
-    F[1, 3] = prm[10] * r
-    F[3, 1] = -prm[10] * r
-    F[1, 6] = 1.0 / prm[0]
-    F[3, 7] = 1.0 / prm[1]
+    F[1, 3] = m.coupling * r
+    F[3, 1] = -m.coupling * r
+    F[1, 6] = 1.0 / m.m_u
+    F[3, 7] = 1.0 / m.m_v
 
 
-@njit(cache=True)
+@njit(**KERNEL)
+def f_coast(x, psi, tau_c, out):
+    """Coasting (no velocity over ground for long): 6.1 for the position, the
+    velocity a first-order Gauss-Markov process u_dot = -u / tau (Fossen 2011, 8.2)."""
+    c, s = np.cos(psi), np.sin(psi)
+    for i in range(8):
+        out[i] = 0.0
+    out[0] = c * x[1] - s * x[3]
+    out[2] = s * x[1] + c * x[3]
+    out[1] = -x[1] / tau_c
+    out[3] = -x[3] / tau_c
+
+
+@njit(**KERNEL)
+def jac_coast(psi, tau_c, F):
+    c, s = np.cos(psi), np.sin(psi)
+    for i in range(8):
+        for j in range(8):
+            F[i, j] = 0.0
+    F[0, 1], F[0, 3] = c, -s
+    F[2, 1], F[2, 3] = s, c
+    F[1, 1] = -1.0 / tau_c
+    F[3, 3] = -1.0 / tau_c
+
+
+@njit(**KERNEL)
 def H_horizontal(psi, H):
     """Rows: bottom track u_s, v_s; water track u_s - u_c, v_s - v_c (linear in x)."""
     c, s = np.cos(psi), np.sin(psi)
@@ -110,26 +283,26 @@ def H_horizontal(psi, H):
     H[3, 3], H[3, 4], H[3, 5] = 1.0, s, -c
 
 
-@njit(cache=True)
-def f_vertical(x, tau_z, prm, out):
+@njit(**KERNEL)
+def f_vertical(x, tau_z, m, out):
     out[0] = x[1]
-    out[1] = (-_d(x[1], prm[2], prm[3], prm[4]) + x[3]) / prm[0] + tau_z / prm[1]  # 6.1.3
+    out[1] = (-damping_axis(x[1], m.Z_w, m.Z_ww, m.Z_ww_neg) + x[3]) / m.m_w + tau_z / m.m_in  # 6.1.3
     out[2] = -x[1]
     out[3] = 0.0
 
 
-@njit(cache=True)
-def jac_vertical(x, prm, F):
+@njit(**KERNEL)
+def jac_vertical(x, m, F):
     for i in range(4):
         for j in range(4):
             F[i, j] = 0.0
     F[0, 1] = 1.0
-    F[1, 1] = -_dd(x[1], prm[2], prm[3], prm[4]) / prm[0]
-    F[1, 3] = 1.0 / prm[0]
+    F[1, 1] = -damping_axis_slope(x[1], m.Z_w, m.Z_ww, m.Z_ww_neg) / m.m_w
+    F[1, 3] = 1.0 / m.m_w
     F[2, 1] = -1.0
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def H_vertical(H):
     for i in range(2):
         for j in range(4):
@@ -138,172 +311,509 @@ def H_vertical(H):
     H[1, 2] = 1.0
 
 
-_FAST = dict(cache=True, error_model="numpy", fastmath=True)
+# ------------------------------------------------------ shared step pieces
 
-
-@njit(**_FAST)
-def workspace(nx: int, nz: int):
-    """Scratch arrays of one filter (allocated once per run)."""
-    return (np.zeros((nz, nx)), np.zeros((nz, nx)), np.zeros(nz), np.zeros(nz), np.zeros(nz), np.zeros(nz, np.int64),
-            np.zeros((nz, nz)), np.zeros((nx, nz)), np.zeros((nx, nx)), np.zeros((nx, nx)), np.zeros((nx, nx)),
-            np.zeros((2, 2)), np.zeros(nx), np.zeros(nx), np.eye(nx))
-
-
-@njit(inline="always", **_FAST)
-def update(x, P, z, zok, Hfull, rvar, groups, ws, innov, Sd, nis_out, ll_out):
-    """Stack the valid rows of one step, update jointly (Table 5, Joseph form), and
-    write innovations, their variances, the per-group NIS and the step's negative
-    log-likelihood 0.5 (log det S + nu^T S^-1 nu + m log 2 pi) into the given rows."""
-    H, _, y, rr, col, rows, S, K, A, tmp, _, work, _, _, _ = ws
+@njit(**KERNEL)
+def _euler_substep(x, P, F, hs, q, taylor, ws, store):
+    """x += hs f (eq. 5.5, f in ws.xd), P through Phi = I + hs F (5.6)."""
     nx = x.shape[0]
-    m = 0
-    for j in range(z.shape[0]):
-        if zok[j]:
-            rows[m] = j
-            s = 0.0
+    for i in range(nx):
+        x[i] += hs * ws.xd[i]
+    propagate_P(P, F, hs, q, taylor, ws.G, ws.fc, ws.fn)
+    if store:
+        for i in range(nx):  # Phit <- (I + hs F) Phit
+            for j in range(nx):
+                s = ws.Phit[i, j]
+                for k in range(nx):
+                    s += hs * F[i, k] * ws.Phit[k, j]
+                ws.tmp[i, j] = s
+        for i in range(nx):
+            for j in range(nx):
+                ws.Phit[i, j] = ws.tmp[i, j]
+
+
+@njit(**KERNEL)
+def _decorrelate(P, mask):
+    """Cut the states of ``mask`` loose from the others (their own block is kept)."""
+    n = P.shape[0]
+    for i in range(n):
+        if mask[i]:
+            for j in range(n):
+                if not mask[j]:
+                    P[i, j] = 0.0
+                    P[j, i] = 0.0
+
+
+@njit(**KERNEL)
+def _restart(x, P, o, h):
+    """A hole of h seconds: states not kept restart at zero with P0; the kept ones
+    keep their value, lose their correlations and grow by their density times h."""
+    n = x.shape[0]
+    for i in range(n):
+        if not o.kept[i]:
+            x[i] = 0.0
+            for j in range(n):
+                P[i, j] = 0.0
+                P[j, i] = 0.0
+            P[i, i] = o.P0[i]
+    for i in range(n):
+        if o.kept[i]:
+            P[i, i] += o.q[i] * h
+
+
+@njit(**KERNEL)
+def _small_solve(M, b, m):
+    """Solve the m x m system M a = b in place (partial pivoting); False if singular."""
+    for c in range(m):
+        p = c
+        for r in range(c + 1, m):
+            if abs(M[r, c]) > abs(M[p, c]):
+                p = r
+        if not abs(M[p, c]) > 1e-12:
+            return False
+        if p != c:
+            for k in range(m):
+                M[c, k], M[p, k] = M[p, k], M[c, k]
+            b[c], b[p] = b[p], b[c]
+        for r in range(c + 1, m):
+            f = M[r, c] / M[c, c]
+            for k in range(c, m):
+                M[r, k] -= f * M[c, k]
+            b[r] -= f * b[c]
+    for c in range(m - 1, -1, -1):
+        s = b[c]
+        for k in range(c + 1, m):
+            s -= M[c, k] * b[k]
+        b[c] = s / M[c, c]
+    return True
+
+
+@njit(**KERNEL)
+def _reset_group(x, P, z, o, g, ws, m):
+    """Re-initialise the states group g resets from its m valid rows (ws.rows, ws.H):
+    the values that match the measurement, the variances P0, no correlations."""
+    nx = x.shape[0]
+    cnt = 0
+    for i in range(nx):
+        if o.resets[g, i]:
+            cnt += 1
+    if cnt == m:
+        for a in range(m):  # H_S x_S = z - H_O x_O
+            s = z[ws.rows[a]]
+            col = 0
             for i in range(nx):
-                H[m, i] = Hfull[j, i]
-                s += Hfull[j, i] * x[i]
-            y[m] = z[j] - s
-            rr[m] = rvar[j]
+                if o.resets[g, i]:
+                    ws.M[a, col] = ws.H[a, i]
+                    col += 1
+                else:
+                    s -= ws.H[a, i] * x[i]
+            ws.b[a] = s
+        if _small_solve(ws.M, ws.b, m):
+            col = 0
+            for i in range(nx):
+                if o.resets[g, i]:
+                    x[i] = ws.b[col]
+                    col += 1
+    for i in range(nx):
+        if o.resets[g, i] or o.releases[g, i]:
+            for j in range(nx):
+                P[i, j] = 0.0
+                P[j, i] = 0.0
+            P[i, i] = o.P0[i]
+    _decorrelate(P, o.decorrelate[g])
+
+
+@njit(**KERNEL)
+def _write_innovation(row, g, ws, m, nis):
+    for a in range(m):
+        row.innov[ws.rows[a]] = ws.y[a]
+        row.S[ws.rows[a]] = ws.S[a, a]
+    row.nis[g] = nis
+
+
+@njit(**KERNEL)
+def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store):
+    """Gate and apply the measurement rows of group g. Returns (flag, log-likelihood
+    term 0.5 (log det S + NIS + m log 2 pi); NaN when not a genuine prediction)."""
+    nx = x.shape[0]
+    first, cnt = o.groups[g, 0], o.groups[g, 1]
+    m = 0
+    for j in range(first, first + cnt):
+        if zok[j]:
+            ws.rows[m] = j
+            s = 0.0
+            c = 0
+            for i in range(nx):
+                hv = ws.Hfull[j, i]
+                ws.H[m, i] = hv
+                if hv != 0.0:
+                    ws.hc[m, c] = i
+                    c += 1
+                    s += hv * x[i]
+            ws.hn[m] = c
+            ws.y[m] = z[j] - s
+            ws.rr[m] = o.r[j]
             m += 1
     if m == 0:
-        return
-    nis = joseph_update(x, P, y, H, rr, m, S, K, A, tmp, col)
-    if nis < 0.0:
-        return
-    for a in range(m):
-        for b in range(m):
-            tmp[a, b] = S[a, b]
-    cholesky_inplace(tmp, m)
-    logdet = 0.0
-    for a in range(m):
-        logdet += 2.0 * np.log(tmp[a, a])
-    ll_out[0] = 0.5 * (logdet + nis + m * np.log(2.0 * np.pi))
-    for a in range(m):
-        innov[rows[a]] = y[a]
-        Sd[rows[a]] = S[a, a]
-    for g in range(groups.shape[0]):  # groups[g] = (first row, count) in measurement numbering
-        i0 = -1
-        cnt = 0
+        return NONE, np.nan
+    nis, logdet = innovation_stats(P, ws.y, ws.H, ws.rr, m, ws.S, ws.L, ws.v, ws.A, ws.hc, ws.hn)
+    if nis < 0.0:  # S not positive definite: the update is skipped and counted
+        rec.n_skipped += 1
+        return SKIPPED, np.nan
+    flag = ACCEPTED
+    ll = 0.5 * (logdet + nis + m * LOG_2PI)
+    if not force and nis > o.gate2[g]:
+        if rec.rej_since[g] != rec.rej_since[g]:
+            rec.rej_since[g] = t
+        if t - rec.rej_since[g] < o.readmit_s[g]:
+            rec.n_rejected[g] += 1
+            _write_innovation(row, g, ws, m, nis)  # a rejected measurement shows in the innovations
+            return REJECTED, np.nan
+        force = True
+        flag = READMITTED
+    if not force:  # a reset is no prediction: its innovation stays out of the statistics
+        _write_innovation(row, g, ws, m, nis)
+    if force:
+        if flag == ACCEPTED:
+            flag = RESET
+        _reset_group(x, P, z, o, g, ws, m)
+        if store:  # the smoother must not carry information across a reset
+            for i in range(nx):
+                if o.resets[g, i] or o.releases[g, i]:
+                    for j in range(nx):
+                        row.Phi[i, j] = 0.0
+                        row.Pp[i, j] = 0.0
+                        row.Pp[j, i] = 0.0
+                    row.Pp[i, i] = o.P0[i]
         for a in range(m):
-            if groups[g, 0] <= rows[a] < groups[g, 0] + groups[g, 1]:
-                if i0 < 0:
-                    i0 = a
-                cnt += 1
-        if cnt > 0:
-            nis_out[g] = group_nis(S, y, i0, cnt, work, col)
+            s = 0.0
+            for i in range(nx):
+                s += ws.H[a, i] * x[i]
+            ws.y[a] = z[ws.rows[a]] - s
+        nis2, _ = innovation_stats(P, ws.y, ws.H, ws.rr, m, ws.S, ws.L, ws.v, ws.A, ws.hc, ws.hn)
+        if nis2 < 0.0:
+            rec.n_skipped += 1
+            return SKIPPED, np.nan
+        ll = np.nan
+        if flag == READMITTED:
+            rec.n_readmitted[g] += 1
+        elif rec.seen[g]:  # a reset, not the first measurement ever
+            rec.n_reset[g] += 1
+    rec.rej_since[g] = np.nan
+    rec.seen[g] = 1
+    rec.n_accepted[g] += 1
+    joseph_update(x, P, ws.y, ws.H, ws.rr, m, ws.L, ws.K, ws.A, ws.tmp, ws.v, ws.kmask, ws.hc, ws.hn, ws.C)
+    return flag, ll
 
 
-@njit(inline="always", **_FAST)
-def horizontal_predict(x, P, psi, r, tau_x, tau_y, h, prm, q, h_max, ws, store):
-    """Propagate 6.1.1 over h seconds (Euler sub-steps of at most h_max, eq. 5.5-5.7).
-    With ``store`` the transition matrix of the whole step is left in ws[-1]."""
-    F, xd, qd, Phit, G = ws[10], ws[12], ws[13], ws[14], ws[9]
+@njit(**KERNEL)
+def _begin(rec, x, P, t, row, store):
+    """The first sample: no propagation. Returns False."""
+    rec.started = True
+    rec.t_prev = t
+    if store:
+        nx = x.shape[0]
+        for i in range(nx):
+            row.xp[i] = x[i]
+            for j in range(nx):
+                row.Pp[i, j] = P[i, j]
+                row.Phi[i, j] = 1.0 if i == j else 0.0
+
+
+@njit(**KERNEL)
+def _store_prior(x, P, ws, row):
+    nx = x.shape[0]
+    for i in range(nx):
+        row.xp[i] = x[i]
+        for j in range(nx):
+            row.Pp[i, j] = P[i, j]
+            row.Phi[i, j] = ws.Phit[i, j]
+
+
+@njit(**KERNEL)
+def _finish(rec, x, P, t, row, store, ll_sum, any_ll):
+    nx = x.shape[0]
+    for i in range(nx):
+        row.x[i] = x[i]
+        row.Pd[i] = P[i, i]
+    if store:
+        for i in range(nx):
+            for j in range(nx):
+                row.Pf[i, j] = P[i, j]
+    row.ll = ll_sum if any_ll else np.nan
+    rec.t_prev = t
+
+
+# ------------------------------------------------------------ horizontal
+
+@njit(**KERNEL)
+def _like_rejected(row, zok, rec):
+    """The accepted measurement ending a rejection run is nearer the mean of the
+    rejected ones than the prediction: the rejected ones were a real change."""
+    y0 = row.innov[0] if zok[0] else 0.0
+    y1 = row.innov[1] if zok[1] else 0.0
+    a0, a1 = rec.rej_mean[0], rec.rej_mean[1]
+    return (y0 - a0) ** 2 + (y1 - a1) ** 2 < y0 * y0 + y1 * y1
+
+
+@njit(**KERNEL)
+def equilibrium_bias(x, psi, tau_x, tau_y, m):
+    """The bias that makes 6.3 stationary at the present velocity (u_dot = v_dot = 0
+    with r = 0): what a velocity reset leaves behind, so the model carries the
+    measured velocity instead of a stale force."""
+    c, s = np.cos(psi), np.sin(psi)
+    uc, vc = c * x[4] + s * x[5], -s * x[4] + c * x[5]
+    if m.relative > 0.0:
+        dX = damping_axis(x[1] - uc, m.X_u, m.X_uu, m.X_uu_neg)
+        dY = damping_axis(x[3] - vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
+    else:
+        dX = damping_axis(x[1], m.X_u, m.X_uu, m.X_uu_neg) - damping_axis(uc, m.X_u, m.X_uu, m.X_uu_neg)
+        dY = damping_axis(x[3], m.Y_v, m.Y_vv, m.Y_vv_neg) - damping_axis(vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
+    x[6] = dX - m.m_u * tau_x / m.m_in
+    x[7] = dY - m.m_v * tau_y / m.m_in
+
+
+@njit(**KERNEL)
+def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast):
+    """Propagate 6.1.1 over h seconds in sub-steps of at most h_max (eq. 5.5-5.7),
+    the heading linear from psi0 to psi0 + dpsi through them; coasting: the
+    velocity Gauss-Markov, the position a decorrelated random walk."""
     nx = x.shape[0]
     if store:
-        Phit[:] = np.eye(nx)
-    if not h > 0.0:
-        return
-    nsub = max(1, int(np.ceil(h / h_max)))
+        for i in range(nx):
+            for j in range(nx):
+                ws.Phit[i, j] = 1.0 if i == j else 0.0
+    nsub = max(1, int(np.ceil(h / o.h_max)))
     hs = h / nsub
-    for _ in range(nsub):
-        jac_horizontal(x, psi, r, prm, F)
-        for i in range(nx):
-            qd[i] = hs * hs * q[i]  # Gamma Q Gamma^T, Gamma = h E (5.7)
-        f_horizontal(x, psi, r, tau_x, tau_y, prm, xd)
-        for i in range(nx):
-            x[i] += hs * xd[i]  # eq. 5.5
-        propagate_P(P, F, hs, qd, G)  # Phi = I + h F (5.6)
+    r = dpsi / h  # psi_dot over the interval (eq. 3.9): one heading rate for replay, simulation and live
+    for j in range(nsub):
+        psi = psi0 + (j + 0.5) / nsub * dpsi
+        if coast:
+            jac_coast(psi, o.coast_tau_s, ws.F)
+            f_coast(x, psi, o.coast_tau_s, ws.xd)
+            for i in range(nx):
+                ws.qc[i] = o.q[i]
+            ws.qc[1] += o.coast_q_v  # Gauss-Markov driving noise 2 sigma^2 / tau
+            ws.qc[3] += o.coast_q_v
+            _euler_substep(x, P, ws.F, hs, ws.qc, o.taylor, ws, store)
+            P[0, 0] += o.coast_q_pos * hs
+            P[2, 2] += o.coast_q_pos * hs
+            _decorrelate(P, o.kept)
+        else:
+            jac_horizontal(x, psi, r, m, ws.F)
+            f_horizontal(x, psi, r, tau_x, tau_y, m, ws.xd)
+            _euler_substep(x, P, ws.F, hs, o.q, o.taylor, ws, store)
+
+
+@njit(**KERNEL)
+def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, store):
+    """One sample of the horizontal filter at time t (see the module docstring).
+    ``mem``: ``new_memory()``; x, P: the state, changed in place; tau_x, tau_y:
+    the force that acted since the previous sample (the last command, held);
+    row k of ``out`` gets the results."""
+    rec = mem[0]
+    _clear_row(row)
+    if psi == psi:
+        rec.has_psi = True
+    else:  # an unknown heading is held, never taken as 0
+        psi = rec.psi_prev if rec.has_psi else 0.0
+    ev = 0
+    if not rec.started:
+        rec.t_vel = t
+        rec.psi_prev = psi
+        _begin(rec, x, P, t, row, store)
+    else:
+        h = t - rec.t_prev
+        if not h > 0.0:
+            h = 0.0
+        dpsi = wrap_pi(psi - rec.psi_prev)
+        if h > o.gap_s:
+            c, s = np.cos(rec.psi_prev), np.sin(rec.psi_prev)
+            dist = o.coast_tau_s * (1.0 - np.exp(-h / o.coast_tau_s))  # a Gauss-Markov velocity's travel
+            x[0] += (c * x[1] - s * x[3]) * dist
+            x[2] += (s * x[1] + c * x[3]) * dist
+            _restart(x, P, o, h)
+            P[0, 0] += o.coast_q_pos * h
+            P[2, 2] += o.coast_q_pos * h
+            _decorrelate(P, o.kept)
+            rec.n_gaps += 1
+            ev |= EV_GAP
+            if store:
+                for i in range(x.shape[0]):
+                    for j in range(x.shape[0]):
+                        ws.Phit[i, j] = 1.0 if (i == j and o.kept[i]) else 0.0
+        elif h > 0.0:
+            coast = rec.t_prev - rec.t_vel >= o.coast_after_s and rec.t_prev > rec.t_vel
+            horizontal_predict(x, P, rec.psi_prev, dpsi, tau_x, tau_y, h, m, o, ws, store, coast)
+            if coast:
+                ev |= EV_COAST
+                rec.coast_s += h
+        elif store:
+            for i in range(x.shape[0]):
+                for j in range(x.shape[0]):
+                    ws.Phit[i, j] = 1.0 if i == j else 0.0
         if store:
-            Phit[:] = (np.eye(nx) + hs * F) @ Phit
-
-
-@njit(inline="always", **_FAST)
-def vertical_predict(x, P, tau_z, h, prm, q, h_max, ws, store):
-    """Propagate 6.1.3 over h seconds."""
-    F, xd, qd, Phit, G = ws[10], ws[12], ws[13], ws[14], ws[9]
+            _store_prior(x, P, ws, row)
+    H_horizontal(psi, ws.Hfull)
+    bt, wt = o.vel_group, o.cur_group
     nx = x.shape[0]
-    if store:
-        Phit[:] = np.eye(nx)
-    if not h > 0.0:
-        return
-    nsub = max(1, int(np.ceil(h / h_max)))
-    hs = h / nsub
-    for _ in range(nsub):
-        jac_vertical(x, prm, F)
-        for i in range(nx):
-            qd[i] = hs * hs * q[i]
-        f_vertical(x, tau_z, prm, xd)
-        for i in range(nx):
-            x[i] += hs * xd[i]
-        propagate_P(P, F, hs, qd, G)
-        if store:
-            Phit[:] = (np.eye(nx) + hs * F) @ Phit
+    for i in range(nx):
+        ws.kmask[i] = True
+    bt_valid = False
+    for j in range(o.groups[bt, 0], o.groups[bt, 0] + o.groups[bt, 1]):
+        bt_valid = bt_valid or zok[j]
+    force = bt_valid and ((not rec.seen[bt]) or t - rec.t_bt_seen > o.reset_after_s)
+    soft = force and rec.seen[bt]
+    h_bt = t - rec.t_bt_seen if rec.t_bt_seen > -np.inf else 0.0
+    fb, ll1 = _update_group(x, P, z, zok, o, bt, ws, rec, t, row, force, store)
+    if bt_valid:
+        rec.t_bt_seen = t
+    if fb == REJECTED:  # what the rejected velocity would have added to the position (3.9)
+        c, s = np.cos(psi), np.sin(psi)
+        du = row.innov[0] if zok[0] else 0.0
+        dv = row.innov[1] if zok[1] else 0.0
+        rec.debt[0] += (c * du - s * dv) * h_bt
+        rec.debt[1] += (s * du + c * dv) * h_bt
+        rec.rej_n += 1
+        rec.rej_mean[0] += (du - rec.rej_mean[0]) / rec.rej_n
+        rec.rej_mean[1] += (dv - rec.rej_mean[1]) / rec.rej_n
+    elif rec.rej_n > 0 and (fb == READMITTED or fb == ACCEPTED):
+        # the run of rejections is over: a real change (re-admitted, or the measurement that
+        # ends it looks like the rejected ones, not like the prediction) -> the position catches up
+        if fb == READMITTED or _like_rejected(row, zok, rec):
+            x[0] += rec.debt[0]
+            x[2] += rec.debt[1]
+    if fb != REJECTED:
+        rec.debt[0] = 0.0
+        rec.debt[1] = 0.0
+        rec.rej_n = 0
+        rec.rej_mean[0] = 0.0
+        rec.rej_mean[1] = 0.0
+    if fb == ACCEPTED or fb == READMITTED or fb == RESET:
+        rec.t_vel = t
+        if fb != ACCEPTED:
+            equilibrium_bias(x, psi, tau_x, tau_y, m)
+        if soft:
+            ev |= EV_SOFT_RESET
+        if o.wt_current_only:  # bottom track is valid: water track may only move the current
+            for i in range(nx):
+                ws.kmask[i] = o.resets[wt, i]
+    fw, ll2 = _update_group(x, P, z, zok, o, wt, ws, rec, t, row, not rec.seen[wt], store)
+    row.flag[bt] = fb
+    row.flag[wt] = fw
+    row.event = ev
+    ll = 0.0
+    any_ll = False
+    if ll1 == ll1:
+        ll += ll1
+        any_ll = True
+    if ll2 == ll2:
+        ll += ll2
+        any_ll = True
+    _finish(rec, x, P, t, row, store, ll, any_ll)
+    rec.psi_prev = psi
 
 
-@njit(**_FAST)
-def _outputs(n, nx, nz, store):
-    """Per-sample results of a filter run; the smoother's arrays only with ``store``."""
-    ns = n if store else 1
-    return (np.empty((n, nx)), np.empty((n, nx)), np.full((n, nz), np.nan), np.full((n, nz), np.nan),
-            np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros((ns, nx)), np.zeros((ns, nx, nx)),
-            np.zeros((ns, nx, nx)), np.zeros((ns, nx, nx)))
-
-
-H_GROUPS = np.array([[0, 2], [2, 2]])  # bottom track, water track
-V_GROUPS = np.array([[0, 1], [1, 1]])  # depth, altitude
-
-
-@njit(nogil=True, **_FAST)
-def horizontal_filter(t, psi, r, z, zok, tau, prm, q, rvar, x0, P0, h_max, store):
-    """Run 6.1.1 over a log. z: (n, 4) measurements, zok: which are valid, tau:
-    (n, 2) generalized force in the body-seabed frame (zeros when not used).
-    Returns estimates, P diagonals, innovations, innovation variances, NIS
-    (bt, wt), if ``store`` what the RTS smoother needs, and the negative
-    log-likelihood of each update (NaN without one)."""
+@njit(nogil=True, cache=True)
+def horizontal_filter(t, psi, z, zok, tau, m, o, store):
+    """Run 6.1.1 over a log: z (n, 4) measurements, zok which are valid, tau (n, 2)
+    the generalized force in the body-seabed frame as logged at each sample (zeros
+    when not used; sample k's force acts until sample k + 1). Returns
+    (FilterOutput, memory)."""
     n = t.shape[0]
-    X, Pd, innov, Sd, nis, LL, XP, PP, PF, PHI = _outputs(n, NX_H, NZ_H, store)
-    groups = H_GROUPS.copy()
-    x, P = x0.copy(), P0.copy()
-    ws = workspace(NX_H, NZ_H)
-    Hfull = ws[1]
-    for k in range(n):
-        H_horizontal(psi[k], Hfull)
-        update(x, P, z[k], zok[k], Hfull, rvar, groups, ws, innov[k], Sd[k], nis[k], LL[k:k + 1])
-        for i in range(NX_H):
-            X[k, i] = x[i]
-            Pd[k, i] = P[i, i]
-        if store:
-            PF[k] = P
-        if k == n - 1:
-            break
-        horizontal_predict(x, P, psi[k], r[k], tau[k, 0], tau[k, 1], t[k + 1] - t[k], prm, q, h_max, ws, store)
-        if store:
-            XP[k], PP[k], PHI[k] = x, P, ws[14]
-    return X, Pd, innov, Sd, nis, XP, PP, PF, PHI, LL
+    out = outputs(n, NX_H, NZ_H, store)
+    mem = new_memory()
+    x, P, ws, row = new_state_h(o[0].P0)
+    horizontal_run(mem, x, P, ws, row, m, o, t, psi, z, zok, tau, out, 0, n, store)
+    return out, mem
 
 
-@njit(nogil=True, **_FAST)
-def vertical_filter(t, z, zok, tau_z, prm, q, rvar, x0, P0, h_max, store):
+@njit(**KERNEL)
+def horizontal_run(mem, x, P, ws, row, m, o, t, psi, z, zok, tau, out, k0, k1, store):
+    """Samples k0 .. k1 - 1 through ``horizontal_step`` into rows k0 .. k1 - 1 of
+    ``out`` (resumable: ``live`` feeds it a few samples at a time with the same
+    state, through the same compiled code). ``o``, ``ws``, ``row``: 1-element
+    record arrays (``options_record``, ``new_state``)."""
+    for k in range(k0, k1):
+        j = k - 1 if k > 0 else k0
+        horizontal_step(mem, x, P, ws[0], m, o[0], t[k], psi[k], tau[j, 0], tau[j, 1], z[k], zok[k], row[0], store)
+        store_row(row[0], out, k, store)
+
+
+# -------------------------------------------------------------- vertical
+
+@njit(**KERNEL)
+def vertical_predict(x, P, tau_z, h, m, o, ws, store):
+    """Propagate 6.1.3 over h seconds."""
+    nx = x.shape[0]
+    if store:
+        for i in range(nx):
+            for j in range(nx):
+                ws.Phit[i, j] = 1.0 if i == j else 0.0
+    nsub = max(1, int(np.ceil(h / o.h_max)))
+    hs = h / nsub
+    for _ in range(nsub):
+        jac_vertical(x, m, ws.F)
+        f_vertical(x, tau_z, m, ws.xd)
+        _euler_substep(x, P, ws.F, hs, o.q, o.taylor, ws, store)
+
+
+@njit(**KERNEL)
+def vertical_step(mem, x, P, ws, m, o, t, tau_z, z, zok, row, store):
+    """One sample of the vertical filter at time t (tau_z: the force since the previous sample)."""
+    rec = mem[0]
+    _clear_row(row)
+    ev = 0
+    if not rec.started:
+        _begin(rec, x, P, t, row, store)
+    else:
+        h = t - rec.t_prev
+        if not h > 0.0:
+            h = 0.0
+        if h > o.gap_s:
+            _restart(x, P, o, h)
+            rec.n_gaps += 1
+            ev |= EV_GAP
+            if store:
+                for i in range(x.shape[0]):
+                    for j in range(x.shape[0]):
+                        ws.Phit[i, j] = 1.0 if (i == j and o.kept[i]) else 0.0
+        elif h > 0.0:
+            vertical_predict(x, P, tau_z, h, m, o, ws, store)
+        elif store:
+            for i in range(x.shape[0]):
+                for j in range(x.shape[0]):
+                    ws.Phit[i, j] = 1.0 if i == j else 0.0
+        if store:
+            _store_prior(x, P, ws, row)
+    H_vertical(ws.Hfull)
+    ll = 0.0
+    any_ll = False
+    for g in range(NG):
+        f, lg = _update_group(x, P, z, zok, o, g, ws, rec, t, row, not rec.seen[g], store)
+        row.flag[g] = f
+        if lg == lg:
+            ll += lg
+            any_ll = True
+    row.event = ev
+    _finish(rec, x, P, t, row, store, ll, any_ll)
+
+
+@njit(nogil=True, cache=True)
+def vertical_filter(t, z, zok, tau_z, m, o, store):
     """Run 6.1.3 over a log. z: (n, 2) depth and altitude."""
     n = t.shape[0]
-    X, Pd, innov, Sd, nis, LL, XP, PP, PF, PHI = _outputs(n, NX_V, NZ_V, store)
-    groups = V_GROUPS.copy()
-    x, P = x0.copy(), P0.copy()
-    ws = workspace(NX_V, NZ_V)
-    Hfull = ws[1]
-    H_vertical(Hfull)
-    for k in range(n):
-        update(x, P, z[k], zok[k], Hfull, rvar, groups, ws, innov[k], Sd[k], nis[k], LL[k:k + 1])
-        for i in range(NX_V):
-            X[k, i] = x[i]
-            Pd[k, i] = P[i, i]
-        if store:
-            PF[k] = P
-        if k == n - 1:
-            break
-        vertical_predict(x, P, tau_z[k], t[k + 1] - t[k], prm, q, h_max, ws, store)
-        if store:
-            XP[k], PP[k], PHI[k] = x, P, ws[14]
-    return X, Pd, innov, Sd, nis, XP, PP, PF, PHI, LL
+    out = outputs(n, NX_V, NZ_V, store)
+    mem = new_memory()
+    x, P, ws, row = new_state_v(o[0].P0)
+    vertical_run(mem, x, P, ws, row, m, o, t, z, zok, tau_z, out, 0, n, store)
+    return out, mem
+
+
+@njit(**KERNEL)
+def vertical_run(mem, x, P, ws, row, m, o, t, z, zok, tau_z, out, k0, k1, store):
+    """Samples k0 .. k1 - 1 through ``vertical_step`` (resumable, as ``horizontal_run``)."""
+    for k in range(k0, k1):
+        j = k - 1 if k > 0 else k0
+        vertical_step(mem, x, P, ws[0], m, o[0], t[k], tau_z[j], z[k], zok[k], row[0], store)
+        store_row(row[0], out, k, store)

@@ -1,44 +1,76 @@
 """Discrete EKF building blocks of thesis Table 5, compiled, allocation-free.
 
 Every function works in place on caller-owned arrays so the filter loops run
-without touching the allocator (the hot loop of a 10-hour replay)."""
+without touching the allocator (the hot loop of a 10-hour replay). No fast-math
+flags: IEEE semantics are kept, so a NaN guard means what it says and a step
+gives the same bits whether it is called from a log loop, a live stream or the
+closed-loop simulator.
+
+The kernels are compiled without numba's reference counting (``_nrt=False``):
+they never allocate, and a call that passes a filter's named containers (two
+dozen arrays) would otherwise spend ~0.3 us per call on reference counts."""
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
+#: options of every allocation-free kernel of the filters (no reference counting, see above)
+KERNEL = dict(cache=True, _nrt=False)
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
-def propagate_P(P, F, hs, qd, G):
-    """P <- Phi P Phi^T + Gamma Q Gamma^T with Phi = I + h F (eq. 5.6) and
-    Gamma = h E, E = I (eq. 5.7); ``qd`` holds the diagonal h^2 Q.
 
-    Expanded as P + h (F P + P F^T) + h^2 F P F^T so the sparse continuous
-    Jacobian F is walked once per row (the same product, fewer operations)."""
+@njit(**KERNEL)
+def sparsity(F, nzc, nnz):
+    """Column indices of the non-zeros of each row of F (nzc) and their count (nnz)."""
+    n = F.shape[0]
+    for i in range(n):
+        c = 0
+        for k in range(F.shape[1]):
+            if F[i, k] != 0.0:
+                nzc[i, c] = k
+                c += 1
+        nnz[i] = c
+
+
+@njit(**KERNEL)
+def propagate_P(P, F, hs, q, taylor, G, nzc, nnz):
+    """P <- Phi P Phi^T + Q_d over one sub-step of hs seconds, Phi = I + hs F (eq. 5.6).
+
+    ``q`` is the diagonal spectral density Q (Gamma = E, per second). Euler
+    (``taylor`` False, the PLC's form): Q_d = Q hs. Otherwise Van Loan's series
+    to first order in F: Q_d = Q hs + (F Q + Q F^T) hs^2 / 2 + F Q F^T hs^3 / 3,
+    which is exact for a kinematic chain (position driven by a random-walk
+    velocity), so the covariance after a gap does not depend on the sub-step.
+
+    Phi P Phi^T is expanded as P + hs (F P + P F^T) + hs^2 F P F^T; the sparse
+    continuous Jacobian is walked by its non-zeros only (``nzc``, ``nnz``)."""
     n = P.shape[0]
+    sparsity(F, nzc, nnz)
     for i in range(n):  # G = F P
         for j in range(n):
-            G[i, j] = 0.0
-        for k in range(n):
-            f = F[i, k]
-            if f != 0.0:
-                for j in range(n):
-                    G[i, j] += f * P[k, j]
+            s = 0.0
+            for a in range(nnz[i]):
+                k = nzc[i, a]
+                s += F[i, k] * P[k, j]
+            G[i, j] = s
+    h2 = hs * hs
     for i in range(n):
         for j in range(i, n):
             s = 0.0  # (F P F^T)_ij = sum_k G_ik F_jk
-            for k in range(n):
-                f = F[j, k]
-                if f != 0.0:
-                    s += G[i, k] * f
-            v = P[i, j] + hs * (G[i, j] + G[j, i]) + hs * hs * s
+            fqf = 0.0  # (F Q F^T)_ij = sum_k F_ik q_k F_jk
+            for a in range(nnz[j]):
+                k = nzc[j, a]
+                s += G[i, k] * F[j, k]
+                fqf += F[i, k] * q[k] * F[j, k]
+            v = P[i, j] + hs * (G[i, j] + G[j, i]) + h2 * s
+            if taylor:
+                v += 0.5 * h2 * (F[i, j] * q[j] + q[i] * F[j, i]) + h2 * hs * fqf / 3.0
             P[i, j] = v
             P[j, i] = v
-        P[i, i] += qd[i]
+        P[i, i] += q[i] * hs
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+@njit(**KERNEL)
 def cholesky_inplace(S, m):
     """Lower Cholesky factor of the leading m x m block of S, in place. False if not SPD."""
     for j in range(m):
@@ -57,7 +89,7 @@ def cholesky_inplace(S, m):
     return True
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
+@njit(**KERNEL)
 def chol_solve_vec(L, m, b):
     """Solve (L L^T) a = b in place for the leading m entries of b."""
     for i in range(m):
@@ -72,114 +104,108 @@ def chol_solve_vec(L, m, b):
         b[i] = s / L[i, i]
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=True)
-def joseph_update(x, P, y, H, r, m, S, K, A, tmp, col):
-    """Measurement update of Table 5 with the Joseph form, for the first ``m`` rows
-    of H (m x n), innovation y and diagonal R = diag(r).
-
-    S = H P H^T + R;  K = P H^T S^-1;  x <- x + K y;
-    P <- (I - K H) P (I - K H)^T + K R K^T.
-    On return S holds S (not its factor); returns y^T S^-1 y (the NIS) or -1.0 if S
-    is not positive definite (the update is then skipped)."""
+@njit(**KERNEL)
+def innovation_stats(P, y, H, r, m, S, L, v, A, hc, hn):
+    """A = H P and S = H P H^T + R for the first m rows of H, whose non-zeros are
+    at columns hc[i, :hn[i]]; returns (NIS y^T S^-1 y, log det S), or (-1, 0) when
+    S is not positive definite. L holds the Cholesky factor of S."""
     n = P.shape[0]
-    # PHt (n x m) into K, S = H PHt + R
-    for i in range(n):
-        for j in range(m):
+    for i in range(m):  # A = H P (rows of H have one to three non-zeros)
+        for j in range(n):
             s = 0.0
-            for k in range(n):
-                s += P[i, k] * H[j, k]
-            K[i, j] = s
+            for a in range(hn[i]):
+                k = hc[i, a]
+                s += H[i, k] * P[k, j]
+            A[i, j] = s
     for i in range(m):
-        for j in range(m):
+        for j in range(i, m):
             s = 0.0
-            for k in range(n):
-                s += H[i, k] * K[k, j]
+            for a in range(hn[j]):
+                k = hc[j, a]
+                s += A[i, k] * H[j, k]
             S[i, j] = s
+            S[j, i] = s
         S[i, i] += r[i]
-    L = tmp  # reuse tmp's leading block for the factor
     for i in range(m):
         for j in range(m):
             L[i, j] = S[i, j]
     if not cholesky_inplace(L, m):
-        return -1.0
-    # K = PHt S^-1: solve S k_i^T = PHt_i^T row by row (S symmetric)
-    for i in range(n):
+        return -1.0, 0.0
+    for j in range(m):
+        v[j] = y[j]
+    chol_solve_vec(L, m, v)
+    nis = 0.0
+    logdet = 0.0
+    for j in range(m):
+        nis += y[j] * v[j]
+        logdet += 2.0 * np.log(L[j, j])
+    return nis, logdet
+
+
+@njit(**KERNEL)
+def joseph_update(x, P, y, H, r, m, L, K, A, B, col, kmask, hc, hn, C):
+    """Measurement update of Table 5 with the Joseph form, for the first ``m``
+    rows of H (m x n, non-zeros at hc[i, :hn[i]]), innovation y, diagonal
+    R = diag(r), and A = H P and the Cholesky factor L of S from
+    ``innovation_stats``.
+
+    K = P H^T S^-1 = (S^-1 A)^T;  x <- x + K y;  P <- (I - K H) P (I - K H)^T + K R K^T,
+    evaluated as B = P - K A, P <- B - (B H^T) K^T + K R K^T. Rows of K whose
+    state is not in ``kmask`` are zero (Schmidt's consider filter): those states
+    are not corrected, and the Joseph form keeps P the covariance of the estimate
+    for any such K."""
+    n = P.shape[0]
+    for i in range(n):  # K_i = S^-1 (H P)_:,i
+        if not kmask[i]:
+            for j in range(m):
+                K[i, j] = 0.0
+            continue
         for j in range(m):
-            col[j] = K[i, j]
+            col[j] = A[j, i]
         chol_solve_vec(L, m, col)
         for j in range(m):
             K[i, j] = col[j]
-    for j in range(m):
-        col[j] = y[j]
-    chol_solve_vec(L, m, col)
-    nis = 0.0
-    for j in range(m):
-        nis += y[j] * col[j]
     for i in range(n):
         s = 0.0
         for j in range(m):
             s += K[i, j] * y[j]
         x[i] += s
-    # Joseph form (I - K H) P (I - K H)^T + K R K^T, evaluated as
-    # B = P - K (H P);  P <- B - (B H^T) K^T + K R K^T
-    for k in range(m):
-        for j in range(n):
-            s = 0.0
-            for l in range(n):
-                s += H[k, l] * P[l, j]
-            A[k, j] = s  # rows 0..m-1 of A hold H P
-    for i in range(n):
+    for i in range(n):  # B = P - K (H P)
         for j in range(n):
             s = P[i, j]
             for k in range(m):
                 s -= K[i, k] * A[k, j]
-            tmp[i, j] = s
-    for i in range(n):  # B H^T into A[:, :m] (H P no longer needed)
+            B[i, j] = s
+    for i in range(n):  # C = B H^T (sparse H)
         for k in range(m):
             s = 0.0
-            for l in range(n):
-                s += tmp[i, l] * H[k, l]
-            A[i, k] = s
+            for a in range(hn[k]):
+                c = hc[k, a]
+                s += B[i, c] * H[k, c]
+            C[i, k] = s
     for i in range(n):
         for j in range(i, n):
-            s = tmp[i, j]
+            s = B[i, j]
             for k in range(m):
-                s += K[j, k] * (r[k] * K[i, k] - A[i, k])
+                s += K[j, k] * (r[k] * K[i, k] - C[i, k])
             P[i, j] = s
             P[j, i] = s
-    return nis
-
-
-@njit(cache=True, inline="always")
-def group_nis(S, y, i0, cnt, work, v):
-    """y_g^T S_gg^-1 y_g for the rows i0..i0+cnt of a joint update (per-sensor NIS)."""
-    for i in range(cnt):
-        for j in range(cnt):
-            work[i, j] = S[i0 + i, i0 + j]
-    if not cholesky_inplace(work, cnt):
-        return np.nan
-    for i in range(cnt):
-        v[i] = y[i0 + i]
-    chol_solve_vec(work, cnt, v)
-    s = 0.0
-    for i in range(cnt):
-        s += y[i0 + i] * v[i]
-    return s
 
 
 @njit(cache=True)
 def rts_smooth(xf, Pf, xp, Pp, Phi):
-    """Rauch-Tung-Striebel pass. xf, Pf: filtered (posterior) at k; xp, Pp: the
-    prior at k+1 propagated from k with Phi[k]. Returns smoothed x and P diagonal.
-    C_k = Pf_k Phi_k^T Pp_{k+1}^-1 (pseudo-inverse: states with zero variance,
-    like the as-flown current, make Pp singular)."""
+    """Rauch-Tung-Striebel pass. xf, Pf: filtered (posterior) at k; xp[k], Pp[k]:
+    the prior at k propagated from k-1 with Phi[k] (row 0 unused). Returns the
+    smoothed x and the standard deviations. C_k = Pf_k Phi_{k+1}^T Pp_{k+1}^-1
+    (pseudo-inverse: states with zero variance, like the as-flown current, make
+    Pp singular)."""
     n, d = xf.shape
     xs = xf.copy()
     Ps = Pf.copy()
     for k in range(n - 2, -1, -1):
-        C = Pf[k] @ Phi[k].T @ np.linalg.pinv(Pp[k])
-        xs[k] = xf[k] + C @ (xs[k + 1] - xp[k])
-        Ps[k] = Pf[k] + C @ (Ps[k + 1] - Pp[k]) @ C.T
+        C = Pf[k] @ Phi[k + 1].T @ np.linalg.pinv(Pp[k + 1])
+        xs[k] = xf[k] + C @ (xs[k + 1] - xp[k + 1])
+        Ps[k] = Pf[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.T
     out = np.empty((n, d))
     for k in range(n):
         for i in range(d):

@@ -1,37 +1,78 @@
-"""Estimator configuration: typed, frozen, one default per variant.
+"""Estimator configuration: typed, frozen, one default per variant, keyed by the
+names of the filter declarations (``declare.py``).
 
-``as-flown`` holds the sea-trial weights of thesis 6.1.2 and 6.1.4 with the
-current measurement and the control input switched off (ch. 9); ``corrected``
-holds dpreplay's defaults for the corrected model (docs/thesis-deviations.md)."""
+Noise is a spectral density: ``q`` per second (m^2/s for a position, (m/s)^2/s
+for a velocity, N^2/s for a force), so the covariance a gap adds does not depend
+on the sample rate or the sub-step (DESIGN.md, "Time, not samples").
+
+``as-flown`` holds the sea-trial weights of thesis 6.1.2 and 6.1.4 (discrete,
+per 0.1 s PLC cycle with Gamma = h E, Table 5: the density is h Q) with the
+current measurement and the control input switched off (ch. 9), Euler's
+discretisation, and none of dpreplay's safeguards (gates, resets, coasting),
+which the PLC did not have; ``corrected`` holds dpreplay's defaults
+(docs/thesis-deviations.md, docs/estimators.md)."""
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from dpreplay.estimators.checks import CheckParams
-from dpreplay.estimators.ekf import HPRM, VPRM
+from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
 from dpreplay.model.params import VehicleModel
 
 VARIANTS = ("corrected", "as-flown")
+DISCRETIZATIONS = ("taylor", "euler")
+PLC_CYCLE_S = 0.1  # thesis ch. 4: 10 Hz string, one estimator step per PLC cycle
+
+
+def _named(decl, kind, values) -> dict:
+    names = decl.state_names if kind in ("q", "P0") else decl.meas_names
+    return dict(zip(names, (float(v) for v in values)))
+
+
+def _per_group(decl, attr) -> dict:
+    return {g.name: float(getattr(g, attr)) for g in decl.groups}
 
 
 @dataclass(frozen=True)
 class HorizontalParams:
-    q: tuple = (1e-4, 2.5e-3, 1e-4, 2.5e-3, 1e-4, 1e-4, 1e4, 1e4)  # diag Q, Gamma = h E (Table 5)
-    r: tuple = (1e-4, 1e-4, 4e-4, 4e-4)  # bottom track u, v; water track u, v
-    P0: tuple = (0.0, 0.01, 0.0, 0.01, 0.04, 0.04, 1e6, 1e6)
+    # spectral densities per state (Gamma = E: the noise added over h seconds is Q h)
+    q: dict = field(default_factory=lambda: _named(HORIZONTAL, "q", (1e-5, 2.5e-4, 1e-5, 2.5e-4, 1e-5, 1e-5, 1e3, 1e3)))
+    # variances per measurement: bottom track from RDI's single-ping precision of the
+    # WHN 1200 (0.3 cm/s, app. F.2) and the string's 1 cm/s print step (0.29 cm/s);
+    # water track from the error velocity of real reference-layer data (docs/estimators.md);
+    # the print step of the source (1 cm/s in the $IKM1 string) is added by ``stack.prepare``
+    r: dict = field(default_factory=lambda: _named(HORIZONTAL, "r", (1e-5, 1e-5, 1.6e-3, 1.6e-3)))
+    P0: dict = field(default_factory=lambda: _named(HORIZONTAL, "P0", (0.0, 0.01, 0.0, 0.01, 0.04, 0.04, 1e6, 1e6)))
+    gate_sigma: dict = field(default_factory=lambda: _per_group(HORIZONTAL, "gate_sigma"))
+    readmit_s: dict = field(default_factory=lambda: _per_group(HORIZONTAL, "readmit_s"))
     use_tau: bool = True  # take tau_X, tau_Y from the Run when it has them
+    q_bias_no_tau: float = 1e6  # N^2/s on b_X, b_Y when the Run has no tau: the bias is then the whole thrust
     use_water_track: bool = True
+    water_track_current_only: bool = True  # while bottom track is valid, water track updates only the current
+    reset_after_s: float = -1.0  # bottom track back after a longer outage: soft reset (< 0: lock.max_dropout_s)
+    coast_after_s: float = 30.0  # no velocity over ground this long: velocity becomes a Gauss-Markov process
+    # (without tau in the Run the model cannot carry the velocity: coasting starts after reset_after_s)
+    coast_tau_s: float = 60.0  # its correlation time
+    coast_sigma_v: float = 0.3  # m/s, its standard deviation (the vehicle's speed envelope near the seabed)
+    discretization: str = "taylor"
 
 
 @dataclass(frozen=True)
 class VerticalParams:
-    q: tuple = (1e-4, 2.5e-3, 1e-3, 1e4)
-    r: tuple = (1e-4, 0.01)  # depth, altitude
-    P0: tuple = (0.01, 0.01, 100.0, 1e6)
+    q: dict = field(default_factory=lambda: _named(VERTICAL, "q", (1e-5, 2.5e-4, 1e-4, 1e3)))
+    # depth: the 0.01 % of 300 bar sensor (app. F.1) near the surface, 1 cm; altitude: 2 cm for the mean
+    # of four beams (no RDI figure; the tuner fits it); + the source's print step (prepare)
+    r: dict = field(default_factory=lambda: _named(VERTICAL, "r", (1e-4, 4e-4)))
+    P0: dict = field(default_factory=lambda: _named(VERTICAL, "P0", (0.01, 0.01, 100.0, 1e6)))
+    gate_sigma: dict = field(default_factory=lambda: _per_group(VERTICAL, "gate_sigma"))
+    readmit_s: dict = field(default_factory=lambda: _per_group(VERTICAL, "readmit_s"))
     use_tau: bool = True
+    q_bias_no_tau: float = 1e6  # N^2/s on b_Z when the Run has no tau_Z
+    discretization: str = "taylor"
 
 
 @dataclass(frozen=True)
@@ -50,16 +91,32 @@ class EstimatorConfig:
     lock: LockParams = field(default_factory=LockParams)
     checks: CheckParams = field(default_factory=CheckParams)
     h_max: float = 0.2  # longest Euler step; longer sample gaps are split into sub-steps
+    gap_s: float = 60.0  # a hole in the log longer than this restarts velocity, current and bias
 
 
+def _discrete_to_density(q, h=PLC_CYCLE_S):
+    """Table 5's discrete Q with Gamma = h E adds h^2 Q per step of h: density h Q."""
+    return tuple(h * v for v in q)
+
+
+_OFF = {"gate": 0.0}
 AS_FLOWN = EstimatorConfig(
     variant="as-flown",
     # 6.1.2: Q printed 6x6 for 8 states: the pattern of 6.1.4 (position, velocity,
     # position, velocity, bias, bias) puts it on N, u_s, E, v_s, b_X, b_Y; the
     # current (measured as zero in the trials) gets no process noise.
-    horizontal=HorizontalParams(q=(0.001, 1e-6, 0.001, 1e-6, 0.0, 0.0, 100.0, 100.0), r=(0.01, 0.01, 0.0, 0.0),
-                                P0=(0.0, 0.01, 0.0, 0.01, 0.0, 0.0, 1e6, 1e6), use_tau=False, use_water_track=False),
-    vertical=VerticalParams(q=(0.001, 1e-6, 0.001, 1.5), r=(0.01, 1.5), P0=(0.01, 0.01, 100.0, 1e6), use_tau=False),
+    horizontal=HorizontalParams(
+        q=_named(HORIZONTAL, "q", _discrete_to_density((0.001, 1e-6, 0.001, 1e-6, 0.0, 0.0, 100.0, 100.0))),
+        r=_named(HORIZONTAL, "r", (0.01, 0.01, 0.0, 0.0)),
+        P0=_named(HORIZONTAL, "P0", (0.0, 0.01, 0.0, 0.01, 0.0, 0.0, 1e6, 1e6)),
+        gate_sigma={g.name: 0.0 for g in HORIZONTAL.groups}, use_tau=False, use_water_track=False,
+        water_track_current_only=False, reset_after_s=np.inf, coast_after_s=np.inf, discretization="euler",
+        q_bias_no_tau=0.0),
+    vertical=VerticalParams(q=_named(VERTICAL, "q", _discrete_to_density((0.001, 1e-6, 0.001, 1.5))),
+                            r=_named(VERTICAL, "r", (0.01, 1.5)), P0=_named(VERTICAL, "P0", (0.01, 0.01, 100.0, 1e6)),
+                            gate_sigma={g.name: 0.0 for g in VERTICAL.groups}, use_tau=False, discretization="euler",
+                            q_bias_no_tau=0.0),
+    gap_s=np.inf,
 )
 
 
@@ -67,21 +124,72 @@ def default_config(variant: str) -> EstimatorConfig:
     return AS_FLOWN if variant == "as-flown" else EstimatorConfig()
 
 
-def horizontal_prm(model: VehicleModel, variant: str) -> np.ndarray:
-    """The packed parameters of ``ekf.f_horizontal`` (layout ``HPRM``)."""
+# ------------------------------------------------------- kernel containers
+
+#: the horizontal model of 6.1.1 for the compiled kernels (``ekf.f_horizontal``)
+HModel = namedtuple("HModel", ["m_u", "m_v", "m_in", "X_u", "X_uu", "X_uu_neg", "Y_v", "Y_vv", "Y_vv_neg",
+                               "relative", "coupling"])
+#: the vertical model of 6.1.3
+VModel = namedtuple("VModel", ["m_w", "m_in", "Z_w", "Z_ww", "Z_ww_neg"])
+#: what a filter step needs besides the model (one per filter, built by ``step_options``)
+StepOptions = namedtuple("StepOptions", [
+    "q", "r", "P0", "gate2", "readmit_s", "groups", "resets", "h_max", "gap_s", "taylor",
+    "reset_after_s", "coast_after_s", "coast_tau_s", "coast_q_v", "coast_q_pos", "wt_current_only",
+    "vel_group", "cur_group", "decorrelate", "releases", "kept"])
+
+
+def horizontal_model(model: VehicleModel, variant: str) -> HModel:
     if variant == "as-flown":  # 6.1.1: M = 1.1 m, input tau / m, symmetric X|u|u, no r coupling
-        d = dict(m_u=1.1 * model.m, m_v=1.1 * model.m, m_in=model.m, X_u=0.0, X_uu=model.D_q[0], X_uu_neg=model.D_q[0],
-                 Y_v=0.0, Y_vv=model.D_q[1], Y_vv_neg=model.D_q[1], relative=0.0, coupling=0.0)
-    else:
-        d = dict(m_u=model.M[0, 0], m_v=model.M[1, 1], m_in=model.M[0, 0], X_u=model.D_l[0], X_uu=model.D_q[0],
-                 X_uu_neg=model.D_q_neg[0], Y_v=model.D_l[1], Y_vv=model.D_q[1], Y_vv_neg=model.D_q_neg[1],
-                 relative=1.0, coupling=1.0)
-    return np.array([d[k] for k in HPRM], float)
+        return HModel(1.1 * model.m, 1.1 * model.m, model.m, 0.0, model.D_q[0], model.D_q[0], 0.0, model.D_q[1],
+                      model.D_q[1], 0.0, 0.0)
+    return HModel(model.M[0, 0], model.M[1, 1], model.M[0, 0], model.D_l[0], model.D_q[0], model.D_q_neg[0],
+                  model.D_l[1], model.D_q[1], model.D_q_neg[1], 1.0, 1.0)
 
 
-def vertical_prm(model: VehicleModel, variant: str) -> np.ndarray:
+def vertical_model(model: VehicleModel, variant: str) -> VModel:
     if variant == "as-flown":  # 6.1.3
-        d = dict(m_w=1.1 * model.m, m_in=model.m, Z_w=0.0, Z_ww=model.D_q[2], Z_ww_neg=model.D_q[2])
-    else:
-        d = dict(m_w=model.M[2, 2], m_in=model.M[2, 2], Z_w=model.D_l[2], Z_ww=model.D_q[2], Z_ww_neg=model.D_q_neg[2])
-    return np.array([d[k] for k in VPRM], float)
+        return VModel(1.1 * model.m, model.m, 0.0, model.D_q[2], model.D_q[2])
+    return VModel(model.M[2, 2], model.M[2, 2], model.D_l[2], model.D_q[2], model.D_q_neg[2])
+
+
+def _f(x) -> float:
+    return float(x) if x is not None else np.inf
+
+
+def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution: dict | None = None) -> StepOptions:
+    """The packed options of one filter from its params (names -> arrays by the
+    declaration). ``has_tau``: the Run gives the filter its force input;
+    ``resolution``: the print step of each measurement in its source, whose
+    quantisation noise (step^2 / 12) is added to R."""
+    horizontal = decl is HORIZONTAL
+    reset_after = getattr(p, "reset_after_s", np.inf)
+    if horizontal and reset_after < 0:
+        reset_after = cfg.lock.max_dropout_s
+    q = dict(p.q)
+    coast_after = _f(getattr(p, "coast_after_s", np.inf))
+    if not has_tau:
+        for s in decl.state_names:
+            if s.startswith("b_"):
+                q[s] = max(q[s], p.q_bias_no_tau)
+        coast_after = min(coast_after, reset_after)
+    r = dict(p.r)
+    for k, step in (resolution or {}).items():
+        if k in r and step and np.isfinite(step):
+            r[k] = r[k] + step * step / 12.0
+    tau_c = getattr(p, "coast_tau_s", 60.0)
+    sig = getattr(p, "coast_sigma_v", 0.0)
+    names = [g.name for g in decl.groups]
+    return StepOptions(
+        q=decl.pack(q, "q"), r=decl.pack(r, "r"), P0=decl.pack(p.P0, "P0"),
+        gate2=decl.gate_thresholds(p.gate_sigma),
+        readmit_s=np.array([_f(p.readmit_s[g]) for g in names]),
+        groups=decl.group_rows(), resets=decl.reset_mask(),
+        h_max=float(cfg.h_max), gap_s=_f(cfg.gap_s), taylor=p.discretization == "taylor",
+        reset_after_s=_f(reset_after), coast_after_s=coast_after,
+        coast_tau_s=float(tau_c), coast_q_v=2.0 * sig * sig / tau_c,  # Gauss-Markov: sigma^2 = q tau / 2
+        coast_q_pos=2.0 * sig * sig * tau_c,  # its integral: a random walk of density 2 sigma^2 tau
+        wt_current_only=bool(getattr(p, "water_track_current_only", False)),
+        vel_group=names.index("bottom_track") if "bottom_track" in names else -1,
+        cur_group=names.index("water_track") if "water_track" in names else -1,
+        decorrelate=decl.decorrelate_mask(), releases=decl.release_mask(), kept=decl.kept_mask(),
+    )

@@ -31,13 +31,25 @@ def pack(model: VehicleModel) -> np.ndarray:
     return p
 
 
+@njit(cache=True, inline="always")
+def damping_axis(v, lin, quad, quad_neg):
+    """Damping force on one axis, d(v) = lin v + quad |v| v, quad by the sign of v
+    (3.19-3.23; surge asymmetric, app. C). The one damping law of dpreplay."""
+    return lin * v + (quad if v >= 0.0 else quad_neg) * abs(v) * v
+
+
+@njit(cache=True, inline="always")
+def damping_axis_slope(v, lin, quad, quad_neg):
+    """d'(v) = lin + 2 quad |v| (the Jacobian of ``damping_axis``)."""
+    return lin + 2.0 * (quad if v >= 0.0 else quad_neg) * abs(v)
+
+
 @njit(cache=True)
 def damping(nu_r: np.ndarray, p: np.ndarray) -> np.ndarray:
     """D(nu_r) nu_r: linear plus quadratic, surge asymmetric (3.22-3.23, app. C)."""
     out = np.empty(6)
     for i in range(6):
-        dq = p[_D_Q + i] if nu_r[i] >= 0.0 else p[_D_QN + i]
-        out[i] = p[_D_L + i] * nu_r[i] + dq * abs(nu_r[i]) * nu_r[i]
+        out[i] = damping_axis(nu_r[i], p[_D_L + i], p[_D_Q + i], p[_D_QN + i])
     return out
 
 

@@ -42,7 +42,9 @@ class TogsnavOptions:
     depth_units: str = "dbar"  # what the dep field holds: "dbar" (firmware 1.1.5) or "m"
     gyro_units: str = "rad/sample"  # gwx..gwz: "rad/sample" (app. F Table 10) or "rad/s" (thesis text)
     imu_rate_hz: float = 50.0  # TOGS processor sample rate (app. F Table 10, note 2)
-    min_beams: int = 3  # beams with a range needed for bottom lock (3-beam solution)
+    min_beams: int = 0  # beams with a range bottom lock needs; 0: the DVL's own verdict (a velocity, RDI: 3 of 4 beams)
+    pressure_tare_dbar: float = 0.0  # subtracted before depth: the sensor's reading at the surface (Figure 4.1: ~9 dbar)
+    pressure_tare_auto: bool = False  # the tare from the first samples of the log (the dive starts at the surface)
 
 
 _CHATTER = re.compile(
@@ -244,6 +246,33 @@ def decode_fields(spec: Spec, raw, opts: TogsnavOptions):
     return out, flags
 
 
+def resolution(spec: Spec, opts: TogsnavOptions) -> dict:
+    """The print step of every value field in SI (what quantisation adds to a
+    measurement's noise: step^2 / 12)."""
+    out = {}
+    for _, f in spec.value_fields:
+        fmt = f.format
+        if fmt is None or fmt.precision is None or fmt.conv != "f":
+            step = 1.0 if fmt is not None and fmt.conv in "di" else None
+        else:
+            step = 10.0 ** (-fmt.precision)
+        if step is None:
+            continue
+        code = f.identifier.code
+        a, b = f.invert(np.array([0.0])), f.invert(np.array([step]))
+        if code == "hea":
+            si = np.deg2rad(abs(float(b[0] - a[0])))
+        else:
+            si = abs(float(_to_si(code, b, opts)[0] - _to_si(code, a, opts)[0]))
+        name = "depth" if code == "dep" and opts.depth_units == "m" else f.identifier.signal
+        out[name] = si
+        if code == "dep" and opts.depth_units == "dbar":
+            out["depth"] = si * 1.02  # m per dbar near the surface (UNESCO 1983)
+        if code.startswith("br"):
+            out["altitude"] = si
+    return out
+
+
 def derive_dvl(out: dict, flags: dict, opts: TogsnavOptions, n: int) -> None:
     """Altitude from the valid beams, number of beams, bottom lock (in place)."""
     ranges = [out[k] for k in ("range_1", "range_2", "range_3", "range_4") if k in out]
@@ -263,9 +292,22 @@ def derive_dvl(out: dict, flags: dict, opts: TogsnavOptions, n: int) -> None:
         out["bottom_lock"] = lock
 
 
-def derive_depth(out: dict, flags: dict, latitude: float) -> None:
+AUTO_TARE_SAMPLES = 20
+
+
+def pressure_tare(pressure: np.ndarray, opts: TogsnavOptions) -> float:
+    """The reading at the surface to subtract: the rig's value, or with ``auto`` the
+    median of the first valid samples (the dive must start at the surface)."""
+    if not opts.pressure_tare_auto:
+        return float(opts.pressure_tare_dbar)
+    ok = pressure[np.isfinite(pressure)][:AUTO_TARE_SAMPLES]
+    return float(np.median(ok)) if len(ok) else 0.0
+
+
+def derive_depth(out: dict, flags: dict, latitude: float, tare: float = 0.0) -> None:
+    """Depth from the gauge pressure p - tare (UNESCO 1983)."""
     if "pressure" in out:
-        out["depth"] = depth_from_pressure(out["pressure"], latitude)  # UNESCO 1983
+        out["depth"] = depth_from_pressure(out["pressure"] - tare, latitude)  # UNESCO 1983
         flags["depth"] = flags["pressure"].copy()
 
 
@@ -334,6 +376,7 @@ def parse_togsnav(
     is_data[not_data] = False
 
     frames, flag_frames, ts_parts, pk_parts, text_parts = [], [], [], [], []
+    tares: list = []
     latitude = opts.latitude_deg if opts.latitude_deg is not None else DEFAULT_LATITUDE
     for k, spec in enumerate(specs):
         idx = np.flatnonzero(spec_i == k)
@@ -377,7 +420,9 @@ def parse_togsnav(
         n = len(V)
         derive_dvl(out, flags, opts, n)
         if opts.depth_units == "dbar":
-            derive_depth(out, flags, latitude)
+            tare = pressure_tare(out.get("pressure", np.zeros(0)), opts)
+            tares.append(tare)
+            derive_depth(out, flags, latitude, tare)
         for ln, c in zip(nums[bad_rows], B[bad_rows]):
             rej_pos.append(int(ln))
             rej_reason.append("unparseable_number")
@@ -470,6 +515,13 @@ def parse_togsnav(
 
     stats = count_stats(lines_seen, len(table), rej)
     stats.update(stats_time)
+    res: dict = {}
+    for spec in specs:
+        for k, v in resolution(spec, opts).items():
+            res[k] = max(res.get(k, 0.0), v)
+    stats["resolution"] = res
+    if tares:
+        stats["pressure_tare_dbar"] = float(tares[0])
     if opts.depth_units == "dbar" and opts.latitude_deg is None and "pressure" in table:
         stats["latitude_assumed_deg"] = DEFAULT_LATITUDE
     gaps = _gaps(t, opts.rate_hz)

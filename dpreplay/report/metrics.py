@@ -105,11 +105,14 @@ def run_metrics(run, windows: dict | None = None) -> dict:
     dr = drift(t, N, E)
     m["drift_max_m"], m["drift_rate_m_per_min"] = dr["max"], dr["rate_per_min"]
     m["return_to_start_m"] = return_to_start(t, N, E)
+    counterfactual = bool(run.meta.get("replay", {}).get("control", {}).get("counterfactual"))
     if ctl is not None and len(ctl) == len(est):
         mode = ctl["mode"].to_numpy()
         for i, nm in enumerate(MODES):
             m[f"mode_share_{nm}"] = float(np.mean(mode == i))
-        dp = mode == 4
+        # station keeping is judged where the vehicle was in DP, never on a counterfactual
+        # controller replayed over a log that had no DP (``replay --control hold``)
+        dp = (mode == 4) & (not counterfactual)
         dN, dE, dD = N - _col(ctl, "N_d"), E - _col(ctl, "E_d"), D - _col(ctl, "D_d")
         if dp.any():
             fp = footprint(dN[dp], dE[dp])

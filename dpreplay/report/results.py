@@ -57,6 +57,11 @@ def _run_section(run, ev, compare=None, truth=None) -> list[str]:
     nav = run.streams.get(run.primary)
     out = [f"<h2>{esc(ev['file'])}: {esc(ev['test_name'] or 'no test in the plan')} "
            f"<span class=\"{esc(ev['verdict'])}\">[{esc(ev['verdict'])}]</span></h2>"]
+    if run.meta.get("replay", {}).get("control", {}).get("counterfactual"):
+        out.append("<p class=\"warn\"><b>Counterfactual control.</b> The log has no DP information (no PLC "
+                   "trace with the mode or pilot inputs): the forces and thruster commands shown are what the DP "
+                   "controller would have commanded holding station where the log starts, not what the vehicle did. "
+                   "No station-keeping figure is computed from them.</p>")
     if ev["criteria"]:
         out.append(table([(c["metric"], c["value"], f"{c['comparator']} {c['limit']}", c["warn"], c["level"], c["description"])
                           for c in ev["criteria"]], ["criterion", "value", "limit", "warn", "level", "what"], level_col=4))

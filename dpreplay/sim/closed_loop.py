@@ -7,11 +7,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from collections import namedtuple
+
 from dpreplay.control.controller import N_DIAG, allocate_step, controller_inputs, controller_step
-from dpreplay.estimators.ekf import (H_GROUPS, NX_H, NX_V, NZ_H, NZ_V, V_GROUPS, H_horizontal, H_vertical,
-                                     horizontal_predict, update, vertical_predict, workspace)
+from dpreplay.estimators.ekf import NX_H, NX_V, horizontal_step, new_memory, new_state_h, new_state_v, vertical_step
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED, dvl_step, lock_memory
 from dpreplay.model.dynamics import rk4_step
+
+#: the estimators flown in the loop: models and options of both filters (``params``; the options
+#: as ``ekf.options_record``), the DVL logic's limits (``lock.LockOptions``), whether water track
+#: and the commanded force are used
+EstimatorSetup = namedtuple("EstimatorSetup", ["hm", "ho", "vm", "vo", "lock", "wt_on", "tau_on"])
+#: thrust allocation and thruster map for ``allocate_step``
+AllocSetup = namedtuple("AllocSetup", ["Tp", "T", "tau_max", "map_kind", "map_a", "map_b", "tab_F", "tab_f"])
 
 # measurement columns (SI) of the in-loop sensors
 M_PSI, M_PHI, M_THETA, M_P, M_Q, M_R, M_DEPTH, M_UBT, M_VBT, M_UWT, M_VWT, M_ALT = range(12)
@@ -27,15 +35,17 @@ def _q(v, res):
 
 @njit(cache=True)
 def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise, seabed, alt_lim,
-                p_plant, p_ctrl, cp, cs0, hprm, hq, hr, hP0, wt_on, vprm, vq, vr, vP0, tau_on, h_max, lockp,
-                Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, thrust_gain):
+                p_plant, p_ctrl, cp, cs0, est, al, thrust_gain):
     """Simulate n = raw.shape[0] DP cycles of ``sub`` plant steps each.
 
     current, ext: (n * sub, 3) and (n * sub, 6) per plant step; wave = [A_Z, A_K, A_M,
-    omega, k]: first-order wave forces attenuated with depth as exp(-k D);
-    thrust_gain: the true thrust per commanded thrust of each thruster (1 = the map is right)."""
+    omega, k]: first-order wave forces attenuated with depth as exp(-k D); est: an
+    ``EstimatorSetup``; al: an ``AllocSetup``; thrust_gain: the true thrust per
+    commanded thrust of each thruster (1 = the map is right). The estimators run
+    through the same step functions as ``replay``."""
     n = raw.shape[0]
     h = dt_sim * sub
+    r = al.T.shape[1]
     X = np.zeros((n, 12))
     NUD = np.zeros((n, 6))
     MEAS = np.full((n, N_MEAS), np.nan)
@@ -43,26 +53,22 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
     XH, XV = np.zeros((n, NX_H)), np.zeros((n, NX_V))
     STATE = np.zeros(n, np.int8)
     TAU, ACH = np.zeros((n, 6)), np.zeros((n, 6))
-    U, FREQ = np.zeros((n, T.shape[1])), np.zeros((n, T.shape[1]))
+    U, FREQ = np.zeros((n, r)), np.zeros((n, r))
     DIAG = np.zeros((n, N_DIAG))
     x = x0.copy()
-    xh, Ph = np.zeros(NX_H), hP0.copy()
-    xv, Pv = np.zeros(NX_V), vP0.copy()
-    wsh, wsv = workspace(NX_H, NZ_H), workspace(NX_V, NZ_V)
-    H_vertical(wsv[1])
-    gh, gv = H_GROUPS.copy(), V_GROUPS.copy()
-    innov_h, S_h, nis_h = np.zeros(NZ_H), np.zeros(NZ_H), np.zeros(2)
-    innov_v, S_v, nis_v = np.zeros(NZ_V), np.zeros(NZ_V), np.zeros(2)
-    mem = lock_memory(int(lockp[3]))
+    xh, Ph, wsh, rowh = new_state_h(est.ho[0].P0)
+    xv, Pv, wsv, rowv = new_state_v(est.vo[0].P0)
+    memh, memv = new_memory(), new_memory()
+    mem = lock_memory()
+    lk = est.lock
     cs = cs0.copy()
-    tau, u, freq, ach = np.zeros(6), np.zeros(T.shape[1]), np.zeros(T.shape[1]), np.zeros(6)
+    tau, u, freq, ach = np.zeros(6), np.zeros(r), np.zeros(r), np.zeros(6)
+    tau_prev = np.zeros(6)
     eta, eta_dot, nu, nu_c = np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6)
-    zh, zokh = np.zeros(NZ_H), np.zeros(NZ_H, np.bool_)
-    zv, zokv = np.zeros(NZ_V), np.zeros(NZ_V, np.bool_)
+    zh, zokh = np.zeros(4), np.zeros(4, np.bool_)
+    zv, zokv = np.zeros(2), np.zeros(2, np.bool_)
     pqr = np.zeros(3)
-    ll = np.zeros(1)
     applied = np.zeros(6)
-    psi_prev = 0.0
     for k in range(n):
         t = k * h
         X[k] = x
@@ -89,26 +95,22 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
             m[M_UBT] = _q(us + noise[k, M_UBT], QUANT[M_UBT])
             m[M_VBT] = _q(vs + noise[k, M_VBT], QUANT[M_VBT])
             m[M_ALT] = _q(alt + noise[k, M_ALT], QUANT[M_ALT])
-        m[M_UWT] = _q(us - ucs + noise[k, M_UWT], QUANT[M_UWT])
+        m[M_UWT] = _q(us - ucs + noise[k, M_UWT], QUANT[M_UWT])  # through the water, body-seabed frame
         m[M_VWT] = _q(vs - vcs + noise[k, M_VWT], QUANT[M_VWT])
-        # ---- DVL logic and the two EKF updates (Table 5)
-        st_k = dvl_step(mem, t, bottom, lockp[0], lockp[1], lockp[2], int(lockp[3]))
+        # ---- DVL logic and the two EKF steps (Table 5), the force of the last cycle held
+        st_k = dvl_step(mem, t, bottom, lk.uptime_s, lk.max_dropout_s, lk.stutter_window_s, lk.stutter_max_drops)
         STATE[k] = st_k
         zh[0], zh[1], zh[2], zh[3] = m[M_UBT], m[M_VBT], m[M_UWT], m[M_VWT]
         zokh[0] = zokh[1] = bottom
-        zokh[2] = zokh[3] = wt_on
-        for j in range(NZ_H):
+        zokh[2] = zokh[3] = est.wt_on
+        for j in range(4):
             if not zokh[j]:
                 zh[j] = 0.0
-        H_horizontal(m[M_PSI], wsh[1])
-        update(xh, Ph, zh, zokh, wsh[1], hr, gh, wsh, innov_h, S_h, nis_h, ll)
+        horizontal_step(memh, xh, Ph, wsh[0], est.hm, est.ho[0], t, m[M_PSI], tau_prev[0] * est.tau_on,
+                        tau_prev[1] * est.tau_on, zh, zokh, rowh[0], False)
         zv[0], zv[1] = m[M_DEPTH], m[M_ALT] if bottom else 0.0
         zokv[0], zokv[1] = True, bottom
-        if k == 0:
-            xv[0] = m[M_DEPTH]
-            xv[2] = m[M_ALT] if bottom else 0.0
-            psi_prev = m[M_PSI]
-        update(xv, Pv, zv, zokv, wsv[1], vr, gv, wsv, innov_v, S_v, nis_v, ll)
+        vertical_step(memv, xv, Pv, wsv[0], est.vm, est.vo[0], t, tau_prev[2] * est.tau_on, zv, zokv, rowv[0], False)
         XH[k], XV[k] = xh, xv
         # ---- the DP controller and the allocation
         pqr[0], pqr[1], pqr[2] = m[M_P], m[M_Q], m[M_R]
@@ -117,20 +119,16 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
         controller_step(cs, cp, p_ctrl, h if k > 0 else 0.0, eta, eta_dot, nu, nu_c, suitable, raw[k], mode_req[k],
                         tau, DIAG[k])
         TAU[k] = tau
-        allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, u, freq, ach)
+        for i in range(6):
+            tau_prev[i] = tau[i]
+        allocate_step(tau, al.Tp, al.T, al.tau_max, al.map_kind, al.map_a, al.map_b, al.tab_F, al.tab_f, u, freq, ach)
         U[k], FREQ[k], ACH[k] = u, freq, ach
         # the thrust the water really gives (thruster-map error), through T (3.32)
         for i in range(6):
             sacc = 0.0
-            for j in range(u.shape[0]):
-                sacc += T[i, j] * u[j] * thrust_gain[j]
+            for j in range(r):
+                sacc += al.T[i, j] * u[j] * thrust_gain[j]
             applied[i] = sacc
-        # ---- estimator propagation with the commanded force (corrected: tau known)
-        dpsi = np.mod(m[M_PSI] - psi_prev + np.pi, 2 * np.pi) - np.pi
-        r_est = dpsi / h if k > 0 else 0.0
-        psi_prev = m[M_PSI]
-        horizontal_predict(xh, Ph, m[M_PSI], r_est, tau[0] * tau_on, tau[1] * tau_on, h, hprm, hq, h_max, wsh, False)
-        vertical_predict(xv, Pv, tau[2] * tau_on, h, vprm, vq, h_max, wsv, False)
         # ---- plant
         for j in range(sub):
             kk = k * sub + j

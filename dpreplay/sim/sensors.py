@@ -24,8 +24,8 @@ class SensorModel:
     attitude_deg: float = 0.02
     pressure_dbar: float = 0.005
     bt_mm_s: float = 3.0  # RDI Workhorse 1200 kHz bottom-track precision, about 0.3 cm/s
-    wt_mm_s: float = 10.0
-    range_cm: float = 2.0
+    wt_mm_s: float = 40.0  # the error-velocity spread of real reference-layer data (docs/estimators.md)
+    range_cm: float = 4.0  # per beam; the altitude is the mean of four
     acc_m_s2: float = 0.01
     gyro_rad_s: float = 0.001
     imu_rate_hz: float = 50.0
@@ -77,8 +77,9 @@ def native_fields(truth: pd.DataFrame, sm: SensorModel, rng, latitude_deg: float
         "dep": pressure_from_depth(truth["D"].to_numpy(), latitude_deg) + nz(sm.pressure_dbar),
         "bvx": np.where(no_bottom, DVL_BAD, 1000 * truth["u_s"].to_numpy() + nz(sm.bt_mm_s)),
         "bvy": np.where(no_bottom, DVL_BAD, 1000 * truth["v_s"].to_numpy() + nz(sm.bt_mm_s)),
-        "rvx": 1000 * (truth["u"].to_numpy() - truth["u_c"].to_numpy()) + nz(sm.wt_mm_s),
-        "rvy": 1000 * (truth["v"].to_numpy() - truth["v_c"].to_numpy()) + nz(sm.wt_mm_s),
+        # water track: the velocity through the water in the body-seabed frame, u_s - u_c (3.12, as the filter's H)
+        "rvx": 1000 * (truth["u_s"].to_numpy() - truth["u_c"].to_numpy()) + nz(sm.wt_mm_s),
+        "rvy": 1000 * (truth["v_s"].to_numpy() - truth["v_c"].to_numpy()) + nz(sm.wt_mm_s),
         "acx": f[:, 0] + nz(sm.acc_m_s2),
         "acy": f[:, 1] + nz(sm.acc_m_s2),
         "acz": f[:, 2] + nz(sm.acc_m_s2),

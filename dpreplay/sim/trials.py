@@ -14,14 +14,16 @@ import pandas as pd
 from dpreplay.control.allocation import pseudo_inverse
 from dpreplay.control.controller import initial_memory
 from dpreplay.control.params import ControlConfig, default_control, mode_code, pack_control
-from dpreplay.estimators.params import EstimatorConfig, horizontal_prm, vertical_prm
+from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
+from dpreplay.estimators.lock import lock_options
+from dpreplay.estimators.params import EstimatorConfig, horizontal_model, step_options, vertical_model
 from dpreplay.model.dynamics import pack
 from dpreplay.model.params import VehicleModel
 from dpreplay.model.thrusters import configuration_matrix
 from dpreplay.parsers.spec import builtin_spec
 from dpreplay.seawater import gravity, pressure_from_depth
 from dpreplay.sim.closed_loop import (M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA, M_UBT, M_UWT, M_VBT, M_VWT, N_MEAS,
-                                      closed_loop)
+                                      AllocSetup, EstimatorSetup, closed_loop)
 from dpreplay.sim.plant import gauss_markov_current
 from dpreplay.sim.scenarios import SIM_DT, T0_UNIX, TAU_NAMES, SimResult, plc_trace
 from dpreplay.sim.sensors import DVL_BAD, SensorModel, dropout_mask, render_lines
@@ -128,7 +130,7 @@ def run_trial(tr: Trial, model: VehicleModel, seed: int = 0, rate_hz: float = 10
     sm = tr.sensors
     sig = np.array([np.radians(sm.heading_deg), np.radians(sm.attitude_deg), np.radians(sm.attitude_deg),
                     sm.gyro_rad_s, sm.gyro_rad_s, sm.gyro_rad_s, sm.pressure_dbar, sm.bt_mm_s / 1000, sm.bt_mm_s / 1000,
-                    sm.wt_mm_s / 1000, sm.wt_mm_s / 1000, sm.range_cm / 100])
+                    sm.wt_mm_s / 1000, sm.wt_mm_s / 1000, sm.range_cm / 100 / 2])  # altitude: mean of four beams
     noise = rng.normal(0.0, 1.0, (n, N_MEAS)) * sig
     lost = dropout_mask(rng, t, sm.dropout_per_s, sm.dropout_mean_s, tr.outages)
     x0 = np.zeros(12)
@@ -142,18 +144,30 @@ def run_trial(tr: Trial, model: VehicleModel, seed: int = 0, rate_hz: float = 10
     period = tr.waves[3]
     om = 2 * np.pi / period
     wave = np.array([tr.waves[0], tr.waves[1], tr.waves[2], om, om * om / 9.81])
-    hp, vp = est.horizontal, est.vertical
     gain = np.ones(8) if thrust_gain is None else np.asarray(thrust_gain, float)
     out = closed_loop(
         x0, sub, SIM_DT, cur, _tether(tr, ts, x0[5]) + _disturbance(tr, rng, ns, SIM_DT), wave, _pilot_arrays(tr, t), np.full(n, mode_code(tr.mode), np.int64),
         lost, noise, tr.seabed_depth, np.array([sm.altitude_min, sm.altitude_max]), pack(plant), pack(model),
-        pack_control(ctrl), initial_memory(ctrl), horizontal_prm(model, est.variant), np.array(hp.q), np.array(hp.r),
-        np.diag(hp.P0), hp.use_water_track, vertical_prm(model, est.variant), np.array(vp.q), np.array(vp.r),
-        np.diag(vp.P0), float(hp.use_tau), est.h_max,
-        np.array([est.lock.uptime_s, est.lock.max_dropout_s, est.lock.stutter_window_s, est.lock.stutter_max_drops], float),
-        Tp, T, tp.tau_max, 0 if tp.map == "sine" else 1, tp.map_a, tp.map_b, tab_F, tab_f, gain)
+        pack_control(ctrl), initial_memory(ctrl), estimator_setup(est, model, spec_name),
+        AllocSetup(Tp, T, float(tp.tau_max), 0 if tp.map == "sine" else 1, float(tp.map_a), float(tp.map_b), tab_F, tab_f),
+        gain)
     X, NUD, MEAS, LOCK, XH, XV, STATE, TAU, U, FREQ, ACH, DIAG = out
     return _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur[::sub], rng, latitude_deg, spec_name, _pilot_arrays(tr, t))
+
+
+def estimator_setup(est: EstimatorConfig, model: VehicleModel, spec_name: str = "ikm1") -> EstimatorSetup:
+    """The estimators as the closed loop flies them: the commanded force is known to
+    them, and R includes the print step of the string the sensors are quantised to."""
+    from dpreplay.parsers.togsnav import TogsnavOptions, resolution
+
+    hp, vp = est.horizontal, est.vertical
+    res = resolution(builtin_spec(spec_name), TogsnavOptions())
+    from dpreplay.estimators.ekf import options_record
+
+    return EstimatorSetup(horizontal_model(model, est.variant),
+                          options_record(step_options(HORIZONTAL, hp, est, hp.use_tau, res)),
+                          vertical_model(model, est.variant), options_record(step_options(VERTICAL, vp, est, vp.use_tau, res)),
+                          lock_options(est.lock), bool(hp.use_water_track), float(hp.use_tau))
 
 
 def _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur, rng, latitude_deg, spec_name, raw) -> SimResult:

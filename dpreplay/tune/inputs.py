@@ -17,10 +17,9 @@ def truth_on(df: pd.DataFrame, truth: pd.DataFrame) -> dict:
 
 def dynamics_table(run, cfg, model, window_s: float = 1.0) -> pd.DataFrame:
     """Rows for ``fit_log_dynamics``: over windows of ``window_s`` the mean force
-    tau_X, tau_Y, the mean relative velocity (water track where the DVL gives it,
-    else the estimate minus the estimated current) and the acceleration as the
-    velocity change of the raw bottom track across the window, all in the
-    body-seabed frame.
+    tau_X, tau_Y, the mean relative velocity (the smoothed velocity minus the
+    smoothed current) and the acceleration as the velocity change of the raw
+    bottom track across the window, all in the body-seabed frame.
 
     Why a window and the raw DVL: a smoothed estimate would carry the model's own
     damping into the fit, and a one-step difference correlates with the force the
@@ -36,10 +35,11 @@ def dynamics_table(run, cfg, model, window_s: float = 1.0) -> pd.DataFrame:
     uc = c * s["N_c_hat_smooth"].to_numpy() + sn * s["E_c_hat_smooth"].to_numpy()
     vc = -sn * s["N_c_hat_smooth"].to_numpy() + c * s["E_c_hat_smooth"].to_numpy()
     col = lambda name, fallback: inp[name].to_numpy(float) if name in inp else fallback  # noqa: E731
-    ur = col("u_wt", np.full(len(t), np.nan))
-    vr = col("v_wt", np.full(len(t), np.nan))
-    ur = np.where(np.isfinite(ur), ur, us - uc)
-    vr = np.where(np.isfinite(vr), vr, vs - vc)
+    # the velocity through the water: the smoothed velocity over ground (bottom track, a few
+    # mm/s) minus the smoothed current (water track over minutes); the raw water track is a
+    # regressor ten times noisier, and the errors-in-variables bias it gives is the size of
+    # the effect being fitted (40 mm/s: damping 5-13 % low, thrust gain 5-10 % low)
+    ur, vr = us - uc, vs - vc
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.1
     m = max(1, int(round(window_s / dt)))
 

@@ -30,9 +30,12 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
 
         if not runs:
             raise UsageError("--target ekf needs Runs (.mcap)")
+        from dpreplay.replay import resolution_of
+
         inputs = [estimator_inputs(r) for r in runs]
         tr = [truth_on(df, t) for df, t in zip(inputs, truths)] if truths else None
-        return fit_ekf(inputs, cfg, model, tr, [estimator_inputs(r) for r in holdout or []], seed)
+        return fit_ekf(inputs, cfg, model, tr, [estimator_inputs(r) for r in holdout or []], seed,
+                       [resolution_of(r) for r in runs])
     if target == "damping":
         from dpreplay.tune.damping import damping_fragment, fit_log_dynamics, fit_tow_tank
 
