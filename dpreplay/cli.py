@@ -131,6 +131,27 @@ def info(run, as_json):
         click.echo(f"  signals (valid share): {sig}")
 
 
+@main.command(context_settings=CONTEXT)
+@click.argument("run", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="The version-2 Run to write (not RUN itself).")
+def upgrade(run, output):
+    """Rewrite a Run file of an older format version (1: dpreplay 0.1) as the
+    current one (docs/run-format.md). Every value, flag, event and source byte is
+    carried over; the input is left as it was.
+
+    \b
+      dpreplay upgrade old-dive.mcap -o dive.mcap
+    """
+    from dpreplay.io.mcapio import FORMAT_VERSION, format_version, load_run, save_run
+
+    if os.path.abspath(output) == os.path.abspath(run):
+        raise click.UsageError("-o must name a new file: upgrade never overwrites its input")
+    v = _load(run, lambda p: format_version(p))
+    r = _load(run, load_run)
+    save_run(r, output)
+    click.echo(f"wrote {output}: format version {v} -> {FORMAT_VERSION}, {len(r.streams)} streams, {len(r.sources)} sources")
+
+
 def _load(path, load_run, **kw):
     try:
         return load_run(path, **kw)
@@ -143,24 +164,39 @@ def _load(path, load_run, **kw):
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="OUT.csv or OUT.parquet.")
-@click.option("--columns", help="Comma-separated signal names to export (default: all).")
+@click.option("--columns", help="Comma-separated signal names to export (default: all). A name two streams carry is "
+              "name@stream outside the reference stream (tau_X@control).")
+@click.option("--align", type=click.Choice(["nearest", "hold", "none"]), default="nearest", show_default=True,
+              help="Streams sampled at other instants: nearest sample (within half its interval), last sample "
+                   "held, or none (one row per instant of any stream, NaN elsewhere).")
+@click.option("--on", "on", metavar="STREAM", help="Reference stream whose instants are the rows (default: the "
+              "navigation stream).")
+@click.option("--flags", is_flag=True, help="Add why_<column>: the Invalid code of every NaN (0 valid).")
+@click.option("--units", is_flag=True, help="CSV: units in the header names, 'psi [rad]' (Parquet always has them in "
+              "its schema metadata).")
 @click.option("--rerun", "rrd", type=click.Path(dir_okay=False), help="Write a Rerun recording (.rrd): 3D pose, track, setpoint, seabed, all series.")
-def export(run, output, columns, rrd):
-    """Write the signal table of a Run (a t column, s from the Run's start, and
-    the catalogue names), or a Rerun recording to scrub through:
+def export(run, output, columns, align, on, flags, units, rrd):
+    """Write a Run as one table, one row per sample instant: t [s from the Run's
+    start], time (UTC), the signals in SI units (angles in rad) with their dtypes
+    kept; or a Rerun recording to scrub through:
 
     \b
-      dpreplay export dive-replayed.mcap -o dive.parquet --columns N_hat,E_hat
+      dpreplay export dive.mcap -o dive.parquet --columns psi,depth,u_bt,v_bt,altitude
+      dpreplay export dive-replayed.mcap -o dive.csv --columns N_hat,E_hat,tau_X@control --units
       dpreplay export dive-replayed.mcap --rerun dive.rrd && rerun dive.rrd
     """
+    from dpreplay.export.table import sample_table, write_csv, write_parquet
     from dpreplay.io.mcapio import atomic_output, load_run
 
     if not output and not rrd:
         raise click.UsageError("give -o OUT.csv|OUT.parquet and/or --rerun OUT.rrd")
+    if output and os.path.splitext(output)[1].lower() not in (".csv", ".parquet"):
+        raise click.UsageError(f"{output}: the output must end in .csv or .parquet")
+    if rrd and not rrd.lower().endswith(".rrd"):
+        raise click.UsageError(f"{rrd}: a Rerun recording ends in .rrd")
+    cols = [c.strip() for c in columns.split(",") if c.strip()] if columns else None
     r = _load(run, load_run, raw=False)
     if rrd:
-        if not rrd.lower().endswith(".rrd"):
-            raise click.UsageError(f"{rrd}: a Rerun recording ends in .rrd")
         from dpreplay.export.rerun import write_rrd
 
         tmp = rrd + ".tmp-rrd"
@@ -169,20 +205,19 @@ def export(run, output, columns, rrd):
         click.echo(f"wrote {rrd}: {len(ents)} entities" + ("" if "estimates" in r.streams else " (not replayed: raw series only)"))
         if not output:
             return
-    ext = os.path.splitext(output)[1].lower()
-    if ext not in (".csv", ".parquet"):
-        raise click.UsageError(f"{output}: the output must end in .csv or .parquet")
-    cols = [c.strip() for c in columns.split(",") if c.strip()] if columns else None
     try:
-        table = r.table(cols)
+        table, notes = sample_table(r, cols, align, on, flags)
     except KeyError as e:
-        raise click.UsageError(f"--columns: no signal named {e} (have: {', '.join(r.signals())})")
+        from dpreplay.export.table import column_names
+
+        raise click.UsageError(f"--columns/--on: no {e.args[0]} (signals: {', '.join(column_names(r, on))}; "
+                               f"streams: {', '.join(r.streams)})")
     with atomic_output(output) as fh:
-        if ext == ".csv":
-            table.to_csv(fh, index=False)
+        if output.lower().endswith(".csv"):
+            write_csv(table, notes, fh, units)
         else:
-            table.to_parquet(fh, index=False)
-    click.echo(f"wrote {output}: {len(table)} rows, {len(table.columns)} columns")
+            write_parquet(table, notes, fh)
+    click.echo(f"wrote {output}: {len(table)} rows (align {align}), {len(table.columns)} columns")
 
 
 @main.command(context_settings=CONTEXT)

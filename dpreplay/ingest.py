@@ -6,6 +6,7 @@ dives can be ingested independently (e.g. one Dask task per dive).
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, replace
 
@@ -14,7 +15,7 @@ import pandas as pd
 
 from dpreplay.config import RigConfig, as_dict
 from dpreplay.errors import InputError, UsageError
-from dpreplay.parsers.base import ParseResult
+from dpreplay.parsers.base import ParseResult, nanoseconds, seconds
 from dpreplay.parsers.pd0 import looks_like_pd0, parse_pd0
 from dpreplay.parsers.plc import align_offset, parse_plc
 from dpreplay.parsers.spec import BUILTIN, builtin_spec, load_spec_file
@@ -69,11 +70,12 @@ def detect(path: str, data: bytes, rig: RigConfig) -> Detected:
     return Detected("togsnav", (builtin_spec("ikm1"),), "no known sentence found; tried $IKM1")
 
 
-def _shift(df: pd.DataFrame, dt: float) -> pd.DataFrame:
-    if dt == 0:
+def _shift(df: pd.DataFrame, dt_ns: int) -> pd.DataFrame:
+    """``df`` with t moved by ``dt_ns`` nanoseconds, exactly (integer arithmetic)."""
+    if dt_ns == 0:
         return df
     out = df.copy()
-    out["t"] = out["t"] + dt
+    out["t"] = seconds(nanoseconds(out["t"].to_numpy()) + int(dt_ns))
     return out
 
 
@@ -120,16 +122,21 @@ def ingest_files(paths: list[str], rig: RigConfig, progress=None) -> Run:
             plc_done = True
         used[res.kind] = used.get(res.kind, 0) + 1
         name = res.kind if used[res.kind] == 1 else f"{res.kind}_{used[res.kind]}"
-        offset = (pd.Timestamp(res.start_time_utc) - t0).total_seconds() if (t0 is not None and res.start_time_utc) else 0.0
+        offset_ns = (pd.Timestamp(res.start_time_utc) - t0).value if (t0 is not None and res.start_time_utc) else 0
         table = res.table.drop(columns=[c for c in ("line", "offset") if c in res.table.columns])
-        streams[name] = _shift(table, offset)
+        streams[name] = _shift(table, offset_ns)
         flags[name] = res.flags
-        stream_meta[name] = {"source": sid, "time_source": res.time_source, "offset_s": offset,
+        stream_meta[name] = {"source": sid, "time_source": res.time_source, "offset_s": offset_ns / 1e9,
+                             "clock": dict(res.stats.get("clock", {"name": res.time_source, "tick_ns": 1})),
                              "resolution": res.stats.get("resolution", {})}
 
     if "plc" in streams and rig.plc is not None:
         stream_meta["plc"].update(_align_plc(streams, rig))
-        streams["plc"] = _shift(streams["plc"], stream_meta["plc"].get("offset_s", 0.0))
+        lag_ns = round(stream_meta["plc"].get("offset_s", 0.0) * 1e6) * 1000  # the lag estimate, to the microsecond
+        stream_meta["plc"]["offset_s"] = lag_ns / 1e9
+        streams["plc"] = _shift(streams["plc"], lag_ns)
+    for m in stream_meta.values():  # a shifted clock ticks at the common divisor of its tick and its shift
+        m["clock"]["tick_ns"] = math.gcd(int(m["clock"]["tick_ns"]), round(m["offset_s"] * 1e9)) or 1
 
     rej = pd.concat(rejs, ignore_index=True) if rejs else pd.DataFrame({"source": [], "position": [], "reason": [], "detail": []})
     rej = rej[["source", "position", "reason", "detail"]] if len(rej.columns) else rej

@@ -38,3 +38,77 @@ def simulated(tmp_path_factory, scenario: str, seed: int = 0, duration=None):
                                  rate_hz=10.0, latitude_deg=58.5, spec_name="ikm1", run_out=str(d / "run.mcap"))
         _SIM_CACHE[key] = (load_run(paths["run"]), pd.read_csv(paths["truth"]), paths)
     return _SIM_CACHE[key]
+
+
+# ------------------------------------------------------------- Run-file readers
+
+JS = os.path.join(ROOT, "tests", "js")
+JS_PACKAGES = ("@mcap/core", "@foxglove/rosmsg", "@foxglove/rosmsg-serialization", "fzstd")
+
+
+def js_reader_available() -> bool:
+    import shutil
+
+    return bool(shutil.which("node")) and all(os.path.isdir(os.path.join(JS, "node_modules", p)) for p in JS_PACKAGES)
+
+
+def read_with_js(path) -> dict:
+    """@mcap/core's streaming and indexed readers (CRCs on) and Foxglove's ROS 1
+    decoder on ``path`` (tests/js/check_mcap.mjs). In CI the packages must be there."""
+    import json
+    import subprocess
+
+    if not js_reader_available():
+        if os.environ.get("CI"):
+            raise AssertionError("CI: node and tests/js/node_modules (" + ", ".join(JS_PACKAGES) + ") must be installed")
+        pytest.skip("node or the npm packages of tests/js are not installed (.ci/run installs them)")
+    out = subprocess.run(["node", os.path.join(JS, "check_mcap.mjs"), str(path)], cwd=JS, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+def check_run_file(path) -> dict:
+    """Every reader agrees with the file's summary: Python mcap's streaming
+    (NonSeekingReader) and indexed readers with CRC validation, the JS readers, and
+    the message counts per channel equal the Statistics record. Returns the counts."""
+    from mcap.reader import NonSeekingReader, make_reader
+
+    with open(path, "rb") as fh:
+        summary = make_reader(fh, validate_crcs=True).get_summary()
+    counted = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    expected = {k: n for k, n in counted.items() if n}  # readers report no count for an empty channel
+    for topic, ch in {c.topic: c for c in summary.channels.values()}.items():
+        assert summary.schemas[ch.schema_id].encoding in ("ros1msg",), topic
+    streamed: dict = {}
+    with open(path, "rb") as fh:
+        for _, ch, _ in NonSeekingReader(fh, validate_crcs=True).iter_messages():
+            streamed[ch.topic] = streamed.get(ch.topic, 0) + 1
+    indexed: dict = {}
+    with open(path, "rb") as fh:
+        for _, ch, _ in make_reader(fh, validate_crcs=True).iter_messages():
+            indexed[ch.topic] = indexed.get(ch.topic, 0) + 1
+    assert streamed == expected == indexed
+    if js_reader_available() or os.environ.get("CI"):
+        js = read_with_js(path)
+        assert js["streaming"]["counts"] == expected == js["indexed"]["counts"]
+        assert js["streaming"]["summary"] == counted
+    from dpreplay.io.mcapfile import McapReader
+
+    with McapReader(str(path), full=True):  # the data-section CRC as well
+        pass
+    return counted
+
+
+@pytest.fixture(autouse=True)
+def _every_run_file_is_read_back(monkeypatch):
+    """Every Run the suite writes through save_run is read back by every reader."""
+    import dpreplay.io.mcapio as m
+
+    original = m.save_run
+
+    def save_and_check(run, path, *a, **k):
+        original(run, path, *a, **k)
+        check_run_file(path)
+
+    monkeypatch.setattr(m, "save_run", save_and_check)

@@ -26,7 +26,7 @@ def test_ingest_info_export(tmp_path):
     csv = tmp_path / "x.csv"
     assert run("export", out, "-o", csv, "--columns", "psi,depth,u_bt").exit_code == 0
     df = pd.read_csv(csv)
-    assert list(df.columns) == ["t", "psi", "depth", "u_bt"]
+    assert list(df.columns) == ["t", "time", "psi", "depth", "u_bt"]
     pq = tmp_path / "x.parquet"
     assert run("export", out, "-o", pq).exit_code == 0
     assert "psi@pd0" in pd.read_parquet(pq).columns

@@ -1,121 +1,74 @@
-"""Run <-> MCAP file (Foxglove-readable), written atomically.
+"""Run <-> MCAP file, format version 2 (docs/run-format.md), written atomically.
 
-Layout of a Run file:
+- one channel per stream, ``/<stream>``, schema ``dpreplay/<Stream>`` (``ros1msg``,
+  message encoding ``ros1``): one message per sample, ``int64 t_ns`` then every
+  column in its own dtype, then ``int8 why_<column>`` for the flagged columns. A
+  ROS 1 message of fixed-size fields is a packed little-endian struct, so a whole
+  stream is one numpy structured array each way;
+- ``/events`` (``dpreplay/Event``) and ``/vehicle/pose`` (``foxglove_msgs/PoseInFrame``,
+  a view for Foxglove's 3D panel, never read back);
+- attachments ``raw/<source id>.zst`` (the source bytes, zstd) and
+  ``rejections.parquet``;
+- metadata ``dpreplay.run``, ``dpreplay.stream.<name>``, ``dpreplay.source.<id>``.
 
-- one JSON-schema channel per stream and sensor group, ``/<stream>/<group>``, one
-  message per sample (NaN as null, the Invalid code as ``why_<signal>``);
-- ``/raw/<source id>``: the raw source bytes in blocks, latin-1 text for line
-  formats (a lossless byte <-> code point map) or base64 for PD0, so a Run can be
-  re-parsed from itself;
-- ``/events``: state-machine and parser events;
-- metadata ``dpreplay.run`` (rig, latitude, start time, streams, parser totals)
-  and ``dpreplay.source.<id>`` (path, sha256, size, parser statistics);
-- attachments ``streams/<name>.parquet`` (signals + flags) and
-  ``rejections.parquet``: loading reads these, so load -> save -> load is exact.
-
-Sample messages are written through ``_BulkWriter``, which builds chunk records
-with numpy instead of one Python call per message (6 us each in mcap 1.6).
+Version-1 files (JSON channels + Parquet attachments) load through ``mcap_v1``.
 """
 
 from __future__ import annotations
 
-import base64
 import io
 import json
 import os
-import zlib
+import re
+import struct
 from contextlib import contextmanager
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-import lz4.frame
-from mcap.reader import make_reader
-from mcap.records import Chunk, ChunkIndex
-from mcap.writer import CompressionType, Writer
+import zstandard
 
-from dpreplay.io.jsonlines import encode_rows, message_records
+from dpreplay.io.mcapfile import DamagedFile, McapReader, McapWriter
+from dpreplay.parsers.base import nanoseconds, seconds
 from dpreplay.run import Run, Source
-from dpreplay.signals import group_of, signal
+from dpreplay.signals import signal
 
-FORMAT_VERSION = "1"
-RAW_BLOCK = 1 << 16
-CHUNK_TARGET = 4 << 20
-_HDR = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"), ("pt", "<u8")])
-_IDX = np.dtype([("t", "<u8"), ("o", "<u8")])
+FORMAT_VERSION = "2"
+_ROS = {"float64": "float64", "float32": "float32", "int8": "int8", "int16": "int16", "int32": "int32",
+        "int64": "int64", "uint8": "uint8", "uint16": "uint16", "uint32": "uint32", "uint64": "uint64",
+        "bool": "bool"}
+_NP = {"float64": "<f8", "float32": "<f4", "int8": "i1", "int16": "<i2", "int32": "<i4", "int64": "<i8",
+       "uint8": "u1", "uint16": "<u2", "uint32": "<u4", "uint64": "<u8", "bool": "?"}
+_EVENT = "int64 t_ns  # ns from the Run's start\nstring stream\nstring kind\nstring detail\n"
+_POSE = """# foxglove_msgs/PoseInFrame: the estimated position (north, east, down) and the AHRS attitude
+time timestamp
+string frame_id
+geometry_msgs/Pose pose
+================================================================================
+MSG: geometry_msgs/Pose
+geometry_msgs/Point position
+geometry_msgs/Quaternion orientation
+================================================================================
+MSG: geometry_msgs/Point
+float64 x
+float64 y
+float64 z
+================================================================================
+MSG: geometry_msgs/Quaternion
+float64 x
+float64 y
+float64 z
+float64 w
+"""
+_POSE_DTYPE = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("frame_len", "<u4"), ("frame_id", "S3"),
+                        ("x", "<f8"), ("y", "<f8"), ("z", "<f8"),
+                        ("qx", "<f8"), ("qy", "<f8"), ("qz", "<f8"), ("qw", "<f8")])
 
 
-class _BulkWriter(Writer):
-    """mcap.Writer plus ``add_messages`` for many messages of one channel at once.
-
-    It uses the Writer's private state (mcap 1.x) to append ready-made chunks and
-    their message indexes; everything else (schemas, channels, attachments,
-    metadata, summary) goes through the public API."""
-
-    def add_messages(self, channel_id: int, log_time: np.ndarray, payload: bytes, bounds: np.ndarray) -> None:
-        n = len(log_time)
-        if n == 0:
-            return
-        self._Writer__finalize_chunk()
-        lens = np.diff(bounds).astype(np.int64)
-        rec = lens + _HDR.itemsize
-        csum = np.cumsum(rec)
-        a = 0
-        while a < n:
-            base = csum[a - 1] if a else 0
-            b = int(np.searchsorted(csum, base + CHUNK_TARGET, side="right"))
-            b = max(b, a + 1)
-            self._write_chunk(channel_id, log_time[a:b], payload, bounds[a : b + 1])
-            a = b
-        st = self._Writer__statistics
-        st.channel_message_counts[channel_id] += n
-        lo, hi = int(log_time.min()), int(log_time.max())
-        st.message_start_time = lo if st.message_count == 0 else min(lo, st.message_start_time)
-        st.message_end_time = max(hi, st.message_end_time)
-        st.message_count += n
-
-    def _write_chunk(self, cid, lt, payload, bounds):
-        m = len(lt)
-        recs, starts = message_records(np.frombuffer(payload, dtype=np.uint8), bounds, lt.astype(np.uint64), int(cid))
-        chunk_data = recs.tobytes()
-        compressed = lz4.frame.compress(chunk_data)  # 5x faster than zstd; Foxglove reads both
-        chunk = Chunk(
-            compression="lz4",
-            data=compressed,
-            message_start_time=int(lt.min()),
-            message_end_time=int(lt.max()),
-            uncompressed_crc=zlib.crc32(chunk_data),
-            uncompressed_size=len(chunk_data),
-        )
-        rb = self._Writer__record_builder
-        stream = self._Writer__stream
-        self._Writer__flush()
-        chunk_start = stream.tell()
-        chunk.write(rb)
-        chunk_len = rb.count
-        self._Writer__flush()
-        idx = np.empty(m, dtype=_IDX)
-        idx["t"] = lt
-        idx["o"] = starts
-        body = idx.tobytes()
-        msg_index = bytes([0x07]) + (2 + 4 + len(body)).to_bytes(8, "little") + int(cid).to_bytes(2, "little") + len(body).to_bytes(4, "little") + body
-        mi_start = stream.tell()
-        stream.write(msg_index)
-        self._Writer__chunk_indices.append(
-            ChunkIndex(
-                message_start_time=chunk.message_start_time,
-                message_end_time=chunk.message_end_time,
-                chunk_start_offset=chunk_start,
-                chunk_length=chunk_len,
-                message_index_offsets={int(cid): mi_start},
-                message_index_length=len(msg_index),
-                compression="lz4",
-                compressed_size=len(compressed),
-                uncompressed_size=len(chunk_data),
-            )
-        )
-        self._Writer__statistics.chunk_count += 1
+class FormatError(ValueError):
+    """The file is not a Run this version of dpreplay can read."""
 
 
 @contextmanager
@@ -135,196 +88,254 @@ def atomic_output(path: str):
         raise
 
 
-def _json_schema(title: str, columns: list[str], why: list[str]) -> bytes:
-    props = {"t": {"type": "number", "description": "s from the Run's start"}}
-    for c in columns:
-        s = signal(c)
-        if s.dtype == "bool":
-            typ = "boolean"
-        elif s.dtype.startswith("int"):
-            typ = ["integer", "null"]
+# ------------------------------------------------------------------ schemas
+
+def field_name(column: str) -> str:
+    """A ROS 1 field name for a column (letters, digits, '_', starting with a letter)."""
+    f = re.sub(r"\W", "_", column)
+    return f if re.match(r"[A-Za-z]", f) else f"c_{f}"
+
+
+def _kind(series: pd.Series) -> str:
+    k = str(series.dtype)
+    if k not in _ROS:
+        raise FormatError(f"column {series.name!r} has dtype {k}: a Run stores numbers and booleans only")
+    return k
+
+
+def stream_layout(df: pd.DataFrame, flags: pd.DataFrame) -> list[tuple[str, str, str]]:
+    """(field, column, dtype) of a stream's message: t_ns, the columns, why_<flagged column>."""
+    out = [("t_ns", "t", "int64")]
+    for c in df.columns:
+        if c != "t":
+            out.append((field_name(c), c, _kind(df[c])))
+    for c in flags.columns:
+        out.append((f"why_{field_name(c)}", f"why:{c}", "int8"))
+    fields = [f for f, _, _ in out]
+    if len(set(fields)) != len(fields):
+        raise FormatError(f"two columns map to one field name: {sorted(f for f in fields if fields.count(f) > 1)}")
+    return out
+
+
+def payload_dtype(layout) -> np.dtype:
+    return np.dtype([(f, _NP[k]) for f, _, k in layout])
+
+
+def schema_text(layout) -> str:
+    """The ``ros1msg`` definition, each field with its unit and description as a comment."""
+    lines = []
+    for f, c, k in layout:
+        if c == "t":
+            note = "ns from the Run's start (the log time is the start time plus t_ns)"
+        elif c.startswith("why:"):
+            note = f"dpreplay.signals.Invalid code of {c[4:]} (0 = valid)"
         else:
-            typ = ["number", "null"]
-        props[c] = {"type": typ, "description": f"{s.description} [{s.unit}, {s.frame}]"}
-    for c in why:
-        props[f"why_{c}"] = {"type": "integer", "description": "dpreplay.signals.Invalid code (0 = valid)"}
-    return json.dumps({"title": title, "type": "object", "properties": props}).encode()
+            s = signal(c)
+            note = f"{s.description} [{s.unit or '-'}, {s.frame}]"
+        lines.append(f"{_ROS[k]} {f}  # {note}".replace("\n", " "))
+    return "\n".join(lines) + "\n"
 
 
-def _parquet_bytes(df: pd.DataFrame) -> bytes:
-    buf = io.BytesIO()
-    pq.write_table(pa.Table.from_pandas(df, preserve_index=False), buf, compression="zstd")
-    return buf.getvalue()
+def _type_name(stream: str) -> str:
+    return "dpreplay/" + "".join(p.capitalize() for p in re.split(r"[^A-Za-z0-9]", stream) if p)
 
 
-def _read_parquet(data: bytes) -> pd.DataFrame:
-    return pq.read_table(io.BytesIO(data)).to_pandas()
-
-
-def _log_times(t: np.ndarray, t0_ns: int) -> np.ndarray:
-    tt = np.where(np.isfinite(t), t, 0.0)
-    return (t0_ns + np.round(np.maximum(tt, 0.0) * 1e9)).astype(np.uint64)
-
+# ------------------------------------------------------------------ writing
 
 def _start_ns(run: Run) -> int:
     s = run.meta.get("start_time_utc")
     return int(pd.Timestamp(s).value) if s else 0
 
 
-def _group_payload(df: pd.DataFrame, flags: pd.DataFrame, cols: list[str]) -> tuple[bytes, np.ndarray, list[str]]:
-    """JSON messages of one sensor group, concatenated, and their bounds."""
-    why = [c for c in cols if c in flags.columns]
-    part = df[["t"] + cols].copy()
-    for c in why:
-        part[f"why_{c}"] = flags[c].to_numpy()
-    payload, bounds = encode_rows(part)
-    return payload, bounds, why
+def _tick(run: Run, name: str) -> int:
+    return int(run.meta.get("stream_meta", {}).get(name, {}).get("clock", {}).get("tick_ns", 1))
 
 
-def save_run(run: Run, path: str) -> None:
-    with atomic_output(path) as fh:
-        w = _BulkWriter(fh, compression=CompressionType.ZSTD)
-        w.start(profile="", library="dpreplay")
-        t0 = _start_ns(run)
-        meta = dict(run.meta)
-        meta["format_version"] = FORMAT_VERSION
-        meta["parser_totals"] = run.parser_totals()
-        meta["streams"] = {n: {"rows": len(df), "columns": [c for c in df.columns if c != "t"]} for n, df in run.streams.items()}
-        w.add_metadata("dpreplay.run", {"format_version": FORMAT_VERSION, "json": json.dumps(meta, default=str)})
-        for s in run.sources:
-            w.add_metadata(
-                f"dpreplay.source.{s.id}",
-                {"path": s.path, "kind": s.kind, "sha256": s.sha256, "size": str(s.size), "stats": json.dumps(s.stats, default=str)},
-            )
+def _events_payloads(ev: pd.DataFrame, tick_of) -> tuple[np.ndarray, list]:
+    t_ns = nanoseconds(np.nan_to_num(ev["t"].to_numpy(float)))
+    out = []
+    for t, s, k, d in zip(t_ns, ev["stream"].astype(str), ev["kind"].astype(str), ev["detail"].astype(str)):
+        parts = [struct.pack("<q", int(t))]
+        for x in (s, k, d):
+            b = x.encode()
+            parts.append(struct.pack("<I", len(b)) + b)
+        out.append(b"".join(parts))
+    return t_ns, out
+
+
+def _pose_columns(run: Run, lt: np.ndarray) -> dict | None:
+    est = run.streams.get("estimates")
+    nav = run.streams.get(run.primary) if run.primary else None
+    if est is None or nav is None or len(est) != len(nav) or len(est) == 0:
+        return None
+    from dpreplay.export.rerun import quaternion_xyzw
+
+    att = [np.nan_to_num(nav[c].to_numpy(float)) if c in nav else np.zeros(len(nav)) for c in ("phi", "theta", "psi")]
+    q = quaternion_xyzw(*att)
+    cols = {"sec": (lt // 1_000_000_000).astype(np.uint32), "nsec": (lt % 1_000_000_000).astype(np.uint32),
+            "frame_len": np.full(len(lt), 3, np.uint32), "frame_id": np.full(len(lt), b"ned", "S3")}
+    for k, c in zip("xyz", ("N_hat", "E_hat", "D_hat")):
+        cols[k] = est[c].to_numpy(float)
+    for j, k in enumerate(("qx", "qy", "qz", "qw")):
+        cols[k] = q[:, j]
+    return cols
+
+
+def save_run(run: Run, path: str, compression: str = "zstd", pose: bool = True) -> None:
+    """Write ``run`` as a version-2 Run file (atomically: a temporary file renamed into place)."""
+    start = _start_ns(run)
+    t_streams = {n: nanoseconds(df["t"].to_numpy(float), _tick(run, n)) for n, df in run.streams.items()}
+    lows = [int(v.min()) for v in t_streams.values() if len(v)]
+    base = max(start, -min(lows + [0]))  # log times are unsigned: a stream that starts before t = 0 shifts the base
+    meta = dict(run.meta)
+    meta["parser_totals"] = run.parser_totals()
+    with atomic_output(path) as fh, ThreadPoolExecutor(max_workers=2) as pool:
+        raw_jobs = {s.id: pool.submit(zstandard.ZstdCompressor(level=3).compress, s.raw) for s in run.sources}
+        w = McapWriter(fh, profile="", library="dpreplay", compression=compression)
+        w.add_metadata("dpreplay.run", {"format_version": FORMAT_VERSION, "log_time_base_ns": str(base),
+                                        "json": json.dumps(meta, default=str)})
         for name, df in run.streams.items():
             flags = run.flags.get(name, pd.DataFrame(index=df.index))
-            groups: dict[str, list[str]] = {}
-            for c in df.columns:
-                if c != "t":
-                    groups.setdefault(group_of(c), []).append(c)
-            lt = _log_times(df["t"].to_numpy(dtype=float), t0)
-            for g, cols in groups.items():
-                payload, bounds, why = _group_payload(df, flags, cols)
-                sid = w.register_schema(f"dpreplay.{g}", "jsonschema", _json_schema(f"{name} {g}", cols, why))
-                cid = w.register_channel(f"/{name}/{g}", "json", sid, {"stream": name})
-                w.add_messages(cid, lt, payload, bounds)
-            table = df.copy()
-            for c in flags.columns:
-                table[f"flag:{c}"] = flags[c].to_numpy()
-            w.add_attachment(0, t0, f"streams/{name}.parquet", "application/vnd.apache.parquet", _parquet_bytes(table))
-        _add_pose(w, run, t0)
-        w.add_attachment(0, t0, "rejections.parquet", "application/vnd.apache.parquet", _parquet_bytes(run.rejections))
-        w.add_attachment(0, t0, "events.parquet", "application/vnd.apache.parquet", _parquet_bytes(run.events))
-        raw_schema = w.register_schema(
-            "dpreplay.raw",
-            "jsonschema",
-            json.dumps(
-                {
-                    "type": "object",
-                    "properties": {
-                        "source": {"type": "string"},
-                        "offset": {"type": "integer", "description": "byte offset in the source file"},
-                        "encoding": {"type": "string", "description": "latin-1 (text) or base64 (binary)"},
-                        "data": {"type": "string"},
-                    },
-                }
-            ).encode(),
-        )
+            layout = stream_layout(df, flags)
+            dt = payload_dtype(layout)
+            t_ns = t_streams[name]
+            cols = {"t_ns": t_ns}
+            for f, c, k in layout[1:]:
+                cols[f] = flags[c[4:]].to_numpy(np.int8) if c.startswith("why:") else df[c].to_numpy(_NP[k])
+            sid = w.add_schema(_type_name(name), "ros1msg", schema_text(layout).encode())
+            cid = w.add_channel(f"/{name}", sid, "ros1", {"stream": name})
+            w.add_fixed_messages(cid, (base + t_ns).astype(np.uint64), dt, cols, pool)
+            w.add_metadata(f"dpreplay.stream.{name}", {
+                "topic": f"/{name}", "rows": str(len(df)),
+                "layout": json.dumps(layout),
+                "clock": json.dumps(run.meta.get("stream_meta", {}).get(name, {}).get("clock", {"name": "derived"})),
+            })
+        if len(run.events):
+            sid = w.add_schema("dpreplay/Event", "ros1msg", _EVENT.encode())
+            cid = w.add_channel("/events", sid, "ros1", {})
+            t_ns, payloads = _events_payloads(run.events, None)
+            order = np.argsort(t_ns, kind="stable")
+            w.add_messages(cid, (base + t_ns[order]).astype(np.uint64), [payloads[i] for i in order])
+        if pose and "estimates" in t_streams:
+            lt = (base + t_streams["estimates"]).astype(np.uint64)
+            cols = _pose_columns(run, lt)
+            if cols is not None:
+                ok = np.isfinite(cols["x"]) & np.isfinite(cols["y"]) & np.isfinite(cols["z"])
+                sid = w.add_schema("foxglove_msgs/PoseInFrame", "ros1msg", _POSE.encode())
+                cid = w.add_channel("/vehicle/pose", sid, "ros1", {"frame": "ned: x north, y east, z down"})
+                w.add_fixed_messages(cid, lt[ok], _POSE_DTYPE, {k: v[ok] for k, v in cols.items()}, pool)
         for s in run.sources:
-            cid = w.register_channel(f"/raw/{s.id}", "json", raw_schema, {"path": s.path})
-            enc = "base64" if s.kind == "pd0" else "latin-1"
-            for k, off in enumerate(range(0, len(s.raw), RAW_BLOCK)):
-                block = s.raw[off : off + RAW_BLOCK]
-                text = base64.b64encode(block).decode() if enc == "base64" else block.decode("latin-1")
-                msg = json.dumps({"source": s.id, "offset": off, "encoding": enc, "data": text}).encode()
-                w.add_message(cid, t0 + k, msg, t0 + k)
-        ev_schema = w.register_schema(
-            "dpreplay.event", "jsonschema", json.dumps({"type": "object", "properties": {"t": {"type": "number"}, "stream": {"type": "string"}, "kind": {"type": "string"}, "detail": {"type": "string"}}}).encode()
-        )
-        ecid = w.register_channel("/events", "json", ev_schema)
-        for row in run.events.itertuples(index=False):
-            tt = int(_log_times(np.array([row.t], dtype=float), t0)[0])
-            w.add_message(ecid, tt, json.dumps({"t": float(row.t), "stream": str(row.stream), "kind": str(row.kind), "detail": str(row.detail)}).encode(), tt)
+            w.add_metadata(f"dpreplay.source.{s.id}", {
+                "path": s.path, "kind": s.kind, "sha256": s.sha256, "size": str(s.size),
+                "stats": json.dumps(s.stats, default=str), "raw": f"raw/{s.id}.zst"})
+            w.add_attachment(f"raw/{s.id}.zst", "application/zstd", raw_jobs[s.id].result(), base)
+        buf = io.BytesIO()
+        pq.write_table(pa.Table.from_pandas(run.rejections, preserve_index=False), buf, compression="zstd")
+        w.add_attachment("rejections.parquet", "application/vnd.apache.parquet", buf.getvalue(), base)
         w.finish()
 
 
-_POSE_SCHEMA = {
-    "title": "foxglove.PoseInFrame", "type": "object",
-    "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-        "frame_id": {"type": "string"},
-        "pose": {"type": "object", "properties": {
-            "position": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
-            "orientation": {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}}},
-    },
-}
+# ------------------------------------------------------------------ reading
+
+def format_version(path: str) -> str:
+    with McapReader(path, verify=False) as r:
+        m = r.metadata().get("dpreplay.run")
+    if m is None:
+        raise FormatError(f"{path}: an MCAP file, but not a dpreplay Run (no dpreplay.run metadata)")
+    return m.get("format_version", "1")
 
 
-def _add_pose(w, run: Run, t0: int) -> None:
-    """/vehicle/pose as foxglove.PoseInFrame (frame "ned": x north, y east, z down)
-    from the estimates and the AHRS attitude, so Foxglove's 3D panel shows the vehicle."""
-    est, nav = run.streams.get("estimates"), run.streams.get(run.primary) if run.primary else None
-    if est is None or nav is None or len(est) != len(nav) or len(est) == 0:
-        return
-    from dpreplay.export.rerun import quaternion_xyzw
-
-    pos = est[["N_hat", "E_hat", "D_hat"]].to_numpy(float)
-    att = [np.nan_to_num(nav[c].to_numpy(float)) if c in nav else np.zeros(len(nav)) for c in ("phi", "theta", "psi")]
-    q = quaternion_xyzw(*att)
-    lt = _log_times(est["t"].to_numpy(float), t0)
-    ok = np.isfinite(pos).all(axis=1)
-    parts = [b'{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"ned","pose":{"position":{"x":%.4f,"y":%.4f,"z":%.4f},'
-             b'"orientation":{"x":%.6f,"y":%.6f,"z":%.6f,"w":%.6f}}}'
-             % (int(t) // 1_000_000_000, int(t) % 1_000_000_000, *p, *qq) for t, p, qq in zip(lt[ok], pos[ok], q[ok])]
-    if not parts:
-        return
-    bounds = np.cumsum([0] + [len(x) for x in parts]).astype(np.int64)
-    sid = w.register_schema("foxglove.PoseInFrame", "jsonschema", json.dumps(_POSE_SCHEMA).encode())
-    cid = w.register_channel("/vehicle/pose", "json", sid, {"frame": "ned"})
-    w.add_messages(cid, lt[ok], b"".join(parts), bounds)
+def _decode_events(msgs) -> pd.DataFrame:
+    rows = {"t": [], "stream": [], "kind": [], "detail": []}
+    for _, p in msgs:
+        t = struct.unpack_from("<q", p, 0)[0]
+        pos, vals = 8, []
+        for _ in range(3):
+            n = struct.unpack_from("<I", p, pos)[0]
+            vals.append(p[pos + 4:pos + 4 + n].decode())
+            pos += 4 + n
+        rows["t"].append(t / 1e9)
+        for k, v in zip(("stream", "kind", "detail"), vals):
+            rows[k].append(v)
+    return pd.DataFrame({"t": np.asarray(rows["t"], float), "stream": rows["stream"], "kind": rows["kind"],
+                         "detail": rows["detail"]})
 
 
-def load_run(path: str, raw: bool = True) -> Run:
-    """Read a Run written by ``save_run`` (attachments for tables, raw channel for sources)."""
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        meta, srcs = {}, {}
-        for m in reader.iter_metadata():
-            if m.name == "dpreplay.run":
-                meta = json.loads(m.metadata["json"])
-            elif m.name.startswith("dpreplay.source."):
-                sid = m.name[len("dpreplay.source.") :]
-                srcs[sid] = m.metadata
-        if not meta:
-            raise ValueError(f"{path}: not a dpreplay Run (no dpreplay.run metadata)")
-        streams, flags = {}, {}
-        rejections = events = None
-        for a in reader.iter_attachments():
-            if a.name.startswith("streams/"):
-                name = a.name[len("streams/") : -len(".parquet")]
-                df = _read_parquet(a.data)
-                fcols = [c for c in df.columns if c.startswith("flag:")]
-                flags[name] = df[fcols].rename(columns=lambda c: c[5:])
-                streams[name] = df.drop(columns=fcols)
-            elif a.name == "rejections.parquet":
-                rejections = _read_parquet(a.data)
-            elif a.name == "events.parquet":
-                events = _read_parquet(a.data)
-        blocks: dict[str, list] = {sid: [] for sid in srcs}
-        if raw and srcs:
-            for _, ch, msg in reader.iter_messages(topics=[f"/raw/{sid}" for sid in srcs]):
-                d = json.loads(msg.data)
-                data = base64.b64decode(d["data"]) if d["encoding"] == "base64" else d["data"].encode("latin-1")
-                blocks[d["source"]].append((d["offset"], data))
-    order = [s for s in meta.get("source_order", srcs)]
-    sources = []
-    for sid in order:
-        m = srcs[sid]
-        data = b"".join(b for _, b in sorted(blocks.get(sid, [])))
-        sources.append(Source(sid, m["path"], m["kind"], m["sha256"], int(m["size"]), json.loads(m["stats"]), data))
-    for k in ("format_version", "parser_totals", "streams"):
-        meta.pop(k, None)
-    run = Run(streams, flags, rejections, tuple(sources), meta)
+def load_run(path: str, raw: bool = True, streams=None, columns=None, verify: bool = True) -> Run:
+    """Read a Run file. ``streams``: only these streams; ``columns``: only these columns
+    (in every stream that has them; ``t`` and the flags of the loaded columns always come).
+    ``raw=False`` skips the source bytes. Version-1 files load through their own reader."""
+    try:
+        r = McapReader(path, verify=verify)
+    except DamagedFile as e:
+        raise DamagedFile(f"{path}: {e}") from None
+    with r:
+        md = r.metadata()
+        top = md.get("dpreplay.run")
+        if top is None:
+            raise FormatError(f"{path}: an MCAP file, but not a dpreplay Run (no dpreplay.run metadata)")
+        if top.get("format_version", "1") == "1":
+            from dpreplay.io.mcap_v1 import load_run_v1
+
+            return load_run_v1(path, raw=raw)
+        if top["format_version"] != FORMAT_VERSION:
+            raise FormatError(f"{path}: Run format version {top['format_version']}; this dpreplay reads versions 1 and "
+                              f"{FORMAT_VERSION} (upgrade dpreplay)")
+        base = int(top["log_time_base_ns"])
+        meta = json.loads(top["json"])
+        meta.pop("parser_totals", None)
+        topics = r.topics()
+        want_cols = set(columns) if columns else None
+        out_s, out_f = {}, {}
+        for key, m in md.items():
+            if not key.startswith("dpreplay.stream."):
+                continue
+            name = key[len("dpreplay.stream."):]
+            if streams is not None and name not in streams:
+                continue
+            layout = [tuple(x) for x in json.loads(m["layout"])]
+            keep = [x for x in layout if x[1] == "t" or want_cols is None
+                    or (x[1][4:] if x[1].startswith("why:") else x[1]) in want_cols]
+            cid = topics[m["topic"]].id
+            lt, cols = r.fixed_columns(cid, payload_dtype(layout), [f for f, _, _ in keep], verify)
+            df = pd.DataFrame({"t": seconds(cols["t_ns"])} | {c: cols[f] for f, c, _ in keep[1:] if not c.startswith("why:")},
+                              copy=False)
+            why = {c[4:]: cols[f] for f, c, _ in keep if c.startswith("why:")}
+            fl = pd.DataFrame(why, index=df.index, copy=False) if why else pd.DataFrame(index=df.index)
+            out_s[name], out_f[name] = df, fl
+        if streams is not None:
+            missing = [s for s in streams if s not in out_s]
+            if missing:
+                raise KeyError(f"{path}: no stream {', '.join(missing)} (streams: "
+                               f"{', '.join(k[16:] for k in md if k.startswith('dpreplay.stream.'))})")
+        events = _decode_events(r.messages(topics["/events"].id, verify)) if "/events" in topics else None
+        rej_bytes = r.attachment("rejections.parquet", verify)
+        rejections = pq.read_table(io.BytesIO(rej_bytes)).to_pandas() if rej_bytes is not None else None
+        sources = []
+        for sid in meta.get("source_order", []):
+            m = md[f"dpreplay.source.{sid}"]
+            data = b""
+            if raw:
+                blob = r.attachment(m["raw"], verify)
+                if blob is None:
+                    raise DamagedFile(f"{path}: the raw bytes of source {sid} ({m['raw']}) are missing")
+                data = zstandard.ZstdDecompressor().decompress(blob, max_output_size=int(m["size"]))
+            sources.append(Source(sid, m["path"], m["kind"], m["sha256"], int(m["size"]), json.loads(m["stats"]), data))
+    if rejections is None:
+        rejections = pd.DataFrame({"source": [], "position": [], "reason": [], "detail": []})
+    run = Run(out_s, out_f, rejections, tuple(sources), meta)
     if events is not None:
-        run = Run(streams, flags, rejections, tuple(sources), meta, events)
+        run = Run(out_s, out_f, rejections, tuple(sources), meta, events)
     return run
+
+
+def summary(path: str) -> dict:
+    """What a Run holds, from its metadata alone (nothing decoded): meta, streams, sources."""
+    with McapReader(path, verify=False) as r:
+        md = r.metadata()
+    top = md.get("dpreplay.run")
+    if top is None:
+        raise FormatError(f"{path}: not a dpreplay Run")
+    return {"format_version": top.get("format_version", "1"), "meta": json.loads(top["json"]),
+            "streams": {k[16:]: {"rows": int(v["rows"]), "layout": json.loads(v["layout"]), "clock": json.loads(v["clock"])}
+                        for k, v in md.items() if k.startswith("dpreplay.stream.")}}

@@ -26,7 +26,30 @@ REASONS = {
     "truncated_ensemble": "PD0 ensemble cut off by the end of the file",
     "bad_header": "PD0 header with impossible sizes or offsets",
     "bad_row": "PLC trace row that does not fit the header",
+    "waves_packet": "a Teledyne waves packet (0x7F79) between ensembles: not current-profile data",
 }
+
+
+def seconds(t_ns: np.ndarray) -> np.ndarray:
+    """Integer nanoseconds -> float seconds, the nearest double (exact back with ``nanoseconds``)."""
+    return np.asarray(t_ns, dtype=np.int64) / 1e9
+
+
+def nanoseconds(t: np.ndarray, tick: int = 1) -> np.ndarray:
+    """Float seconds -> int64 nanoseconds, on a clock of ``tick`` ns (the inverse of ``seconds``)."""
+    t = np.asarray(t, dtype=float)
+    if tick <= 1:
+        return np.rint(t * 1e9).astype(np.int64)
+    return np.rint(t * (1e9 / tick)).astype(np.int64) * tick
+
+
+def tick_ns(t_ns: np.ndarray) -> int:
+    """The clock's resolution: the largest power-of-ten nanoseconds dividing every stamp (1 s at most)."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    tick = 1_000_000_000
+    while tick > 1 and len(t_ns) and (t_ns % tick).any():
+        tick //= 10
+    return tick
 
 
 @dataclass

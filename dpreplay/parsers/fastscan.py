@@ -15,6 +15,7 @@ from numba import njit
 
 K_SKIP, K_NUM, K_HEX = 0, 1, 2
 P_NONE, P_UNIX, P_TEXT = 0, 1, 2
+NO_TIME = np.iinfo(np.int64).min  # "no timestamp" in the int64 nanosecond arrays
 _POW10 = np.array([10.0 ** i for i in range(23)])
 
 
@@ -93,6 +94,38 @@ def _parse_num(buf, a, b):
 
 
 @njit(cache=True)
+def _parse_unix_ns(buf, a, b):
+    """(nanoseconds, ok) of Unix seconds written as digits[.digits]: exact to the
+    nanosecond (fraction digits past the ninth are dropped); anything else is not ok."""
+    a, b = _trim(buf, a, b)
+    s = 0
+    ns = 0
+    nd = 0
+    nf = -1
+    for i in range(a, b):
+        c = buf[i]
+        if 48 <= c <= 57:
+            if nf < 0:
+                if nd >= 11:
+                    return NO_TIME, False
+                s = s * 10 + (c - 48)
+                nd += 1
+            else:
+                if nf < 9:
+                    ns = ns * 10 + (c - 48)
+                nf += 1
+        elif c == 46 and nf < 0:
+            nf = 0
+        else:
+            return NO_TIME, False
+    if nd == 0:
+        return NO_TIME, False
+    for _ in range(max(nf, 0), 9):
+        ns *= 10
+    return s * 1_000_000_000 + ns, True
+
+
+@njit(cache=True)
 def _parse_hex(buf, a, b):
     a, b = _trim(buf, a, b)
     if a == b:
@@ -127,7 +160,7 @@ def _strip_prefix(buf, a, b):
 @njit(cache=True, nogil=True)
 def scan(buf, headers, hlen, nfields, kinds, nval_max):
     """Per line: spec index (-1 = slow path), bounds, '$' position, values, first
-    bad value field (-1 none), timestamp and its kind, and the line count."""
+    bad value field (-1 none), timestamp (int64 ns, NO_TIME if none) and its kind, and the line count."""
     n = buf.shape[0]
     nlines = 0
     for i in range(n):
@@ -141,7 +174,7 @@ def scan(buf, headers, hlen, nfields, kinds, nval_max):
     dollar = np.full(nlines, -1, np.int64)
     vals = np.full((nlines, nval_max), np.nan)
     badf = np.full(nlines, -1, np.int16)
-    ts = np.full(nlines, np.nan)
+    ts = np.full(nlines, NO_TIME, np.int64)
     pkind = np.zeros(nlines, np.int8)
     S = headers.shape[0]
     pos = 0
@@ -216,8 +249,8 @@ def scan(buf, headers, hlen, nfields, kinds, nval_max):
         # the logger timestamp before the sentence
         pa, pb = _strip_prefix(buf, a, dp)
         if pb > pa:
-            x, st = _parse_num(buf, pa, pb)
-            if st == 0:
+            x, good = _parse_unix_ns(buf, pa, pb)
+            if good:
                 ts[ln] = x
                 pkind[ln] = P_UNIX
             else:

@@ -26,9 +26,11 @@ from datetime import datetime, timezone
 import numpy as np
 import pandas as pd
 
-from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame
+from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame, seconds
 from dpreplay.parsers.rdi_coords import beam_to_instrument, earth_to_body_seabed, instrument_to_ship, ship_to_body_seabed
 from dpreplay.signals import Invalid
+
+RTC_TICK_NS = 10_000_000  # the variable leader's clock: hundredths of a second
 
 SYNC = b"\x7f\x7f"
 WAVES = b"\x7f\x79"
@@ -484,19 +486,23 @@ def records_to_result(records, n_bytes: int, source: str, min_beams: int = 0, mo
         if (~ok_t).any():
             idx = np.arange(n)
             t_abs[~ok_t] = np.interp(idx[~ok_t], idx[ok_t], t_abs[ok_t])
-        t0 = t_abs[ok_t][0]
-        start_utc = pd.Timestamp(round(t0 * 1e6), unit="us", tz="UTC").isoformat()
-        t = t_abs - t0
+        ticks = np.rint(t_abs * 100).astype(np.int64)  # the RTC counts hundredths of a second
+        t0 = int(ticks[ok_t][0])
+        start_utc = pd.Timestamp(t0 * RTC_TICK_NS, unit="ns", tz="UTC").isoformat()
+        t = seconds((ticks - t0) * RTC_TICK_NS)
         time_source = "timestamp"
+        clock = {"name": "instrument_rtc", "tick_ns": RTC_TICK_NS}
     else:
         t = np.arange(n, dtype=float)
         time_source = "ensemble_index"
+        clock = {"name": "ensemble_index", "tick_ns": 1_000_000_000}
     table.insert(0, "t", t)
     fl = pd.DataFrame({k: v for k, v in flags.items() if (v != 0).any()})
     stats = count_stats(n + len(rej), n, rej, unit="records")
     coords = [f.get("coordinates") or "unknown" for f in fixed_per_row]
     by_coords = {c: coords.count(c) for c in dict.fromkeys(coords)}
     stats.update({
+        "clock": clock,
         "ensembles_accepted": n,
         "waves_packets": n_waves,
         "bytes_total": int(n_bytes),

@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from dpreplay.errors import ConfigError
-from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame
+from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame, seconds
 from dpreplay.signals import CATALOGUE
 
 TIME_COLUMNS = ("time", "time_ms", "time[ms]", "sample", "t")
@@ -172,7 +172,9 @@ def merge_traces(traces: list[pd.DataFrame], mapping: PlcMapping) -> tuple[pd.Da
     s = merged.index.to_numpy()
     stats["missing_sync_values"] = int((s[-1] - s[0] + 1) - len(s)) if len(s) else 0
     merged = merged.reset_index()
-    merged.insert(0, "t", (merged["sync"] - merged["sync"].iloc[0]).to_numpy(dtype=float) * mapping.cycle_s)
+    cycle_ns = round(mapping.cycle_s * 1e9)
+    merged.insert(0, "t", seconds((merged["sync"] - merged["sync"].iloc[0]).to_numpy(dtype=np.int64) * cycle_ns))
+    stats["clock"] = {"name": "plc_sync", "tick_ns": int(cycle_ns)}
     merged["sync"] = merged["sync"].astype(np.int64)
     return merged, stats
 

@@ -25,8 +25,8 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from dpreplay.parsers.fastscan import scan, spec_tables
-from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame
+from dpreplay.parsers.fastscan import NO_TIME, scan, spec_tables
+from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame, seconds, tick_ns
 from dpreplay.parsers.spec import Spec
 from dpreplay.seawater import depth_from_pressure
 from dpreplay.signals import Invalid
@@ -150,26 +150,29 @@ def classify_line(line: bytes, specs: Sequence[Spec], terminated: bool = True):
                 return ("truncated_line", f"{len(fields)} of {spec.n_fields} fields")
         return ("wrong_field_count", f"{len(fields)} fields, {spec.header} has {spec.n_fields}")
     p = _strip_prefix(prefix)
-    if p and parse_timestamps(pd.Series([p.decode("ascii")])).isna().iloc[0]:
+    if p and parse_timestamps(pd.Series([p.decode("ascii")]))[0] == NO_TIME:
         return ("bad_timestamp", p[:40].decode("ascii"))
     return ("accept", k, p, rest)
 
 
-def parse_timestamps(prefixes: pd.Series) -> pd.Series:
-    """Logger timestamps -> float Unix seconds (NaN where unreadable).
+def parse_timestamps(prefixes: pd.Series) -> np.ndarray:
+    """Logger timestamps -> int64 Unix nanoseconds (NO_TIME where unreadable).
 
-    Unix seconds, or ISO 8601 (a time without zone is taken as UTC)."""
-    s = prefixes.astype("string")
-    try:  # the common case, all Unix seconds: pandas' C float parser
-        out = pd.Series(np.asarray(s, dtype=object).astype(float), index=s.index)
-        return out.where(s.str.fullmatch(_UNIX.pattern) | out.isna()) if (out > 1e12).any() else out
-    except (ValueError, TypeError):
-        pass
-    out = pd.to_numeric(s.where(s.str.fullmatch(_UNIX.pattern)), errors="coerce").astype(float)
-    rest = out.isna() & s.notna() & (s.str.len() > 0)
+    Unix seconds (digits[.digits], exact to the nanosecond), or ISO 8601 (a time
+    without zone is taken as UTC)."""
+    s = prefixes.astype("string").fillna("")
+    out = np.full(len(s), NO_TIME, np.int64)
+    unix = s.str.fullmatch(_UNIX.pattern).fillna(False).to_numpy(bool)
+    if unix.any():
+        parts = s[unix].str.partition(".")
+        frac9 = parts[2].str.slice(0, 9).str.pad(9, side="right", fillchar="0")
+        out[unix] = parts[0].astype(np.int64).to_numpy() * 1_000_000_000 + frac9.astype(np.int64).to_numpy()
+    rest = ~unix & (s.str.len() > 0).to_numpy(bool)
     if rest.any():
         dt = pd.to_datetime(s[rest], errors="coerce", utc=True, format="ISO8601")
-        out[rest] = (dt - pd.Timestamp(0, tz="UTC")).dt.total_seconds().to_numpy()
+        ok = dt.notna().to_numpy()
+        idx = np.flatnonzero(rest)
+        out[idx[ok]] = ((dt[ok] - pd.Timestamp(0, tz="UTC")) // pd.Timedelta(1, "ns")).to_numpy(np.int64)
     return out
 
 
@@ -368,7 +371,7 @@ def parse_togsnav(
     cat = lambda j: np.concatenate([p[j] for p in parts]) if parts else np.zeros(0)  # noqa: E731
     spec_i, starts, ends, dollar = cat(3).astype(np.int8), cat(4).astype(np.int64), cat(5).astype(np.int64), cat(6).astype(np.int64)
     nval = max(len(s.value_fields) for s in specs)
-    badf, ts_all, pk_all = cat(8).astype(np.int16), cat(9).astype(float), cat(10).astype(np.int8)
+    badf, ts_all, pk_all = cat(8).astype(np.int16), cat(9).astype(np.int64), cat(10).astype(np.int8)
     slow = np.flatnonzero(spec_i < 0)
     slow_acc, rej_pos, rej_reason, rej_detail, not_data = _slow_path(
         data, specs, slow, starts[slow], ends[slow], lines_seen, data.endswith(b"\n"))
@@ -400,7 +403,7 @@ def parse_togsnav(
                     text[base + j] = p
             V = np.vstack([V, v2[:, : len(spec.value_fields)]])
             B = np.concatenate([B, b2])
-            T = np.concatenate([T, np.full(len(lines2), np.nan)])
+            T = np.concatenate([T, np.full(len(lines2), NO_TIME, np.int64)])
             PK = np.concatenate([PK, np.where([bool(p) for p in pre2], 2, 0).astype(np.int8)])
             nums = np.concatenate([nums, lines2 + 1])
             for ln in lines2[too_long] + 1:
@@ -449,7 +452,7 @@ def parse_togsnav(
         if any(text_parts):  # text timestamps (ISO 8601 ...): parsed once, vectorized
             where = np.array([o + j for o, tp in zip(offs, text_parts) for j in tp], dtype=np.int64)
             strs = pd.Series([v for tp in text_parts for v in tp.values()], dtype="string")
-            ts[where] = parse_timestamps(strs.str.strip().str.strip(",;|\t[] ")).to_numpy(dtype=float)
+            ts[where] = parse_timestamps(strs.str.strip().str.strip(",;|\t[] "))
         lines_ = table["line"].to_numpy()
         if len(lines_) > 1 and (np.diff(lines_) < 0).any():  # several specs: back into file order
             order = np.argsort(lines_, kind="stable")
@@ -469,7 +472,7 @@ def parse_togsnav(
     else:
         table = pd.DataFrame({"line": pd.Series(dtype=np.int64)})
         fl = pd.DataFrame(index=table.index)
-        ts, pk = np.zeros(0), np.zeros(0, np.int8)
+        ts, pk = np.zeros(0, np.int64), np.zeros(0, np.int8)
 
     # time: logger timestamps if the lines have them, else the nominal rate
     slot = np.cumsum(is_data) - 1  # sample slot of every line; rejected sentences keep theirs
@@ -478,7 +481,7 @@ def parse_togsnav(
     start_utc = None
     has_ts = pk > 0
     if has_ts.any():
-        bad_ts = has_ts & np.isnan(ts)
+        bad_ts = has_ts & (ts == NO_TIME)
         if bad_ts.any():
             for ln in table["line"].to_numpy()[bad_ts]:
                 rej_pos.append(int(ln))
@@ -488,15 +491,15 @@ def parse_togsnav(
             table, fl, ts, line_idx = table[keep].reset_index(drop=True), fl[keep].reset_index(drop=True), ts[keep], line_idx[keep]
             has_ts = has_ts[keep]
             rej = rejections_frame(rej_pos, rej_reason, rej_detail).sort_values("position", kind="stable").reset_index(drop=True)
-    if np.isfinite(ts).any():
-        known = ~np.isnan(ts)
+    known = ts != NO_TIME
+    if known.any():
         if (~known).any():  # lines without a timestamp inside a timestamped capture
-            ts[~known] = np.interp(slot[line_idx[~known]], slot[line_idx[known]], ts[known])
-        t0 = ts[known][0]
-        start_utc = pd.Timestamp(round(t0 * 1e6), unit="us", tz="UTC").isoformat()
-        t = ts - t0
+            ts[~known] = np.rint(np.interp(slot[line_idx[~known]], slot[line_idx[known]], ts[known] - ts[known][0])).astype(np.int64) + ts[known][0]
+        t0 = int(ts[known][0])
+        start_utc = pd.Timestamp(t0, unit="ns", tz="UTC").isoformat()
+        t_ns = ts - t0
         time_source = "timestamp"
-        d = np.diff(t)
+        d = np.diff(t_ns)
         rep = np.flatnonzero(d == 0)
         back = np.flatnonzero(d < 0)
         lines = table["line"].to_numpy()
@@ -507,10 +510,13 @@ def parse_togsnav(
             "repeated_at_lines": [int(x) for x in lines[rep + 1][:20]],
             "backwards_at_lines": [int(x) for x in lines[back + 1][:20]],
         }
+        stats_time["clock"] = {"name": "logger", "tick_ns": tick_ns(t_ns)}
     else:
-        t = slot[line_idx].astype(float) / opts.rate_hz if len(line_idx) else np.zeros(0)
+        period_ns = round(1e9 / opts.rate_hz)
+        t_ns = slot[line_idx].astype(np.int64) * period_ns if len(line_idx) else np.zeros(0, np.int64)
         time_source = "nominal_rate"
-        stats_time = {"nominal_rate_hz": opts.rate_hz}
+        stats_time = {"nominal_rate_hz": opts.rate_hz, "clock": {"name": "nominal_rate", "tick_ns": int(period_ns)}}
+    t = seconds(t_ns)
     table.insert(0, "t", t)
 
     stats = count_stats(lines_seen, len(table), rej)

@@ -1,0 +1,436 @@
+"""An MCAP writer and reader for fixed-layout messages, vectorised with numpy.
+
+The writer owns its whole state (offsets, indexes, statistics, CRCs) and writes
+MCAP as the specification lays it out: magic, Header, the data section (each
+channel's Schema and Channel records before its first message, chunks holding
+one channel each, their MessageIndex records, attachments, metadata), DataEnd
+with the data-section CRC, the summary section (schemas, channels, statistics,
+chunk, attachment and metadata indexes), summary offsets, the Footer with the
+summary CRC, magic. Small records are built with the ``mcap`` package's public
+record classes; a chunk of fixed-size messages is one numpy structured array
+(the Message records and their payloads, packed), so encoding and decoding a
+channel is a ``tobytes`` / ``frombuffer`` over whole columns.
+
+Reading gets the summary from the end of the file and decodes only the chunks of
+the channels asked for; CRCs are checked (chunk, data section, summary,
+attachments) and a mismatch raises ``DamagedFile`` naming the part."""
+
+from __future__ import annotations
+
+import mmap
+import os
+import struct
+import zlib
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from io import BytesIO
+
+import lz4.frame
+import numpy as np
+import zstandard
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex,
+                          Schema, Statistics, SummaryOffset)
+
+MAGIC = b"\x89MCAP0\r\n"
+CHUNK_BYTES = 4 << 20
+#: the Message record header before each payload: opcode, record length, channel, sequence, log and publish time
+MESSAGE_HEADER = [("_op", "u1"), ("_len", "<u8"), ("_ch", "<u2"), ("_seq", "<u4"), ("_lt", "<u8"), ("_pt", "<u8")]
+MESSAGE_HEADER_BYTES = 31
+
+
+class DamagedFile(Exception):
+    """A CRC or a record of the file does not check out."""
+
+
+def record_dtype(payload: np.dtype) -> np.dtype:
+    """Packed Message record + payload of one fixed-size message."""
+    return np.dtype(MESSAGE_HEADER + [(n, payload.fields[n][0]) for n in payload.names])
+
+
+def _compress(kind: str, data: bytes) -> bytes:
+    if kind == "lz4":
+        return lz4.frame.compress(data)
+    if kind == "zstd":
+        return zstandard.ZstdCompressor(level=3).compress(data)
+    return data
+
+
+def _decompress(kind: str, data: bytes, size: int) -> bytes:
+    if kind == "lz4":
+        return lz4.frame.decompress(data)
+    if kind == "zstd":
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if kind == "":
+        return data
+    raise DamagedFile(f"unknown chunk compression {kind!r}")
+
+
+def _record(rec) -> bytes:
+    b = RecordBuilder()
+    rec.write(b)
+    return b.end()
+
+
+class McapWriter:
+    """Write an MCAP file to a binary file object (see the module docstring)."""
+
+    def __init__(self, fh, profile: str = "", library: str = "dpreplay", compression: str = "lz4"):
+        self.fh = fh
+        self.pos = 0
+        self.crc = 0
+        self.compression = compression
+        self.schemas: list = []
+        self.channels: list = []
+        self.chunk_indexes: list = []
+        self.attachment_indexes: list = []
+        self.metadata_indexes: list = []
+        self.counts: dict = {}
+        self.t_min = None
+        self.t_max = None
+        self.n_messages = 0
+        self._write(MAGIC)
+        self._write(_record(Header(profile=profile, library=library)))
+
+    def _write(self, data) -> int:
+        at = self.pos
+        self.fh.write(data)
+        self.crc = zlib.crc32(data, self.crc)
+        self.pos += len(data)
+        return at
+
+    # ------------------------------------------------------------- records
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        sid = len(self.schemas) + 1
+        s = Schema(id=sid, data=data, encoding=encoding, name=name)
+        self.schemas.append(s)
+        self._write(_record(s))
+        return sid
+
+    def add_channel(self, topic: str, schema_id: int, message_encoding: str, metadata: dict | None = None) -> int:
+        cid = len(self.channels) + 1
+        c = Channel(id=cid, topic=topic, message_encoding=message_encoding, metadata=dict(metadata or {}),
+                    schema_id=schema_id)
+        self.channels.append(c)
+        self.counts[cid] = 0
+        self._write(_record(c))
+        return cid
+
+    def add_metadata(self, name: str, metadata: dict) -> None:
+        data = _record(Metadata(name=name, metadata={k: str(v) for k, v in metadata.items()}))
+        at = self._write(data)
+        self.metadata_indexes.append(MetadataIndex(offset=at, length=len(data), name=name))
+
+    def add_attachment(self, name: str, media_type: str, data: bytes, log_time: int = 0) -> None:
+        """One Attachment record with its CRC (the data written once, not copied through a builder)."""
+        head = struct.pack("<QQ", log_time, log_time) + struct.pack("<I", len(name.encode())) + name.encode() + \
+            struct.pack("<I", len(media_type.encode())) + media_type.encode() + struct.pack("<Q", len(data))
+        crc = zlib.crc32(data, zlib.crc32(head))
+        length = len(head) + len(data) + 4
+        at = self._write(struct.pack("<BQ", Opcode.ATTACHMENT, length))
+        self._write(head)
+        self._write(data)
+        self._write(struct.pack("<I", crc))
+        self.attachment_indexes.append(AttachmentIndex(offset=at, length=9 + length, log_time=log_time,
+                                                       create_time=log_time, data_size=len(data), name=name,
+                                                       media_type=media_type))
+
+    # ------------------------------------------------------------ messages
+    def _chunk(self, cid: int, records: bytes, log_times: np.ndarray, offsets: np.ndarray, compressed: bytes) -> None:
+        t0, t1 = int(log_times.min()), int(log_times.max())
+        crc = zlib.crc32(records)
+        comp = self.compression
+        body = struct.pack("<QQQI", t0, t1, len(records), crc) + struct.pack("<I", len(comp)) + comp.encode() + \
+            struct.pack("<Q", len(compressed))
+        length = len(body) + len(compressed)
+        start = self._write(struct.pack("<BQ", Opcode.CHUNK, length))
+        self._write(body)
+        self._write(compressed)
+        chunk_len = self.pos - start
+        idx = np.empty(len(log_times), dtype=[("t", "<u8"), ("o", "<u8")])
+        idx["t"], idx["o"] = log_times, offsets
+        ib = idx.tobytes()
+        mi_start = self._write(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(ib), cid, len(ib)) + ib)
+        self.chunk_indexes.append(ChunkIndex(
+            message_start_time=t0, message_end_time=t1, chunk_start_offset=start, chunk_length=chunk_len,
+            message_index_offsets={cid: mi_start}, message_index_length=self.pos - mi_start, compression=comp,
+            compressed_size=len(compressed), uncompressed_size=len(records)))
+        self._count(cid, log_times)
+
+    def _count(self, cid, log_times):
+        n = len(log_times)
+        self.counts[cid] += n
+        self.n_messages += n
+        lo, hi = int(log_times.min()), int(log_times.max())
+        self.t_min = lo if self.t_min is None else min(self.t_min, lo)
+        self.t_max = hi if self.t_max is None else max(self.t_max, hi)
+
+    def add_fixed_messages(self, cid: int, log_time: np.ndarray, payload: np.dtype, columns: dict, pool=None) -> None:
+        """Messages of one channel whose payloads are rows of the packed struct ``payload``,
+        field ``f`` taken from ``columns[f]`` (whole arrays): chunks of about CHUNK_BYTES,
+        compressed two at a time."""
+        n = len(log_time)
+        if n == 0:
+            return
+        rd = record_dtype(payload)
+        size = rd.itemsize
+        per = max(1, CHUNK_BYTES // size)
+
+        def build(a):
+            b = min(n, a + per)
+            rec = np.empty(b - a, dtype=rd)
+            rec["_op"] = Opcode.MESSAGE
+            rec["_len"] = size - 9
+            rec["_ch"] = cid
+            rec["_seq"] = np.arange(a, b, dtype=np.uint32)
+            rec["_lt"] = log_time[a:b]
+            rec["_pt"] = log_time[a:b]
+            for name in payload.names:
+                rec[name] = columns[name][a:b]
+            data = rec.tobytes()
+            return data, _compress(self.compression, data), log_time[a:b], np.arange(b - a, dtype=np.uint64) * size
+
+        own = pool is None
+        pool = pool or ThreadPoolExecutor(max_workers=2)
+        try:
+            for recs, comp, lt, off in pool.map(build, range(0, n, per)):
+                self._chunk(cid, recs, np.asarray(lt, np.uint64), off, comp)
+        finally:
+            if own:
+                pool.shutdown()
+
+    def add_messages(self, cid: int, log_time: np.ndarray, payloads: list) -> None:
+        """Messages of variable size (events): one chunk, records built one by one."""
+        if not len(payloads):
+            return
+        buf = BytesIO()
+        offsets = np.empty(len(payloads), np.uint64)
+        for k, (t, p) in enumerate(zip(log_time, payloads)):
+            offsets[k] = buf.tell()
+            buf.write(struct.pack("<BQHIQQ", Opcode.MESSAGE, 22 + len(p), cid, k, int(t), int(t)))
+            buf.write(p)
+        recs = buf.getvalue()
+        self._chunk(cid, recs, np.asarray(log_time, np.uint64), offsets, _compress(self.compression, recs))
+
+    # -------------------------------------------------------------- finish
+    def finish(self) -> None:
+        self._write(_record(DataEnd(data_section_crc=self.crc)))
+        summary_start = self.pos
+        self.crc = 0  # from here: the summary CRC
+        groups = []
+
+        def group(opcode, records):
+            if not records:
+                return
+            at = self.pos
+            for r in records:
+                self._write(_record(r))
+            groups.append(SummaryOffset(group_opcode=opcode, group_start=at, group_length=self.pos - at))
+
+        group(Opcode.SCHEMA, self.schemas)
+        group(Opcode.CHANNEL, self.channels)
+        group(Opcode.STATISTICS, [Statistics(
+            attachment_count=len(self.attachment_indexes), channel_count=len(self.channels),
+            channel_message_counts=dict(self.counts), chunk_count=len(self.chunk_indexes),
+            message_count=self.n_messages, message_end_time=self.t_max or 0, message_start_time=self.t_min or 0,
+            metadata_count=len(self.metadata_indexes), schema_count=len(self.schemas))])
+        group(Opcode.CHUNK_INDEX, self.chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, self.attachment_indexes)
+        group(Opcode.METADATA_INDEX, self.metadata_indexes)
+        offsets_start = self.pos
+        for g in groups:
+            self._write(_record(g))
+        head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offsets_start)
+        self._write(head)
+        crc = self.crc
+        self.fh.write(struct.pack("<I", crc) + MAGIC)
+        self.pos += 4 + len(MAGIC)
+
+
+# ------------------------------------------------------------------ reading
+
+@dataclass
+class McapSummary:
+    schemas: dict = field(default_factory=dict)  # id -> Schema
+    channels: dict = field(default_factory=dict)  # id -> Channel
+    chunks: list = field(default_factory=list)  # ChunkIndex
+    attachments: list = field(default_factory=list)  # AttachmentIndex
+    metadata: list = field(default_factory=list)  # MetadataIndex
+    statistics: object = None
+    data_end: int = 0  # offset of the DataEnd record
+
+
+class McapReader:
+    """Random access to an MCAP file written by ``McapWriter`` (or any MCAP file
+    with a summary section). ``verify``: the summary CRC on opening, chunk and
+    attachment CRCs as they are read; ``full``: the data-section CRC too (reads
+    the whole file once)."""
+
+    def __init__(self, path: str, verify: bool = True, full: bool = False):
+        self.path = path
+        self.f = open(path, "rb")
+        size = os.fstat(self.f.fileno()).st_size
+        if size < 2 * len(MAGIC) + 29:
+            raise DamagedFile("too short to be an MCAP file")
+        self.mm = mmap.mmap(self.f.fileno(), 0, access=mmap.ACCESS_READ)
+        mm = self.mm
+        if mm[:8] != MAGIC or mm[-8:] != MAGIC:
+            raise DamagedFile("no MCAP magic at the start or the end (truncated or not MCAP)")
+        foot = size - 8 - 29
+        op, length, s_start, o_start, crc = struct.unpack_from("<BQQQI", mm, foot)
+        if op != Opcode.FOOTER or length != 20 or not (0 < s_start <= o_start <= foot):
+            raise DamagedFile("the footer is damaged")
+        if verify and zlib.crc32(mm[s_start:foot + 25]) != crc:
+            raise DamagedFile("summary section CRC mismatch")
+        self.summary = self._summary(s_start, o_start)
+        if full:
+            self.verify_data_section()
+
+    def close(self):
+        self.mm.close()
+        self.f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _records(self, a: int, b: int):
+        pos = a
+        while pos < b:
+            op, length = struct.unpack_from("<BQ", self.mm, pos)
+            yield op, pos, self.mm[pos + 9:pos + 9 + length]
+            pos += 9 + length
+
+    def _summary(self, a: int, b: int) -> McapSummary:
+        s = McapSummary()
+        readers = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.CHUNK_INDEX: ChunkIndex,
+                   Opcode.ATTACHMENT_INDEX: AttachmentIndex, Opcode.METADATA_INDEX: MetadataIndex,
+                   Opcode.STATISTICS: Statistics}
+        try:
+            for op, _, body in self._records(a, b):
+                cls = readers.get(op)
+                if cls is None:
+                    continue
+                rec = cls.read(ReadDataStream(BytesIO(body)))
+                if op == Opcode.SCHEMA:
+                    s.schemas[rec.id] = rec
+                elif op == Opcode.CHANNEL:
+                    s.channels[rec.id] = rec
+                elif op == Opcode.CHUNK_INDEX:
+                    s.chunks.append(rec)
+                elif op == Opcode.ATTACHMENT_INDEX:
+                    s.attachments.append(rec)
+                elif op == Opcode.METADATA_INDEX:
+                    s.metadata.append(rec)
+                else:
+                    s.statistics = rec
+        except Exception as e:  # noqa: BLE001 - any parse error is a damaged summary
+            raise DamagedFile(f"the summary section does not parse ({e})") from None
+        s.data_end = a - 13  # DataEnd: opcode, length 4, crc
+        return s
+
+    def verify_data_section(self) -> None:
+        de = self.summary.data_end
+        op, length, crc = struct.unpack_from("<BQI", self.mm, de)
+        if op != Opcode.DATA_END or length != 4:
+            raise DamagedFile("no DataEnd record before the summary")
+        if crc and zlib.crc32(self.mm[:de]) != crc:
+            raise DamagedFile("data section CRC mismatch (the file was damaged after it was written)")
+
+    def topics(self) -> dict:
+        return {c.topic: c for c in self.summary.channels.values()}
+
+    def metadata(self) -> dict:
+        out = {}
+        for m in self.summary.metadata:
+            op, length = struct.unpack_from("<BQ", self.mm, m.offset)
+            if op != Opcode.METADATA:
+                raise DamagedFile(f"metadata {m.name!r}: the index points at no metadata record")
+            rec = Metadata.read(ReadDataStream(BytesIO(self.mm[m.offset + 9:m.offset + 9 + length])))
+            out[rec.name] = rec.metadata
+        return out
+
+    def attachment(self, name: str, verify: bool = True) -> bytes | None:
+        for a in self.summary.attachments:
+            if a.name == name:
+                mm, pos = self.mm, a.offset
+                op, length = struct.unpack_from("<BQ", mm, pos)
+                body = mm[pos + 9:pos + 9 + length]
+                nl = struct.unpack_from("<I", body, 16)[0]
+                ml = struct.unpack_from("<I", body, 20 + nl)[0]
+                at = 24 + nl + ml
+                dl = struct.unpack_from("<Q", body, at)[0]
+                data = body[at + 8:at + 8 + dl]
+                crc = struct.unpack_from("<I", body, at + 8 + dl)[0]
+                if verify and crc and zlib.crc32(body[:at + 8 + dl]) != crc:
+                    raise DamagedFile(f"attachment {name!r}: CRC mismatch")
+                return bytes(data)
+        return None
+
+    def chunk_records(self, cid: int, verify: bool = True):
+        """The decompressed record bytes of every chunk holding channel ``cid``, in order."""
+        for ci in sorted(self.summary.chunks, key=lambda c: c.chunk_start_offset):
+            if cid not in ci.message_index_offsets:
+                continue
+            pos = ci.chunk_start_offset
+            op, length = struct.unpack_from("<BQ", self.mm, pos)
+            if op != Opcode.CHUNK:
+                raise DamagedFile(f"chunk at byte {pos}: not a chunk record")
+            t0, t1, usize, ucrc, cl = struct.unpack_from("<QQQII", self.mm, pos + 9)
+            comp = bytes(self.mm[pos + 41:pos + 41 + cl]).decode()
+            dl = struct.unpack_from("<Q", self.mm, pos + 41 + cl)[0]
+            data = self.mm[pos + 49 + cl:pos + 49 + cl + dl]
+            try:
+                recs = _decompress(comp, data, usize)
+            except Exception as e:  # noqa: BLE001
+                raise DamagedFile(f"chunk at byte {pos}: does not decompress ({e})") from None
+            if verify and ucrc and zlib.crc32(recs) != ucrc:
+                raise DamagedFile(f"chunk at byte {pos} (channel {self.summary.channels[cid].topic}): CRC mismatch")
+            yield recs
+
+    def message_count(self, cid: int) -> int:
+        st = self.summary.statistics
+        return int(st.channel_message_counts.get(cid, 0)) if st else -1
+
+    def fixed_columns(self, cid: int, payload: np.dtype, names, verify: bool = True) -> tuple[np.ndarray, dict]:
+        """(log times, {field: array}) of a channel of fixed-size messages, only the
+        fields in ``names`` decoded (a strided copy out of each decompressed chunk)."""
+        rd = record_dtype(payload)
+        topic = self.summary.channels[cid].topic
+        total = self.message_count(cid)
+        lt = np.empty(max(total, 0), np.uint64)
+        out = {n: np.empty(max(total, 0), payload.fields[n][0]) for n in names}
+        k = 0
+        for recs in self.chunk_records(cid, verify):
+            if len(recs) % rd.itemsize:
+                raise DamagedFile(f"channel {topic}: a chunk is not whole records of its schema")
+            arr = np.frombuffer(recs, dtype=rd)
+            if len(arr) and ((arr["_op"] != Opcode.MESSAGE).any() or (arr["_ch"] != cid).any()):
+                raise DamagedFile(f"channel {topic}: a chunk holds records that are not its messages")
+            m = len(arr)
+            if k + m > len(lt):
+                raise DamagedFile(f"channel {topic}: more messages than the summary counts ({total})")
+            lt[k:k + m] = arr["_lt"]
+            for n in names:
+                out[n][k:k + m] = arr[n]
+            k += m
+        if k != total:
+            raise DamagedFile(f"channel {topic}: {k} messages, the summary counts {total}")
+        return lt, out
+
+    def messages(self, cid: int, verify: bool = True):
+        """(log time, payload bytes) of a channel of variable-size messages."""
+        out = []
+        for recs in self.chunk_records(cid, verify):
+            pos = 0
+            while pos < len(recs):
+                op, length = struct.unpack_from("<BQ", recs, pos)
+                if op == Opcode.MESSAGE:
+                    ch, _, lt, _ = struct.unpack_from("<HIQQ", recs, pos + 9)
+                    if ch == cid:
+                        out.append((lt, bytes(recs[pos + 31:pos + 9 + length])))
+                pos += 9 + length
+        return out
