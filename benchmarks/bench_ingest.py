@@ -101,6 +101,7 @@ def main():
         opts = TogsnavOptions(latitude_deg=58.5)
         with open(path, "rb") as fh:
             raw = fh.read()
+        parse_togsnav(raw[:100_000], [spec], "warm-up", opts)  # numba's cache loaded (or compiled) before timing
         r, t_parse = timed(parse_togsnav, raw, [spec], "capture.log", opts)
         print(f"dpreplay parse: {t_parse:.2f} s ({len(r.table)} rows, {r.stats['lines_rejected']} rejected)  ->  {t_base_parse / t_parse:.1f}x the baseline parse")
 

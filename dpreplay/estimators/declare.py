@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2, norm
+from scipy.special import chdtri, erfc  # scipy.special, not scipy.stats: a second less at start-up
 
 
 @dataclass(frozen=True)
@@ -136,8 +136,8 @@ class FilterDecl:
             if not s > 0 or not np.isfinite(s):
                 out.append(np.inf)
                 continue
-            p = 2.0 * norm.sf(s)
-            out.append(float(chi2.isf(p, len(g.measurements))))
+            p = float(erfc(s / np.sqrt(2.0)))  # two-sided Gaussian tail beyond s sigma
+            out.append(chi2_isf(p, len(g.measurements)))
         return np.array(out)
 
 
@@ -201,3 +201,8 @@ VERTICAL = FilterDecl(
 )
 
 FILTERS = {"horizontal": HORIZONTAL, "vertical": VERTICAL}
+
+
+def chi2_isf(p, dof):
+    """The chi-square quantile exceeded with probability ``p`` (scipy.stats.chi2.isf)."""
+    return chdtri(dof, p) if np.ndim(p) else float(chdtri(dof, p))

@@ -13,8 +13,8 @@ JSON), never NaN."""
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
+from dpreplay.estimators.declare import chi2_isf
 from dpreplay.estimators.ekf import ACCEPTED, READMITTED, REJECTED, RESET, SKIPPED
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED, UNSUITABLE
 
@@ -68,9 +68,9 @@ def nis_summary(nis: np.ndarray, dof: int) -> dict:
     if n < MIN_UPDATES:
         return {"measurements": int(n), "dof": dof, "nis_outside_share": None, "nis_outside_level": "n/a",
                 "nis_mean": _num(v.mean()) if n else None, "nis_mean_level": "n/a", "nis_mean_band": None}
-    upper = float(stats.chi2.ppf(0.95, dof))
+    upper = chi2_isf(0.05, dof)
     share = float(np.mean(v > upper))
-    lo, hi = stats.chi2.ppf([0.025, 0.975], dof * n) / n  # 95% band of the mean of a consistent filter
+    lo, hi = chi2_isf(np.array([0.975, 0.025]), dof * n) / n  # 95% band of the mean of a consistent filter
     mean = float(v.mean())
     per = mean / dof
     lv = level("nis_mean_over", per) if per >= 1 else level("nis_mean_under", 1.0 / per if per > 0 else np.inf)

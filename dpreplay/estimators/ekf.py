@@ -574,15 +574,20 @@ def equilibrium_bias(x, psi, tau_x, tau_y, m):
 
 
 @njit(**KERNEL)
+def _set_identity(A):
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            A[i, j] = 1.0 if i == j else 0.0
+
+
+@njit(**KERNEL)
 def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast):
     """Propagate 6.1.1 over h seconds in sub-steps of at most h_max (eq. 5.5-5.7),
     the heading linear from psi0 to psi0 + dpsi through them; coasting: the
     velocity Gauss-Markov, the position a decorrelated random walk."""
     nx = x.shape[0]
     if store:
-        for i in range(nx):
-            for j in range(nx):
-                ws.Phit[i, j] = 1.0 if i == j else 0.0
+        _set_identity(ws.Phit)
     nsub = max(1, int(np.ceil(h / o.h_max)))
     hs = h / nsub
     r = dpsi / h  # psi_dot over the interval (eq. 3.9): one heading rate for replay, simulation and live
@@ -745,11 +750,8 @@ def horizontal_run(mem, x, P, ws, row, m, o, t, psi, z, zok, tau, out, k0, k1, s
 @njit(**KERNEL)
 def vertical_predict(x, P, tau_z, h, m, o, ws, store):
     """Propagate 6.1.3 over h seconds."""
-    nx = x.shape[0]
     if store:
-        for i in range(nx):
-            for j in range(nx):
-                ws.Phit[i, j] = 1.0 if i == j else 0.0
+        _set_identity(ws.Phit)
     nsub = max(1, int(np.ceil(h / o.h_max)))
     hs = h / nsub
     for _ in range(nsub):

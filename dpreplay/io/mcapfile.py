@@ -35,6 +35,7 @@ from mcap.records import (AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer,
 
 MAGIC = b"\x89MCAP0\r\n"
 CHUNK_BYTES = 4 << 20
+ZSTD_LEVEL = 3  # a replayed 10-hour Run: level 1 is 3% bigger and no faster (the write, not zstd, sets the pace)
 #: the Message record header before each payload: opcode, record length, channel, sequence, log and publish time
 MESSAGE_HEADER = [("_op", "u1"), ("_len", "<u8"), ("_ch", "<u2"), ("_seq", "<u4"), ("_lt", "<u8"), ("_pt", "<u8")]
 MESSAGE_HEADER_BYTES = 31
@@ -53,7 +54,7 @@ def _compress(kind: str, data: bytes) -> bytes:
     if kind == "lz4":
         return lz4.frame.compress(data)
     if kind == "zstd":
-        return zstandard.ZstdCompressor(level=3).compress(data)
+        return zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(data)
     return data
 
 
@@ -137,9 +138,10 @@ class McapWriter:
                                                        media_type=media_type))
 
     # ------------------------------------------------------------ messages
-    def _chunk(self, cid: int, records: bytes, log_times: np.ndarray, offsets: np.ndarray, compressed: bytes) -> None:
+    def _chunk(self, cid: int, records: bytes, log_times: np.ndarray, offsets: np.ndarray, compressed: bytes,
+               crc: int | None = None) -> None:
         t0, t1 = int(log_times.min()), int(log_times.max())
-        crc = zlib.crc32(records)
+        crc = zlib.crc32(records) if crc is None else crc
         comp = self.compression
         body = struct.pack("<QQQI", t0, t1, len(records), crc) + struct.pack("<I", len(comp)) + comp.encode() + \
             struct.pack("<Q", len(compressed))
@@ -188,14 +190,15 @@ class McapWriter:
             rec["_pt"] = log_time[a:b]
             for name in payload.names:
                 rec[name] = columns[name][a:b]
-            data = rec.tobytes()
-            return data, _compress(self.compression, data), log_time[a:b], np.arange(b - a, dtype=np.uint64) * size
+            data = rec.tobytes()  # CRC and compression in the worker thread (both release the GIL)
+            return data, _compress(self.compression, data), log_time[a:b], np.arange(b - a, dtype=np.uint64) * size, \
+                zlib.crc32(data)
 
         own = pool is None
         pool = pool or ThreadPoolExecutor(max_workers=2)
         try:
-            for recs, comp, lt, off in pool.map(build, range(0, n, per)):
-                self._chunk(cid, recs, np.asarray(lt, np.uint64), off, comp)
+            for recs, comp, lt, off, crc in pool.map(build, range(0, n, per)):
+                self._chunk(cid, recs, np.asarray(lt, np.uint64), off, comp, crc)
         finally:
             if own:
                 pool.shutdown()
