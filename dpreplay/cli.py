@@ -152,6 +152,35 @@ def upgrade(run, output):
     click.echo(f"wrote {output}: format version {v} -> {FORMAT_VERSION}, {len(r.streams)} streams, {len(r.sources)} sources")
 
 
+def _only(path: str, cols, on) -> tuple[dict, dict | None]:
+    """load_run arguments that decode only the streams and columns ``cols`` name
+    (from the Run's metadata; everything for a version-1 file or no --columns),
+    and the export names of the whole Run (the clash rule sees every stream)."""
+    import pandas as pd
+
+    from dpreplay.export.table import column_names
+    from dpreplay.io.mcapio import summary
+    from dpreplay.run import empty_run
+
+    if not cols:
+        return {}, None
+    try:
+        s = summary(path)
+    except Exception:  # noqa: BLE001 - _load reports what is wrong with the file
+        return {}, None
+    if s["format_version"] == "1" or not s["streams"]:
+        return {}, None
+    shell = empty_run(s["meta"])
+    for name, st in s["streams"].items():
+        shell = shell.with_stream(name, pd.DataFrame(columns=[c for _, c, _ in st["layout"] if not c.startswith("why:")]))
+    names = column_names(shell, on)
+    if any(c not in names for c in cols if c != "t") or (on and on not in shell.streams):
+        return {}, None  # sample_table names what is missing
+    picked = [names[c] for c in cols if c != "t"]
+    streams = list(dict.fromkeys([n for n, _ in picked] + ([on] if on else [])))
+    return {"streams": streams, "columns": sorted({c for _, c in picked})}, names
+
+
 def _load(path, load_run, **kw):
     try:
         return load_run(path, **kw)
@@ -195,7 +224,8 @@ def export(run, output, columns, align, on, flags, units, rrd):
     if rrd and not rrd.lower().endswith(".rrd"):
         raise click.UsageError(f"{rrd}: a Rerun recording ends in .rrd")
     cols = [c.strip() for c in columns.split(",") if c.strip()] if columns else None
-    r = _load(run, load_run, raw=False)
+    only, names = ({}, None) if rrd else _only(run, cols, on)
+    r = _load(run, load_run, raw=False, **only)
     if rrd:
         from dpreplay.export.rerun import write_rrd
 
@@ -206,7 +236,7 @@ def export(run, output, columns, align, on, flags, units, rrd):
         if not output:
             return
     try:
-        table, notes = sample_table(r, cols, align, on, flags)
+        table, notes = sample_table(r, cols, align, on, flags, names)
     except KeyError as e:
         from dpreplay.export.table import column_names
 

@@ -86,3 +86,24 @@ def test_clash_rule_and_unknown_names(tmp_path_factory, tmp_path):
     res = CliRunner().invoke(main, ["export", paths["run"], "-o", str(tmp_path / "x.csv"), "--columns", "psi,nope"])
     assert res.exit_code == 2 and "no nope" in res.output
     assert not os.path.exists(tmp_path / "x.csv")
+
+
+def test_export_columns_decodes_only_their_streams(tmp_path_factory, tmp_path, monkeypatch):
+    import dpreplay.io.mcapio as m
+
+    run, paths = _sk(tmp_path_factory)
+    seen = []
+    original = m.load_run
+
+    def spy(path, **kw):
+        seen.append(kw)
+        return original(path, **kw)
+
+    monkeypatch.setattr(m, "load_run", spy)
+    out = tmp_path / "x.csv"
+    res = CliRunner().invoke(main, ["export", paths["run"], "-o", str(out), "--columns", "tau_X,sync"])
+    assert res.exit_code == 0, res.output
+    assert seen[-1]["streams"] == ["plc"] and seen[-1]["columns"] == ["sync", "tau_X"] and seen[-1]["raw"] is False
+    full, _ = sample_table(run, ["tau_X", "sync"])
+    pd.testing.assert_frame_equal(pd.read_csv(out)[["tau_X", "sync"]], full[["tau_X", "sync"]].reset_index(drop=True),
+                                  check_dtype=False)

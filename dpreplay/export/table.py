@@ -91,13 +91,14 @@ def _take(values: np.ndarray, idx: np.ndarray) -> pd.Series | np.ndarray:
 
 
 def sample_table(run: Run, columns=None, align: str = "nearest", on: str | None = None,
-                 flags: bool = False) -> tuple[pd.DataFrame, dict]:
+                 flags: bool = False, names: dict | None = None) -> tuple[pd.DataFrame, dict]:
     """(table, column notes) of ``run``: ``t`` [s], ``time`` (UTC, when the Run's start is
     known), the columns, and with ``flags`` their ``why_`` codes. Notes: per exported
-    column its stream, unit, frame and description."""
+    column its stream, unit, frame and description. ``names``: the export names of
+    the whole Run when ``run`` was loaded with only some streams."""
     if align not in ALIGN:
         raise ValueError(f"align must be one of {', '.join(ALIGN)}")
-    names = column_names(run, on)
+    names = names or column_names(run, on)
     if on is not None and on not in run.streams:
         raise KeyError(f"no stream {on!r} (streams: {', '.join(run.streams)})")
     wanted = [c for c in columns if c != "t"] if columns else list(names)
