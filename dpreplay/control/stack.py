@@ -99,7 +99,7 @@ def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.nda
     out["mode_requested"] = mode_req
     for i, nm in enumerate(("N_d", "E_d", "D_d", "phi_d_lp", "theta_d_lp", "psi_d")):
         out[nm] = DIAG[:, 1 + i]
-    df = pd.DataFrame(out)
+    df = pd.DataFrame(out, copy=False)
     mode_s = {MODES[m]: float(np.mean(DIAG[:, 0] == m)) for m in range(len(MODES))}
     stats = {"pilot_from_run": [c for c in PILOT if c in inputs.columns], "mode_from_run": bool(has_mode),
              "counterfactual": not has_dp_information(inputs),

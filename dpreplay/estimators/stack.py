@@ -177,7 +177,7 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
             for i, nm in enumerate(names):
                 sm[f"{nm}_smooth"] = xs[:, i]
                 sm[f"{nm}_smooth_std"] = ss[:, i]
-        smoothed = pd.DataFrame(sm)
+        smoothed = pd.DataFrame(sm, copy=False)
 
     sensors = {}
     for decl, o, mem in ((HORIZONTAL, oh, mh), (VERTICAL, ov, mv)):
