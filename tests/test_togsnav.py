@@ -197,3 +197,21 @@ def test_rendered_lines_parse_back(hea, pit, rol, u, alt):
     assert t["theta"] == pytest.approx(math.radians(pit), abs=1e-4)
     assert t["u_bt"] == pytest.approx(u, abs=0.0051)
     assert t["altitude"] == pytest.approx(alt, abs=0.0051)
+
+
+def test_timestamps_are_exact_nanoseconds_on_both_paths():
+    """The compiled scan and the per-line classifier read a logger timestamp into the
+    same integer nanoseconds (no float rounding of Unix seconds)."""
+    import pandas as pd
+
+    from dpreplay.parsers.fastscan import NO_TIME
+    from dpreplay.parsers.togsnav import parse_timestamps
+
+    got = parse_timestamps(pd.Series(["1367057702.123456789", "1367057702.1", "12.5", "2013-06-12T08:00:00.25Z", "junk", ""]))
+    assert got.tolist() == [1367057702123456789, 1367057702100000000, 12500000000,
+                            1371024000250000000, NO_TIME, NO_TIME]
+    line = "1367057702.1 $IKM1,338.65,+004.65,+001.51,00,2,0009.229,+00.10,-00.20,002.00,002.00,002.00,002.00,-9.99,-9.99,+00.79736,-00.25930,-09.77914,+00.00000,+00.00001,+00.00000"
+    data = f"{line}\n1367057702.2 {line.split(' ', 1)[1]}\n1367057702.3 {line.split(' ', 1)[1]}*00\n".encode()
+    res = parse_togsnav(data, [builtin_spec("ikm1")], opts=TogsnavOptions(latitude_deg=58.5))
+    assert res.table["t"].tolist()[:2] == [0.0, 0.1]  # exactly 0.1, not 0.09999990463256836
+    assert res.stats["clock"] == {"name": "logger", "tick_ns": 100_000_000}

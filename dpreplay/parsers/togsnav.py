@@ -52,7 +52,7 @@ _CHATTER = re.compile(
     re.IGNORECASE,
 )
 _HEADERISH = re.compile(rb"(?:^|[\s,;\]])([A-Za-z][A-Za-z0-9]{3,6})[,.]")
-_UNIX = re.compile(r"^\d{9,11}(\.\d*)?$")
+_UNIX = re.compile(r"^\d{1,11}(\.\d*)?$")  # what fastscan._parse_unix_ns reads
 
 
 # ----------------------------------------------------------------- helpers
