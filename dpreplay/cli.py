@@ -181,6 +181,21 @@ def _only(path: str, cols, on) -> tuple[dict, dict | None]:
     return {"streams": streams, "columns": sorted({c for _, c in picked})}, names
 
 
+def _recorded_streams(path: str) -> dict:
+    """load_run arguments for the recorded streams only: replay and tune recompute
+    the derived ones (estimates, control, ...), so a replayed Run's are not decoded."""
+    from dpreplay.io.mcapio import summary
+    from dpreplay.replay import DERIVED
+
+    try:
+        s = summary(path)
+    except Exception:  # noqa: BLE001 - _load reports what is wrong with the file
+        return {}
+    if s["format_version"] == "1":
+        return {}
+    return {"streams": [n for n in s["streams"] if n not in DERIVED]}
+
+
 def _load(path, load_run, **kw):
     try:
         return load_run(path, **kw)
@@ -367,7 +382,7 @@ def replay(run, output, configs, sets, variant, smooth, control_mode, no_control
     cfg, model = replay_settings(configs, sets, variant)
     control_mode = "off" if no_control else control_mode
     ctrl = None if control_mode == "off" else control_settings(configs, sets, variant)
-    r = _load(run, load_run)
+    r = _load(run, load_run, **_recorded_streams(run))
     out = do_replay(r, cfg, model, smooth=smooth, control=ctrl, control_mode=control_mode)
     save_run(out, output)
     d = out.meta["replay"].get("diagnostics", {})
@@ -481,7 +496,7 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
 
     cfg, model = replay_settings(configs, sets, variant)
     ctrl = control_settings(configs, sets, variant)
-    runs = [_load(p, load_run, raw=False) for p in inputs if p.lower().endswith(".mcap")]
+    runs = [_load(p, load_run, raw=False, **_recorded_streams(p)) for p in inputs if p.lower().endswith(".mcap")]
     tables = [_read_csv(p) for p in inputs if p.lower().endswith(".csv")]
     other = [p for p in inputs if not p.lower().endswith((".mcap", ".csv"))]
     if other:
@@ -489,7 +504,7 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
     if truths and len(truths) != len(runs):
         raise click.UsageError(f"give one --truth per Run ({len(runs)} Runs, {len(truths)} truths)")
     tr = [_read_csv(p) for p in truths] if truths else None
-    hold = [_load(p, load_run, raw=False) for p in holdout]
+    hold = [_load(p, load_run, raw=False, **_recorded_streams(p)) for p in holdout]
     show = sys.stderr.isatty() and not as_json
     with click.progressbar(length=1, label=f"fitting {target}", file=sys.stderr, hidden=not show,
                            show_eta=False) as bar:  # the optimisers report no length: a spinner line
