@@ -53,35 +53,6 @@ class Run:
                 return name
         return next(iter(self.streams), None)
 
-    def table(self, columns: list[str] | None = None) -> pd.DataFrame:
-        """All streams on one time axis (outer join on ``t``). A signal that two
-        streams carry keeps its name in the primary stream and is ``name@stream``
-        in the others."""
-        names = list(self.streams)
-        if not names:
-            return pd.DataFrame({"t": []})
-        prim = self.primary
-        order = [prim] + [n for n in names if n != prim]
-        parts = []
-        seen: set[str] = {"t"}
-        for n in order:
-            df = self.streams[n]
-            ren = {c: (c if c not in seen else f"{c}@{n}") for c in df.columns if c != "t"}
-            seen.update(ren.values())
-            parts.append(df.rename(columns=ren))
-        out = parts[0]
-        for p in parts[1:]:
-            out = pd.merge(out, p, on="t", how="outer", sort=True)
-        if columns:
-            missing = [c for c in columns if c not in out.columns]
-            if missing:
-                raise KeyError(", ".join(missing))
-            out = out[["t"] + [c for c in columns if c != "t"]]
-        return out.reset_index(drop=True)
-
-    def signals(self) -> list[str]:
-        return [c for c in self.table().columns if c != "t"]
-
     # -------------------------------------------------------------- derivation
     def with_stream(self, name: str, table: pd.DataFrame, flags: pd.DataFrame | None = None) -> "Run":
         """A new Run with ``name`` added or replaced (replaying twice replaces, never stacks)."""
