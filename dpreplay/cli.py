@@ -73,6 +73,7 @@ def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
 
     Every line is accepted or rejected with a reason; the summary gives the counts.
     """
+    _not_an_input(output, *raw)
     from dpreplay.config import load_rig, rig_with
     from dpreplay.ingest import ingest_files, summarize
     from dpreplay.io.mcapio import save_run
@@ -144,8 +145,7 @@ def upgrade(run, output):
     """
     from dpreplay.io.mcapio import FORMAT_VERSION, format_version, load_run, save_run
 
-    if os.path.abspath(output) == os.path.abspath(run):
-        raise click.UsageError("-o must name a new file: upgrade never overwrites its input")
+    _not_an_input(output, run)
     v = _load(run, lambda p: format_version(p))
     r = _load(run, load_run)
     save_run(r, output)
@@ -179,6 +179,20 @@ def _only(path: str, cols, on) -> tuple[dict, dict | None]:
     picked = [names[c] for c in cols if c != "t"]
     streams = list(dict.fromkeys([n for n, _ in picked] + ([on] if on else [])))
     return {"streams": streams, "columns": sorted({c for _, c in picked})}, names
+
+
+def _not_an_input(output, *inputs) -> None:
+    """Refuse an output path that is one of the inputs (also through a link or another spelling)."""
+    if not output or output == "-":
+        return
+    for i in inputs:
+        if not i:
+            continue
+        same = os.path.realpath(output) == os.path.realpath(i)
+        if not same and os.path.exists(output) and os.path.exists(i):
+            same = os.path.samefile(output, i)
+        if same:
+            raise click.UsageError(f"-o {output} is the input {i}: dpreplay never overwrites an input; name a new file")
 
 
 def _recorded_streams(path: str) -> dict:
@@ -229,6 +243,8 @@ def export(run, output, columns, align, on, flags, units, rrd):
       dpreplay export dive-replayed.mcap -o dive.csv --columns N_hat,E_hat,tau_X@control --units
       dpreplay export dive-replayed.mcap --rerun dive.rrd && rerun dive.rrd
     """
+    _not_an_input(output, run)
+    _not_an_input(rrd, run)
     from dpreplay.export.table import sample_table, write_csv, write_parquet
     from dpreplay.io.mcapio import atomic_output, load_run
 
@@ -375,6 +391,7 @@ def replay(run, output, configs, sets, variant, smooth, control_mode, no_control
     bound, the innovation whiteness, gaps and dead-reckoning time, each with
     pass / warn / fail.
     """
+    _not_an_input(output, run, *configs)
     from dpreplay.config import control_settings, replay_settings
     from dpreplay.io.mcapio import load_run, save_run
     from dpreplay.replay import replay as do_replay
@@ -490,6 +507,8 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
 
     A fit that does not converge says so and exits with status 1.
     """
+    _not_an_input(output, *inputs, *truths, *holdout, *configs)
+    _not_an_input(report_path, *inputs, *truths, *holdout, *configs)
     from dpreplay.config import control_settings, replay_settings, to_toml
     from dpreplay.io.mcapio import atomic_output, load_run
     from dpreplay.tune.run import tune as do_tune
@@ -624,6 +643,8 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
     and NIS, DVL and mode timelines, forces and thrusters, DP capability) and
     the overall verdict. Runs that have not been replayed are replayed first
     (corrected variant). Exit status 0 whatever the verdict; read --json."""
+    _not_an_input(output, *runs, plan_file, compare_cfg, *truths)
+    _not_an_input(json_out, *runs, plan_file, compare_cfg, *truths)
     import pandas as pd
 
     from dpreplay.config import control_settings, replay_settings

@@ -80,3 +80,22 @@ def test_python_dash_m_and_help():
     r = run("--help")
     assert "ingest" in r.output and "export" in r.output
     assert "logger timestamp" in run("ingest", "--help").output
+
+
+def test_outputs_never_overwrite_an_input(tmp_path):
+    """-o naming an input, directly, by another spelling or through a link: exit 2, input untouched."""
+    out = tmp_path / "dive.mcap"
+    assert run("ingest", FIG41, "-o", out).exit_code == 0
+    before = out.read_bytes()
+    link = tmp_path / "link.mcap"
+    link.symlink_to(out)
+    for args in (("replay", out, "-o", out), ("replay", out, "-o", link), ("replay", link, "-o", tmp_path / "." / "dive.mcap"),
+                 ("export", out, "-o", out), ("upgrade", out, "-o", link)):
+        r = run(*args)
+        assert r.exit_code == 2 and "never overwrites an input" in r.output, (args, r.output)
+    assert out.read_bytes() == before
+    copy = tmp_path / "fig41.txt"
+    copy.write_bytes(open(FIG41, "rb").read())
+    r = run("ingest", copy, "-o", copy)
+    assert r.exit_code == 2 and "never overwrites an input" in r.output
+    assert copy.read_bytes() == open(FIG41, "rb").read()

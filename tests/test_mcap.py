@@ -150,7 +150,7 @@ def test_version_1_file_loads_and_upgrades(tmp_path):
         assert np.allclose(old.streams[k]["t"], new.streams[k]["t"], atol=1e-9, rtol=0)
     assert [s.raw for s in old.sources] == [s.raw for s in new.sources]
     res = CliRunner().invoke(main, ["upgrade", V1, "-o", V1])
-    assert res.exit_code == 2 and "never overwrites its input" in res.output
+    assert res.exit_code == 2 and "never overwrites an input" in res.output
 
 
 def test_damage_is_detected(tmp_path):
