@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 
 import click
@@ -22,12 +23,31 @@ def _fail(e: DpreplayError):
     sys.exit(e.exit_code)
 
 
+def _on_signal(signum, frame):
+    """Ctrl-C (exit 130) or SIGTERM (143): remove the temporary outputs and exit at
+    once. An exception would not do: raised inside a compiled callback (numba's
+    cache) Python prints and ignores it, and the command would run on."""
+    from dpreplay.io.mcapio import remove_pending
+
+    remove_pending()
+    what = "interrupted" if signum == signal.SIGINT else "terminated"
+    os.write(2, f"dpreplay: {what}; no partial output was left\n".encode())
+    os._exit(128 + signum)
+
+
 class _Group(click.Group):
     def invoke(self, ctx):
+        before = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(sig) in (signal.SIG_DFL, signal.default_int_handler):
+                before[sig] = signal.signal(sig, _on_signal)
         try:
             return super().invoke(ctx)
         except DpreplayError as e:
             _fail(e)
+        finally:  # a program that calls main() as a library gets its own handlers back
+            for sig, h in before.items():
+                signal.signal(sig, h)
 
 
 @click.group(cls=_Group, context_settings=CONTEXT)
@@ -48,9 +68,11 @@ def main():
     \b
     Rehearse ashore: dpreplay simulate --list; dpreplay report plan -o plan.html
 
-    A Run (.mcap) opens in Foxglove: one channel per sensor group, the raw lines
-    on /raw/<source>, the vehicle pose on /vehicle/pose after replay
-    (layout: docs/foxglove-layout.json), parser statistics in the metadata.
+    A Run (.mcap) opens in Foxglove: one channel per stream (/togsnav, /pd0,
+    /plc, /estimates, /control, ...), the vehicle pose on /vehicle/pose after
+    replay (layout: docs/foxglove-layout.json), the raw source bytes and the
+    rejected lines as attachments, parser statistics in the metadata
+    (docs/run-format.md).
     """
 
 
@@ -260,9 +282,17 @@ def export(run, output, columns, align, on, flags, units, rrd):
     if rrd:
         from dpreplay.export.rerun import write_rrd
 
+        from dpreplay.io.mcapio import PENDING
+
         tmp = rrd + ".tmp-rrd"
-        ents = write_rrd(r, tmp)
-        os.replace(tmp, rrd)
+        PENDING.add(tmp)
+        try:
+            ents = write_rrd(r, tmp)
+            os.replace(tmp, rrd)
+        finally:
+            PENDING.discard(tmp)
+            if os.path.exists(tmp):
+                os.remove(tmp)
         click.echo(f"wrote {rrd}: {len(ents)} entities" + ("" if "estimates" in r.streams else " (not replayed: raw series only)"))
         if not output:
             return

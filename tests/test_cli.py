@@ -99,3 +99,24 @@ def test_outputs_never_overwrite_an_input(tmp_path):
     r = run("ingest", copy, "-o", copy)
     assert r.exit_code == 2 and "never overwrites an input" in r.output
     assert copy.read_bytes() == open(FIG41, "rb").read()
+
+
+def test_interrupt_and_terminate_leave_no_partial_output(tmp_path):
+    """Ctrl-C: exit 130; SIGTERM: exit 143; neither leaves a temporary or half-written file."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
+        d = tmp_path / str(int(sig))
+        d.mkdir()
+        p = subprocess.Popen([sys.executable, "-m", "dpreplay", "simulate", "tour", "-o", str(d / "t.log"), "--run",
+                              str(d / "t.mcap"), "--duration", "20000", "--seed", "1"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(4.0)
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == code, err
+        assert "no partial output" in err
+        assert os.listdir(d) == [], os.listdir(d)

@@ -71,11 +71,16 @@ class FormatError(ValueError):
     """The file is not a Run this version of dpreplay can read."""
 
 
+#: temporary files being written now: a signal handler removes them before the process exits
+PENDING: set = set()
+
+
 @contextmanager
 def atomic_output(path: str):
     """Write to a temporary file next to ``path`` and rename it into place."""
     d = os.path.dirname(os.path.abspath(path))
     tmp = os.path.join(d, f".{os.path.basename(path)}.tmp-{os.getpid()}")
+    PENDING.add(tmp)
     try:
         with open(tmp, "wb") as fh:
             yield fh
@@ -86,6 +91,17 @@ def atomic_output(path: str):
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+    finally:
+        PENDING.discard(tmp)
+
+
+def remove_pending() -> None:
+    """Remove every temporary output still being written (from a signal handler)."""
+    for tmp in list(PENDING):
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
 
 
 # ------------------------------------------------------------------ schemas
