@@ -574,10 +574,11 @@ def equilibrium_bias(x, psi, tau_x, tau_y, m):
 
 
 @njit(**KERNEL)
-def _set_identity(A):
+def _set_identity(A, kept):
+    """A = I, or the identity on the ``kept`` states only (None: all)."""
     for i in range(A.shape[0]):
         for j in range(A.shape[1]):
-            A[i, j] = 1.0 if i == j else 0.0
+            A[i, j] = 1.0 if (i == j and (kept is None or kept[i])) else 0.0
 
 
 @njit(**KERNEL)
@@ -587,7 +588,7 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
     velocity Gauss-Markov, the position a decorrelated random walk."""
     nx = x.shape[0]
     if store:
-        _set_identity(ws.Phit)
+        _set_identity(ws.Phit, None)
     nsub = max(1, int(np.ceil(h / o.h_max)))
     hs = h / nsub
     r = dpsi / h  # psi_dot over the interval (eq. 3.9): one heading rate for replay, simulation and live
@@ -644,9 +645,7 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
             rec.n_gaps += 1
             ev |= EV_GAP
             if store:
-                for i in range(x.shape[0]):
-                    for j in range(x.shape[0]):
-                        ws.Phit[i, j] = 1.0 if (i == j and o.kept[i]) else 0.0
+                _set_identity(ws.Phit, o.kept)  # across a gap only the kept states carry over
         elif h > 0.0:
             coast = rec.t_prev - rec.t_vel >= o.coast_after_s and rec.t_prev > rec.t_vel
             horizontal_predict(x, P, rec.psi_prev, dpsi, tau_x, tau_y, h, m, o, ws, store, coast)
@@ -654,9 +653,7 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
                 ev |= EV_COAST
                 rec.coast_s += h
         elif store:
-            for i in range(x.shape[0]):
-                for j in range(x.shape[0]):
-                    ws.Phit[i, j] = 1.0 if i == j else 0.0
+            _set_identity(ws.Phit, None)
         if store:
             _store_prior(x, P, ws, row)
     H_horizontal(psi, ws.Hfull)
@@ -751,7 +748,7 @@ def horizontal_run(mem, x, P, ws, row, m, o, t, psi, z, zok, tau, out, k0, k1, s
 def vertical_predict(x, P, tau_z, h, m, o, ws, store):
     """Propagate 6.1.3 over h seconds."""
     if store:
-        _set_identity(ws.Phit)
+        _set_identity(ws.Phit, None)
     nsub = max(1, int(np.ceil(h / o.h_max)))
     hs = h / nsub
     for _ in range(nsub):
@@ -777,15 +774,11 @@ def vertical_step(mem, x, P, ws, m, o, t, tau_z, z, zok, row, store):
             rec.n_gaps += 1
             ev |= EV_GAP
             if store:
-                for i in range(x.shape[0]):
-                    for j in range(x.shape[0]):
-                        ws.Phit[i, j] = 1.0 if (i == j and o.kept[i]) else 0.0
+                _set_identity(ws.Phit, o.kept)  # across a gap only the kept states carry over
         elif h > 0.0:
             vertical_predict(x, P, tau_z, h, m, o, ws, store)
         elif store:
-            for i in range(x.shape[0]):
-                for j in range(x.shape[0]):
-                    ws.Phit[i, j] = 1.0 if i == j else 0.0
+            _set_identity(ws.Phit, None)
         if store:
             _store_prior(x, P, ws, row)
     H_vertical(ws.Hfull)
