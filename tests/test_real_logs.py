@@ -113,3 +113,9 @@ def test_info_says_which_coordinate_system_each_source_was_in(tmp_path):
     CliRunner().invoke(main, ["ingest", src, "-o", str(tmp_path / "b.mcap")])
     r = CliRunner().invoke(main, ["info", str(tmp_path / "b.mcap")])
     assert r.exit_code == 0 and "22 ensembles in beam coordinates" in r.output and "3-beam solutions" in r.output
+
+
+@pytest.mark.parametrize("name", ["ADCP_data_Corrupted.000", "LB180210_3_corrupted.PD0"])
+def test_one_or_two_ensembles_get_no_pass(replayed, name):
+    """A damaged file with one or two good ensembles has nothing to judge a filter by."""
+    assert replayed[name].meta["replay"]["diagnostics"]["overall"] == "n/a"

@@ -161,7 +161,9 @@ def measurement_summary(t, innov_cols: dict, nis: np.ndarray, dof: int, flags: n
     out["longest_rejection_s"] = longest_run_s(t, rejected) if len(t) else 0.0
     gap = longest_gap(t, used) if len(t) else 0.0
     out["longest_gap_s"] = gap
-    out["longest_gap_level"] = level("longest_gap_s", gap) if out["updates"] else "n/a"
+    gap_level = level("longest_gap_s", gap) if out["updates"] else "n/a"
+    # a short gap between a handful of updates is no evidence: too few for a pass (a long gap still fails)
+    out["longest_gap_level"] = "n/a" if gap_level == "pass" and out["updates"] < MIN_UPDATES else gap_level
     return out
 
 
