@@ -95,7 +95,6 @@ def test_bottom_locked_line_values():
         (GOOD[:100] + GOOD, "glued_sentences"),
         (b"\xff\xfe" + GOOD, "undecodable_bytes"),
         (GOOD + b"*00", "checksum_mismatch"),
-        (b"yesterday " + GOOD, "bad_timestamp"),
     ],
 )
 def test_reject_reasons(line, reason):

@@ -21,7 +21,8 @@ REASONS = {
     "truncated_line": "line cut short (fewer fields, last field shorter than its format)",
     "checksum_mismatch": "NMEA '*hh' or PD0 checksum does not match",
     "unparseable_number": "a numeric field holds text that is not a number",
-    "bad_timestamp": "the logger timestamp before the sentence cannot be read",
+    "bad_timestamp": "the logger time stamp cannot be read, lies outside the plausible range or leaves its "
+                     "neighbours' interval (the stamp is rejected, the line kept and timed from its neighbours)",
     "garbage": "bytes between PD0 ensembles that belong to none",
     "truncated_ensemble": "PD0 ensemble cut off by the end of the file",
     "bad_header": "PD0 header with impossible sizes or offsets",

@@ -16,6 +16,7 @@ from numba import njit
 K_SKIP, K_NUM, K_HEX = 0, 1, 2
 P_NONE, P_UNIX, P_TEXT = 0, 1, 2
 NO_TIME = np.iinfo(np.int64).min  # "no timestamp" in the int64 nanosecond arrays
+MAX_UNIX_S = 9_223_372_035  # the last whole second int64 nanoseconds hold (2262-04-11): later stamps do not parse
 _POW10 = np.array([10.0 ** i for i in range(23)])
 
 
@@ -118,7 +119,7 @@ def _parse_unix_ns(buf, a, b):
             nf = 0
         else:
             return NO_TIME, False
-    if nd == 0:
+    if nd == 0 or s > MAX_UNIX_S:
         return NO_TIME, False
     for _ in range(max(nf, 0), 9):
         ns *= 10

@@ -25,7 +25,8 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from dpreplay.parsers.fastscan import NO_TIME, scan, spec_tables
+from dpreplay.parsers.fastscan import MAX_UNIX_S, NO_TIME, scan, spec_tables
+from dpreplay.parsers.clock import ClockLimits, check_stamps, stamp_report
 from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame, seconds, tick_ns
 from dpreplay.parsers.spec import Spec
 from dpreplay.seawater import depth_from_pressure
@@ -44,6 +45,7 @@ class TogsnavOptions:
     imu_rate_hz: float = 50.0  # TOGS processor sample rate (app. F Table 10, note 2)
     min_beams: int = 0  # beams with a range bottom lock needs; 0: the DVL's own verdict (a velocity, RDI: 3 of 4 beams)
     pressure_tare_dbar: float = 0.0  # subtracted before depth: the sensor's reading at the surface (Figure 4.1: ~9 dbar)
+    clock: ClockLimits = ClockLimits()  # plausible logger stamps (parsers/clock.py)
     pressure_tare_auto: bool = False  # the tare from the first samples of the log (the dive starts at the surface)
 
 
@@ -117,6 +119,10 @@ def classify_line(line: bytes, specs: Sequence[Spec], terminated: bool = True):
                 digits = sum(ch in b"0123456789" for ch in line) / len(line)
                 if _edit_distance(m.group(1), near) <= (3 if digits > 0.5 else 2):
                     return ("damaged_header", f"'{m.group(1).decode('ascii')}' (is it {near.decode('ascii')}?)")
+            n_commas = line.count(b",")
+            shaped = next((s.header for s in specs if n_commas == s.n_fields), None)
+            if shaped is not None:  # a sentence's shape whose header lost its '$' (a bit error): it had a slot
+                return ("damaged_header", f"no header, but the {n_commas + 1} fields of {shaped}")
             return ("device_chatter", line[:60].decode("ascii"))
     prefix, sentence = line[:start], line[start:]
     comma = sentence.find(b",")
@@ -149,10 +155,7 @@ def classify_line(line: bytes, specs: Sequence[Spec], terminated: bool = True):
             if short or not terminated:
                 return ("truncated_line", f"{len(fields)} of {spec.n_fields} fields")
         return ("wrong_field_count", f"{len(fields)} fields, {spec.header} has {spec.n_fields}")
-    p = _strip_prefix(prefix)
-    if p and parse_timestamps(pd.Series([p.decode("ascii")]))[0] == NO_TIME:
-        return ("bad_timestamp", p[:40].decode("ascii"))
-    return ("accept", k, p, rest)
+    return ("accept", k, _strip_prefix(prefix), rest)
 
 
 def parse_timestamps(prefixes: pd.Series) -> np.ndarray:
@@ -166,14 +169,26 @@ def parse_timestamps(prefixes: pd.Series) -> np.ndarray:
     if unix.any():
         parts = s[unix].str.partition(".")
         frac9 = parts[2].str.slice(0, 9).str.pad(9, side="right", fillchar="0")
-        out[unix] = parts[0].astype(np.int64).to_numpy() * 1_000_000_000 + frac9.astype(np.int64).to_numpy()
+        whole = parts[0].astype(np.int64).to_numpy()
+        fits = whole <= MAX_UNIX_S
+        out[np.flatnonzero(unix)[fits]] = whole[fits] * 1_000_000_000 + frac9.astype(np.int64).to_numpy()[fits]
     rest = ~unix & (s.str.len() > 0).to_numpy(bool)
     if rest.any():
         dt = pd.to_datetime(s[rest], errors="coerce", utc=True, format="ISO8601")
         ok = dt.notna().to_numpy()
         idx = np.flatnonzero(rest)
-        out[idx[ok]] = ((dt[ok] - pd.Timestamp(0, tz="UTC")) // pd.Timedelta(1, "ns")).to_numpy(np.int64)
+        out[idx[ok]] = _epoch_ns(dt[ok].dt.tz_localize(None).to_numpy())
     return out
+
+
+def _epoch_ns(dt: np.ndarray) -> np.ndarray:
+    """datetime64 of any unit -> int64 ns since the epoch; NO_TIME where int64 ns cannot hold it (after 2262)."""
+    unit, _ = np.datetime_data(dt.dtype)
+    per = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}[unit]
+    v = dt.astype(np.int64)
+    lim = np.iinfo(np.int64).max // per
+    ok = np.abs(v) < lim
+    return np.where(ok, v * np.where(ok, per, 0), NO_TIME)
 
 
 # --------------------------------------------------------- block parsing
@@ -479,40 +494,28 @@ def parse_togsnav(
     line_idx = table["line"].to_numpy() - 1
     stats_time: dict = {}
     start_utc = None
-    has_ts = pk > 0
-    if has_ts.any():
-        bad_ts = has_ts & (ts == NO_TIME)
-        if bad_ts.any():
-            for ln in table["line"].to_numpy()[bad_ts]:
-                rej_pos.append(int(ln))
-                rej_reason.append("bad_timestamp")
-                rej_detail.append("")
-            keep = ~bad_ts
-            table, fl, ts, line_idx = table[keep].reset_index(drop=True), fl[keep].reset_index(drop=True), ts[keep], line_idx[keep]
-            has_ts = has_ts[keep]
-            rej = rejections_frame(rej_pos, rej_reason, rej_detail).sort_values("position", kind="stable").reset_index(drop=True)
-    known = ts != NO_TIME
-    if known.any():
-        if (~known).any():  # lines without a timestamp inside a timestamped capture
-            ts[~known] = np.rint(np.interp(slot[line_idx[~known]], slot[line_idx[known]], ts[known] - ts[known][0])).astype(np.int64) + ts[known][0]
-        t0 = int(ts[known][0])
+    period_ns = round(1e9 / opts.rate_hz)
+    if (pk > 0).any():
+        t_ns, stamp_bad, stamp_why, steps = check_stamps(ts, slot[line_idx], opts.clock, period_ns, present=pk > 0)
+        lines = table["line"].to_numpy()
+        t0 = int(t_ns[0])
         start_utc = pd.Timestamp(t0, unit="ns", tz="UTC").isoformat()
-        t_ns = ts - t0
+        t_ns = t_ns - t0
         time_source = "timestamp"
         d = np.diff(t_ns)
         rep = np.flatnonzero(d == 0)
         back = np.flatnonzero(d < 0)
-        lines = table["line"].to_numpy()
         stats_time = {
-            "lines_without_timestamp": int((~known).sum()),
+            "lines_without_timestamp": int((pk == 0).sum()),
             "timestamps_repeated": int(len(rep)),
             "timestamps_backwards": int(len(back)),
             "repeated_at_lines": [int(x) for x in lines[rep + 1][:20]],
             "backwards_at_lines": [int(x) for x in lines[back + 1][:20]],
+            "timestamps_rejected": stamp_report(stamp_bad, stamp_why, lines),
+            "clock_steps": [{"line": int(lines[i]), "jump_s": j / 1e9} for i, j in steps],
         }
         stats_time["clock"] = {"name": "logger", "tick_ns": tick_ns(t_ns)}
     else:
-        period_ns = round(1e9 / opts.rate_hz)
         t_ns = slot[line_idx].astype(np.int64) * period_ns if len(line_idx) else np.zeros(0, np.int64)
         time_source = "nominal_rate"
         stats_time = {"nominal_rate_hz": opts.rate_hz, "clock": {"name": "nominal_rate", "tick_ns": int(period_ns)}}
