@@ -13,9 +13,43 @@ import click
 import numpy as np
 
 from dpreplay import __version__
+from dpreplay.bounds import Bound
 from dpreplay.errors import DpreplayError
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+
+
+class Number(click.ParamType):
+    """A float option within a ``Bound`` (NaN and infinity refused unless it allows them)."""
+
+    name = "number"
+
+    def __init__(self, bound: Bound):
+        self.bound = bound
+
+    def convert(self, value, param, ctx):
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not self.bound.ok(x):
+            self.fail(f"{value!r} is not {self.bound.describe()}", param, ctx)
+        return x
+
+
+RATE = Number(Bound(lo=0.0, lo_open=True, hi=10_000.0, unit="Hz"))
+LATITUDE = Number(Bound(lo=-90.0, hi=90.0, unit="degrees"))
+SEED = click.IntRange(0, 2 ** 32 - 1)
+
+
+def _salvage(f):
+    """--salvage on a command that reads Runs (``_load`` reads the flag)."""
+    def keep(ctx, _param, value):
+        ctx.meta["dpreplay.salvage"] = value
+
+    return click.option("--salvage", is_flag=True, expose_value=False, callback=keep,
+                        help="Read a damaged Run: keep what verifies (CRCs, sha256), leave out damaged chunks "
+                             "and sources, and list what was left out.")(f)
 
 
 def _fail(e: DpreplayError):
@@ -27,7 +61,7 @@ def _on_signal(signum, frame):
     """Ctrl-C (exit 130) or SIGTERM (143): remove the temporary outputs and exit at
     once. An exception would not do: raised inside a compiled callback (numba's
     cache) Python prints and ignores it, and the command would run on."""
-    from dpreplay.io.mcapio import remove_pending
+    from dpreplay.io.files import remove_pending
 
     remove_pending()
     what = "interrupted" if signum == signal.SIGINT else "terminated"
@@ -82,8 +116,8 @@ def main():
 @click.option("--rig", type=click.Path(exists=True, dir_okay=False), help="Rig TOML: site latitude, string format, units, PLC mapping.")
 @click.option("--format-spec", "format_spec", type=click.Path(exists=True, dir_okay=False), help="File with a TOGSNAV custom-string spec, e.g. $X,%hea:f06.2%,...")
 @click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), help="A built-in string format (default: found from the content).")
-@click.option("--rate", type=float, help="Nominal output rate in Hz for lines without timestamps [10].")
-@click.option("--latitude", type=float, help="Site latitude in degrees for the UNESCO pressure-to-depth formula.")
+@click.option("--rate", type=RATE, help="Nominal output rate in Hz for lines without timestamps [10].")
+@click.option("--latitude", type=LATITUDE, help="Site latitude in degrees for the UNESCO pressure-to-depth formula.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
     """Parse raw logs of one dive into a Run.
@@ -121,11 +155,19 @@ def _print_counts(s: dict) -> None:
     click.echo(f"lines: {s['lines_total']} read, {s['lines_accepted']} accepted, {s['lines_rejected']} rejected")
     for reason, n in s["rejected_by_reason"].items():
         click.echo(f"  {n:>8}  {reason}")
+    ts = s.get("time_stamps") or {}
+    if ts.get("rejected"):
+        why = ", ".join(f"{n} {k}" for k, n in ts["rejected_by_detail"].items())
+        click.echo(f"time stamps: {ts['rejected']} rejected (bad_timestamp: {why}); their lines are kept, timed from their neighbours")
+    for c in ts.get("clock_steps", []):
+        click.echo(f"clock step: {c['source']} line {c['line']}, the logger clock jumped {c['jump_s']:+.3f} s; "
+                   "later samples continue one period on (a discontinuity, not a gap)")
 
 
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (lines_total, lines_accepted, lines_rejected, rejected_by_reason, streams, ...).")
+@_salvage
 def info(run, as_json):
     """Sources, time span, rates, signals, bottom lock and parser statistics of a Run."""
     from dpreplay.ingest import summarize
@@ -157,6 +199,7 @@ def info(run, as_json):
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="The version-2 Run to write (not RUN itself).")
+@_salvage
 def upgrade(run, output):
     """Rewrite a Run file of an older format version (1: dpreplay 0.1) as the
     current one (docs/run-format.md). Every value, flag, event and source byte is
@@ -168,7 +211,7 @@ def upgrade(run, output):
     from dpreplay.io.mcapio import FORMAT_VERSION, format_version, load_run, save_run
 
     _not_an_input(output, run)
-    v = _load(run, lambda p: format_version(p))
+    v = _load(run, lambda p, **_: format_version(p))
     r = _load(run, load_run)
     save_run(r, output)
     click.echo(f"wrote {output}: format version {v} -> {FORMAT_VERSION}, {len(r.streams)} streams, {len(r.sources)} sources")
@@ -233,12 +276,24 @@ def _recorded_streams(path: str) -> dict:
 
 
 def _load(path, load_run, **kw):
+    from dpreplay.io.mcapfile import DamagedFile, NotMcap
+
+    ctx = click.get_current_context(silent=True)
+    salvage = bool(ctx and ctx.meta.get("dpreplay.salvage"))
     try:
-        return load_run(path, **kw)
+        run = load_run(path, salvage=salvage, **kw)
+    except NotMcap:
+        raise click.UsageError(f"{path} is not a dpreplay Run (not an MCAP file)")
+    except DamagedFile as e:
+        click.echo(f"dpreplay: {e}; the Run is damaged (--salvage reads what verifies)", err=True)
+        sys.exit(1)
     except (ValueError, KeyError) as e:
         raise click.UsageError(f"{path} is not a dpreplay Run ({e})")
-    except Exception as e:  # a damaged MCAP file
-        raise click.UsageError(f"{path} cannot be read as MCAP ({type(e).__name__}: {e})")
+    except OSError as e:
+        raise click.UsageError(f"{path} cannot be read ({e.strerror})")
+    for note in getattr(run, "meta", {}).get("salvaged", []):
+        click.echo(f"dpreplay: salvaged {path}: {note}", err=True)
+    return run
 
 
 @main.command(context_settings=CONTEXT)
@@ -255,6 +310,7 @@ def _load(path, load_run, **kw):
 @click.option("--units", is_flag=True, help="CSV: units in the header names, 'psi [rad]' (Parquet always has them in "
               "its schema metadata).")
 @click.option("--rerun", "rrd", type=click.Path(dir_okay=False), help="Write a Rerun recording (.rrd): 3D pose, track, setpoint, seabed, all series.")
+@_salvage
 def export(run, output, columns, align, on, flags, units, rrd):
     """Write a Run as one table, one row per sample instant: t [s from the Run's
     start], time (UTC), the signals in SI units (angles in rad) with their dtypes
@@ -268,7 +324,8 @@ def export(run, output, columns, align, on, flags, units, rrd):
     _not_an_input(output, run)
     _not_an_input(rrd, run)
     from dpreplay.export.table import sample_table, write_csv, write_parquet
-    from dpreplay.io.mcapio import atomic_output, load_run
+    from dpreplay.io.files import atomic_output
+    from dpreplay.io.mcapio import load_run
 
     if not output and not rrd:
         raise click.UsageError("give -o OUT.csv|OUT.parquet and/or --rerun OUT.rrd")
@@ -282,17 +339,10 @@ def export(run, output, columns, align, on, flags, units, rrd):
     if rrd:
         from dpreplay.export.rerun import write_rrd
 
-        from dpreplay.io.mcapio import PENDING
+        from dpreplay.io.files import atomic_path
 
-        tmp = rrd + ".tmp-rrd"
-        PENDING.add(tmp)
-        try:
+        with atomic_path(rrd) as tmp:
             ents = write_rrd(r, tmp)
-            os.replace(tmp, rrd)
-        finally:
-            PENDING.discard(tmp)
-            if os.path.exists(tmp):
-                os.remove(tmp)
         click.echo(f"wrote {rrd}: {len(ents)} entities" + ("" if "estimates" in r.streams else " (not replayed: raw series only)"))
         if not output:
             return
@@ -329,10 +379,10 @@ def formats():
 @click.argument("scenario", required=False)
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="TOGSNAV log to write; LOG.truth.csv, LOG.plc.csv and LOG.rig.toml go next to it.")
 @click.option("--run", "run_out", type=click.Path(dir_okay=False), help="Also ingest the log and PLC trace into this Run (.mcap).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Random seed: the same seed writes the same files.")
-@click.option("--duration", type=float, help="Seconds to simulate (default: the scenario's).")
-@click.option("--rate", type=float, default=10.0, show_default=True, help="Log rate in Hz.")
-@click.option("--latitude", type=float, default=58.5, show_default=True, help="Site latitude (pressure from depth, gravity).")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Random seed: the same seed writes the same files.")
+@click.option("--duration", type=Number(Bound(lo=0.0, lo_open=True, hi=30 * 86400.0, unit="s")), help="Seconds to simulate (default: the scenario's).")
+@click.option("--rate", type=RATE, default=10.0, show_default=True, help="Log rate in Hz.")
+@click.option("--latitude", type=LATITUDE, default=58.5, show_default=True, help="Site latitude (pressure from depth, gravity).")
 @click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), default="ikm1", show_default=True)
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Vehicle/config TOML (the simulated plant).")
 @click.option("--set", "sets", multiple=True, help="Override a config value, e.g. --set vehicle.outfits='[\"skid\"]'.")
@@ -373,8 +423,6 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
         raise click.UsageError(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)})")
     if not output:
         raise click.UsageError("give -o LOG, the TOGSNAV log to write")
-    if rate <= 0 or (duration is not None and duration <= 0):
-        raise click.UsageError("--rate and --duration must be > 0")
     from dpreplay.sim.io import write_simulation
 
     written = write_simulation(SCENARIOS[scenario], output, seed=seed, duration_s=duration, rate_hz=rate,
@@ -400,6 +448,7 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
                    "starts (a counterfactual without DP information); off: estimators only.")
 @click.option("--no-control", is_flag=True, help="Same as --control off.")
 @click.option("--json", "as_json", is_flag=True, help="Print the diagnostics as JSON.")
+@_salvage
 def replay(run, output, configs, sets, variant, smooth, control_mode, no_control, as_json):
     """Run the thesis' DP system offline on a Run: estimators, then controller.
 
@@ -460,6 +509,9 @@ def _print_diagnostics(d: dict) -> None:
                    f"[{dv['dead_reckoning_level']}], unsuitable {dv['unsuitable_s']:.1f} s [{dv['unsuitable_level']}]")
     if d.get("checks"):
         click.echo("  checks       " + ", ".join(f"{k} {v} samples" for k, v in d["checks"].items()))
+    if not any(d.get(k, {}).get("updates") for k in ("bottom_track", "water_track", "depth", "altitude")):
+        click.echo("  nothing to estimate from: no bottom-track, water-track, depth or altitude sample was valid; "
+                   "no verdict (see `dpreplay info` for what the Run holds)")
     click.echo(f"  overall      {d.get('overall', 'n/a')}")
 
 
@@ -511,9 +563,10 @@ def capability(output, failed, directions, configs, sets, as_json):
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Config/fragments to start from (e.g. the identified damping for --target controller).")
 @click.option("--set", "sets", multiple=True, help="Override a starting value.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="Model variant of the filters being tuned.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulations (--target controller).")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the simulations (--target controller).")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False), help="Write a fit report (self-contained HTML).")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
+@_salvage
 def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, report_path, as_json):
     """Fit what the data can tell and write it as a config fragment.
 
@@ -540,7 +593,8 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
     _not_an_input(output, *inputs, *truths, *holdout, *configs)
     _not_an_input(report_path, *inputs, *truths, *holdout, *configs)
     from dpreplay.config import control_settings, replay_settings, to_toml
-    from dpreplay.io.mcapio import atomic_output, load_run
+    from dpreplay.io.files import atomic_output
+    from dpreplay.io.mcapio import load_run
     from dpreplay.tune.run import tune as do_tune
 
     cfg, model = replay_settings(configs, sets, variant)
@@ -641,7 +695,7 @@ def report_plan(plan_file, output):
     """The test plan as the document a team takes to sea: ordered tests, a
     checklist per procedure, what to log (signal names), acceptance criteria,
     space for notes. Without PLAN_FILE: the ch. 8 programme of the thesis."""
-    from dpreplay.io.mcapio import atomic_output
+    from dpreplay.io.files import atomic_output
     from dpreplay.report.plan import plan_html, plan_markdown
 
     plan = _plan(plan_file)
@@ -666,6 +720,7 @@ def _plan(path):
 @click.option("--compare", "compare_cfg", type=click.Path(exists=True, dir_okay=False), help="A config fragment: replay each Run with it too and plot both.")
 @click.option("--truth", "truths", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Truth CSV per Run (simulations): drawn in the North-East plot.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the summary of every metric as JSON ('-' for standard output).")
+@_salvage
 def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_out):
     """Results of Runs against a test plan: per test the metrics with pass /
     warn / fail, the generic station-keeping and estimator metrics, figures
@@ -679,7 +734,8 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
 
     from dpreplay.config import control_settings, replay_settings
     from dpreplay.control.capability import capability as cap
-    from dpreplay.io.mcapio import atomic_output, load_run
+    from dpreplay.io.files import atomic_output
+    from dpreplay.io.mcapio import load_run
     from dpreplay.replay import replay as do_replay
     from dpreplay.report.results import results_html, summary
 

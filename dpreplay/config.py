@@ -24,8 +24,10 @@ from __future__ import annotations
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 
+from dpreplay.bounds import Bound
 from dpreplay.errors import ConfigError
-from dpreplay.parsers.plc import PlcMapping, mapping_from_dict
+from dpreplay.parsers.plc import ColumnMap, PlcMapping
+from dpreplay.signals import CATALOGUE
 from dpreplay.parsers.togsnav import TogsnavOptions
 
 
@@ -46,34 +48,168 @@ class RigConfig:
 
 
 def load_toml(path: str) -> dict:
+    from dpreplay.io.files import not_a_file
+
+    why = not_a_file(path)
+    if why:
+        raise ConfigError(why, path)
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError("file not found", path) from None
+    except IsADirectoryError:
+        raise ConfigError("is a directory, not a TOML file", path) from None
+    except OSError as e:
+        raise ConfigError(f"cannot be read ({e.strerror})", path) from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"is not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset {e.start}); TOML files are UTF-8", path) from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"not valid TOML ({e})", path) from None
 
 
+# ---------------------------------------------------------------- value rules
+# One rule per config key (fnmatch patterns on the dotted key). A number not
+# matched here must be finite; infinity and NaN are accepted only where a rule
+# says what they mean.
+
+FINITE = Bound()
+POS = Bound(lo=0.0, lo_open=True)
+NONNEG = Bound(lo=0.0)
+RULES: dict[str, Bound] = {
+    "estimators.h_max": Bound(lo=0.0, lo_open=True, hi=10.0, unit="s, the longest Euler step"),
+    "estimators.gap_s": Bound(lo=0.0, lo_open=True, inf=True, unit="s; inf: never restart"),
+    "estimators.*.q.*": Bound(lo=0.0, unit="spectral density per second"),
+    "estimators.*.r.*": Bound(lo=0.0, unit="variance"),
+    "estimators.*.P0.*": Bound(lo=0.0, unit="variance"),
+    "estimators.*.gate_sigma.*": Bound(lo=0.0, unit="sigmas; 0: no gate"),
+    "estimators.*.readmit_s.*": Bound(lo=0.0, lo_open=True, inf=True, unit="s; inf: never re-admit"),
+    "estimators.*.q_bias_no_tau": Bound(lo=0.0, unit="N^2/s"),
+    "estimators.horizontal.reset_after_s": Bound(inf=True, unit="s; < 0: lock.max_dropout_s; inf: never"),
+    "estimators.horizontal.coast_after_s": Bound(lo=0.0, inf=True, unit="s; inf: never coast"),
+    "estimators.horizontal.coast_tau_s": Bound(lo=0.0, lo_open=True, unit="s"),
+    "estimators.horizontal.coast_sigma_v": Bound(lo=0.0, unit="m/s"),
+    "estimators.lock.uptime_s": Bound(lo=0.0, unit="s"),
+    "estimators.lock.max_dropout_s": Bound(lo=0.0, lo_open=True, unit="s"),
+    "estimators.lock.stutter_window_s": Bound(lo=0.0, lo_open=True, unit="s"),
+    "estimators.lock.stutter_max_drops": Bound(lo=0.0),
+    "estimators.checks.wild_window_s": Bound(lo=0.0, lo_open=True, unit="s"),
+    "estimators.checks.wild_min_samples": Bound(lo=1.0),
+    "estimators.checks.wild_k": Bound(lo=0.0, lo_open=True, unit="robust sigmas"),
+    "estimators.checks.wild_floor": Bound(lo=0.0),
+    "estimators.checks.frozen_s": Bound(lo=0.0, lo_open=True, inf=True, unit="s; inf: no frozen test"),
+    "estimators.checks.stutter_window_s": Bound(lo=0.0, lo_open=True, unit="s"),
+    "estimators.checks.stutter_toggles": Bound(lo=1.0),
+    "control.lambda_eta": Bound(lo=0.0, unit="rad/s"),
+    "control.lambda_nu": Bound(lo=0.0, unit="rad/s"),
+    "control.k?_mult": Bound(lo=0.0),
+    "control.*_antiwindup": Bound(lo=0.0, unit="m/s^2, rad/s^2"),
+    "control.ref_omega": Bound(lo=0.0, lo_open=True, unit="rad/s"),
+    "control.ref_zeta": Bound(lo=0.0, lo_open=True),
+    "control.ref_acc_max": Bound(lo=0.0, lo_open=True, unit="m/s^2, rad/s^2"),
+    "control.knob_T": Bound(lo=0.0, lo_open=True, unit="s"),
+    "control.active_?": Bound(lo=0.0),
+    "control.reset_rate": Bound(lo=0.0, unit="1/s"),
+    "control.reset_zero": Bound(lo=0.0),
+    "control.setpoint_*": Bound(nan=True, unit="nan: hold where the vehicle is"),
+    "control.weights": Bound(lo=0.0, lo_open=True, unit="allocation weight"),
+    "thrusters.alpha_deg": Bound(lo=0.0, hi=90.0, unit="degrees"),
+    "thrusters.l": Bound(lo=0.0, unit="m"),
+    "thrusters.tau_max": Bound(lo=0.0, lo_open=True, unit="N"),
+    "thrusters.map_a": Bound(lo=0.0, lo_open=True, unit="Hz"),
+    "thrusters.map_b": Bound(lo=0.0, lo_open=True, unit="1/N"),
+    "thrusters.table_*": Bound(lo=0.0),
+    "thrusters.thrust_gain_fitted": Bound(lo=0.0, lo_open=True),
+    "mass.m": Bound(lo=0.0, lo_open=True, unit="kg"),
+    "mass.M": FINITE,
+    "damping.*": Bound(lo=0.0, unit="N s^2/m^2 or N s/m"),
+    "restoring.g": Bound(lo=0.0, lo_open=True, unit="m/s^2"),
+    "restoring.rho": Bound(lo=0.0, lo_open=True, unit="kg/m^3"),
+    "restoring.V": Bound(lo=0.0, lo_open=True, unit="m^3"),
+    "restoring.weight_mass": Bound(lo=0.0, lo_open=True, unit="kg"),
+    "outfits.*.mass": Bound(lo=0.0, unit="kg"),
+    "outfits.*.volume": Bound(lo=0.0, unit="m^3"),
+    "outfits.*.inertia": Bound(lo=0.0, unit="kg m^2"),
+    "plc.cycle_s": Bound(lo=0.0, lo_open=True, hi=60.0, unit="s"),
+    "plc.columns.*.scale": Bound(unit="multiplier from the PLC value to SI"),
+    "plc.sync_wrap": Bound(lo=0.0),
+    "togsnav.rate_hz": Bound(lo=0.0, lo_open=True, hi=10_000.0, unit="Hz"),
+    "togsnav.imu_rate_hz": Bound(lo=0.0, lo_open=True, hi=10_000.0, unit="Hz"),
+    "togsnav.max_clock_jump_s": Bound(lo=0.0, lo_open=True, inf=True, unit="s"),
+}
+
+
+def rule(key: str) -> Bound:
+    from fnmatch import fnmatchcase
+
+    return next((b for pat, b in RULES.items() if fnmatchcase(key, pat)), FINITE)
+
+
+def number(value, where: str, key: str | None, integer: bool = False, rule_key: str | None = None) -> float:
+    """A config number checked against its rule (that of ``rule_key``, default
+    ``key``): one sentence naming file, key and range."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"must be {'an integer' if integer else 'a number'}, not {value!r}", where, key)
+    if integer and not isinstance(value, int):
+        raise ConfigError(f"must be an integer, not {value!r}", where, key)
+    b = rule(rule_key or key)
+    x = float(value) if not isinstance(value, int) or abs(value) < 2 ** 53 else float("inf")
+    if not b.ok(x):
+        raise ConfigError(f"must be {b.describe()}, not {value!r}", where, key)
+    return int(value) if integer else x
+
+
+def numbers(value, where: str, key: str, n: int | None = None, shape: tuple | None = None):
+    """A list (or nested list for ``shape``) of numbers, each checked against the key's rule."""
+    import numpy as np
+
+    def flat(v):
+        return [a for x in v for a in flat(x)] if isinstance(v, list) else [v]
+
+    if not isinstance(value, list):
+        raise ConfigError(f"must be a list of numbers, not {value!r}", where, key)
+    vals = flat(value)
+    for x in vals:
+        number(x, where, key)
+    arr = np.array(vals, float)
+    if shape is not None:
+        try:
+            arr = np.array(value, float)
+        except ValueError:
+            arr = np.zeros(0)
+        if arr.shape != shape:
+            raise ConfigError(f"must be a {'x'.join(map(str, shape))} list of numbers", where, key)
+    elif n is not None and len(vals) != n:
+        raise ConfigError(f"must have {n} entries, not {len(vals)}", where, key)
+    return arr
+
+
+def table(d: dict, name: str, where: str, key: str | None = None) -> dict:
+    """``d[name]`` that must be a TOML table (``{}`` when absent)."""
+    v = d.get(name, {})
+    if not isinstance(v, dict):
+        raise ConfigError(f"must be a table ([{key or name}]), not {v!r}", where, key or name)
+    return v
+
+
 def _check(d: dict, allowed: set[str], where: str, prefix: str) -> None:
+    if not isinstance(d, dict):
+        raise ConfigError(f"must be a table, not {d!r}", where, prefix.rstrip(".") or None)
     for k in d:
         if k not in allowed:
             raise ConfigError(f"unknown key (allowed: {', '.join(sorted(allowed))})", where, f"{prefix}{k}")
 
 
 def _typed(value, typ, where, key):
-    if typ is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if typ is float and not isinstance(value, float):
-        raise ConfigError(f"must be a number, not {value!r}", where, key)
-    if typ is int and (not isinstance(value, int) or isinstance(value, bool)):
-        raise ConfigError(f"must be an integer, not {value!r}", where, key)
+    if typ in (float, int):
+        return number(value, where, key, integer=typ is int)
     if typ is str and not isinstance(value, str):
         raise ConfigError(f"must be a string, not {value!r}", where, key)
     return value
 
 
 _TOGSNAV_TYPES = {"rate_hz": float, "latitude_deg": float, "depth_units": str, "gyro_units": str, "imu_rate_hz": float}
+_CLOCK_KEYS = {"plausible_from", "plausible_to", "max_clock_jump_s"}
 _CHOICES = {"depth_units": ("dbar", "m"), "gyro_units": ("rad/sample", "rad/s")}
 
 
@@ -85,20 +221,45 @@ def togsnav_options(d: dict, where: str, base: TogsnavOptions = TogsnavOptions()
         v = _typed(v, _TOGSNAV_TYPES[k], where, f"togsnav.{k}")
         if k in _CHOICES and v not in _CHOICES[k]:
             raise ConfigError(f"must be one of {', '.join(_CHOICES[k])}", where, f"togsnav.{k}")
-        if k in ("rate_hz", "imu_rate_hz") and v <= 0:
-            raise ConfigError("must be > 0", where, f"togsnav.{k}")
         kw[k] = v
-    return replace(base, **kw)
+    clock = _clock_limits(d, where, base.clock)
+    return replace(base, clock=clock, **kw)
+
+
+def _date_ns(v, where: str, key: str) -> int:
+    import pandas as pd
+
+    try:
+        t = pd.Timestamp(v)
+    except (ValueError, TypeError, OverflowError):
+        t = None
+    if not isinstance(v, str) or t is None or t is pd.NaT or not 1970 <= t.year < 2262:
+        raise ConfigError(f"must be a date 1970-01-01 .. 2261-12-31 like \"1990-01-01\", not {v!r}", where, key)
+    return int((t.tz_convert("UTC") if t.tzinfo else t).value)
+
+
+def _clock_limits(d: dict, where: str, base):
+    kw = {}
+    if "plausible_from" in d:
+        kw["absolute_min_ns"] = _date_ns(d["plausible_from"], where, "togsnav.plausible_from")
+    if "plausible_to" in d:
+        kw["absolute_max_ns"] = _date_ns(d["plausible_to"], where, "togsnav.plausible_to")
+    if "max_clock_jump_s" in d:
+        kw["max_jump_s"] = number(d["max_clock_jump_s"], where, "togsnav.max_clock_jump_s")
+    out = replace(base, **kw)
+    if out.absolute_min_ns >= out.absolute_max_ns:
+        raise ConfigError("must be before togsnav.plausible_to", where, "togsnav.plausible_from")
+    return out
 
 
 def rig_from_dict(d: dict, where: str) -> RigConfig:
     _check(d, {"rig", "togsnav", "plc", "dvl"}, where, "")
-    rig = d.get("rig", {})
+    rig = table(d, "rig", where)
     _check(rig, {"name", "vehicle", "latitude_deg", "test", "pressure_tare_dbar", "dp_vehicle"}, where, "rig.")
-    dvl = d.get("dvl", {})
+    dvl = table(d, "dvl", where)
     _check(dvl, {"mounting_yaw_deg", "min_beams"}, where, "dvl.")
-    tog = d.get("togsnav", {})
-    _check(tog, set(_TOGSNAV_TYPES) - {"latitude_deg"} | {"format", "format_spec"}, where, "togsnav.")
+    tog = table(d, "togsnav", where)
+    _check(tog, set(_TOGSNAV_TYPES) - {"latitude_deg"} | {"format", "format_spec"} | _CLOCK_KEYS, where, "togsnav.")
     lat = rig.get("latitude_deg")
     if lat is not None:
         lat = _typed(lat, float, where, "rig.latitude_deg")
@@ -130,9 +291,9 @@ def rig_from_dict(d: dict, where: str) -> RigConfig:
         name=_typed(rig.get("name", "unnamed rig"), str, where, "rig.name"),
         vehicle=_typed(rig.get("vehicle", "merlin-wr200"), str, where, "rig.vehicle"),
         latitude_deg=lat,
-        test=rig.get("test"),
-        format=tog.get("format"),
-        format_spec=tog.get("format_spec"),
+        test=_typed(rig["test"], str, where, "rig.test") if "test" in rig else None,
+        format=_typed(tog["format"], str, where, "togsnav.format") if "format" in tog else None,
+        format_spec=_typed(tog["format_spec"], str, where, "togsnav.format_spec") if "format_spec" in tog else None,
         togsnav=opts,
         plc=plc,
         dvl_mounting_yaw_deg=yaw,
@@ -140,6 +301,31 @@ def rig_from_dict(d: dict, where: str) -> RigConfig:
         dp_vehicle=dp,
         source=where,
     )
+
+
+def mapping_from_dict(d: dict, where: str) -> PlcMapping:
+    """The [plc] table: which trace column is which signal (parsers/plc.py)."""
+    plc = d.get("plc", d)
+    _check(plc, {"cycle_s", "sync_wrap", "columns"}, where, "plc.")
+    cols = {}
+    for name, spec in table(plc, "columns", where, "plc.columns").items():
+        key = f"plc.columns.{name}"
+        if not isinstance(spec, dict) or "signal" not in spec:
+            raise ConfigError("each column needs { signal = ..., scale = ..., unit = ... }", where, key)
+        _check(spec, {"signal", "scale", "unit", "align"}, where, f"{key}.")
+        sig = _typed(spec["signal"], str, where, f"{key}.signal")
+        if sig not in CATALOGUE and not sig.startswith("plc_"):
+            raise ConfigError(f"signal '{sig}' is not in the catalogue (use a plc_ prefix for other values)", where, key)
+        align = spec.get("align", False)
+        if not isinstance(align, bool):
+            raise ConfigError(f"must be true or false, not {align!r}", where, f"{key}.align")
+        cols[str(name)] = ColumnMap(sig, number(spec.get("scale", 1.0), where, f"{key}.scale"),
+                                    _typed(spec.get("unit", ""), str, where, f"{key}.unit"), align)
+    m = PlcMapping(cols, number(plc.get("cycle_s", 0.1), where, "plc.cycle_s"),
+                   number(plc.get("sync_wrap", 65536), where, "plc.sync_wrap", integer=True))
+    if m.sync_column is None:
+        raise ConfigError("no column is mapped to signal 'sync': traces cannot be merged", where, "plc.columns")
+    return m
 
 
 def load_rig(path: str | None) -> RigConfig:
@@ -150,13 +336,11 @@ def rig_with(rig: RigConfig, *, rate_hz=None, latitude_deg=None, fmt=None, forma
     """Command-line overrides on top of a rig file."""
     opts = rig.togsnav
     if rate_hz is not None:
-        if rate_hz <= 0:
-            raise ConfigError("must be > 0", "--rate")
-        opts = replace(opts, rate_hz=float(rate_hz))
+        opts = replace(opts, rate_hz=number(rate_hz, "--rate", None, rule_key="togsnav.rate_hz"))
     lat = rig.latitude_deg
     if latitude_deg is not None:
         if not -90 <= latitude_deg <= 90:
-            raise ConfigError("must be within -90..90", "--latitude")
+            raise ConfigError(f"must be within -90..90 degrees, not {latitude_deg!r}", "--latitude")
         lat = float(latitude_deg)
         opts = replace(opts, latitude_deg=lat)
     return replace(
@@ -180,8 +364,8 @@ def as_dict(rig: RigConfig) -> dict:
 
 def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict | None = None):
     """A frozen dataclass ``base`` with the keys of ``d`` replaced, typed like the
-    defaults (tuples keep their length and element type); ``choices`` names the
-    allowed values of string fields."""
+    defaults (tuples keep their length and element type), every number checked
+    against its rule (``RULES``); ``choices`` names the allowed values of string fields."""
     fs = {f.name: f for f in fields(cls)}
     _check(d, set(fs), where, prefix)
     kw = {}
@@ -189,7 +373,7 @@ def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict |
         cur = getattr(base, k)
         key = f"{prefix}{k}"
         if choices and k in choices and v not in choices[k]:
-            raise ConfigError(f"must be one of {', '.join(choices[k])}", where, key)
+            raise ConfigError(f"must be one of {', '.join(choices[k])}, not {v!r}", where, key)
         if isinstance(cur, dict):
             if isinstance(v, list):
                 raise ConfigError(f"is a table keyed by name since dpreplay 0.2 ({', '.join(f'{n} = ...' for n in cur)}); "
@@ -200,42 +384,33 @@ def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict |
             for n, x in v.items():
                 if n not in cur:
                     raise ConfigError(f"unknown name (known: {', '.join(cur)})", where, f"{key}.{n}")
-                x = _typed(x, float, where, f"{key}.{n}")
-                if not (x >= 0):
-                    raise ConfigError("must be >= 0", where, f"{key}.{n}")
-                new[n] = x
+                new[n] = number(x, where, f"{key}.{n}")
             kw[k] = new
-            continue
-        if isinstance(cur, tuple) and cur and all(isinstance(a, bool) for a in cur):
+        elif isinstance(cur, tuple) and cur and all(isinstance(a, bool) for a in cur):
             if not isinstance(v, list) or len(v) != len(cur) or not all(isinstance(a, bool) for a in v):
                 raise ConfigError(f"must be a list of {len(cur)} true/false", where, key)
             kw[k] = tuple(v)
-            continue
-        if isinstance(cur, bool):
+        elif isinstance(cur, bool):
             if not isinstance(v, bool):
                 raise ConfigError(f"must be true or false, not {v!r}", where, key)
+            kw[k] = v
         elif isinstance(cur, tuple):
-            if not isinstance(v, list) or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in v):
-                raise ConfigError(f"must be a list of numbers, not {v!r}", where, key)
-            if cur and len(v) != len(cur):
-                raise ConfigError(f"must have {len(cur)} entries, not {len(v)}", where, key)
-            if any(a < 0 for a in v) and k in ("q", "r", "P0"):
-                raise ConfigError("variances must be >= 0", where, key)
-            v = tuple(float(a) for a in v)
+            kw[k] = tuple(float(a) for a in numbers(v, where, key, n=len(cur) or None))
         elif isinstance(cur, float):
-            v = _typed(v, float, where, key)
+            kw[k] = number(v, where, key)
         elif isinstance(cur, int):
-            v = _typed(v, int, where, key)
+            kw[k] = number(v, where, key, integer=True)
         elif isinstance(cur, str):
-            v = _typed(v, str, where, key)
-        kw[k] = v
+            kw[k] = _typed(v, str, where, key)
+        else:
+            kw[k] = v
     return replace(base, **kw)
 
 
 def estimator_config(d: dict, where: str, variant: str | None = None):
-    from dpreplay.estimators.params import VARIANTS, default_config
+    from dpreplay.estimators.params import DISCRETIZATIONS, VARIANTS, default_config
 
-    est = d.get("estimators", {})
+    est = table(d, "estimators", where)
     v = variant or est.get("variant", "corrected")
     if v not in VARIANTS:
         raise ConfigError(f"must be one of {', '.join(VARIANTS)}", where, "estimators.variant")
@@ -245,11 +420,9 @@ def estimator_config(d: dict, where: str, variant: str | None = None):
     kw = {}
     for s in subs & set(est):
         part = getattr(cfg, s)
-        kw[s] = _from_dataclass(type(part), est[s], where, f"estimators.{s}.", part)
+        kw[s] = _from_dataclass(type(part), est[s], where, f"estimators.{s}.", part, {"discretization": DISCRETIZATIONS})
     if "h_max" in est:
-        kw["h_max"] = _typed(est["h_max"], float, where, "estimators.h_max")
-        if kw["h_max"] <= 0:
-            raise ConfigError("must be > 0", where, "estimators.h_max")
+        kw["h_max"] = number(est["h_max"], where, "estimators.h_max")
     return replace(cfg, **kw)
 
 
@@ -272,48 +445,57 @@ def vehicle_from_dict(d: dict, where: str):
 
     _check(d, {"vehicle", "mass", "damping", "restoring", "thrusters", "outfits"}, where, "")
     kw = {}
-    ms = d.get("mass", {})
+    ms = table(d, "mass", where)
     _check(ms, {"m", "M"}, where, "mass.")
     if "m" in ms:
-        kw["m"] = _typed(ms["m"], float, where, "mass.m")
+        kw["m"] = number(ms["m"], where, "mass.m")
     if "M" in ms:
-        M = np.array(ms["M"], float)
-        if M.shape != (6, 6) or not np.allclose(M, M.T, atol=1e-9) or np.any(np.linalg.eigvalsh(M) <= 0):
-            raise ConfigError("must be a symmetric positive definite 6x6 matrix", where, "mass.M")
+        M = numbers(ms["M"], where, "mass.M", shape=(6, 6))
+        if not np.allclose(M, M.T, atol=1e-9) or np.any(np.linalg.eigvalsh(M) <= 0):
+            raise ConfigError("must be a symmetric positive definite 6x6 matrix (kg, kg m^2)", where, "mass.M")
         kw["M"] = M
-    dm = d.get("damping", {})
+    dm = table(d, "damping", where)
     _check(dm, {"quadratic", "quadratic_negative", "linear"}, where, "damping.")
     for k, attr in (("quadratic", "D_q"), ("quadratic_negative", "D_q_neg"), ("linear", "D_l")):
         if k in dm:
-            a = np.array(dm[k], float)
-            if a.shape != (6,) or np.any(a < 0):
-                raise ConfigError("must be 6 non-negative numbers", where, f"damping.{k}")
-            kw[attr] = a
-    rs = d.get("restoring", {})
+            kw[attr] = numbers(dm[k], where, f"damping.{k}", n=6)
+    rs = table(d, "restoring", where)
     _check(rs, {"g", "rho", "V", "weight_mass", "r_g", "r_b"}, where, "restoring.")
-    g, rho = float(rs.get("g", 9.81)), float(rs.get("rho", 1024.0))
+    g = number(rs.get("g", 9.81), where, "restoring.g")
+    rho = number(rs.get("rho", 1024.0), where, "restoring.rho")
     kw["g"], kw["rho"] = g, rho
     if "V" in rs:
-        kw["B"] = rho * g * float(rs["V"])  # eq. 3.26
+        kw["B"] = rho * g * number(rs["V"], where, "restoring.V")  # eq. 3.26
     if "weight_mass" in rs:
-        kw["W"] = float(rs["weight_mass"]) * g  # eq. 3.25
+        kw["W"] = number(rs["weight_mass"], where, "restoring.weight_mass") * g  # eq. 3.25
     for k in ("r_g", "r_b"):
         if k in rs:
-            kw[k] = np.array(rs[k], float)
-    th = d.get("thrusters", {})
+            kw[k] = numbers(rs[k], where, f"restoring.{k}", n=3)
+    th = table(d, "thrusters", where)
     if th:
-        tp = ThrusterParams()
-        th = dict(th)
-        if "l" in th:
-            th["l"] = list(th["l"])
-        kw["thrusters"] = _from_dataclass(ThrusterParams, th, where, "thrusters.", tp)
+        kw["thrusters"] = _from_dataclass(ThrusterParams, th, where, "thrusters.", ThrusterParams())
+        tp = kw["thrusters"]
+        if tp.map not in ("sine", "table"):
+            raise ConfigError(f"must be one of sine, table, not {tp.map!r}", where, "thrusters.map")
+        if len(tp.table_thrust) != len(tp.table_freq) or (tp.map == "table" and len(tp.table_thrust) < 2):
+            raise ConfigError("table_thrust and table_freq must be lists of the same length (2 or more)", where, "thrusters.table_thrust")
+        if tp.map == "table" and (np.any(np.diff(tp.table_thrust) <= 0) or np.any(np.diff(tp.table_freq) < 0)):
+            raise ConfigError("must increase (N), with table_freq not decreasing (Hz)", where, "thrusters.table_thrust")
     outs = {}
-    for name, o in d.get("outfits", {}).items():
-        _check(o, {"mass", "volume", "r_g", "r_b", "inertia"}, where, f"outfits.{name}.")
-        outs[name] = Outfit(name, float(o["mass"]), float(o["volume"]), tuple(o["r_g"]), tuple(o.get("inertia", (0, 0, 0))),
-                            tuple(o["r_b"]) if "r_b" in o else None)
+    for name, o in table(d, "outfits", where).items():
+        key = f"outfits.{name}"
+        if not isinstance(o, dict):
+            raise ConfigError(f"must be a table, not {o!r}", where, key)
+        _check(o, {"mass", "volume", "r_g", "r_b", "inertia"}, where, f"{key}.")
+        for need in ("mass", "volume", "r_g"):
+            if need not in o:
+                raise ConfigError(f"is missing '{need}'", where, key)
+        outs[name] = Outfit(name, number(o["mass"], where, f"{key}.mass"), number(o["volume"], where, f"{key}.volume"),
+                            tuple(numbers(o["r_g"], where, f"{key}.r_g", n=3)),
+                            tuple(numbers(o.get("inertia", [0.0, 0.0, 0.0]), where, f"{key}.inertia", n=3)),
+                            tuple(numbers(o["r_b"], where, f"{key}.r_b", n=3)) if "r_b" in o else None)
     kw["available_outfits"] = outs
-    kw["name"] = d.get("vehicle", {}).get("name", "vehicle")
+    kw["name"] = _typed(table(d, "vehicle", where).get("name", "vehicle"), str, where, "vehicle.name")
     return VehicleModel(**kw)
 
 
@@ -362,12 +544,18 @@ def replay_settings(config_paths=(), sets=(), variant: str | None = None):
     from dpreplay.model.params import with_outfits
 
     d, where = layered(config_paths, sets)
-    _check(d, {"estimators", "vehicle", "rig", "togsnav", "plc", "control"}, where, "")
+    _check(d, {"estimators", "vehicle", "rig", "togsnav", "plc", "control", "dvl"}, where, "")
     cfg = estimator_config(d, where, variant)
-    veh = dict(d.get("vehicle", {}))
+    control_config(d, where, variant)  # every table is checked, also the ones this command does not use
+    rig_part = {k: d[k] for k in ("rig", "togsnav", "plc", "dvl") if k in d}
+    if rig_part:
+        rig_from_dict(rig_part, where)
+    veh = dict(table(d, "vehicle", where))
     _check(veh, {"name", "outfits", "mass", "damping", "restoring", "thrusters"}, where, "vehicle.")
-    base, bwhere = _vehicle_file(veh.pop("name", "merlin-wr200"))
+    base, bwhere = _vehicle_file(_typed(veh.pop("name", "merlin-wr200"), str, where, "vehicle.name"))
     outfits = veh.pop("outfits", [])
+    if not isinstance(outfits, list) or not all(isinstance(o, str) for o in outfits):
+        raise ConfigError(f"must be a list of outfit names, not {outfits!r}", where, "vehicle.outfits")
     model = vehicle_from_dict(_merge(base, veh), f"{bwhere} + {where}")
     for o in outfits:
         if o not in model.available_outfits:
@@ -379,11 +567,11 @@ def control_config(d: dict, where: str, variant: str | None = None, base_overrid
     """ControlConfig from the [control] table (a fragment changes only what it names)."""
     from dpreplay.control.params import MODES, default_control
 
-    name = variant or d.get("estimators", {}).get("variant", "corrected")
+    name = variant or table(d, "estimators", where).get("variant", "corrected")
     base = default_control(name)
     if base_overrides:
         base = replace(base, **base_overrides)
-    return _from_dataclass(type(base), d.get("control", {}), where, "control.", base, {"mode": MODES})
+    return _from_dataclass(type(base), table(d, "control", where), where, "control.", base, {"mode": MODES})
 
 
 def control_settings(config_paths=(), sets=(), variant: str | None = None, base_overrides: dict | None = None):

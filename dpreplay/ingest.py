@@ -15,9 +15,10 @@ import pandas as pd
 
 from dpreplay.config import RigConfig, as_dict
 from dpreplay.errors import InputError, UsageError
+from dpreplay.io.files import not_a_file
 from dpreplay.parsers.base import ParseResult, nanoseconds, seconds
 from dpreplay.parsers.pd0 import looks_like_pd0, parse_pd0
-from dpreplay.parsers.plc import align_offset, parse_plc
+from dpreplay.parsers.plc import MIN_ALIGN_SAMPLES, align_offset, parse_plc
 from dpreplay.parsers.spec import BUILTIN, builtin_spec, load_spec_file
 from dpreplay.parsers.togsnav import detect_specs, parse_togsnav
 from dpreplay.run import Run, Source
@@ -30,8 +31,20 @@ class Detected:
     why: str = ""
 
 
+MAX_INPUT_BYTES = 64 << 30  # one capture file larger than this is refused (a dive at 10 Hz is < 1 GB)
+
+
 def _read(path: str) -> bytes:
+    """A capture file's bytes. Devices, FIFOs and sockets are refused before they
+    are opened: they have no end (/dev/zero) or block without a writer."""
     try:
+        why = not_a_file(path)
+        if why:
+            raise UsageError(f"{path}: {why}; copy the capture to a file first")
+        st = os.stat(path)
+        if st.st_size > MAX_INPUT_BYTES:
+            raise UsageError(f"{path}: {st.st_size / 2**30:.1f} GiB, more than the {MAX_INPUT_BYTES >> 30} GiB "
+                             "one capture file may have; split it")
         with open(path, "rb") as fh:
             return fh.read()
     except FileNotFoundError:
@@ -162,6 +175,11 @@ def _align_plc(streams: dict, rig: RigConfig) -> dict:
     if sig not in nav.columns:
         return {"aligned_by": f"none ({sig} not in the navigation stream)", "offset_s": 0.0}
     plc = streams["plc"]
+    counts = [int(np.isfinite(df[sig].to_numpy(dtype=float)).sum()) for df in (nav, plc)]
+    if min(counts) < MIN_ALIGN_SAMPLES:
+        return {"aligned_by": f"none (valid {sig} samples: {counts[0]} in the navigation stream, {counts[1]} in the PLC "
+                              f"trace; a cross-correlation needs {MIN_ALIGN_SAMPLES} on each): PLC t starts at 0",
+                "offset_s": 0.0}
     lag = align_offset(nav["t"].to_numpy(), nav[sig].to_numpy(dtype=float), plc["t"].to_numpy(), plc[sig].to_numpy(dtype=float), angle=sig in ("psi", "phi", "theta"))
     return {"aligned_by": f"cross-correlation of {sig}", "offset_s": float(lag)}
 
@@ -186,6 +204,7 @@ def summarize(run: Run) -> dict:
         }
         for s in run.sources
     ]
+    out["time_stamps"] = _stamp_totals(run.sources)
     streams = {}
     for name, df in run.streams.items():
         t = df["t"].to_numpy(dtype=float)
@@ -213,6 +232,18 @@ def summarize(run: Run) -> dict:
         streams[name] = st
     out["streams"] = streams
     return out
+
+
+def _stamp_totals(sources) -> dict:
+    """Rejected logger stamps (reason bad_timestamp; their lines are kept) and clock steps, over the sources."""
+    by: dict = {}
+    steps = []
+    for src in sources:
+        tr = src.stats.get("timestamps_rejected") or {}
+        for k, n in tr.get("by_detail", {}).items():
+            by[k] = by.get(k, 0) + n
+        steps += [{"source": src.id, **c} for c in src.stats.get("clock_steps", [])]
+    return {"rejected": sum(by.values()), "rejected_by_detail": by, "clock_steps": steps}
 
 
 def _lock_stats(t: np.ndarray, lock: np.ndarray) -> dict:

@@ -37,6 +37,8 @@ class Invalid(IntEnum):
     WILD_POINT = 9  # removed by a signal check
     FROZEN = 10  # removed by a signal check
     UNSTABLE = 11  # kept, but the signal stuttered (valid/invalid toggling) here
+    NOT_FINITE = 12  # the source wrote an infinite value, or a number beyond float range (1e400)
+    NO_BLOCK = 13  # the PD0 ensemble lacks the data type (leader) that carries this value
 
 
 def _s(name, unit, frame, group, description, dtype="float64"):

@@ -1,6 +1,22 @@
 import os
 
 import pytest
+from hypothesis import settings
+
+# Every property-based test is seeded: derandomized (the examples follow from the
+# test itself), so a run is reproducible. ``--long`` runs the fuzzing campaign of
+# tests/test_bad_input.py with FUZZ_SCALE times more examples.
+settings.register_profile("seeded", derandomize=True, deadline=None, print_blob=True)
+settings.load_profile("seeded")
+
+
+def pytest_addoption(parser):
+    parser.addoption("--long", action="store_true", help="the long fuzzing campaign (about 20x the examples)")
+
+
+def pytest_configure(config):
+    if config.getoption("--long"):
+        os.environ["DPREPLAY_FUZZ_SCALE"] = "20"
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "datasets")

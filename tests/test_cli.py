@@ -113,7 +113,9 @@ def test_interrupt_and_terminate_leave_no_partial_output(tmp_path):
         d.mkdir()
         p = subprocess.Popen([sys.executable, "-m", "dpreplay", "simulate", "tour", "-o", str(d / "t.log"), "--run",
                               str(d / "t.mcap"), "--duration", "20000", "--seed", "1"],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             # SIGINT default, not ignored as in a job that `cmd &` started
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         time.sleep(4.0)
         p.send_signal(sig)
         _, err = p.communicate(timeout=120)

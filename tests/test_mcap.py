@@ -169,7 +169,7 @@ def test_damage_is_detected(tmp_path):
     with pytest.raises(DamagedFile, match="data section CRC"):
         McapReader(str(q), full=True)
     q.write_bytes(bytes(data[: len(data) // 2]))
-    with pytest.raises(DamagedFile, match="truncated or not MCAP"):
+    with pytest.raises(DamagedFile, match="no MCAP magic at the end \\(truncated\\)"):
         load_run(str(q))
 
 

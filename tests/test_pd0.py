@@ -271,11 +271,11 @@ def test_reference_layer_switched_off_is_not_measured_not_zero():
     assert r.flags["e_wt"].iloc[1] == Invalid.NOT_MEASURED and r.flags["u_wt"].iloc[1] == Invalid.NOT_MEASURED
 
 
-def test_missing_variable_leader_and_short_leaders_are_not_measured():
+def test_missing_variable_leader_is_no_block():
     e = ensemble([_fixed(), _bottom(vel_mm=(10, 10, 0, 0))])
     r = parse_pd0(e)
     for c in ("psi", "phi", "theta", "depth", "pressure"):
-        assert np.isnan(r.table[c].iloc[0]) and r.flags[c].iloc[0] == Invalid.NOT_MEASURED
+        assert np.isnan(r.table[c].iloc[0]) and r.flags[c].iloc[0] == Invalid.NO_BLOCK
 
 
 def waves_packet(n=40) -> bytes:

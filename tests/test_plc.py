@@ -3,7 +3,8 @@ import pandas as pd
 import pytest
 
 from dpreplay.errors import ConfigError
-from dpreplay.parsers.plc import align_offset, mapping_from_dict, parse_plc, unwrap_counter
+from dpreplay.config import mapping_from_dict
+from dpreplay.parsers.plc import align_offset, parse_plc, unwrap_counter
 
 MAP = mapping_from_dict(
     {"plc": {"cycle_s": 0.1, "sync_wrap": 1000, "columns": {

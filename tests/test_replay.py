@@ -141,7 +141,7 @@ def test_cli_simulate_then_replay(tmp_path):
 @pytest.mark.parametrize("args,needle", [
     (["--set", "estimators.nonsense=1"], "estimators.nonsense"),
     (["--set", "estimators.horizontal.q=[1,2]"], "a table keyed by name"),
-    (["--set", "estimators.horizontal.r={u_bt=-1}"], "estimators.horizontal.r.u_bt': must be >= 0"),
+    (["--set", "estimators.horizontal.r={u_bt=-1}"], "estimators.horizontal.r.u_bt': must be a finite number >= 0"),
     (["--set", "estimators.horizontal.r={w_bt=1}"], "unknown name (known: u_bt, v_bt, u_wt, v_wt)"),
     (["--set", "vehicle.outfits=[\"wings\"]"], "unknown outfit"),
 ])

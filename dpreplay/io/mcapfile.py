@@ -45,6 +45,10 @@ class DamagedFile(Exception):
     """A CRC or a record of the file does not check out."""
 
 
+class NotMcap(DamagedFile):
+    """The file is not MCAP at all (the user gave the wrong file)."""
+
+
 def record_dtype(payload: np.dtype) -> np.dtype:
     """Packed Message record + payload of one fixed-size message."""
     return np.dtype(MESSAGE_HEADER + [(n, payload.fields[n][0]) for n in payload.names])
@@ -274,12 +278,17 @@ class McapReader:
         self.path = path
         self.f = open(path, "rb")
         size = os.fstat(self.f.fileno()).st_size
+        head = self.f.read(len(MAGIC))
+        if head != MAGIC:
+            self.f.close()
+            raise NotMcap("not an MCAP file (no MCAP magic at the start)")
         if size < 2 * len(MAGIC) + 29:
-            raise DamagedFile("too short to be an MCAP file")
+            self.f.close()
+            raise DamagedFile("too short to be a whole MCAP file (truncated)")
         self.mm = mmap.mmap(self.f.fileno(), 0, access=mmap.ACCESS_READ)
         mm = self.mm
-        if mm[:8] != MAGIC or mm[-8:] != MAGIC:
-            raise DamagedFile("no MCAP magic at the start or the end (truncated or not MCAP)")
+        if mm[-8:] != MAGIC:
+            raise DamagedFile("no MCAP magic at the end (truncated)")
         foot = size - 8 - 29
         op, length, s_start, o_start, crc = struct.unpack_from("<BQQQI", mm, foot)
         if op != Opcode.FOOTER or length != 20 or not (0 < s_start <= o_start <= foot):
@@ -352,7 +361,10 @@ class McapReader:
             op, length = struct.unpack_from("<BQ", self.mm, m.offset)
             if op != Opcode.METADATA:
                 raise DamagedFile(f"metadata {m.name!r}: the index points at no metadata record")
-            rec = Metadata.read(ReadDataStream(BytesIO(self.mm[m.offset + 9:m.offset + 9 + length])))
+            try:
+                rec = Metadata.read(ReadDataStream(BytesIO(self.mm[m.offset + 9:m.offset + 9 + length])))
+            except Exception:  # noqa: BLE001 - any parse error is a damaged record
+                raise DamagedFile(f"metadata {m.name!r}: the record does not parse") from None
             out[rec.name] = rec.metadata
         return out
 
@@ -373,41 +385,55 @@ class McapReader:
                 return bytes(data)
         return None
 
-    def chunk_records(self, cid: int, verify: bool = True):
-        """The decompressed record bytes of every chunk holding channel ``cid``, in order."""
+    def chunk_records(self, cid: int, verify: bool = True, on_damage=None):
+        """The decompressed record bytes of every chunk holding channel ``cid``, in
+        order. ``on_damage(message)``: called for a damaged chunk, which is then
+        skipped (salvage); without it a damaged chunk raises ``DamagedFile``."""
         for ci in sorted(self.summary.chunks, key=lambda c: c.chunk_start_offset):
             if cid not in ci.message_index_offsets:
                 continue
-            pos = ci.chunk_start_offset
-            op, length = struct.unpack_from("<BQ", self.mm, pos)
-            if op != Opcode.CHUNK:
-                raise DamagedFile(f"chunk at byte {pos}: not a chunk record")
-            t0, t1, usize, ucrc, cl = struct.unpack_from("<QQQII", self.mm, pos + 9)
-            comp = bytes(self.mm[pos + 41:pos + 41 + cl]).decode()
-            dl = struct.unpack_from("<Q", self.mm, pos + 41 + cl)[0]
-            data = self.mm[pos + 49 + cl:pos + 49 + cl + dl]
             try:
-                recs = _decompress(comp, data, usize)
-            except Exception as e:  # noqa: BLE001
-                raise DamagedFile(f"chunk at byte {pos}: does not decompress ({e})") from None
-            if verify and ucrc and zlib.crc32(recs) != ucrc:
-                raise DamagedFile(f"chunk at byte {pos} (channel {self.summary.channels[cid].topic}): CRC mismatch")
+                recs = self._chunk(ci, cid, verify)
+            except (DamagedFile, struct.error, UnicodeDecodeError) as e:
+                if on_damage is None:
+                    raise DamagedFile(str(e)) from None
+                on_damage(str(e))
+                continue
             yield recs
+
+    def _chunk(self, ci, cid: int, verify: bool):
+        pos = ci.chunk_start_offset
+        op, length = struct.unpack_from("<BQ", self.mm, pos)
+        if op != Opcode.CHUNK:
+            raise DamagedFile(f"chunk at byte {pos}: not a chunk record")
+        t0, t1, usize, ucrc, cl = struct.unpack_from("<QQQII", self.mm, pos + 9)
+        comp = bytes(self.mm[pos + 41:pos + 41 + cl]).decode()
+        dl = struct.unpack_from("<Q", self.mm, pos + 41 + cl)[0]
+        data = self.mm[pos + 49 + cl:pos + 49 + cl + dl]
+        try:
+            recs = _decompress(comp, data, usize)
+        except Exception as e:  # noqa: BLE001
+            raise DamagedFile(f"chunk at byte {pos}: does not decompress ({e})") from None
+        if verify and ucrc and zlib.crc32(recs) != ucrc:
+            raise DamagedFile(f"chunk at byte {pos} (channel {self.summary.channels[cid].topic}): CRC mismatch")
+        return recs
 
     def message_count(self, cid: int) -> int:
         st = self.summary.statistics
         return int(st.channel_message_counts.get(cid, 0)) if st else -1
 
-    def fixed_columns(self, cid: int, payload: np.dtype, names, verify: bool = True) -> tuple[np.ndarray, dict]:
+    def fixed_columns(self, cid: int, payload: np.dtype, names, verify: bool = True,
+                      on_damage=None) -> tuple[np.ndarray, dict]:
         """(log times, {field: array}) of a channel of fixed-size messages, only the
-        fields in ``names`` decoded (a strided copy out of each decompressed chunk)."""
+        fields in ``names`` decoded (a strided copy out of each decompressed chunk).
+        ``on_damage``: see ``chunk_records``; the messages of damaged chunks are left out."""
         rd = record_dtype(payload)
         topic = self.summary.channels[cid].topic
         total = self.message_count(cid)
         lt = np.empty(max(total, 0), np.uint64)
         out = {n: np.empty(max(total, 0), payload.fields[n][0]) for n in names}
         k = 0
-        for recs in self.chunk_records(cid, verify):
+        for recs in self.chunk_records(cid, verify, on_damage):
             if len(recs) % rd.itemsize:
                 raise DamagedFile(f"channel {topic}: a chunk is not whole records of its schema")
             arr = np.frombuffer(recs, dtype=rd)
@@ -421,13 +447,15 @@ class McapReader:
                 out[n][k:k + m] = arr[n]
             k += m
         if k != total:
-            raise DamagedFile(f"channel {topic}: {k} messages, the summary counts {total}")
+            if on_damage is None:
+                raise DamagedFile(f"channel {topic}: {k} messages, the summary counts {total}")
+            lt, out = lt[:k], {n: v[:k] for n, v in out.items()}
         return lt, out
 
-    def messages(self, cid: int, verify: bool = True):
+    def messages(self, cid: int, verify: bool = True, on_damage=None):
         """(log time, payload bytes) of a channel of variable-size messages."""
         out = []
-        for recs in self.chunk_records(cid, verify):
+        for recs in self.chunk_records(cid, verify, on_damage):
             pos = 0
             while pos < len(recs):
                 op, length = struct.unpack_from("<BQ", recs, pos)

@@ -16,6 +16,7 @@ Version-1 files (JSON channels + Parquet attachments) load through ``mcap_v1``.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -30,6 +31,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import zstandard
 
+from dpreplay.io.files import atomic_output
 from dpreplay.io.mcapfile import DamagedFile, McapReader, McapWriter
 from dpreplay.parsers.base import nanoseconds, seconds
 from dpreplay.run import Run, Source
@@ -69,39 +71,6 @@ _POSE_DTYPE = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("frame_len", "<u4"), (
 
 class FormatError(ValueError):
     """The file is not a Run this version of dpreplay can read."""
-
-
-#: temporary files being written now: a signal handler removes them before the process exits
-PENDING: set = set()
-
-
-@contextmanager
-def atomic_output(path: str):
-    """Write to a temporary file next to ``path`` and rename it into place."""
-    d = os.path.dirname(os.path.abspath(path))
-    tmp = os.path.join(d, f".{os.path.basename(path)}.tmp-{os.getpid()}")
-    PENDING.add(tmp)
-    try:
-        with open(tmp, "wb") as fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    finally:
-        PENDING.discard(tmp)
-
-
-def remove_pending() -> None:
-    """Remove every temporary output still being written (from a signal handler)."""
-    for tmp in list(PENDING):
-        try:
-            os.remove(tmp)
-        except OSError:
-            pass
 
 
 # ------------------------------------------------------------------ schemas
@@ -277,14 +246,38 @@ def _decode_events(msgs) -> pd.DataFrame:
                          "detail": rows["detail"]})
 
 
-def load_run(path: str, raw: bool = True, streams=None, columns=None, verify: bool = True) -> Run:
+def load_run(path: str, raw: bool = True, streams=None, columns=None, verify: bool = True, salvage: bool = False) -> Run:
     """Read a Run file. ``streams``: only these streams; ``columns``: only these columns
     (in every stream that has them; ``t`` and the flags of the loaded columns always come).
-    ``raw=False`` skips the source bytes. Version-1 files load through their own reader."""
+    ``raw=False`` skips the source bytes. Version-1 files load through their own reader.
+
+    ``verify``: every CRC the file has (summary, data section, chunks,
+    attachments) and every source's bytes against their
+    sha256; a damaged part raises ``DamagedFile`` naming it. ``salvage``: load what
+    verifies instead, leaving out damaged chunks (their samples) and sources, and
+    list what was left out in ``meta["salvaged"]``."""
+    notes: list[str] = []
+    on_damage = notes.append if salvage else None
     try:
         r = McapReader(path, verify=verify)
+        if verify:  # 0.5 s per GB: cheap next to decoding, and it covers the metadata records
+            try:
+                r.verify_data_section()
+            except DamagedFile as e:
+                if not salvage:
+                    r.close()
+                    raise
+                notes.append(str(e))
+        return _load(path, r, raw, streams, columns, verify, on_damage, notes)
     except DamagedFile as e:
-        raise DamagedFile(f"{path}: {e}") from None
+        raise type(e)(f"{path}: {e}") from None
+    except (struct.error, UnicodeDecodeError, json.JSONDecodeError, KeyError, ValueError, zstandard.ZstdError) as e:
+        if isinstance(e, KeyError) and str(e).startswith(f"'{path}: no stream"):
+            raise
+        raise DamagedFile(f"{path}: damaged ({type(e).__name__}: {e})") from None
+
+
+def _load(path, r, raw, streams, columns, verify, on_damage, notes) -> Run:
     with r:
         md = r.metadata()
         top = md.get("dpreplay.run")
@@ -313,7 +306,7 @@ def load_run(path: str, raw: bool = True, streams=None, columns=None, verify: bo
             keep = [x for x in layout if x[1] == "t" or want_cols is None
                     or (x[1][4:] if x[1].startswith("why:") else x[1]) in want_cols]
             cid = topics[m["topic"]].id
-            lt, cols = r.fixed_columns(cid, payload_dtype(layout), [f for f, _, _ in keep], verify)
+            lt, cols = r.fixed_columns(cid, payload_dtype(layout), [f for f, _, _ in keep], verify, on_damage)
             df = pd.DataFrame({"t": seconds(cols["t_ns"])} | {c: cols[f] for f, c, _ in keep[1:] if not c.startswith("why:")},
                               copy=False)
             why = {c[4:]: cols[f] for f, c, _ in keep if c.startswith("why:")}
@@ -324,25 +317,56 @@ def load_run(path: str, raw: bool = True, streams=None, columns=None, verify: bo
             if missing:
                 raise KeyError(f"{path}: no stream {', '.join(missing)} (streams: "
                                f"{', '.join(k[16:] for k in md if k.startswith('dpreplay.stream.'))})")
-        events = _decode_events(r.messages(topics["/events"].id, verify)) if "/events" in topics else None
-        rej_bytes = r.attachment("rejections.parquet", verify)
+        events = _decode_events(r.messages(topics["/events"].id, verify, on_damage)) if "/events" in topics else None
+        rej_bytes = _attachment(r, "rejections.parquet", verify, notes if on_damage else None)
         rejections = pq.read_table(io.BytesIO(rej_bytes)).to_pandas() if rej_bytes is not None else None
         sources = []
         for sid in meta.get("source_order", []):
             m = md[f"dpreplay.source.{sid}"]
             data = b""
             if raw:
-                blob = r.attachment(m["raw"], verify)
-                if blob is None:
-                    raise DamagedFile(f"{path}: the raw bytes of source {sid} ({m['raw']}) are missing")
-                data = zstandard.ZstdDecompressor().decompress(blob, max_output_size=int(m["size"]))
+                data = _source_bytes(r, sid, m, verify)
+                if isinstance(data, DamagedFile):
+                    if on_damage is None:
+                        raise data
+                    notes.append(f"{data}: the source's raw bytes are left out")
+                    data = b""
             sources.append(Source(sid, m["path"], m["kind"], m["sha256"], int(m["size"]), json.loads(m["stats"]), data))
     if rejections is None:
         rejections = pd.DataFrame({"source": [], "position": [], "reason": [], "detail": []})
+    if notes:
+        meta["salvaged"] = notes
     run = Run(out_s, out_f, rejections, tuple(sources), meta)
     if events is not None:
         run = Run(out_s, out_f, rejections, tuple(sources), meta, events)
     return run
+
+
+def _attachment(r: McapReader, name: str, verify: bool, notes: list | None) -> bytes | None:
+    try:
+        return r.attachment(name, verify)
+    except DamagedFile as e:
+        if notes is None:
+            raise
+        notes.append(f"{e}: left out")
+        return None
+
+
+def _source_bytes(r: McapReader, sid: str, m: dict, verify: bool):
+    """A source's raw bytes, checked against their size and sha256 (a ``DamagedFile`` returned, not raised)."""
+    try:
+        blob = r.attachment(m["raw"], verify)
+    except DamagedFile as e:
+        return e
+    if blob is None:
+        return DamagedFile(f"the raw bytes of source {sid} ({m['raw']}) are missing")
+    try:
+        data = zstandard.ZstdDecompressor().decompress(blob, max_output_size=int(m["size"]))
+    except zstandard.ZstdError as e:
+        return DamagedFile(f"the raw bytes of source {sid} do not decompress ({e})")
+    if verify and (len(data) != int(m["size"]) or hashlib.sha256(data).hexdigest() != m["sha256"]):
+        return DamagedFile(f"the raw bytes of source {sid} ({m['path']}) do not match their recorded size and sha256")
+    return data
 
 
 def summary(path: str) -> dict:

@@ -436,21 +436,25 @@ def records_to_result(records, n_bytes: int, source: str, min_beams: int = 0, mo
         flags[name] = code.astype(np.int8)
 
     has_var = np.array(["variable" in r for r in recs], dtype=bool)
+
+    def put_var(name, values, key, bad=None):  # an ensemble without a variable leader: NO_BLOCK
+        put(name, values, _present(recs, "variable", key), bad)
+        flags[name][~has_var] = Invalid.NO_BLOCK
     t_abs = _col(recs, "variable", "time")
     heading = _col(recs, "variable", "heading")
     psi = np.mod(np.deg2rad(heading - mounting_yaw_deg), 2 * np.pi)
     theta = np.deg2rad(_col(recs, "variable", "pitch"))  # RDI pitch: beam 3 up = bow up (SNAME)
     phi = np.deg2rad(_col(recs, "variable", "roll"))
-    put("ensemble", _col(recs, "variable", "ensemble"), _present(recs, "variable", "ensemble"))
-    put("psi", psi, _present(recs, "variable", "heading"))
-    put("theta", theta, _present(recs, "variable", "pitch"))
-    put("phi", phi, _present(recs, "variable", "roll"))
-    put("sound_speed", _col(recs, "variable", "sound_speed"), _present(recs, "variable", "sound_speed"))
-    put("water_temperature", _col(recs, "variable", "temperature"), _present(recs, "variable", "temperature"))
-    put("salinity", _col(recs, "variable", "salinity"), _present(recs, "variable", "salinity"))
+    put_var("ensemble", _col(recs, "variable", "ensemble"), "ensemble")
+    put_var("psi", psi, "heading")
+    put_var("theta", theta, "pitch")
+    put_var("phi", phi, "roll")
+    put_var("sound_speed", _col(recs, "variable", "sound_speed"), "sound_speed")
+    put_var("water_temperature", _col(recs, "variable", "temperature"), "temperature")
+    put_var("salinity", _col(recs, "variable", "salinity"), "salinity")
     pr = _col(recs, "variable", "pressure_dapa")
-    put("pressure", pr * 1e-3, _present(recs, "variable", "pressure_dapa"))  # deca-pascal -> dbar
-    put("depth", _col(recs, "variable", "transducer_depth"), _present(recs, "variable", "transducer_depth"))
+    put_var("pressure", pr * 1e-3, "pressure_dapa")  # deca-pascal -> dbar
+    put_var("depth", _col(recs, "variable", "transducer_depth"), "transducer_depth")
     for k in range(1, 5):
         r = _col(recs, "bt", f"range_cm_{k}")
         pres = ~np.isnan(r)

@@ -35,8 +35,10 @@ import pandas as pd
 
 from dpreplay.errors import ConfigError
 from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame, seconds
-from dpreplay.signals import CATALOGUE
+from dpreplay.signals import Invalid
 
+NAN_WORDS = ("nan", "-nan", "+nan")  # what a PLC or a spreadsheet writes for not-a-number
+MIN_ALIGN_SAMPLES = 4  # valid samples on each side that a cross-correlation needs
 TIME_COLUMNS = ("time", "time_ms", "time[ms]", "sample", "t")
 
 
@@ -57,31 +59,6 @@ class PlcMapping:
     @property
     def sync_column(self) -> str | None:
         return next((c for c, m in self.columns.items() if m.signal == "sync"), None)
-
-
-def mapping_from_dict(d: dict, where: str) -> PlcMapping:
-    plc = d.get("plc", d)
-    allowed = {"cycle_s", "sync_wrap", "columns"}
-    for k in plc:
-        if k not in allowed:
-            raise ConfigError(f"unknown key (allowed: {', '.join(sorted(allowed))})", where, f"plc.{k}")
-    cols = {}
-    for name, spec in (plc.get("columns") or {}).items():
-        if not isinstance(spec, dict) or "signal" not in spec:
-            raise ConfigError("each column needs { signal = ..., scale = ..., unit = ... }", where, f"plc.columns.{name}")
-        for k in spec:
-            if k not in ("signal", "scale", "unit", "align"):
-                raise ConfigError("unknown key (allowed: signal, scale, unit, align)", where, f"plc.columns.{name}.{k}")
-        sig = spec["signal"]
-        if sig not in CATALOGUE and not sig.startswith("plc_"):
-            raise ConfigError(f"signal '{sig}' is not in the catalogue (use a plc_ prefix for other values)", where, f"plc.columns.{name}")
-        cols[str(name)] = ColumnMap(sig, float(spec.get("scale", 1.0)), str(spec.get("unit", "")), bool(spec.get("align", False)))
-    m = PlcMapping(cols, float(plc.get("cycle_s", 0.1)), int(plc.get("sync_wrap", 65536)))
-    if m.sync_column is None:
-        raise ConfigError("no column is mapped to signal 'sync': traces cannot be merged", where, "plc.columns")
-    if m.cycle_s <= 0:
-        raise ConfigError("must be > 0", where, "plc.cycle_s")
-    return m
 
 
 def unwrap_counter(x: np.ndarray, wrap: int) -> np.ndarray:
@@ -120,27 +97,51 @@ def read_trace(data: bytes, source: str, mapping: PlcMapping) -> tuple[pd.DataFr
             continue
         good_lines.append(ln)
         good_idx.append(i + 1)
-    df = pd.read_csv(io.StringIO("\n".join(good_lines)), header=None, names=header, dtype=str) if good_lines else pd.DataFrame(columns=header)
+    df = pd.read_csv(io.StringIO("\n".join(good_lines)), header=None, names=header, dtype=str,
+                     keep_default_na=False) if good_lines else pd.DataFrame(columns=header)
     num = df.apply(lambda c: pd.to_numeric(c.str.strip(), errors="coerce"))
-    bad = (num.isna() & df.notna() & (df.apply(lambda c: c.str.strip()) != "")).any(axis=1).to_numpy()
+    text = df.apply(lambda c: c.str.strip().str.lower())
+    bad = (num.isna() & (text != "") & ~text.isin(NAN_WORDS)).any(axis=1).to_numpy()
     for ln in np.asarray(good_idx)[bad]:
         rej_pos.append(int(ln))
         rej_reason.append("unparseable_number")
         rej_detail.append("")
-    num = num[~bad].reset_index(drop=True)
-    out = pd.DataFrame({"line": np.asarray(good_idx, dtype=np.int64)[~bad]})
-    for col in header:
-        m = mapping.columns.get(col)
-        if m is None:
-            if col.lower() not in TIME_COLUMNS:
-                out[f"plc_{col}"] = num[col].to_numpy(dtype=float)
-            continue
-        out[m.signal] = num[col].to_numpy(dtype=float) * (1.0 if m.signal == "sync" else m.scale)
     sync_col = mapping.sync_column
     if sync_col not in header:
         raise ConfigError(f"the trace has no column '{sync_col}' (columns: {', '.join(header)})", source)
+    idx = np.asarray(good_idx, dtype=np.int64)
+    sync = num[sync_col].to_numpy(dtype=float)
+    no_sync = ~bad & ~(np.isfinite(sync) & (sync == np.round(sync)) & (np.abs(sync) < 2.0 ** 53))
+    for ln in idx[no_sync]:
+        rej_pos.append(int(ln))
+        rej_reason.append("bad_row")
+        rej_detail.append(f"no whole-number sync value in column {sync_col}")
+    keep = ~bad & ~no_sync
+    num, raw = num[keep].reset_index(drop=True), df[keep].reset_index(drop=True)
+    out = pd.DataFrame({"line": idx[keep]})
+    for col in header:
+        m = mapping.columns.get(col)
+        if m is None and col.lower() in TIME_COLUMNS:
+            continue
+        name = m.signal if m is not None else f"plc_{col}"
+        x = num[col].to_numpy(dtype=float) * (1.0 if m is None or m.signal == "sync" else m.scale)
+        why = value_flags(raw[col], x)
+        out[name] = np.where(why == 0, x, np.nan)
+        if name != "sync":
+            out[f"why_{name}"] = why
     rej = rejections_frame(rej_pos, rej_reason, rej_detail).sort_values("position").reset_index(drop=True)
     return out, rej, len(lines)
+
+
+def value_flags(raw: pd.Series, x: np.ndarray) -> np.ndarray:
+    """Why each PLC value is not valid (0: valid): an empty field, "nan" written
+    by the PLC, or an infinite value (written as inf, or beyond float range: 1e400)."""
+    r = raw.fillna("").astype(str).str.strip().str.lower().to_numpy(str)
+    why = np.zeros(len(x), np.int8)
+    why[~np.isfinite(x)] = Invalid.NOT_FINITE
+    why[np.isin(r, NAN_WORDS)] = Invalid.NAN_IN_SOURCE
+    why[r == ""] = Invalid.EMPTY_FIELD
+    return why
 
 
 def merge_traces(traces: list[pd.DataFrame], mapping: PlcMapping) -> tuple[pd.DataFrame, dict]:
@@ -197,8 +198,24 @@ def parse_plc(files: list[tuple[str, bytes]], mapping: PlcMapping) -> ParseResul
     stats["files"] = per_file
     align = [m.signal for m in mapping.columns.values() if m.align]
     stats["align_signals"] = align
-    fl = pd.DataFrame(index=table.index)
+    table, fl = split_flags(table)
     return ParseResult(",".join(n for n, _ in files), "plc", table, fl, rej, stats, None, "sync_counter")
+
+
+def split_flags(table: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The merged trace's ``why_<signal>`` columns as the flag table; a value NaN
+    without a reason there (a cycle another trace has and this one lacks) is
+    NOT_MEASURED."""
+    whys = [c for c in table.columns if c.startswith("why_")]
+    fl = {}
+    for c in whys:
+        name = c[4:]
+        w = table[c].to_numpy(dtype=float)
+        miss = table[name].isna().to_numpy()
+        code = np.where(np.isnan(w), np.where(miss, Invalid.NOT_MEASURED, Invalid.VALID), w).astype(np.int8)
+        if code.any():
+            fl[name] = code
+    return table.drop(columns=whys), pd.DataFrame(fl, index=table.index)
 
 
 def align_offset(t_ref: np.ndarray, x_ref: np.ndarray, t: np.ndarray, x: np.ndarray, max_lag_s: float = 600.0, dt: float = 0.1, angle: bool = False) -> float:
@@ -206,7 +223,7 @@ def align_offset(t_ref: np.ndarray, x_ref: np.ndarray, t: np.ndarray, x: np.ndar
     increments on a common grid (angles are unwrapped first)."""
     ok_r, ok = np.isfinite(x_ref), np.isfinite(x)
     t_ref, x_ref, t, x = t_ref[ok_r], x_ref[ok_r], t[ok], x[ok]
-    if len(t_ref) < 4 or len(t) < 4:
+    if len(t_ref) < MIN_ALIGN_SAMPLES or len(t) < MIN_ALIGN_SAMPLES:
         raise ValueError("too few samples to align")
     g_ref = np.arange(t_ref[0], t_ref[-1], dt)
     g = np.arange(t[0], t[-1], dt)

@@ -30,7 +30,7 @@ def save(fig, path: str) -> None:
     """Write a figure atomically (format from the extension)."""
     import os
 
-    from dpreplay.io.mcapio import atomic_output
+    from dpreplay.io.files import atomic_output
 
     ext = os.path.splitext(path)[1].lstrip(".").lower() or "png"
     with atomic_output(path) as fh:

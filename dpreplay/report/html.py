@@ -1,11 +1,13 @@
 """Self-contained HTML: figures embedded as base64 PNG, no network, and every
-text from a log escaped (a log cannot inject markup)."""
+text from a log or plan escaped (a log cannot inject markup); the same for
+Markdown (``md_text``, ``md_code``), whose renderers pass raw HTML through."""
 
 from __future__ import annotations
 
 import base64
 import html
 import io
+import re
 
 CSS = """body{font-family:system-ui,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222}
 h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.6em}
@@ -17,6 +19,34 @@ code{background:#f5f5f5;padding:0 .2em}"""
 
 def esc(x) -> str:
     return html.escape(str(x), quote=True)
+
+
+_MD_SPECIAL = str.maketrans({c: "\\" + c for c in "\\`*[]|"})
+_MD_TAG = re.compile(r"<(?=[A-Za-z/!?])")
+_MD_AMP = re.compile(r"&(?=#?\w+;)")
+_MD_BLOCK = re.compile(r"^([#>+=-]|\d+[.)])")
+
+
+def md_text(x) -> str:
+    """Text for Markdown: on one line; an entity for every < that could open an
+    HTML tag and every & that could start an entity; the characters of links,
+    images, code, emphasis and tables backslash-escaped, and a leading block
+    marker (#, >, -, 1.) too: a plan cannot add markup ("<= 0.05" stays as it is)."""
+    one = " ".join(str(x).split())
+    out = _MD_AMP.sub("&amp;", one)
+    out = _MD_TAG.sub("&lt;", out).translate(_MD_SPECIAL)
+    return _MD_BLOCK.sub(r"\\\1", out)
+
+
+def md_code(x) -> str:
+    """An inline code span holding ``x`` literally (fenced with more backticks than it holds)."""
+    one = " ".join(str(x).split())
+    ticks = 1
+    while "`" * ticks in one:
+        ticks += 1
+    fence = "`" * ticks
+    pad = " " if one.startswith("`") or one.endswith("`") else ""
+    return f"{fence}{pad}{one}{pad}{fence}"
 
 
 def fig_tag(fig, caption: str = "", alt: str = "") -> str:

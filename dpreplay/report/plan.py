@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from dpreplay.errors import ConfigError
-from dpreplay.report.html import esc, page
+from dpreplay.report.html import esc, md_code, md_text, page
 
 
 @dataclass(frozen=True)
@@ -115,15 +115,17 @@ def plan_html(plan: Plan) -> str:
 
 
 def plan_markdown(plan: Plan) -> str:
-    out = [f"# {plan.title}", ""]
+    t_, c_ = md_text, md_code
+    out = [f"# {t_(plan.title)}", ""]
     if plan.site:
-        out += [plan.site, ""]
+        out += [t_(plan.site), ""]
     if plan.notes:
-        out += [plan.notes, ""]
+        out += [t_(plan.notes), ""]
     for n, t in enumerate(plan.tests, 1):
-        out += [f"## {n}. {t.name} (`{t.id}`)", "", f"**Purpose.** {t.purpose}", "", f"**Set-up.** {t.setup}", "", "**Procedure**", ""]
-        out += [f"- [ ] {s}" for s in t.procedure]
-        out += ["", "**Log:** " + ", ".join(f"`{s}`" for s in t.log), "", "**Acceptance**", ""]
-        out += [f"- {_crit_text(c)}" for c in t.criteria]
+        out += [f"## {n}. {t_(t.name)} ({c_(t.id)})", "", f"**Purpose.** {t_(t.purpose)}", "",
+                f"**Set-up.** {t_(t.setup)}", "", "**Procedure**", ""]
+        out += [f"- [ ] {t_(s)}" for s in t.procedure]
+        out += ["", "**Log:** " + ", ".join(c_(s) for s in t.log), "", "**Acceptance**", ""]
+        out += [f"- {t_(_crit_text(c))}" for c in t.criteria]
         out += ["", "**Notes, time, run file:**", "", "_" * 40, ""]
     return "\n".join(out) + "\n"

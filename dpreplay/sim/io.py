@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from dpreplay.io.mcapio import atomic_output
+from dpreplay.io.files import atomic_output
 
 
 def _write_text(path: str, text: str) -> None:

@@ -5,14 +5,25 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from dpreplay.errors import InputError, UsageError
 from dpreplay.replay import estimator_inputs, replay
 
 
-def truth_on(df: pd.DataFrame, truth: pd.DataFrame) -> dict:
-    """Truth columns interpolated onto a Run's estimator time base."""
+TRUTH_COLUMNS = ("t", "N", "E", "u_s", "v_s", "D", "D_dot")
+
+
+def truth_on(df: pd.DataFrame, truth: pd.DataFrame, name: str = "--truth") -> dict:
+    """Truth columns interpolated onto a Run's estimator time base (the table
+    ``simulate`` writes as LOG.truth.csv: t [s], N, E [m], u_s, v_s [m/s], D [m], D_dot [m/s])."""
+    missing = [c for c in TRUTH_COLUMNS if c not in truth.columns]
+    if missing:
+        raise UsageError(f"{name}: not a truth table: no column {', '.join(missing)} (it needs {', '.join(TRUTH_COLUMNS)}, "
+                         "as simulate's LOG.truth.csv)")
+    tt = pd.to_numeric(truth["t"], errors="coerce").to_numpy(float)
+    if len(tt) < 2 or not np.isfinite(tt).all() or (np.diff(tt) <= 0).any():
+        raise UsageError(f"{name}: column t must be at least two finite, increasing times in seconds")
     t = df["t"].to_numpy(float)
-    return {c: np.interp(t, truth["t"].to_numpy(float), truth[c].to_numpy(float))
-            for c in ("N", "E", "u_s", "v_s", "D", "D_dot") if c in truth.columns}
+    return {c: np.interp(t, tt, pd.to_numeric(truth[c], errors="coerce").to_numpy(float)) for c in TRUTH_COLUMNS[1:]}
 
 
 def dynamics_table(run, cfg, model, window_s: float = 1.0) -> pd.DataFrame:
@@ -27,6 +38,8 @@ def dynamics_table(run, cfg, model, window_s: float = 1.0) -> pd.DataFrame:
     noise), which biases the thrust gain. Over a second both effects are small."""
     out = replay(run, cfg, model, smooth=True)
     inp = estimator_inputs(out)
+    if "smoothed" not in out.streams or not np.isfinite(inp.get("u_bt", pd.Series(dtype=float)).to_numpy(float)).any():
+        raise InputError("nothing to fit the damping from: the Run has no bottom-track velocity (u_bt, v_bt)")
     s = out.streams["smoothed"]
     t = inp["t"].to_numpy(float)
     psi = np.unwrap(np.nan_to_num(inp["psi"].to_numpy(float)))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from dpreplay.errors import UsageError
+from dpreplay.errors import InputError, UsageError
 from dpreplay.tune import FitResult
 
 
@@ -33,6 +33,7 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
         from dpreplay.replay import resolution_of
 
         inputs = [estimator_inputs(r) for r in runs]
+        _something_measured(inputs, ("u_bt", "v_bt", "u_wt", "v_wt", "depth", "altitude"), "Q and R")
         tr = [truth_on(df, t) for df, t in zip(inputs, truths)] if truths else None
         return fit_ekf(inputs, cfg, model, tr, [estimator_inputs(r) for r in holdout or []], seed,
                        [resolution_of(r) for r in runs])
@@ -67,6 +68,13 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
 
         return fit_controller(ctrl, model, seed, est=cfg)
     raise UsageError(f"unknown target '{target}'")
+
+
+def _something_measured(inputs: list, signals: tuple, what: str) -> None:
+    """Refuse a fit with no measurement at all: its answer would be the starting point, called a fit."""
+    n = sum(int(np.isfinite(df[c].to_numpy(float)).sum()) for df in inputs for c in signals if c in df)
+    if n == 0:
+        raise InputError(f"nothing to fit {what} from: no valid {', '.join(signals)} sample in the Runs given")
 
 
 def _scaled_map(model, k: float, n: int = 41) -> dict:
