@@ -143,12 +143,14 @@ def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
     save_run(run, output)
     s = summarize(run)
     if as_json:
-        click.echo(json.dumps(s, indent=2, default=str))
-        return
-    click.echo(f"wrote {output}")
-    _print_counts(s)
+        click.echo(json.dumps(s, indent=2, default=str, allow_nan=False))
+    else:
+        click.echo(f"wrote {output}")
+        _print_counts(s)
     if s["lines_accepted"] == 0:
-        click.echo("warning: no line of the input was accepted; see the reasons above", err=True)
+        click.echo(f"dpreplay: no line of {', '.join(raw)} was accepted ({'see the reasons above' if not as_json else 'rejected_by_reason'}); "
+                   f"{output} holds the raw bytes and the rejections only", err=True)
+        sys.exit(1)
 
 
 def _print_counts(s: dict) -> None:
@@ -247,9 +249,15 @@ def _only(path: str, cols, on) -> tuple[dict, dict | None]:
 
 
 def _not_an_input(output, *inputs) -> None:
-    """Refuse an output path that is one of the inputs (also through a link or another spelling)."""
+    """Refuse, before any work, an output path that is one of the inputs (also
+    through a link or another spelling) or whose folder does not exist."""
     if not output or output == "-":
         return
+    folder = os.path.dirname(os.path.abspath(output))
+    if not os.path.isdir(folder):
+        raise click.UsageError(f"{output}: the folder {folder} does not exist (create it first)")
+    if not os.access(folder, os.W_OK):
+        raise click.UsageError(f"{output}: the folder {folder} is not writable")
     for i in inputs:
         if not i:
             continue
@@ -423,6 +431,8 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
         raise click.UsageError(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)})")
     if not output:
         raise click.UsageError("give -o LOG, the TOGSNAV log to write")
+    _not_an_input(output, *configs)
+    _not_an_input(run_out, *configs)
     from dpreplay.sim.io import write_simulation
 
     written = write_simulation(SCENARIOS[scenario], output, seed=seed, duration_s=duration, rate_hz=rate,
@@ -494,19 +504,28 @@ def replay(run, output, configs, sets, variant, smooth, control_mode, no_control
         click.echo(f"  control      modes: {modes}; thrusters saturated {100 * c['saturated_share']:.1f}% of samples")
 
 
+def _fmt(x, spec: str, scale: float = 1.0) -> str:
+    """A figure for the terminal; n/a for a value the diagnostics could not give (None, NaN)."""
+    if x is None or not np.isfinite(x):
+        return "n/a"
+    return format(scale * x, spec)
+
+
 def _print_diagnostics(d: dict) -> None:
     for k in ("bottom_track", "water_track", "depth", "altitude"):
         m = d.get(k, {})
         if not m.get("updates"):
             click.echo(f"  {k:12s} no updates")
             continue
-        wh = ", ".join(f"{n} rho1 {w.get('rho_1', float('nan')):+.2f} {w['whiteness_level']}" for n, w in m["whiteness"].items())
-        click.echo(f"  {k:12s} {m['updates']:>7} updates, NIS > chi2 95%: {100 * m['nis_outside_share']:5.1f}% "
-                   f"[{m['nis_outside_level']}], mean NIS {m['nis_mean']:.2f}, longest gap {m['longest_gap_s']:.1f} s; {wh}")
+        wh = ", ".join(f"{n} rho1 {_fmt(w.get('rho_1'), '+.2f')} {w['whiteness_level']}" for n, w in m["whiteness"].items())
+        click.echo(f"  {k:12s} {m['updates']:>7} updates, NIS > chi2 95%: {_fmt(m['nis_outside_share'], '5.1f', 100)}% "
+                   f"[{m['nis_outside_level']}], mean NIS {_fmt(m['nis_mean'], '.2f')}, longest gap "
+                   f"{_fmt(m['longest_gap_s'], '.1f')} s; {wh}")
     dv = d.get("dvl", {})
     if dv:
-        click.echo(f"  DVL logic    suitable {100 * dv['suitable_share']:.1f}%, dead reckoning {dv['dead_reckoning_s']:.1f} s "
-                   f"[{dv['dead_reckoning_level']}], unsuitable {dv['unsuitable_s']:.1f} s [{dv['unsuitable_level']}]")
+        click.echo(f"  DVL logic    suitable {_fmt(dv['suitable_share'], '.1f', 100)}%, dead reckoning "
+                   f"{_fmt(dv['dead_reckoning_s'], '.1f')} s [{dv['dead_reckoning_level']}], unsuitable "
+                   f"{_fmt(dv['unsuitable_s'], '.1f')} s [{dv['unsuitable_level']}]")
     if d.get("checks"):
         click.echo("  checks       " + ", ".join(f"{k} {v} samples" for k, v in d["checks"].items()))
     if not any(d.get(k, {}).get("updates") for k in ("bottom_track", "water_track", "depth", "altitude")):
@@ -532,6 +551,9 @@ def capability(output, failed, directions, configs, sets, as_json):
     Example:
       dpreplay capability -o capability.png --failed 5
     """
+    _not_an_input(output, *configs)
+    if output and not output.lower().endswith((".png", ".svg", ".pdf")):
+        raise click.UsageError(f"{output}: the polar plot is written as .png, .svg or .pdf")
     from dpreplay.config import replay_settings
     from dpreplay.control.capability import capability as cap
 
@@ -695,6 +717,7 @@ def report_plan(plan_file, output):
     """The test plan as the document a team takes to sea: ordered tests, a
     checklist per procedure, what to log (signal names), acceptance criteria,
     space for notes. Without PLAN_FILE: the ch. 8 programme of the thesis."""
+    _not_an_input(output, *([plan_file] if plan_file else []))
     from dpreplay.io.files import atomic_output
     from dpreplay.report.plan import plan_html, plan_markdown
 

@@ -1,7 +1,8 @@
 """TOML configuration loaded into frozen, typed objects.
 
-Unknown keys are rejected with a message naming the key and the file. A rig file
-describes the site and the sources of a dive::
+Unknown keys are rejected with a message naming the key and the file, and
+every number is checked against its rule (``RULES``: finite, range, unit). A
+rig file describes the site and the sources of a dive::
 
     [rig]
     name = "Merlin WR200 at Sirevaag"
@@ -12,6 +13,9 @@ describes the site and the sources of a dive::
     rate_hz = 10.0
     depth_units = "dbar"       # firmware 1.1.5 prints decibar; "m" if yours prints metres
     gyro_units = "rad/sample"  # app. F Table 10; "rad/s" if the thesis text is right for yours
+    plausible_from = "1990-01-01"  # logger stamps outside these dates are rejected (bad_timestamp)
+    plausible_to = "2100-01-01"
+    max_clock_jump_s = 86400.0  # a longer forward step of the logger clock is a discontinuity, not a gap
 
     [plc]                      # mapping of PLC data-trace columns, see parsers/plc.py
     cycle_s = 0.1
@@ -120,13 +124,13 @@ RULES: dict[str, Bound] = {
     "thrusters.map_b": Bound(lo=0.0, lo_open=True, unit="1/N"),
     "thrusters.table_*": Bound(lo=0.0),
     "thrusters.thrust_gain_fitted": Bound(lo=0.0, lo_open=True),
-    "mass.m": Bound(lo=0.0, lo_open=True, unit="kg"),
+    "mass.m": Bound(lo=0.0, lo_open=True, hi=1e8, unit="kg"),
     "mass.M": FINITE,
     "damping.*": Bound(lo=0.0, unit="N s^2/m^2 or N s/m"),
     "restoring.g": Bound(lo=0.0, lo_open=True, unit="m/s^2"),
     "restoring.rho": Bound(lo=0.0, lo_open=True, unit="kg/m^3"),
-    "restoring.V": Bound(lo=0.0, lo_open=True, unit="m^3"),
-    "restoring.weight_mass": Bound(lo=0.0, lo_open=True, unit="kg"),
+    "restoring.V": Bound(lo=0.0, lo_open=True, hi=1e4, unit="m^3"),
+    "restoring.weight_mass": Bound(lo=0.0, lo_open=True, hi=1e8, unit="kg"),
     "outfits.*.mass": Bound(lo=0.0, unit="kg"),
     "outfits.*.volume": Bound(lo=0.0, unit="m^3"),
     "outfits.*.inertia": Bound(lo=0.0, unit="kg m^2"),
@@ -541,6 +545,8 @@ def layered(config_paths=(), sets=()) -> tuple[dict, str]:
 
 def replay_settings(config_paths=(), sets=(), variant: str | None = None):
     """(EstimatorConfig, VehicleModel) from config files (later ones win), --set and --variant."""
+    import numpy as np
+
     from dpreplay.model.params import with_outfits
 
     d, where = layered(config_paths, sets)
@@ -560,7 +566,12 @@ def replay_settings(config_paths=(), sets=(), variant: str | None = None):
     for o in outfits:
         if o not in model.available_outfits:
             raise ConfigError(f"unknown outfit '{o}' (known: {', '.join(model.available_outfits)})", where, "vehicle.outfits")
-    return cfg, with_outfits(model, outfits)
+    model = with_outfits(model, outfits)
+    derived = {"M": model.M, "W": model.W, "B": model.B, "r_g": model.r_g, "r_b": model.r_b}
+    bad = [k for k, v in derived.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise ConfigError(f"the vehicle's {', '.join(bad)} come out not finite (a value too large?)", where, "vehicle")
+    return cfg, model
 
 
 def control_config(d: dict, where: str, variant: str | None = None, base_overrides: dict | None = None):

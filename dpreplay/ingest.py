@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -63,6 +64,24 @@ def _looks_like_plc(path: str, data: bytes, rig: RigConfig) -> bool:
     return rig.plc.sync_column in cols
 
 
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\[\] ]*$")
+_NUMBER = re.compile(r"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*$")
+
+
+def _csv_trace_header(data: bytes) -> list[str] | None:
+    """The column names of a CSV trace (a header of names, then rows of numbers), or None."""
+    lines = [ln for ln in data[:8192].decode("latin-1").splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if len(lines) < 2:
+        return None
+    head = [c.strip() for c in lines[0].split(",")]
+    rows = [r.split(",") for r in lines[1:6]]
+    if len(head) < 2 or not all(_NAME.match(c) for c in head):
+        return None
+    if not all(len(r) == len(head) and all(_NUMBER.match(v) or not v.strip() for v in r) for r in rows):
+        return None
+    return head
+
+
 def detect(path: str, data: bytes, rig: RigConfig) -> Detected:
     """The format of one file, from its content where that is unambiguous. A PD0
     file or a PLC trace with the mapped sync column is never a TOGSNAV string, so
@@ -79,6 +98,12 @@ def detect(path: str, data: bytes, rig: RigConfig) -> Detected:
     specs = detect_specs(data, known)
     if specs:
         return Detected("togsnav", tuple(specs), "sentence headers and field counts")
+    header = _csv_trace_header(data)
+    if header:
+        what = ("has no column mapped to 'sync' by the rig's [plc] table" if rig.plc is not None
+                else "needs --rig with a [plc] table naming its columns (docs/formats.md)")
+        raise UsageError(f"{path}: a CSV trace (columns {', '.join(header[:6])}{', ...' if len(header) > 6 else ''}), "
+                         f"not a TOGSNAV capture: a PLC data trace {what}")
     # nothing recognisable: parse with the default spec so every line gets its reason
     return Detected("togsnav", (builtin_spec("ikm1"),), "no known sentence found; tried $IKM1")
 

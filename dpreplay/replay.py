@@ -10,7 +10,7 @@ from dataclasses import asdict, replace
 
 from dpreplay.control.stack import PILOT, has_dp_information, mode_events, run_control
 from dpreplay.estimators.params import EstimatorConfig
-from dpreplay.estimators.stack import INPUTS, run_stack
+from dpreplay.estimators.stack import INPUTS, innovation_flags, run_stack
 from dpreplay.model.params import VehicleModel
 from dpreplay.run import Run
 
@@ -90,7 +90,8 @@ def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = F
         return run.with_meta(replay={"variant": cfg.variant, "error": "the Run has no navigation stream"})
     res = run_stack(inputs, cfg, model, smooth, resolution_of(run))
     out = run.with_stream("checks", res.checks).with_stream("dvl_lock", res.dvl_lock)
-    out = out.with_stream("estimates", res.estimates).with_stream("innovations", res.innovations)
+    out = out.with_stream("estimates", res.estimates).with_stream("innovations", res.innovations,
+                                                                    innovation_flags(res.innovations))
     if res.smoothed is not None:
         out = out.with_stream("smoothed", res.smoothed)
     ctrl_stats = None

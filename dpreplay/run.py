@@ -47,10 +47,12 @@ class Run:
 
     @property
     def primary(self) -> str | None:
-        """The stream the estimators run on: the navigation string if there is one."""
-        for name in ("togsnav", "pd0"):
-            if name in self.streams:
-                return name
+        """The stream the estimators run on: the navigation stream (TOGSNAV, else
+        PD0) that has samples; an empty one is passed over for one that has them."""
+        nav = [n for n in ("togsnav", "pd0") if n in self.streams]
+        with_rows = [n for n in nav if len(self.streams[n])]
+        if with_rows or nav:
+            return (with_rows or nav)[0]
         return next(iter(self.streams), None)
 
     # -------------------------------------------------------------- derivation

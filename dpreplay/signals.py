@@ -39,6 +39,7 @@ class Invalid(IntEnum):
     UNSTABLE = 11  # kept, but the signal stuttered (valid/invalid toggling) here
     NOT_FINITE = 12  # the source wrote an infinite value, or a number beyond float range (1e400)
     NO_BLOCK = 13  # the PD0 ensemble lacks the data type (leader) that carries this value
+    NO_UPDATE = 14  # an innovation: the filter made no update from this measurement here (reset, skipped)
 
 
 def _s(name, unit, frame, group, description, dtype="float64"):

@@ -442,3 +442,43 @@ def test_fuzz_cli_never_a_traceback(small_run, tmp_path_factory, cmd, flips, ext
     assert r.exit_code in (0, 1, 2), (args, r.output, r.exception)
     assert r.exception is None or isinstance(r.exception, SystemExit), (args, r.output)
     assert not [n for n in os.listdir(d) if ".tmp-" in n]
+
+
+def every_nan_flagged_and_nothing_infinite(run) -> list:
+    """(stream, column) pairs that break the rule: a NaN without a reason code, or an infinity."""
+    bad = []
+    for name, df in run.streams.items():
+        fl = run.flags.get(name, pd.DataFrame(index=df.index))
+        for c in df.columns:
+            if df[c].dtype.kind != "f":
+                continue
+            x = df[c].to_numpy()
+            nan = np.isnan(x)
+            if np.isinf(x).any() or (nan.any() and (c not in fl or (fl[c].to_numpy()[nan] == 0).any())):
+                bad.append((name, c))
+    return bad
+
+
+REAL = sorted(f for f in os.listdir(os.path.join(os.path.dirname(__file__), "..", "datasets", "real-dvl"))
+              if not f.endswith(".md"))
+
+
+@pytest.mark.parametrize("name", REAL)
+def test_real_files_through_the_cli_every_nan_has_a_reason(tmp_path, name):
+    """ingest and replay of every real file through the CLI: no traceback (one once came from a
+    diagnostic the data could not give), and every NaN of every stream carries its reason."""
+    from conftest import REAL_DVL
+
+    r = cli("ingest", os.path.join(REAL_DVL, name), "-o", tmp_path / "a.mcap")
+    assert r.exit_code == 0, r.output
+    r = cli("replay", tmp_path / "a.mcap", "-o", tmp_path / "b.mcap")
+    assert r.exit_code == 0 and r.exception is None, r.output
+    assert every_nan_flagged_and_nothing_infinite(load_run(str(tmp_path / "b.mcap"))) == []
+
+
+def test_the_plausible_range_and_the_jump_limit_come_from_the_rig():
+    rig = rig_from_dict({"togsnav": {"plausible_from": "2000-01-01", "plausible_to": "2030-01-01T00:00:00Z",
+                                     "max_clock_jump_s": 3600}}, "rig.toml")
+    assert rig.togsnav.clock == ClockLimits(946_684_800 * 10 ** 9, 1_893_456_000 * 10 ** 9, 3600.0, 1.0)
+    with pytest.raises(ConfigError, match="plausible_from"):
+        rig_from_dict({"togsnav": {"plausible_from": "2200-01-01"}}, "rig.toml")

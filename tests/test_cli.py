@@ -59,7 +59,7 @@ def test_empty_and_garbage_files_give_a_summary(tmp_path):
     junk.write_bytes(bytes(range(256)) * 40)
     for f in (empty, junk):
         r = CliRunner().invoke(main, ["ingest", str(f), "-o", str(tmp_path / "o.mcap"), "--json"])
-        assert r.exit_code == 0, r.output
+        assert r.exit_code == 1 and "no line of" in r.stderr, r.output  # unusable data, but a summary
         s = json.loads(r.stdout)
         assert s["lines_total"] == s["lines_accepted"] + s["lines_rejected"]
         assert s["lines_accepted"] == 0
@@ -122,3 +122,38 @@ def test_interrupt_and_terminate_leave_no_partial_output(tmp_path):
         assert p.returncode == code, err
         assert "no partial output" in err
         assert os.listdir(d) == [], os.listdir(d)
+
+
+def test_everyday_mistakes_are_one_sentence_before_any_work(tmp_path):
+    """Each was a traceback (or a misleading exit 0) once; each names the file and what to do."""
+    rdi = os.path.join(REAL_DVL, "RDI_withBT.000")
+    missing = tmp_path / "nonexistdir" / "x.mcap"
+    for args in (["ingest", rdi, "-o", missing], ["export", rdi, "-o", tmp_path / "no" / "x.csv"],
+                 ["report", "plan", "-o", tmp_path / "no" / "p.html"], ["capability", "-o", tmp_path / "no" / "c.png"]):
+        r = CliRunner().invoke(main, [str(a) for a in args])
+        assert r.exit_code == 2 and "does not exist (create it first)" in r.output, (args, r.output)
+    r = CliRunner().invoke(main, ["capability", "-o", str(tmp_path / "cap.xyz")])
+    assert r.exit_code == 2 and "cap.xyz: the polar plot is written as .png, .svg or .pdf" in r.output
+    pull = os.path.join(DATA, "thesis", "pull-test-single-thruster.csv")
+    r = CliRunner().invoke(main, ["tune", pull, "--target", "damping", "-o", str(tmp_path / "d.toml")])
+    assert r.exit_code == 2 and "not a tow-tank table" in r.output and "--target thruster" in r.output
+    plc = tmp_path / "dive.plc.csv"
+    plc.write_text("D1000,D1002\n1,20\n2,21\n3,22\n")
+    r = CliRunner().invoke(main, ["ingest", str(plc), "-o", str(tmp_path / "p.mcap")])
+    assert r.exit_code == 2 and "a PLC data trace needs --rig with a [plc] table" in r.output
+    assert not os.path.exists(tmp_path / "p.mcap")
+
+
+def test_an_empty_navigation_stream_is_passed_over_for_one_with_samples(tmp_path):
+    """A capture with no accepted TOGSNAV line beside a good PD0 file: replay runs on the PD0."""
+    cap = tmp_path / "c.log"
+    cap.write_text("$IKM1,garbage\n" * 5)
+    out = tmp_path / "a.mcap"
+    r = CliRunner().invoke(main, ["ingest", str(cap), os.path.join(REAL_DVL, "RDI_withBT.000"), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(main, ["replay", str(out), "-o", str(tmp_path / "b.mcap"), "--json"])
+    both = json.loads(r.output)["diagnostics"]["bottom_track"]["updates"]
+    alone = tmp_path / "pd0.mcap"
+    assert CliRunner().invoke(main, ["ingest", os.path.join(REAL_DVL, "RDI_withBT.000"), "-o", str(alone)]).exit_code == 0
+    r = CliRunner().invoke(main, ["replay", str(alone), "-o", str(tmp_path / "c.mcap"), "--json"])
+    assert both == json.loads(r.output)["diagnostics"]["bottom_track"]["updates"] > 500

@@ -19,6 +19,7 @@ from dpreplay.estimators.kalman import rts_smooth
 from dpreplay.estimators.lock import SUITABLE, DEAD_RECKONING, dvl_logic, transitions
 from dpreplay.estimators.params import EstimatorConfig, horizontal_model, step_options, vertical_model
 from dpreplay.model.params import VehicleModel
+from dpreplay.signals import Invalid
 
 H_STATES = HORIZONTAL.columns()
 V_STATES = VERTICAL.columns()
@@ -207,3 +208,20 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
 
 
 GATE_CODES = dict(enumerate(FLAG_NAMES))
+
+
+def innovation_flags(inn: pd.DataFrame) -> pd.DataFrame:
+    """Why an innovation column is NaN: NOT_MEASURED where its group had no
+    measurement (gate flag "none"), NO_UPDATE where the filter made none from it
+    (reset, skipped)."""
+    out = {}
+    for decl in (HORIZONTAL, VERTICAL):
+        for grp in decl.groups:
+            flag = inn[f"gate_{grp.nis_name}"].to_numpy()
+            code = np.where(flag == FLAG_NAMES.index("none"), Invalid.NOT_MEASURED, Invalid.NO_UPDATE).astype(np.int8)
+            cols = [f"nis_{grp.nis_name}"] + [f"{k}_{m}" for m in grp.measurements for k in ("nu", "S")]
+            for c in cols:
+                nan = inn[c].isna().to_numpy()
+                if nan.any():
+                    out[c] = np.where(nan, code, Invalid.VALID).astype(np.int8)
+    return pd.DataFrame(out, index=inn.index)

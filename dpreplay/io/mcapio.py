@@ -22,6 +22,7 @@ import json
 import os
 import re
 import struct
+import zlib
 from contextlib import contextmanager
 from concurrent.futures import ThreadPoolExecutor
 
@@ -177,8 +178,11 @@ def save_run(run: Run, path: str, compression: str = "zstd", pose: bool = True) 
     with atomic_output(path) as fh, ThreadPoolExecutor(max_workers=2) as pool:
         raw_jobs = {s.id: pool.submit(zstandard.ZstdCompressor(level=3).compress, s.raw) for s in run.sources}
         w = McapWriter(fh, profile="", library="dpreplay", compression=compression)
-        w.add_metadata("dpreplay.run", {"format_version": FORMAT_VERSION, "log_time_base_ns": str(base),
-                                        "json": json.dumps(meta, default=str)})
+        written: dict = {}
+
+        def add_metadata(name, m):
+            written[name] = {k: str(v) for k, v in m.items()}
+            w.add_metadata(name, m)
         for name, df in run.streams.items():
             flags = run.flags.get(name, pd.DataFrame(index=df.index))
             layout = stream_layout(df, flags)
@@ -190,7 +194,7 @@ def save_run(run: Run, path: str, compression: str = "zstd", pose: bool = True) 
             sid = w.add_schema(_type_name(name), "ros1msg", schema_text(layout).encode())
             cid = w.add_channel(f"/{name}", sid, "ros1", {"stream": name})
             w.add_fixed_messages(cid, (base + t_ns).astype(np.uint64), dt, cols, pool)
-            w.add_metadata(f"dpreplay.stream.{name}", {
+            add_metadata(f"dpreplay.stream.{name}", {
                 "topic": f"/{name}", "rows": str(len(df)),
                 "layout": json.dumps(layout),
                 "clock": json.dumps(run.meta.get("stream_meta", {}).get(name, {}).get("clock", {"name": "derived"})),
@@ -210,14 +214,25 @@ def save_run(run: Run, path: str, compression: str = "zstd", pose: bool = True) 
                 cid = w.add_channel("/vehicle/pose", sid, "ros1", {"frame": "ned: x north, y east, z down"})
                 w.add_fixed_messages(cid, lt[ok], _POSE_DTYPE, {k: v[ok] for k, v in cols.items()}, pool)
         for s in run.sources:
-            w.add_metadata(f"dpreplay.source.{s.id}", {
+            add_metadata(f"dpreplay.source.{s.id}", {
                 "path": s.path, "kind": s.kind, "sha256": s.sha256, "size": str(s.size),
                 "stats": json.dumps(s.stats, default=str), "raw": f"raw/{s.id}.zst"})
             w.add_attachment(f"raw/{s.id}.zst", "application/zstd", raw_jobs[s.id].result(), base)
         buf = io.BytesIO()
         pq.write_table(pa.Table.from_pandas(run.rejections, preserve_index=False), buf, compression="zstd")
         w.add_attachment("rejections.parquet", "application/vnd.apache.parquet", buf.getvalue(), base)
+        top = {"format_version": FORMAT_VERSION, "log_time_base_ns": str(base), "json": json.dumps(meta, default=str)}
+        written["dpreplay.run"] = top
+        w.add_metadata("dpreplay.run", {**top, "metadata_crc32": str(metadata_crc(written))})
         w.finish()
+
+
+def metadata_crc(md: dict) -> int:
+    """CRC-32 of every metadata record (name, keys, values; ``metadata_crc32`` itself
+    left out). MCAP gives metadata no CRC of its own: this one lets a salvage trust
+    the layouts and statistics when the data-section CRC has failed."""
+    canon = {n: {k: v for k, v in m.items() if k != "metadata_crc32"} for n, m in md.items()}
+    return zlib.crc32(json.dumps(canon, sort_keys=True, separators=(",", ":")).encode())
 
 
 # ------------------------------------------------------------------ reading
@@ -283,6 +298,8 @@ def _load(path, r, raw, streams, columns, verify, on_damage, notes) -> Run:
         top = md.get("dpreplay.run")
         if top is None:
             raise FormatError(f"{path}: an MCAP file, but not a dpreplay Run (no dpreplay.run metadata)")
+        if verify and "metadata_crc32" in top and str(metadata_crc(md)) != top["metadata_crc32"]:
+            raise DamagedFile("the metadata records are damaged (their CRC does not match): nothing can be salvaged")
         if top.get("format_version", "1") == "1":
             from dpreplay.io.mcap_v1 import load_run_v1
 

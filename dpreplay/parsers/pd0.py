@@ -455,13 +455,17 @@ def records_to_result(records, n_bytes: int, source: str, min_beams: int = 0, mo
     pr = _col(recs, "variable", "pressure_dapa")
     put_var("pressure", pr * 1e-3, "pressure_dapa")  # deca-pascal -> dbar
     put_var("depth", _col(recs, "variable", "transducer_depth"), "transducer_depth")
+    has_bt = np.array(["bt" in r for r in recs], dtype=bool)
     for k in range(1, 5):
         r = _col(recs, "bt", f"range_cm_{k}")
         pres = ~np.isnan(r)
         out[f"range_{k}"] = np.where(pres & (r > 0), r / 100.0, np.nan)
         flags[f"range_{k}"] = np.where(~pres, Invalid.NOT_MEASURED, np.where(r == 0, Invalid.ZERO_RANGE, 0)).astype(np.int8)
-        out[f"bt_corr_{k}"] = _col(recs, "bt", f"corr_{k}")
-        out[f"bt_pg_{k}"] = _col(recs, "bt", f"pg_{k}")
+        for q in ("corr", "pg"):
+            x = _col(recs, "bt", f"{q}_{k}")
+            out[f"bt_{q}_{k}"] = x
+            flags[f"bt_{q}_{k}"] = np.where(~np.isnan(x), Invalid.VALID, np.where(has_bt, Invalid.NOT_MEASURED,
+                                                                                  Invalid.NO_BLOCK)).astype(np.int8)
     psi_v = np.where(np.isfinite(psi), psi, 0.0)
     u, v, w, e, why, why_e, used = _velocity_block(recs, fixed_per_row, "vel_", psi_v, phi, theta, mounting_yaw_deg)
     for name, x, code in (("u_bt", u, why), ("v_bt", v, why), ("w_bt", w, why), ("e_bt", e, why_e)):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from dpreplay.errors import UsageError
 from dpreplay.tune import FitResult
 
 TOW_COLUMNS = {"drag_surge_pos_N": (0, "quadratic"), "drag_surge_neg_N": (0, "quadratic_negative"),
@@ -39,8 +40,11 @@ def fit_tow_tank(df: pd.DataFrame, linear: bool = False) -> FitResult:
     """A tow-tank table (velocity column and drag columns per direction, as
     datasets/thesis/tow-tank-drag.csv) -> damping fragment."""
     vcol = next((c for c in df.columns if c.startswith("velocity")), None)
-    if vcol is None:
-        raise ValueError("the table needs a velocity_m_s column")
+    drags = [c for c in df.columns if c in TOW_COLUMNS]
+    if vcol is None or not drags:
+        raise UsageError(f"not a tow-tank table (columns: {', '.join(map(str, df.columns))}): --target damping needs "
+                         f"velocity_m_s and one of {', '.join(TOW_COLUMNS)} (as datasets/thesis/tow-tank-drag.csv); "
+                         "a pull-test table is --target thruster")
     fits, damping = {}, {}
     for c in df.columns:
         if c not in TOW_COLUMNS:
