@@ -143,7 +143,7 @@ def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
     save_run(run, output)
     s = summarize(run)
     if as_json:
-        click.echo(json.dumps(s, indent=2, default=str, allow_nan=False))
+        click.echo(_dumps(s))
     else:
         click.echo(f"wrote {output}")
         _print_counts(s)
@@ -178,7 +178,7 @@ def info(run, as_json):
     r = _load(run, load_run, raw=False)
     s = summarize(r)
     if as_json:
-        click.echo(json.dumps(s, indent=2, default=str))
+        click.echo(_dumps(s))
         return
     click.echo(f"{run}: start {s['start_time_utc'] or 'unknown (no timestamps)'}")
     for src in s["sources"]:
@@ -439,7 +439,7 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
                                latitude_deg=latitude, spec_name=fmt, configs=configs, sets=sets, run_out=run_out,
                                variant=variant)
     if as_json:
-        click.echo(json.dumps(written, indent=2))
+        click.echo(_dumps(written))
         return
     for k, v in written.items():
         click.echo(f"{k}: {v}")
@@ -493,8 +493,8 @@ def replay(run, output, configs, sets, variant, smooth, control_mode, no_control
     save_run(out, output)
     d = out.meta["replay"].get("diagnostics", {})
     if as_json:
-        click.echo(json.dumps({"output": output, "variant": cfg.variant, "diagnostics": d,
-                               "control": out.meta["replay"].get("control")}, indent=2, default=str))
+        click.echo(_dumps({"output": output, "variant": cfg.variant, "diagnostics": d,
+                           "control": out.meta["replay"].get("control")}))
         return
     click.echo(f"wrote {output} ({cfg.variant}{', smoothed' if smooth else ''})")
     _print_diagnostics(d)
@@ -512,20 +512,35 @@ def _fmt(x, spec: str, scale: float = 1.0) -> str:
 
 
 def _print_diagnostics(d: dict) -> None:
+    """Every figure with its level and the band that gives it (estimators/diagnostics.py, LIMITS)."""
+    from dpreplay.estimators.diagnostics import LIMITS
+
+    def row(what, value, lv, name, unit="", scale=1.0):
+        p, w, _ = LIMITS[name]
+        click.echo(f"    {what:22s} {value:>9s}  {lv:4s}  (pass <= {scale * p:g}{unit}, warn <= {scale * w:g}{unit})")
+
     for k in ("bottom_track", "water_track", "depth", "altitude"):
         m = d.get(k, {})
         if not m.get("updates"):
             click.echo(f"  {k:12s} no updates")
             continue
-        wh = ", ".join(f"{n} rho1 {_fmt(w.get('rho_1'), '+.2f')} {w['whiteness_level']}" for n, w in m["whiteness"].items())
-        click.echo(f"  {k:12s} {m['updates']:>7} updates, NIS > chi2 95%: {_fmt(m['nis_outside_share'], '5.1f', 100)}% "
-                   f"[{m['nis_outside_level']}], mean NIS {_fmt(m['nis_mean'], '.2f')}, longest gap "
-                   f"{_fmt(m['longest_gap_s'], '.1f')} s; {wh}")
+        click.echo(f"  {k:12s} {m['updates']} updates")
+        row("NIS above chi2 95%", f"{_fmt(m['nis_outside_share'], '.1f', 100)}%", m["nis_outside_level"],
+            "nis_outside_share", "%", 100)
+        mo, mu = LIMITS["nis_mean_over"], LIMITS["nis_mean_under"]
+        click.echo(f"    {'mean NIS / dof':22s} {_fmt(m.get('nis_mean_per_dof'), '.2f'):>9s}  "
+                   f"{m.get('nis_mean_level', 'n/a'):4s}  (pass {1 / mu[0]:g}-{mo[0]:g}, warn {1 / mu[1]:g}-{mo[1]:g})")
+        row("longest gap", f"{_fmt(m['longest_gap_s'], '.1f')} s", m.get("longest_gap_level", "n/a"), "longest_gap_s", " s")
+        for n, w in m["whiteness"].items():
+            row(f"whiteness {n}", f"{_fmt(w.get('whiteness_outside_share'), '.0f', 100)}%", w["whiteness_level"],
+                "whiteness_outside_share", "% of lags", 100)
     dv = d.get("dvl", {})
     if dv:
-        click.echo(f"  DVL logic    suitable {_fmt(dv['suitable_share'], '.1f', 100)}%, dead reckoning "
-                   f"{_fmt(dv['dead_reckoning_s'], '.1f')} s [{dv['dead_reckoning_level']}], unsuitable "
-                   f"{_fmt(dv['unsuitable_s'], '.1f')} s [{dv['unsuitable_level']}]")
+        click.echo(f"  DVL logic    suitable {_fmt(dv['suitable_share'], '.1f', 100)}% of the time")
+        row("dead reckoning", f"{_fmt(dv.get('dead_reckoning_share'), '.1f', 100)}%", dv["dead_reckoning_level"],
+            "dead_reckoning_share", "%", 100)
+        row("unsuitable", f"{_fmt(dv.get('unsuitable_share'), '.1f', 100)}%", dv["unsuitable_level"],
+            "unsuitable_share", "%", 100)
     if d.get("checks"):
         click.echo("  checks       " + ", ".join(f"{k} {v} samples" for k, v in d["checks"].items()))
     if not any(d.get(k, {}).get("updates") for k in ("bottom_track", "water_track", "depth", "altitude")):
@@ -567,7 +582,7 @@ def capability(output, failed, directions, configs, sets, as_json):
 
         save(capability_polar(cases, f"DP capability, {model.name}"), output)
     if as_json:
-        click.echo(json.dumps({k: v.as_dict() for k, v in cases.items()}, indent=2))
+        click.echo(_dumps({k: v.as_dict() for k, v in cases.items()}))
         return
     for k, v in cases.items():
         i = int(np.argmin(v.v_max))
@@ -586,10 +601,12 @@ def capability(output, failed, directions, configs, sets, as_json):
 @click.option("--set", "sets", multiple=True, help="Override a starting value.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="Model variant of the filters being tuned.")
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the simulations (--target controller).")
+@click.option("--max-evaluations", "max_evaluations", type=click.IntRange(4, 10000), default=40, show_default=True,
+              help="Closed-loop evaluations the controller search may use (about 0.3 s each).")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False), help="Write a fit report (self-contained HTML).")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
 @_salvage
-def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, report_path, as_json):
+def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, max_evaluations, report_path, as_json):
     """Fit what the data can tell and write it as a config fragment.
 
     \b
@@ -633,9 +650,12 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
     show = sys.stderr.isatty() and not as_json
     with click.progressbar(length=1, label=f"fitting {target}", file=sys.stderr, hidden=not show,
                            show_eta=False) as bar:  # the optimisers report no length: a spinner line
-        res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed)
+        res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed, max_evaluations)
         bar.update(1)
-    header = f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}\nconverged: {res.converged}"
+    header = f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}\n" + (
+        "converged: true" if res.converged else
+        "converged: false -- NOT A FIT TO USE AS IT IS; the best point found, kept for inspection:\n" +
+        "\n".join(f"  {w}" for w in res.summary.get("not_converged") or res.warnings or ["(no reason given)"]))
     with atomic_output(output) as fh:
         fh.write(to_toml(res.fragment, header).encode())
     if report_path:
@@ -644,8 +664,8 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
         with atomic_output(report_path) as fh:
             fh.write(fit_report(res, list(inputs)).encode())
     if as_json:
-        click.echo(json.dumps({"target": target, "output": output, "converged": res.converged, "warnings": res.warnings,
-                               "fragment": res.fragment, "summary": res.summary}, indent=2, default=_json_default))
+        click.echo(_dumps({"target": target, "output": output, "converged": res.converged,
+                           "warnings": res.warnings, "fragment": res.fragment, "summary": res.summary}))
     else:
         click.echo(f"wrote {output}" + (f" and {report_path}" if report_path else ""))
         _print_fit(res)
@@ -654,10 +674,28 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
         sys.exit(1)
 
 
+def _strict(o):
+    """JSON-ready: NaN and infinities become null (``allow_nan=False`` then holds)."""
+    if isinstance(o, dict):
+        return {k: _strict(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_strict(v) for v in o]
+    if hasattr(o, "tolist") and not isinstance(o, str):
+        return _strict(o.tolist())
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
+
+
 def _json_default(o):
     if hasattr(o, "tolist"):
         return o.tolist()
     return str(o)
+
+
+def _dumps(obj, **kw) -> str:
+    """Strict JSON for --json and report files: null for what is not a number, never NaN."""
+    return json.dumps(_strict(obj), indent=2, default=_json_default, allow_nan=False, **kw)
 
 
 def _read_csv(path):
@@ -786,7 +824,7 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
     with atomic_output(output) as fh:
         fh.write(html.encode())
     if json_out:
-        text = json.dumps(summ, indent=2, sort_keys=True)
+        text = _dumps(summ, sort_keys=True)
         if json_out == "-":
             click.echo(text)
         else:

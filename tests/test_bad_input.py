@@ -6,6 +6,7 @@ generated input (seeded, bounded; ``pytest --long`` runs 20x the examples)."""
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -210,7 +211,8 @@ def test_a_log_with_every_field_empty_gets_no_verdict(tmp_path):
     d = json.loads(r.output)
     assert d["diagnostics"]["overall"] == "n/a"
     r = cli("replay", tmp_path / "e.mcap", "-o", tmp_path / "r.mcap")
-    assert "nothing to estimate from" in r.output and "pass" not in r.output
+    assert "nothing to estimate from" in r.output
+    assert not re.search(r"\s(pass|warn|fail)\s+\(pass", r.output)  # no figure gets a level, only its band
     r = cli("tune", tmp_path / "e.mcap", "--target", "ekf", "-o", tmp_path / "f.toml")
     assert r.exit_code == 1 and "nothing to fit" in r.output and not (tmp_path / "f.toml").exists()
     r = cli("tune", tmp_path / "e.mcap", "--target", "damping", "-o", tmp_path / "f.toml")

@@ -43,6 +43,7 @@ def test_station_keeping_near_the_seabed_holds_a_0_2_m_sphere(merlin):
     assert dp.mean() > 0.95 and T.t[dp].iloc[-1] - T.t[dp].iloc[0] > 280  # minutes in DP
     err = np.sqrt((T.N - T.N_d) ** 2 + (T.E - T.E_d) ** 2 + (T.D - T.D_d) ** 2)[dp]
     assert err.max() < 0.2
+    assert err.max() == pytest.approx(0.053, rel=0.25)  # the README's figure (seed 1), pinned
     # and the setpoint is where DP locked on, not somewhere else
     assert abs(T.N_d[dp].iloc[-1] - T.N[dp].iloc[0]) < 0.1 and abs(T.E_d[dp].iloc[-1] - T.E[dp].iloc[0]) < 0.1
 
@@ -54,12 +55,14 @@ def test_new_heading_controller_holds_half_a_degree_over_90_s_and_beats_the_old(
     e_old = np.abs(_heading_err_deg(old)[last]).max()
     assert e_new < 0.5  # thesis ch. 9: +-0.5 deg
     assert e_old > 2 * e_new  # thesis: +-1.5 deg with the old system
+    assert e_new == pytest.approx(0.31, rel=0.25) and e_old == pytest.approx(1.93, rel=0.25)  # README, pinned
 
 
 def test_depth_held_within_0_15_m(merlin):
     T = trial("depth", merlin)
     last = T.t >= 30
     assert np.abs(T.D - T.D_d)[last].max() < 0.15
+    assert np.abs(T.D - T.D_d)[last].max() == pytest.approx(0.0045, rel=0.25)  # README, pinned
 
 
 def test_depth_rate_then_hold(merlin):
@@ -97,6 +100,9 @@ def test_return_after_a_large_forced_disturbance_without_overshoot(merlin):
     assert -along[after].min() < 0.25  # stated margin: overshoot below 0.25 m on the far side
     final = np.hypot(T.N - T.N_d, T.E - T.E_d)[T.t > T.t.iloc[-1] - 20]
     assert final.max() < 0.15
+    # README, pinned: dragged 5.8 m, overshoot 0.20 m, back within 0.033 m
+    assert along[during].max() == pytest.approx(5.83, rel=0.25) and -along[after].min() == pytest.approx(0.20, rel=0.25)
+    assert final.max() == pytest.approx(0.033, rel=0.25)
 
 
 def test_wave_zone_and_varying_depth_stay_in_dp(merlin):
@@ -198,7 +204,8 @@ def test_cli_closed_loop_simulate_replay_and_capability(tmp_path):
     c, plc = out.streams["control"], out.streams["plc"]
     # the offline controller reproduces what the (simulated) PLC commanded
     n = min(len(c), len(plc))
-    assert np.corrcoef(c.tau_X[:n], plc.tau_X[:n])[0, 1] > 0.9
+    for k in ("tau_X", "tau_Y"):  # the README's figure: the same controller offline and in the loop
+        assert np.corrcoef(c[k][:n], plc[k][:n])[0, 1] > 0.999, k
     assert (out.events.kind == "mode").any()
     res = r.invoke(main, ["capability", "-o", str(tmp_path / "cap.png"), "--failed", "5", "--json", "--directions", "36"])
     assert res.exit_code == 0 and (tmp_path / "cap.png").stat().st_size > 1000
@@ -244,4 +251,9 @@ def test_replay_holds_setpoints_given_with_set(tmp_path_factory, merlin):
     psi = run.streams["togsnav"].psi.to_numpy()
     F_N = np.cos(psi) * c.tau_X.to_numpy() - np.sin(psi) * c.tau_Y.to_numpy()
     assert (F_N[dp] > 0).mean() > 0.9
-    assert not np.isfinite(rp(ctrl, setpoint_N=float("nan")).setpoint_N)
+    # without setpoint_N (NaN), N is held where the estimate was when DP began
+    out = replay(run, EstimatorConfig(), merlin, control=rp(ctrl, setpoint_N=float("nan")), control_mode="hold")
+    c = out.streams["control"]
+    dp = (c["mode"] == 4).to_numpy()
+    first = int(np.argmax(dp))
+    assert (c.N_d[dp] == out.streams["estimates"].N_hat.to_numpy()[first]).all()

@@ -40,6 +40,8 @@ def test_drift_test_with_fixed_position_stays_within_centimetres(tmp_path_factor
         drift = np.hypot(m.N_hat - m.N, m.E_hat - m.E)
         assert drift.max() < bound, (cfg.variant, drift.max(), bound)
         assert drift.max() < 0.08  # "a few centimetres" over 10 minutes
+        # the README's figures (seed 3), pinned: 3.9 cm corrected, 3.3 cm as flown
+        assert drift.max() == pytest.approx({"corrected": 0.039, "as-flown": 0.033}[cfg.variant], rel=0.25)
         assert out.meta["replay"]["diagnostics"]["finite"]
 
 
@@ -56,6 +58,7 @@ def test_tour_returns_to_its_start_point(tmp_path_factory, merlin):
     # the error the outage left stays, and nothing after it adds to it
     assert before < 0.05 and after < 0.40  # measured: 0.34 m (0.4 % of the 90 m of track)
     assert err[-1] < after + 0.05 and err.max() < 0.45
+    assert err[-1] == pytest.approx(0.34, rel=0.25)  # the README's figure (seed 1), pinned
     assert np.sqrt(np.mean((m.u_s_hat - m.u_s) ** 2)) < 0.01
     # the smoother is at least as good as the filter over the run
     s = pd.merge_asof(out.streams["smoothed"], truth, on="t")
@@ -74,6 +77,10 @@ def test_the_as_flown_filter_uses_no_tau_and_no_current(tmp_path_factory, merlin
     out = replay(run, AS_FLOWN, merlin)
     e = out.streams["estimates"]
     assert (e.N_c_hat == 0).all() and (e.E_c_hat == 0).all()
+    m = _joined(out, truth)
+    err = np.hypot(m.N_hat - m.N, m.E_hat - m.E).to_numpy()
+    # the README's figures, pinned: 0.98 m at the end, 3.6 m at worst (its velocity weights make it lag)
+    assert err[-1] == pytest.approx(0.98, rel=0.25) and err.max() == pytest.approx(3.6, rel=0.25)
     assert out.streams["innovations"]["nu_u_wt"].isna().all()
 
 
@@ -164,7 +171,12 @@ def test_replay_runs_on_every_real_rdi_file(name, merlin):
     run = ingest_files([os.path.join(REAL_DVL, name)], RigConfig())
     out = replay(run, EstimatorConfig(), merlin, smooth=True)
     d = out.meta["replay"]["diagnostics"]
-    assert d["finite"] and d["overall"] in ("pass", "warn", "fail")
+    from dpreplay.estimators.diagnostics import MIN_UPDATES
+
+    assert d["finite"] and d["overall"] != "n/a"
+    for k in ("bottom_track", "water_track", "depth", "altitude"):  # every sensor with statistics has its levels
+        if (d.get(k) or {}).get("updates", 0) >= MIN_UPDATES:
+            assert d[k]["nis_outside_level"] != "n/a" and d[k]["nis_mean_level"] != "n/a", k
     e = out.streams["estimates"]
     assert len(e) == len(run.streams[run.primary]) and np.isfinite(e.drop(columns="t").to_numpy()).all()
     lock = run.streams[run.primary]["bottom_lock"].astype(bool).to_numpy()

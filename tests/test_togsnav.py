@@ -32,7 +32,7 @@ def test_figure_41_lines(fig41_bytes):
     r = parse(fig41_bytes)
     assert_counts_add_up(r)
     assert r.stats["lines_total"] == 13
-    assert list(r.table["line"] if "line" in r.table else []) == [] or True
+    assert r.table["line"].tolist() == [1, 4, 6, 9, 12]  # the five intact lines, with their line numbers
     assert r.stats["rejected_by_reason"] == {"damaged_header": 8}  # SIKM1 x4, SIRM1 x3, the garbled STEM1 line
     assert sorted(r.rejections["position"].tolist()) == [2, 3, 5, 7, 8, 10, 11, 13]
     first = r.table.iloc[0]

@@ -1,6 +1,7 @@
 """tune: thesis tables reproduced, noise and damping recovered from simulated logs."""
 
 import json
+import os
 import tomllib
 from dataclasses import replace
 
@@ -55,9 +56,26 @@ def test_pull_test_fit_beats_the_sine_map_and_feeds_the_allocation(tmp_path, mer
     assert f[0] == pytest.approx(f0 + np.sqrt(500 / k), rel=1e-3) and f[1] == -f[0]
 
 
+def test_the_raw_pull_test_of_app_c_is_the_map():
+    """App. C's 12 points: RMSE 43 N against the sine map's 182 N; the Table-3 fit scores
+    101 N there (Table 3's frequencies are shifted in four rows, docs/thesis-deviations.md)."""
+    from dpreplay.tune.run import thruster_table
+    from dpreplay.tune.thruster import square_map
+
+    f, F = thruster_table(pd.read_csv(os.path.join(DATA, "thesis", "pull-test-appc.csv"), comment="#"))
+    r = fit_pull_test(f, F)
+    assert r.converged and r.summary["points"] == 12
+    assert r.summary["fitted_map"]["rmse_N"] == pytest.approx(43.1, abs=0.5)
+    assert r.summary["sine_map"]["rmse_N"] == pytest.approx(181.7, abs=0.5)
+    assert any("indistinguishable from none" in w for w in r.warnings)  # f0 0.70 +- 1.86 Hz
+    t3 = pd.read_csv(PULL, comment="#")
+    p = fit_pull_test(t3.frequency_Hz.to_numpy(), t3.thrust_N.to_numpy()).summary["fits"]["positive"]
+    assert np.sqrt(np.mean((square_map(f, p["k"], p["f0"]) - F) ** 2)) == pytest.approx(101.5, abs=0.5)
+
+
 def test_ekf_fit_recovers_the_simulated_sensor_noise(tmp_path_factory, merlin):
     """The tour log was simulated with known sensor noise: the likelihood fit finds
-    R within a factor 1.5 and the filter becomes consistent (NIS mean / dof near 1)."""
+    R within 12 % and the filter becomes consistent (NIS mean / dof near 1)."""
     cfg, model = merlin
     run, truth, _ = simulated(tmp_path_factory, "tour", seed=1)
     r = tune("ekf", [run], [], cfg, ControlConfig(), model)
@@ -70,11 +88,12 @@ def test_ekf_fit_recovers_the_simulated_sensor_noise(tmp_path_factory, merlin):
             "r_altitude": (sm.range_cm / 100) ** 2 / 4 + q / 4}
     par = {**r.summary["horizontal"]["params"], **r.summary["vertical"]["params"]}
     # the fit gives the sensor's part; the string's quantisation is added as known (stack.prepare)
-    for k, v in true.items():
+    for k, v in true.items():  # the README's figures (0.90, 0.98, 1.01), pinned: within 12 %
         got = par[k]["value"] + (q if k != "r_altitude" else q / 4)
-        assert 1 / 1.5 < got / v < 1.5, (k, got, v)
+        assert 1 / 1.12 < got / v < 1.12, (k, got, v)
     for k, a in r.summary["nis_after"].items():
         assert 0.8 < a["nis_mean"] / a["dof"] < 1.25, k
+    assert r.summary["nis_after"]["bottom_track"]["nis_mean"] / 2 == pytest.approx(1.0, abs=0.05)
     assert any("q_position" in w and "not identifiable" in w for w in r.warnings)
 
 
@@ -110,20 +129,27 @@ def test_ekf_fit_with_truth_and_a_holdout(tmp_path_factory, merlin):
     cfg, model = merlin
     run, truth, _ = simulated(tmp_path_factory, "tour", seed=1)
     drift, _, _ = simulated(tmp_path_factory, "drift", seed=3)
-    s = tune("ekf", [run], [], cfg, ControlConfig(), model, truths=[truth]).summary
+    r = tune("ekf", [run], [], cfg, ControlConfig(), model, truths=[truth])
+    s = r.summary
     assert s["rmse_after"]["velocity_m_s"] <= s["rmse_before"]["velocity_m_s"] + 1e-12
     assert np.isfinite(s["nees_before"]) and np.isfinite(s["nees_after"])
+    # least estimation error is not a consistent filter: its depth NIS collapses, and the fit says so
+    assert not r.converged and any(w.startswith("depth: mean NIS per degree of freedom") for w in s["not_converged"])
     # cross-validation: fitted on the tour, scored on the drift test
     s = tune("ekf", [run], [], cfg, ControlConfig(), model, holdout=[drift]).summary
     assert s["holdout"]["nll_per_update_after"] < s["holdout"]["nll_per_update_before"]
 
 
-def test_ekf_fit_is_deterministic(tmp_path_factory, merlin):
+def test_ekf_fit_is_deterministic_whatever_the_thread_count(tmp_path_factory, merlin, monkeypatch):
+    import dpreplay.tune.ekf as ekf
+
     cfg, model = merlin
-    run, _, _ = simulated(tmp_path_factory, "drift", seed=3)
-    a = tune("ekf", [run], [], cfg, ControlConfig(), model).fragment
-    b = tune("ekf", [run], [], cfg, ControlConfig(), model).fragment
-    assert a == b
+    run, truth, _ = simulated(tmp_path_factory, "tour", seed=1)
+    out = []
+    for threads in (1, 2):
+        monkeypatch.setattr(ekf, "THREADS", threads)
+        out.append(tune("ekf", [run], [], cfg, ControlConfig(), model, truths=[truth]).fragment)
+    assert out[0] == out[1]
 
 
 def test_damping_recovered_from_a_simulated_identification_log(tmp_path, merlin):
@@ -160,12 +186,20 @@ def test_controller_tuning_improves_the_cost_deterministically(merlin):
     from dpreplay.tune.controller import fit_controller
 
     cfg, model = merlin
+    from dpreplay.tune.controller import evaluate
+
     a = fit_controller(ControlConfig(), model, seed=0, maxfev=8)
     b = fit_controller(ControlConfig(), model, seed=0, maxfev=8)
     assert a.fragment == b.fragment
-    assert a.summary["after"]["cost"] <= a.summary["before"]["cost"]
+    # eight evaluations are not a converged search: the fit says so (it once wrote converged: True)
+    assert not a.converged and "Maximum number of function evaluations" in a.warnings[0]
+    # the cost reported for the new gains is what an independent closed-loop evaluation of them gives
     la = a.summary["lambda_after"]
-    assert la["velocity"] >= la["position"] >= 1.5 * a.summary["reference_model_omega"]
+    base = ControlConfig()
+    tuned = replace(base, lambda_eta=(la["position"],) * 3 + base.lambda_eta[3:5] + (la["heading"],),
+                    lambda_nu=(la["velocity"],) * 3 + base.lambda_nu[3:5] + (la["velocity"],))
+    assert tuned.lambda_eta != base.lambda_eta  # the search moved
+    assert evaluate(tuned, model, 0, None)["cost"] == pytest.approx(a.summary["after"]["cost"], rel=1e-9)
 
 
 def test_cli_tune_writes_a_fragment_that_replay_takes(tmp_path, tmp_path_factory):
@@ -190,13 +224,18 @@ def test_cli_tune_writes_a_fragment_that_replay_takes(tmp_path, tmp_path_factory
 
 def test_thruster_map_recovered_from_a_simulated_pull_test():
     """A 'true' thruster F = 0.31 (|f| - 2.5)^2 measured at 12 frequencies with
-    15 N load-cell noise: k and f0 within 5 %."""
+    15 N load-cell noise: k within 5 %; f0 within two of the fit's own standard
+    deviations (0.56 Hz here: 12 points at 15 N cannot pin the offset closer), and
+    that standard deviation is what the scatter of refits with new noise shows."""
     rng = np.random.default_rng(5)
     f = np.linspace(10, 83, 12)
     F = 0.31 * (f - 2.5) ** 2 + rng.normal(0, 15, len(f))
     r = fit_pull_test(f, F)
     fit = r.summary["fits"]["positive"]
-    assert fit["k"] == pytest.approx(0.31, rel=0.05) and fit["f0"] == pytest.approx(2.5, abs=0.15 * 2.5 + 1.0)
+    assert fit["k"] == pytest.approx(0.31, rel=0.05) and abs(fit["f0"] - 2.5) < 2 * fit["f0_std"] < 1.5
+    refits = [fit_pull_test(f, 0.31 * (f - 2.5) ** 2 + rng.normal(0, 15, len(f))).summary["fits"]["positive"]["f0"]
+              for _ in range(40)]
+    assert np.std(refits) == pytest.approx(fit["f0_std"], rel=0.35)
 
 
 def test_damping_and_thrust_gain_recovered_together_from_a_simulated_log(tmp_path, merlin):

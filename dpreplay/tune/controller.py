@@ -89,7 +89,7 @@ def fit_controller(base, model, seed: int = 0, maxfev: int = 40, est=None) -> Fi
     before = evaluate(base, model, seed, est)
     tuned = _gains(base, th)
     after = evaluate(tuned, model, seed, est)
-    converged = bool(r.success) or after["cost"] <= before["cost"]
+    converged = bool(r.success)  # the optimiser's own criterion; a lower cost after a stopped search is not one
     frag = {"control": {"lambda_eta": [round(x, 4) for x in tuned.lambda_eta],
                         "lambda_nu": [round(x, 4) for x in tuned.lambda_nu]}}
     summary = {"scenarios": [s for s, _ in SCENARIOS], "seed": seed, "evaluations": int(r.nfev),

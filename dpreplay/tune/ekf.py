@@ -19,9 +19,11 @@ import numpy as np
 from scipy.optimize import minimize
 
 from dpreplay.estimators.declare import FILTERS
+from dpreplay.estimators.diagnostics import LIMITS
 from dpreplay.tune import FitResult
 
 BOUNDS = (-9.0, 7.0)  # log10
+THREADS: int | None = None  # filter runs in parallel (None: one per core); the answer does not depend on it
 FLAT = 0.5  # NLL change over one decade below this: not identifiable
 
 
@@ -103,7 +105,7 @@ def fit_filter(runs_args: list, quants: list, truth_fun=None) -> dict:
     groups = active_groups(decl, runs_args)
     theta0 = _theta0(runs_args[0], groups, quants[0])
     fun = (lambda th: truth_fun(th, groups)) if truth_fun else (lambda th: nll(th, groups, runs_args, quants))
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # the filters release the GIL
+    with ThreadPoolExecutor(max_workers=THREADS or os.cpu_count() or 1) as pool:  # the filters release the GIL
 
         def fun_grad(th):
             """Objective and forward-difference gradient, the p + 1 filter runs in parallel."""
@@ -115,15 +117,53 @@ def fit_filter(runs_args: list, quants: list, truth_fun=None) -> dict:
         best = minimize(fun_grad, theta0, jac=True, method="L-BFGS-B", bounds=[BOUNDS] * len(theta0),
                         options={"maxiter": 200, "ftol": 1e-9})
     curv = curvature(fun, best.x)
+    theta = best.x.copy()
     out = {}
-    for g, v, c in zip(groups, best.x, curv):
+    for i, (g, v, c) in enumerate(zip(groups, best.x, curv)):
         at_bound = v <= BOUNDS[0] + 1e-3 or v >= BOUNDS[1] - 1e-3
-        flat = c * 1.0 < 2 * FLAT  # 0.5 c (1 decade)^2 < FLAT
-        out[g.name] = {"value": float(10 ** v), "log10": float(v), "log10_std": float(1 / np.sqrt(c)) if c > 0 else None,
-                       "identifiable": bool(not flat), "at_bound": bool(at_bound), "kind": g.kind}
-    return {"params": out, "objective": float(best.fun), "objective_start": float(fun(theta0)),
+        flat = abs(c) < 2 * FLAT  # 0.5 c (1 decade)^2 < FLAT
+        if flat:  # no fit for what the data cannot tell: the configured value stays
+            theta[i] = theta0[i]
+        out[g.name] = {"value": float(10 ** theta[i]), "log10": float(theta[i]),
+                       "log10_std": float(1 / np.sqrt(c)) if c > 0 else None, "curvature": float(c),
+                       "identifiable": bool(not flat), "at_bound": bool(at_bound and not flat), "kind": g.kind}
+    obj = float(fun(theta)) if (theta != best.x).any() else float(best.fun)
+    return {"params": out, "objective": obj, "objective_start": float(fun(theta0)),
             "converged": bool(best.success), "message": str(best.message), "evaluations": int(best.nfev),
-            "groups": groups, "theta": best.x, "theta0": theta0}
+            "groups": groups, "theta": theta, "theta0": theta0}
+
+
+MIN_NIS_UPDATES = 50  # fewer updates of a group after the fit: its NIS is not judged
+LOG10_STD_MAX = 1 / np.log(10)  # a standard deviation larger than the value itself (linearised)
+
+
+def not_converged(fits: dict, nis_after: dict) -> list[str]:
+    """Why a fit is not an answer, by the optimiser's own criterion and by checks
+    on the answer: a value at its upper bound, a curvature that is not a minimum, a
+    value less certain than itself, a mean NIS after the fit that the replay
+    diagnostics would call a fail. A noise density at its lower bound (1e-9) is an
+    answer: indistinguishable from zero (a warning says so)."""
+    why = []
+    for which, fit in fits.items():
+        if not fit["converged"]:
+            why.append(f"{which}: the optimiser stopped without converging ({fit['message']})")
+        for name, p in fit["params"].items():
+            if not p["identifiable"]:
+                continue
+            if p["at_bound"] and p["log10"] > 0:
+                why.append(f"{which} {name}: at the upper bound 1e{p['log10']:.0f} of the search (the model asks for "
+                           "unbounded noise there: it does not fit the data)")
+            elif p["curvature"] <= 0:
+                why.append(f"{which} {name}: the objective curves down there (not a minimum)")
+            elif p["log10_std"] is not None and p["log10_std"] > LOG10_STD_MAX:
+                why.append(f"{which} {name}: its uncertainty (x/ {10 ** p['log10_std']:.1f}) is larger than the value")
+    lo, hi = 1 / LIMITS["nis_mean_under"][1], LIMITS["nis_mean_over"][1]
+    for g, n in nis_after.items():
+        r = n["nis_mean"] / n["dof"]
+        if n["updates"] >= MIN_NIS_UPDATES and not lo <= r <= hi:
+            why.append(f"{g}: mean NIS per degree of freedom {r:.2f} after the fit, outside {lo:g}-{hi:g} where the "
+                       "replay diagnostics call it a fail (the fitted filter does not explain its innovations)")
+    return why
 
 
 def _apply(cfg, hfit, vfit, no_tau: dict):
@@ -241,10 +281,11 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
     for which, fit in fits.items():
         for name, p in fit["params"].items():
             if not p["identifiable"]:
-                warnings.append(f"{which} {name}: not identifiable from these data (the objective is flat); kept "
-                                f"at {p['value']:.3g} but it means little")
-            elif p["at_bound"]:
-                warnings.append(f"{which} {name}: at the bound 1e{p['log10']:.0f}")
+                warnings.append(f"{which} {name}: not identifiable from these data (the objective is flat): no fit, "
+                                f"the configured {p['value']:.3g} is kept")
+            elif p["at_bound"] and p["log10"] < 0:
+                warnings.append(f"{which} {name}: at the lower bound 1e{p['log10']:.0f} of the search: "
+                                "indistinguishable from zero in these data")
     pairs = list(zip(inputs_list, res))
     summary = {"runs": len(inputs_list), "seed": seed,
                **{w: {k: v for k, v in f.items() if k not in ("groups", "theta", "theta0")} for w, f in fits.items()},
@@ -276,4 +317,6 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
         if no_tau[which]:
             part["q_bias_no_tau"] = p.q_bias_no_tau
         frag["estimators"][which] = part
-    return FitResult("ekf", frag, summary, fits["horizontal"]["converged"] and fits["vertical"]["converged"], warnings)
+    why = not_converged(fits, summary["nis_after"])
+    summary["not_converged"] = why
+    return FitResult("ekf", frag, summary, not why, warnings + why)

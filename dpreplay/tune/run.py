@@ -22,7 +22,8 @@ def thruster_table(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     raise UsageError("a pull-test table needs columns frequency_Hz, thrust_N (or output_frequency_Hz, pull_force_kg)")
 
 
-def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, holdout=None, seed: int = 0) -> FitResult:
+def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, holdout=None, seed: int = 0,
+         max_evaluations: int = 40) -> FitResult:
     if target == "ekf":
         from dpreplay.replay import estimator_inputs
         from dpreplay.tune.ekf import fit_ekf
@@ -66,7 +67,7 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
     if target == "controller":
         from dpreplay.tune.controller import fit_controller
 
-        return fit_controller(ctrl, model, seed, est=cfg)
+        return fit_controller(ctrl, model, seed, maxfev=max_evaluations, est=cfg)
     raise UsageError(f"unknown target '{target}'")
 
 

@@ -1,4 +1,5 @@
-"""Thruster map fits (thesis 3.3.1, Table 3, app. C).
+"""Thruster map fits (thesis 3.3.1, Table 3, app. C; dpreplay fits app. C's raw
+pull test by default, docs/thesis-deviations.md).
 
 Propeller theory: thrust ~ n |n|. The fitted map is F = k (|f| - f0)^2 sign(f)
 for |f| > f0 (a dead band f0), with k and f0 per direction when both directions
@@ -60,5 +61,14 @@ def fit_pull_test(f: np.ndarray, F: np.ndarray, tau_max: float = 1900.0, n_table
                     "f": f.tolist(), "F": F.tolist(), "predicted_N": pred.tolist()})
     frag = {"vehicle": {"thrusters": {"map": "table", "table_thrust": [round(x, 3) for x in table_F],
                                       "table_freq": [round(x, 4) for x in table_f]}}}
-    converged = all(v["converged"] for v in fits.values())
-    return FitResult("thruster", frag, summary, converged)
+    why, warnings = [], []
+    for name, v in fits.items():
+        if not v["converged"]:
+            why.append(f"{name}: the least-squares fit did not converge")
+        if not v["k_std"] < v["k"]:
+            why.append(f"{name}: k = {v['k']:.3g} +- {v['k_std']:.2g} N/Hz^2, less certain than itself")
+        if not v["f0_std"] < v["f0"]:  # a dead band is >= 0: one within its uncertainty of 0 is an answer
+            warnings.append(f"{name}: the dead band f0 = {v['f0']:.2f} +- {v['f0_std']:.2f} Hz is indistinguishable "
+                            "from none in these points")
+    summary["not_converged"] = why
+    return FitResult("thruster", frag, summary, not why, warnings + why)
