@@ -259,3 +259,18 @@ def test_damping_and_thrust_gain_recovered_together_from_a_simulated_log(tmp_pat
     assert d["quadratic"][0] == pytest.approx(1.2 * 1321, rel=0.05) and d["quadratic"][1] == pytest.approx(2525, rel=0.05)
     th = r.fragment["vehicle"]["thrusters"]
     assert th["map"] == "table" and th["thrust_gain_fitted"] == pytest.approx(0.85, rel=0.05)
+
+
+def test_a_tour_does_not_identify_the_thrust_gain_and_says_so(tmp_path_factory, merlin):
+    """A tour at one speed each way once gave a sway thrust gain of 0.516 +- 0.009 (the
+    plant has 1.0): with a direction unexcited, k is not fitted and the fit says which
+    samples it used."""
+    cfg, model = merlin
+    run, _, _ = simulated(tmp_path_factory, "tour", seed=1)
+    r = tune("damping", [run], [], cfg, ControlConfig(), model)
+    g = r.summary["thrust_gain"]
+    assert not g["surge"]["identifiable"] and not g["sway"]["identifiable"] and g["sway"]["k"] == 1.0
+    assert "thrusters" not in r.fragment["vehicle"]  # the map is not rescaled
+    assert any(w.startswith("sway thrust gain: not identifiable") for w in r.warnings)
+    used = r.summary["fits"]["surge quadratic"]
+    assert used["samples"] > 100 and used["speed_m_s"][1] > 0.3

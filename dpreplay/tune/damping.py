@@ -78,26 +78,38 @@ def fit_log_dynamics(table: pd.DataFrame, model, min_points: int = 200, fit_gain
         y = model.M[axis, axis] * table[acc].to_numpy(float)
         ok = np.isfinite(F) & np.isfinite(u) & np.isfinite(y)
         F, u, y = F[ok], u[ok], y[ok]
-        cols, names = [], []
+        cols, names, used = [], [], {}
         for sign, key in ((1, "quadratic"), (-1, "quadratic_negative")):
             m = sign * u > 0.05
             if m.sum() >= min_points and np.ptp(np.abs(u[m])) >= 0.1:
                 cols.append(-np.where(m, np.abs(u) * u, 0.0))
                 names.append(key)
+                used[key] = {"samples": int(m.sum()), "speed_m_s": [float(np.abs(u[m]).min()), float(np.abs(u[m]).max())]}
             else:
                 warnings.append(f"{name}{'+' if sign > 0 else '-'}: the log does not excite this direction enough "
                                 f"({int(m.sum())} samples above 0.05 m/s, speed range "
-                                f"{np.ptp(np.abs(u[m])) if m.any() else 0.0:.2f} m/s)")
+                                f"{np.ptp(np.abs(u[m])) if m.any() else 0.0:.2f} m/s): no fit, and its samples are "
+                                "left out of the other direction's")
+                drop = m
+                F, u, y = F[~drop], u[~drop], y[~drop]
+                cols = [c[~drop] for c in cols]
         if not names:
             continue
         # k and d are collinear in steady motion (tau k = d |u| u); the accelerations
         # of the speed steps tell them apart. Without a varying tau k stays 1.
-        k_free = fit_gain and len(F) > 0 and np.std(F) > 10.0
+        # An unexcited direction leaves its damping in the data unmodelled, and k takes it up
+        # (0.52 instead of 1.0 on a tour): k is fitted only with both directions excited.
+        k_free = fit_gain and len(names) == 2 and np.std(F) > 10.0
+        if fit_gain and not k_free:
+            warnings.append(f"{name} thrust gain: not identifiable from this log (it needs both directions excited "
+                            "and a varying force): no fit, 1 is kept")
         A = np.column_stack(([F] if k_free else []) + cols + [-np.ones(len(F))])
         rhs = y if k_free else y - F
         coef, *_ = np.linalg.lstsq(A, rhs, rcond=None)
         res = rhs - A @ coef
         cov = np.linalg.pinv(A.T @ A) * float(res @ res) / max(len(rhs) - A.shape[1], 1)
+        rho = float(res[:-1] @ res[1:] / (res @ res)) if len(res) > 2 and res @ res > 0 else 0.0
+        cov *= (1 + max(rho, 0.0)) / (1 - min(max(rho, 0.0), 0.99))  # AR(1) residuals: fewer independent samples
         std = np.sqrt(np.diag(cov))
         i0 = 1 if k_free else 0
         k = float(coef[0]) if k_free else 1.0
@@ -105,7 +117,7 @@ def fit_log_dynamics(table: pd.DataFrame, model, min_points: int = 200, fit_gain
         for j, key in enumerate(names):
             d_true = float(coef[i0 + j])
             damping.setdefault(key, {})[axis] = round(d_true, 1)
-            fits[f"{name} {key}"] = {"d_q": d_true, "d_q_std": float(std[i0 + j])}
+            fits[f"{name} {key}"] = {"d_q": d_true, "d_q_std": float(std[i0 + j]), **used[key]}
         gains[name] = {"k": k, "k_std": float(std[0]) if k_free else None, "identifiable": bool(k_free)}
         fits[f"{name} constant force"] = {"c_N": float(coef[-1]), "c_std": float(std[-1])}
         fits[f"{name} residual_rms_N"] = float(np.sqrt(np.mean(res ** 2)))
