@@ -26,3 +26,11 @@ def configure() -> None:
         return
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     os.environ["NUMBA_CACHE_DIR"] = os.path.join(base, "dpreplay", "numba", source_hash())
+
+
+def cold() -> bool:
+    """No compiled kernel in the cache yet (first run after an install or upgrade)."""
+    d = os.environ.get("NUMBA_CACHE_DIR")
+    if not d or not os.path.isdir(d):
+        return True
+    return not any(f.endswith(".nbi") for _, _, files in os.walk(d) for f in files)

@@ -69,8 +69,22 @@ def _on_signal(signum, frame):
     os._exit(128 + signum)
 
 
+COMPILING = {"ingest", "replay", "tune", "simulate", "report", "capability"}  # commands that run compiled kernels
+
+
+def _compile_notice(ctx) -> None:
+    """A line at a terminal when the kernels will be compiled (a cold numba cache)."""
+    from dpreplay import _cache
+
+    args = list(getattr(ctx, "_protected_args", None) or getattr(ctx, "protected_args", None) or []) + list(ctx.args)
+    if args and args[0] in COMPILING and sys.stderr.isatty() and _cache.cold():
+        click.echo("dpreplay: compiling the filters and the controller (first run after an install or an upgrade, "
+                   "about a minute; later runs start at once)", err=True)
+
+
 class _Group(click.Group):
     def invoke(self, ctx):
+        _compile_notice(ctx)
         before = {}
         for sig in (signal.SIGINT, signal.SIGTERM):
             if signal.getsignal(sig) in (signal.SIG_DFL, signal.default_int_handler):

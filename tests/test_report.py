@@ -210,3 +210,51 @@ def test_cli_report_plan_results_and_export(trial_runs, tmp_path):
     for v in layout["configById"].values():
         for path in v.get("paths", []):
             assert path["value"].split(".")[0] in topics
+
+
+def _chromium():
+    import shutil
+
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    if path is None and os.environ.get("CI"):
+        pytest.fail("CI must have Debian's chromium (.ci/run installs it): the report's print test needs it")
+    if path is None:
+        pytest.skip("no chromium")
+    return path
+
+
+def test_results_report_prints_to_pdf_with_every_figure_whole(trial_runs, tmp_path):
+    """What a client does with the report: print it from the browser. Headless
+    Chromium's --print-to-pdf must carry every figure (one image each) on A4 pages
+    (figures are never split: break-inside: avoid), with a table of contents and
+    the plot conventions."""
+    import re
+    import subprocess
+
+    plan = default_plan()
+    runs = [trial_runs["good"], trial_runs["bad"]]
+    s = summary(runs, ["good.mcap", "bad.mcap"], plan)
+    html = results_html(runs, ["good.mcap", "bad.mcap"], plan, s)
+    assert "<nav><b>Contents</b>" in html and "Plot conventions." in html and "break-inside:avoid" in html
+    page = tmp_path / "report.html"
+    page.write_text(html)
+    pdf = tmp_path / "report.pdf"
+    subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--no-pdf-header-footer",
+                    f"--print-to-pdf={pdf}", page.as_uri()], check=True, capture_output=True, timeout=180)
+    b = pdf.read_bytes()
+    figures = html.count("<figure>")
+    distinct = len(set(re.findall(r'src="data:image/png;base64,([^"]+)"', html)))  # a PDF holds an image once
+    pages = len(re.findall(rb"/Type\s*/Page[^s]", b))
+    assert figures == 10 and len(re.findall(rb"/Subtype\s*/Image", b)) == distinct >= figures - 2
+    assert figures // 3 <= pages <= figures + 4, pages
+
+
+def test_every_metric_has_a_unit_and_a_definition_and_plans_name_only_known_ones(trial_runs, tmp_path):
+    from dpreplay.errors import ConfigError
+    from dpreplay.report.plan import plan_from_dict
+
+    m = M.run_metrics(trial_runs["good"])
+    assert set(m) <= set(M.METRICS) and all(u and d for u, d in M.METRICS.values())
+    assert all(c.metric in M.METRICS for t in default_plan().tests for c in t.criteria)
+    with pytest.raises(ConfigError, match="unknown metric 'sk_r96_m'"):
+        plan_from_dict({"test": [{"id": "a", "name": "b", "criteria": [{"metric": "sk_r96_m", "limit": 1}]}]}, "p.toml")

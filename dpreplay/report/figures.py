@@ -38,6 +38,22 @@ def save(fig, path: str) -> None:
     plt.close(fig)
 
 
+def _legend(ax, **kw) -> None:
+    """The legend outside the data, to the right of the axes."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, borderaxespad=0.0, **kw)
+
+
+def _after_startup(v: np.ndarray, share: float = 0.1) -> tuple[float, float] | None:
+    """Axis limits from the data after the start-up (the first ``share``), 0.5-99.5 percentiles, padded."""
+    x = v[int(len(v) * share):]
+    x = x[np.isfinite(x)]
+    if len(x) < 10:
+        return None
+    lo, hi = np.percentile(x, [0.5, 99.5])
+    pad = 0.15 * (hi - lo) or 1e-3
+    return float(lo - pad), float(hi + pad)
+
+
 def _thin(n: int, most: int = 4000) -> slice:
     return slice(None, None, max(1, n // most))
 
@@ -58,7 +74,7 @@ def ne_plot(est, ctl, truth=None, radius: float = 0.2):
     ax.set_xlabel("East [m]")
     ax.set_ylabel("North [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=8)
+    _legend(ax)
     fig.tight_layout()
     return fig
 
@@ -73,11 +89,11 @@ def estimates_plot(est, nav):
         x, sd = est[c].to_numpy()[s], est[f"{c}_std"].to_numpy()[s]
         if raw and nav is not None and raw in nav:
             sn = _thin(len(nav))
-            ax.plot(nav.t.to_numpy()[sn], nav[raw].to_numpy()[sn], ".", ms=1.5, color="0.6", label=f"raw {raw}")
-        ax.plot(t, x, lw=1, label=c)
+            ax.plot(nav.t.to_numpy()[sn], nav[raw].to_numpy()[sn], ".", ms=1.5, color="0.6", label=f"measured {raw}")
+        ax.plot(t, x, lw=1, label="estimate")
         ax.fill_between(t, x - 2 * sd, x + 2 * sd, alpha=0.25, label="+-2 sigma")
         ax.set_ylabel(lab)
-        ax.legend(fontsize=7, loc="upper right")
+        _legend(ax)
     axs[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig
@@ -89,16 +105,23 @@ def innovations_plot(inn):
     fig, axs = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
     s = _thin(len(inn))
     t = inn.t.to_numpy()[s]
-    for ax, c in zip(axs[:2], ("u_bt", "depth")):
+    for ax, c, unit in zip(axs[:2], ("u_bt", "depth"), ("m/s", "m")):
         v, S = inn[f"nu_{c}"].to_numpy()[s], inn[f"S_{c}"].to_numpy()[s]
         ax.plot(t, v, ".", ms=1.5, label=f"innovation {c}")
         ax.plot(t, 2 * np.sqrt(S), "k-", lw=0.6, label="+-2 sqrt(S)")
         ax.plot(t, -2 * np.sqrt(S), "k-", lw=0.6)
-        ax.legend(fontsize=7, loc="upper right")
-    axs[2].semilogy(t, inn.nis_bt.to_numpy()[s], ".", ms=1.5, label="NIS bottom track (dof 2)")
+        lim, band = _after_startup(v), _after_startup(2 * np.sqrt(S))
+        if lim is not None:  # symmetric, to the innovations and their 2-sigma band after the start-up
+            ax.set_ylim(-max(abs(lim[0]), abs(lim[1]), band[1] if band else 0.0),
+                        max(abs(lim[0]), abs(lim[1]), band[1] if band else 0.0))
+        ax.set_ylabel(f"nu {c} [{unit}]")
+        _legend(ax)
+    nis = inn.nis_bt.to_numpy()[s]
+    axs[2].semilogy(t, np.where(nis > 0, nis, np.nan), ".", ms=1.5, label="NIS bottom track (dof 2)")
     axs[2].axhline(chi2.ppf(0.95, 2), color="r", lw=0.8, label="chi-square 95 %")
-    axs[2].axhline(chi2.ppf(0.025, 2), color="r", lw=0.8, ls=":")
-    axs[2].legend(fontsize=7, loc="upper right")
+    axs[2].axhline(chi2.ppf(0.025, 2), color="r", lw=0.8, ls=":", label="chi-square 2.5 %")
+    axs[2].set_ylabel("NIS [-]")
+    _legend(axs[2])
     axs[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig
@@ -111,35 +134,47 @@ def timelines_plot(lock, ctl):
     fig, axs = plt.subplots(2, 1, figsize=(9, 3.6), sharex=True)
     axs[0].step(lock.t, lock.dvl_state, where="post")
     axs[0].set_yticks(range(len(STATE_NAMES)), STATE_NAMES, fontsize=7)
-    axs[0].set_title("DVL logic", fontsize=9)
+    axs[0].set_title("DVL logic (state)", fontsize=9)
     if ctl is not None:
         axs[1].step(ctl.t, ctl["mode"], where="post")
     axs[1].set_yticks(range(len(MODES)), MODES, fontsize=7)
-    axs[1].set_title("control mode", fontsize=9)
+    axs[1].set_title("control mode (what the controller flew)", fontsize=9)
     axs[1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig
 
 
 def forces_plot(ctl, logged=None, tau_max: float = 1900.0):
-    """Generalized force (offline, and logged by the PLC where present) and thruster commands with limits."""
-    fig, axs = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    """Generalized force and moment (offline, and logged by the PLC where present),
+    each on its own scale, and the thruster commands with their limits."""
+    fig, axs = plt.subplots(3, 1, figsize=(9, 7.0), sharex=True)
     s = _thin(len(ctl))
     t = ctl.t.to_numpy()[s]
-    for c in ("tau_X", "tau_Y", "tau_Z", "tau_N"):
-        axs[0].plot(t, ctl[c].to_numpy()[s], lw=0.8, label=f"{c} offline")
-        if logged is not None and c in logged:
-            sl = _thin(len(logged))
-            axs[0].plot(logged.t.to_numpy()[sl], logged[c].to_numpy()[sl], lw=0.6, ls=":", label=f"{c} logged")
-    axs[0].set_ylabel("tau [N, N m]")
-    axs[0].legend(fontsize=6, ncol=4, loc="upper right")
+    for ax, cols, unit in ((axs[0], ("tau_X", "tau_Y", "tau_Z"), "force [N]"), (axs[1], ("tau_N",), "yaw moment [N m]")):
+        for c in cols:
+            line, = ax.plot(t, ctl[c].to_numpy()[s], lw=0.8, label=f"{c} offline")
+            if logged is not None and c in logged:
+                sl = _thin(len(logged))
+                ax.plot(logged.t.to_numpy()[sl], logged[c].to_numpy()[sl], lw=0.6, ls=":", color=line.get_color(),
+                        label=f"{c} logged")
+        ax.set_ylabel(unit)
+        _legend(ax)
     for i in range(1, 9):
-        axs[1].plot(t, ctl[f"thrust_{i}"].to_numpy()[s], lw=0.7, label=f"{i}")
-    for v in (tau_max, -tau_max):
-        axs[1].axhline(v, color="r", lw=0.8)
-    axs[1].set_ylabel("thrust [N]")
-    axs[1].legend(fontsize=6, ncol=8, loc="upper right", title="thruster", title_fontsize=6)
-    axs[1].set_xlabel("t [s]")
+        if f"thrust_{i}" in ctl:
+            axs[2].plot(t, ctl[f"thrust_{i}"].to_numpy()[s], lw=0.7, label=f"thruster {i}")
+    th = np.concatenate([np.abs(ctl[f"thrust_{i}"].to_numpy()) for i in range(1, 9) if f"thrust_{i}" in ctl] or [[0.0]])
+    peak = float(np.nanmax(th)) if np.isfinite(th).any() else 0.0
+    if peak >= 0.5 * tau_max:  # near the limit: show it
+        for v in (tau_max, -tau_max):
+            axs[2].axhline(v, color="r", lw=0.8, label=f"limit +-{tau_max:g} N" if v > 0 else None)
+        axs[2].set_ylim(-1.08 * tau_max, 1.08 * tau_max)
+    else:  # the thrusts' own scale; the limit is named, off the scale
+        hi = max(1.25 * peak, 1.0)
+        axs[2].set_ylim(-hi, hi)
+        axs[2].plot([], [], color="r", lw=0.8, label=f"limit +-{tau_max:g} N\n(off scale: peak {peak:.0f} N)")
+    axs[2].set_ylabel("thrust [N]")
+    _legend(axs[2], ncol=1)
+    axs[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig
 
@@ -147,11 +182,11 @@ def forces_plot(ctl, logged=None, tau_max: float = 1900.0):
 def compare_plot(a_est, b_est, labels=("as configured", "compared")):
     fig, axs = plt.subplots(2, 1, figsize=(9, 4.5), sharex=True)
     s = _thin(len(a_est))
-    for ax, c in zip(axs, ("N_hat", "E_hat")):
+    for ax, c, lab in zip(axs, ("N_hat", "E_hat"), ("N [m]", "E [m]")):
         ax.plot(a_est.t.to_numpy()[s], a_est[c].to_numpy()[s], lw=1, label=labels[0])
         ax.plot(b_est.t.to_numpy()[s], b_est[c].to_numpy()[s], lw=1, ls="--", label=labels[1])
-        ax.set_ylabel(c)
-        ax.legend(fontsize=7)
+        ax.set_ylabel(lab)
+        _legend(ax)
     axs[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig

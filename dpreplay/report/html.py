@@ -14,7 +14,10 @@ h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ccc;padding-bott
 table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:left;font-size:.92em}
 th{background:#f3f3f3}.pass{background:#d9f2d9}.warn{background:#fff2cc}.fail{background:#f8d0d0}.n\\/a{color:#888}
 figure{margin:1em 0}figcaption{font-size:.9em;color:#555}.note{border:1px dashed #999;min-height:4em;padding:.4em}
-code{background:#f5f5f5;padding:0 .2em}"""
+code{background:#f5f5f5;padding:0 .2em}figure img{max-width:100%;height:auto}nav ol{margin:.3em 0}
+.conventions{font-size:.9em;color:#444}
+@page{size:A4;margin:14mm}
+@media print{body{margin:0;max-width:none}figure,table,tr{break-inside:avoid}h2{break-after:avoid}nav a{color:#222}}"""
 
 
 def esc(x) -> str:
@@ -53,7 +56,7 @@ def fig_tag(fig, caption: str = "", alt: str = "") -> str:
     import matplotlib.pyplot as plt
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=72)
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)
     data = base64.b64encode(buf.getvalue()).decode()
     cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""

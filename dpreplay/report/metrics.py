@@ -9,6 +9,33 @@ from dpreplay.control.params import MODES
 
 LEVELS = ("pass", "warn", "fail")
 
+#: every metric ``run_metrics`` gives: unit and definition (reports print them; plans are checked against it)
+METRICS = {
+    "duration_s": ("s", "time span of the estimates"),
+    "drift_max_m": ("m", "largest horizontal distance of the estimated position from where it started"),
+    "drift_rate_m_per_min": ("m/min", "horizontal distance from the start at the end, per minute of the Run"),
+    "return_to_start_m": ("m", "distance between the mean estimated positions of the first and last 10 s"),
+    "sk_r50_m": ("m", "station keeping in DP: median horizontal distance from the setpoint"),
+    "sk_r95_m": ("m", "station keeping in DP: 95th percentile of the horizontal distance from the setpoint"),
+    "sk_max_m": ("m", "station keeping in DP: largest horizontal distance from the setpoint"),
+    "sk_sphere_max_m": ("m", "station keeping in DP: largest 3-D distance from the setpoint (N, E, D)"),
+    "overshoot_m": ("m", "after the largest excursion in DP, how far past the setpoint the vehicle went"),
+    "final_error_m": ("m", "largest horizontal distance from the setpoint over the last window in DP"),
+    "heading_error_max_deg": ("deg", "largest |psi - psi_d| over the last window with heading held"),
+    "heading_error_rms_deg": ("deg", "RMS of psi - psi_d over the last window with heading held"),
+    "depth_error_max_m": ("m", "largest |D - D_d| over the last window with depth held"),
+    "depth_error_rms_m": ("m", "RMS of D - D_d over the last window with depth held"),
+    "attitude_error_max_deg": ("deg", "largest roll or pitch error against the low-passed knob setpoints"),
+    "saturation_share": ("-", "share of samples with any thruster at its limit"),
+    "allocation_residual_rms_N": ("N", "RMS of the horizontal force the allocation could not give"),
+    "dvl_availability": ("-", "share of navigation samples with bottom lock"),
+    "dvl_longest_outage_s": ("s", "longest time without bottom lock"),
+    "dvl_suitable_share": ("-", "share of the time the DVL logic calls the DVL suitable (locked or dead reckoning)"),
+    "depth_innovation_rms_m": ("m", "RMS of the depth filter's innovations"),
+    "estimator_level": ("level", "the replay diagnostics' overall verdict (NIS, whiteness, gaps, DVL logic)"),
+    **{f"mode_share_{m}": ("-", f"share of samples in mode {m}") for m in MODES},
+}
+
 
 def footprint(dN: np.ndarray, dE: np.ndarray) -> dict:
     """Station-keeping footprint: 50 % and 95 % radius and the largest excursion."""

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from dpreplay.errors import ConfigError
 from dpreplay.report.html import esc, md_code, md_text, page
+from dpreplay.report.metrics import METRICS
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,9 @@ def plan_from_dict(d: dict, where: str) -> Plan:
             if bad or "metric" not in c or "limit" not in c:
                 raise ConfigError("a criterion needs metric and limit (and may have warn, comparator, window_s, "
                                   "description)", where, f"test[{i}].criteria[{j}]")
+            if c["metric"] not in METRICS:
+                raise ConfigError(f"unknown metric {c['metric']!r} (known: {', '.join(sorted(METRICS))})", where,
+                                  f"test[{i}].criteria[{j}].metric")
             if c.get("comparator", "<=") not in ("<=", ">="):
                 raise ConfigError("comparator must be <= or >=", where, f"test[{i}].criteria[{j}].comparator")
             if isinstance(c["limit"], str) and c["limit"] not in LEVELS:

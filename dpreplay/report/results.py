@@ -8,7 +8,7 @@ import numpy as np
 
 from dpreplay.report import figures as F
 from dpreplay.report.html import esc, fig_tag, page, table
-from dpreplay.report.metrics import level, run_metrics, worst
+from dpreplay.report.metrics import METRICS, level, run_metrics, worst
 
 GENERIC = ("sk_r50_m", "sk_r95_m", "sk_max_m", "heading_error_rms_deg", "depth_error_rms_m", "drift_rate_m_per_min",
            "mode_share_dp", "mode_share_auto_attitude_depth", "dvl_availability", "dvl_longest_outage_s",
@@ -52,22 +52,37 @@ def summary(runs: list, names: list, plan, override: str | None = None) -> dict:
     return {"plan": plan.title, "overall": worst([r["verdict"] for r in res]), "runs": res}
 
 
-def _run_section(run, ev, compare=None, truth=None) -> list[str]:
+def _unit(metric) -> str:
+    return METRICS.get(metric, ("", ""))[0]
+
+
+def _what(metric) -> str:
+    return METRICS.get(metric, ("", ""))[1]
+
+
+def _run_section(run, ev, compare=None, truth=None, anchor: str = "") -> list[str]:
     est, ctl = run.streams.get("estimates"), run.streams.get("control")
     nav = run.streams.get(run.primary)
-    out = [f"<h2>{esc(ev['file'])}: {esc(ev['test_name'] or 'no test in the plan')} "
+    out = [f"<h2 id=\"{esc(anchor)}\">{esc(ev['file'])}: {esc(ev['test_name'] or 'no test in the plan')} "
            f"<span class=\"{esc(ev['verdict'])}\">[{esc(ev['verdict'])}]</span></h2>"]
+    if not ev["test"]:
+        out.append("<p>No test of the plan is given for this Run (<code>--test</code>, or <code>test</code> in the "
+                   "rig file): no verdict; the generic metrics and figures below describe it.</p>")
     if run.meta.get("replay", {}).get("control", {}).get("counterfactual"):
         out.append("<p class=\"warn\"><b>Counterfactual control.</b> The log has no DP information (no PLC "
                    "trace with the mode or pilot inputs): the forces and thruster commands shown are what the DP "
                    "controller would have commanded holding station where the log starts, not what the vehicle did. "
                    "No station-keeping figure is computed from them.</p>")
     if ev["criteria"]:
-        out.append(table([(c["metric"], c["value"], f"{c['comparator']} {c['limit']}", c["warn"], c["level"], c["description"])
-                          for c in ev["criteria"]], ["criterion", "value", "limit", "warn", "level", "what"], level_col=4))
-    gen = [(k, ev["metrics"][k]) for k in GENERIC if k in ev["metrics"]]
+        out.append(table([(c["metric"], "n/a" if c["value"] is None else c["value"], _unit(c["metric"]),
+                           f"{c['comparator']} {c['limit']}", "-" if c["warn"] is None else f"{c['comparator']} {c['warn']}",
+                           c["level"], c["description"] or _what(c["metric"])) for c in ev["criteria"]],
+                         ["criterion", "value", "unit", "pass", "warn", "level", "definition"], level_col=5))
+    gen = [(k, "n/a" if ev["metrics"][k] is None else ev["metrics"][k], _unit(k), _what(k)) for k in GENERIC
+           if k in ev["metrics"]]
     if gen:
-        out.append("<p><b>Generic metrics</b></p>" + table(gen, ["metric", "value"]))
+        out.append("<p><b>Generic metrics</b> (no limit: they describe the Run)</p>"
+                   + table(gen, ["metric", "value", "unit", "definition"]))
     if est is None:
         return out
     out.append(fig_tag(F.ne_plot(est, ctl, truth), "North-East track, setpoint and the 0.2 m circle"))
@@ -78,17 +93,35 @@ def _run_section(run, ev, compare=None, truth=None) -> list[str]:
         out.append(fig_tag(F.timelines_plot(run.streams["dvl_lock"], ctl), "DVL logic and control mode"))
     if ctl is not None:
         logged = run.streams.get("plc")
-        out.append(fig_tag(F.forces_plot(ctl, logged), "generalized force (offline and, dotted, as the PLC logged it) and thruster commands with the 1900 N limit"))
+        out.append(fig_tag(F.forces_plot(ctl, logged), "generalized force and moment (offline and, dotted, as the PLC "
+                           "logged them) and thruster commands with their limits"))
     if compare is not None:
         out.append(fig_tag(F.compare_plot(est, compare.streams["estimates"]), "the same log replayed with the compared parameter set"))
     return out
 
 
+CONVENTIONS = ("<p class=\"conventions\"><b>Plot conventions.</b> Time t in seconds from the Run's start; "
+               "positions North, East, Down in metres in the Run's local frame (North up, East right in track "
+               "plots); angles in degrees in tables, radians where a column name says so; shaded bands are +-2 "
+               "standard deviations of the estimate; dotted lines are what the PLC logged; red lines are limits; "
+               "innovation axes are scaled to the data after the filter's start-up (the first 10 %), so a start-up "
+               "transient may leave the frame. A verdict is the worst level of the test's criteria; a criterion "
+               "that cannot be computed makes it at least warn; n/a: no test, or nothing to judge.</p>")
+
+
 def results_html(runs, names, plan, summ: dict, capability=None, compares=None, truths=None) -> str:
     body = [f"<p>Plan: {esc(plan.title)}. Overall verdict: <span class=\"{esc(summ['overall'])}\"><b>{esc(summ['overall'])}</b></span></p>"]
     body.append(table([(r["file"], r["test"] or "-", r["verdict"]) for r in summ["runs"]], ["run", "test", "verdict"], level_col=2))
-    for i, (run, ev) in enumerate(zip(runs, summ["runs"])):
-        body += _run_section(run, ev, (compares or [None] * len(runs))[i], (truths or [None] * len(runs))[i])
+    anchors = [f"run-{i + 1}" for i in range(len(runs))]
+    toc = [f"<li><a href=\"#{a}\">{esc(r['file'])}: {esc(r['test_name'] or 'no test')} [{esc(r['verdict'])}]</a></li>"
+           for a, r in zip(anchors, summ["runs"])]
     if capability is not None:
-        body.append("<h2>DP capability</h2>" + fig_tag(F.capability_polar(capability), "largest current the thrusters can hold against (app. E)"))
+        toc.append("<li><a href=\"#capability\">DP capability</a></li>")
+    body.append("<nav><b>Contents</b><ol>" + "".join(toc) + "</ol></nav>")
+    body.append(CONVENTIONS)
+    for i, (run, ev) in enumerate(zip(runs, summ["runs"])):
+        body += _run_section(run, ev, (compares or [None] * len(runs))[i], (truths or [None] * len(runs))[i], anchors[i])
+    if capability is not None:
+        body.append("<h2 id=\"capability\">DP capability</h2>" + fig_tag(F.capability_polar(capability),
+                    "largest current the thrusters can hold against (app. E)"))
     return page(f"dpreplay results: {plan.title}", body)
