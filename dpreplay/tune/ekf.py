@@ -79,15 +79,14 @@ def updates(runs_args) -> int:
     return int(sum(np.isfinite(_run(a).ll).sum() for a in runs_args))
 
 
-def curvature(fun, theta, h: float = 0.25) -> np.ndarray:
-    """Diagonal second differences of ``fun`` (per decade squared)."""
-    f0 = fun(theta)
-    out = np.empty(len(theta))
-    for i in range(len(theta)):
-        e = np.zeros(len(theta))
-        e[i] = h
-        out[i] = (fun(theta + e) - 2 * f0 + fun(theta - e)) / (h * h)
-    return out
+def curvature(fun, theta, h: float = 0.25, pool=None) -> np.ndarray:
+    """Diagonal second differences of ``fun`` (per decade squared); the 2 p + 1
+    evaluations in ``pool`` when given."""
+    p = len(theta)
+    pts = [theta] + [theta + s * h * e for e in np.eye(p) for s in (1.0, -1.0)]
+    vals = list(pool.map(fun, pts)) if pool is not None else [fun(x) for x in pts]
+    f0 = vals[0]
+    return np.array([(vals[1 + 2 * i] - 2 * f0 + vals[2 + 2 * i]) / (h * h) for i in range(p)])
 
 
 def active_groups(decl, runs_args) -> list:
@@ -115,8 +114,8 @@ def fit_filter(runs_args: list, quants: list, truth_fun=None) -> dict:
             return vals[0], (np.array(vals[1:]) - vals[0]) / h
 
         best = minimize(fun_grad, theta0, jac=True, method="L-BFGS-B", bounds=[BOUNDS] * len(theta0),
-                        options={"maxiter": 200, "ftol": 1e-9})
-    curv = curvature(fun, best.x)
+                        options={"maxiter": 200, "ftol": 1e-8, "gtol": 1e-3})
+        curv = curvature(fun, best.x, pool=pool)
     theta = best.x.copy()
     out = {}
     for i, (g, v, c) in enumerate(zip(groups, best.x, curv)):
