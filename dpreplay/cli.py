@@ -410,8 +410,12 @@ def formats():
 @click.option("--set", "sets", multiple=True, help="Override a config value, e.g. --set vehicle.outfits='[\"skid\"]'.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="Estimators and controller flown in closed loop (default corrected).")
 @click.option("--list", "list_", is_flag=True, help="List the scenarios and exit.")
+@click.option("--fleet", type=click.IntRange(1, 10000), help="Write N dives of the ch. 8 scenarios into the folder -o, "
+              "one folder per dive, with a manifest.toml for `dpreplay batch` (60 s each unless --duration).")
+@click.option("--no-broken", is_flag=True, help="With --fleet: leave out the deliberately broken dive.")
 @click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
-def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, configs, sets, variant, list_, as_json):
+def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, configs, sets, variant, list_, fleet,
+             no_broken, as_json):
     """Simulate a sea-trial scenario and write what the TOGSNAV would have logged.
 
     \b
@@ -434,6 +438,17 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
     from dpreplay.sim.scenarios import SCENARIOS as OPEN
     from dpreplay.sim.trials import TRIALS
 
+    if fleet:
+        if not output:
+            raise click.UsageError("give -o DIR, the folder the fleet's dives go to")
+        from dpreplay.sim.io import write_fleet
+
+        if os.path.exists(output) and not os.path.isdir(output):
+            raise click.UsageError(f"{output}: exists and is not a folder")
+        os.makedirs(output, exist_ok=True)
+        path = write_fleet(fleet, output, seed=seed, duration_s=duration or 60.0, broken=not no_broken)
+        click.echo(_dumps({"manifest": path, "dives": fleet}) if as_json else f"wrote {fleet} dives and {path}")
+        return
     SCENARIOS = {**OPEN, **TRIALS}
     if list_ or scenario is None:
         for s in SCENARIOS.values():
@@ -755,6 +770,93 @@ def _print_fit(res) -> None:
             click.echo(f"  {k:24s} {b[k]:.4g} -> {a[k]:.4g}")
     for w in res.warnings:
         click.echo(f"  warning: {w}")
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("manifest", type=click.Path(exists=True))
+@click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False),
+              help="Folder for the dives' outputs (OUTDIR/<dive id>/run.mcap, report.html) and the fleet's.")
+@click.option("--scheduler", default="local", show_default=True,
+              help="local: a Dask LocalCluster on this machine; or tcp://HOST:8786, a running Dask scheduler.")
+@click.option("--workers", type=click.IntRange(1, 512), help="Worker processes of the local cluster [one per core].")
+@click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False),
+              help="Config TOML or tune fragment for every dive's replay; several are applied in order.")
+@click.option("--set", "sets", multiple=True, help="Override a config value for every dive.")
+@click.option("--force", is_flag=True, help="Redo dives whose outputs are up to date.")
+@click.option("--json", "as_json", is_flag=True, help="Print the fleet summary as JSON.")
+def batch(manifest, outdir, scheduler, workers, configs, sets, force, as_json):
+    """A fleet's dives on Dask: per dive ingest -> replay -> metrics -> report,
+    then the fleet table and report.
+
+    \b
+    MANIFEST is a TOML file of [[dive]] tables, a CSV file, or a folder with one
+    folder per dive (datasets/fleet-manifest.toml shows the fields: id, files,
+    rig, vehicle, test, date). Outputs:
+      OUTDIR/<dive id>/run.mcap, report.html, dive.json
+      OUTDIR/fleet.parquet   one row per dive: metrics, levels, diagnostics, failures
+      OUTDIR/fleet.html      trends over date per vehicle, distributions, dives
+
+    \b
+    A dive whose inputs (sha256), settings and dpreplay version match its
+    dive.json is skipped (--force redoes it): an interrupted batch started again
+    finishes the rest. A dive that fails is recorded with its stage and message
+    and the others go on; the exit status is 1 when any dive failed.
+
+    \b
+    Example:
+      dpreplay simulate --fleet 6 -o fleet --seed 1
+      dpreplay batch fleet/manifest.toml -o fleet-out --workers 2
+    A cluster: `dask scheduler` on one machine, `dask worker tcp://HOST:8786` on
+    the others (dpreplay installed), then --scheduler tcp://HOST:8786 (docs/fleet.md).
+    """
+    from dpreplay.config import replay_settings
+    from dpreplay.fleet import fleet_frame, local_client, read_manifest, run_fleet
+    from dpreplay.io.files import atomic_output
+    from dpreplay.report.fleet import fleet_html, fleet_trends
+
+    dives = read_manifest(manifest)
+    replay_settings(configs, sets)  # a wrong setting is refused before any dive starts
+    if os.path.exists(outdir) and not os.path.isdir(outdir):
+        raise click.UsageError(f"{outdir}: exists and is not a folder")
+    os.makedirs(outdir, exist_ok=True)
+    _not_an_input(os.path.join(outdir, "fleet.html"), manifest)
+    from distributed import Client
+
+    client = local_client(workers) if scheduler == "local" else Client(scheduler)
+    show = sys.stderr.isatty() and not as_json
+    if not as_json:
+        click.echo(f"{len(dives)} dives on {scheduler}; Dask dashboard: {client.dashboard_link}", err=True)
+    counts = {"done": 0, "skipped": 0, "failed": 0}
+    try:
+        with click.progressbar(length=len(dives), label="dives", file=sys.stderr, hidden=not show,
+                               item_show_func=lambda _x: ", ".join(f"{k} {v}" for k, v in counts.items())) as bar:
+            def progress(row):
+                counts[row["status"]] += 1
+                bar.update(1)
+
+            rows = run_fleet(dives, os.path.abspath(outdir), client, configs, sets, force, progress)
+    finally:
+        cluster = getattr(client, "cluster", None)
+        client.close()
+        if scheduler == "local" and cluster is not None:
+            cluster.close()
+    df = fleet_frame(rows)
+    trends = fleet_trends(df)
+    with atomic_output(os.path.join(outdir, "fleet.parquet")) as fh:
+        df.astype({c: "string" for c in df.columns if df[c].dtype == object}).to_parquet(fh, index=False)
+    with atomic_output(os.path.join(outdir, "fleet.html")) as fh:
+        fh.write(fleet_html(df, trends).encode())
+    failed = df[df["status"] == "failed"]
+    if as_json:
+        click.echo(_dumps({"dives": len(df), **counts, "failed_dives": failed[["id", "stage", "error"]].to_dict("records"),
+                           "trends": trends}))
+    else:
+        click.echo(f"wrote {outdir}/fleet.parquet and fleet.html: {counts['done']} done, {counts['skipped']} up to date, "
+                   f"{counts['failed']} failed")
+        for r in failed.itertuples():
+            click.echo(f"  failed {r.id} at {r.stage}: {r.error}")
+    if len(failed):
+        sys.exit(1)
 
 
 @main.group(context_settings=CONTEXT, cls=_Group)

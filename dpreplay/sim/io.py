@@ -60,3 +60,43 @@ def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, sp
         save_run(run, run_out)
         paths["run"] = run_out
     return paths
+
+
+FLEET_SCENARIOS = ("station_keeping_seabed", "drift", "heading_new", "depth")
+
+
+def write_fleet(n: int, outdir: str, *, seed: int, duration_s: float = 60.0, broken: bool = True,
+                start_date: str = "2026-01-05") -> str:
+    """``n`` simulated dives of the ch. 8 scenarios, one folder each, one dive a week
+    alternating between two vehicles, and ``outdir/manifest.toml``; with ``broken``
+    the last dive's log is line noise (a batch must report it and go on). The
+    manifest's path is returned."""
+    import pandas as pd
+
+    from dpreplay.config import _toml_value
+    from dpreplay.sim.scenarios import SCENARIOS
+    from dpreplay.sim.trials import TRIALS
+
+    every = {**SCENARIOS, **TRIALS}
+    lines = ["# a simulated fleet (dpreplay simulate --fleet): one [[dive]] per dive folder", ""]
+    day0 = pd.Timestamp(start_date)
+    for i in range(n):
+        name = FLEET_SCENARIOS[i % len(FLEET_SCENARIOS)]
+        dive = f"dive-{i + 1:03d}"
+        folder = os.path.join(outdir, dive)
+        os.makedirs(folder, exist_ok=True)
+        log = os.path.join(folder, f"{dive}.log")
+        paths = write_simulation(every[name], log, seed=seed + i, duration_s=duration_s, rate_hz=10.0,
+                                 latitude_deg=58.5, spec_name="ikm1")
+        if broken and i == n - 1:
+            with atomic_output(log) as fh:  # line noise at the wrong baud rate: nothing a parser accepts
+                fh.write(bytes((37 * k + 11) % 256 for k in range(20000)))
+        files = [os.path.relpath(paths[k], outdir) for k in ("log", "plc") if os.path.exists(paths[k])]
+        entry = {"id": dive, "files": files, "rig": os.path.relpath(paths["rig"], outdir),
+                 "vehicle": ("rov-a", "rov-b")[i % 2], "test": name,
+                 "date": (day0 + pd.Timedelta(days=7 * i)).date().isoformat()}
+        lines += ["[[dive]]"] + [f"{k} = {_toml_value(v)}" for k, v in entry.items()] + [""]
+    path = os.path.join(outdir, "manifest.toml")
+    with atomic_output(path) as fh:
+        fh.write("\n".join(lines).encode())
+    return path

@@ -1,0 +1,285 @@
+"""A fleet's dives: the manifest, one task chain per dive (ingest -> replay ->
+metrics and diagnostics -> report) on Dask, and the fleet table.
+
+Each dive is processed by ``run_dive`` alone, from its own files, into its own
+folder ``OUTDIR/<dive id>/`` (``run.mcap``, ``report.html``, ``dive.json``): the
+task needs nothing from any other dive, so the scheduler may place it on any
+worker. A dive whose inputs (sha256), configuration and dpreplay version match
+the ``dive.json`` of an earlier batch is skipped; a dive that fails is recorded
+with its stage and message and retried by the next batch."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import tomllib
+from dataclasses import dataclass
+
+from dpreplay import __version__
+from dpreplay.errors import ConfigError
+
+STAGES = ("read", "ingest", "replay", "metrics", "report")
+
+
+@dataclass(frozen=True)
+class Dive:
+    id: str
+    files: tuple  # raw files of the dive (paths)
+    rig: str | None = None
+    vehicle: str | None = None  # a name for the fleet table (the rig's vehicle model is what replay uses)
+    test: str | None = None
+    date: str | None = None  # ISO date of the dive (trends are over it)
+
+
+# ------------------------------------------------------------------ manifests
+
+_KEYS = {"id", "files", "rig", "vehicle", "test", "date"}
+
+
+def _dive(d: dict, where: str, base: str) -> Dive:
+    unknown = set(d) - _KEYS
+    if unknown:
+        raise ConfigError(f"unknown key (allowed: {', '.join(sorted(_KEYS))})", where, sorted(unknown)[0])
+    if not isinstance(d.get("id"), str) or not d["id"] or "/" in d["id"] or d["id"].startswith("."):
+        raise ConfigError("every dive needs an id: a non-empty name without '/' (it names the dive's folder)", where, "id")
+    files = d.get("files")
+    if isinstance(files, str):
+        files = [f for f in files.split(";") if f.strip()]
+    if not isinstance(files, list) or not files or not all(isinstance(f, str) for f in files):
+        raise ConfigError("must be a list of the dive's raw files", where, "files")
+
+    def path(p):
+        if p.startswith("file://"):
+            p = p[len("file://"):]
+        elif "://" in p:
+            raise ConfigError(f"{p}: only local or mounted paths (and file:// URLs) are read so far", where, "files")
+        return p if os.path.isabs(p) else os.path.normpath(os.path.join(base, p))
+
+    for k in ("rig", "vehicle", "test", "date"):
+        if d.get(k) is not None and not isinstance(d[k], str):
+            raise ConfigError(f"must be a string, not {d[k]!r}", where, k)
+    return Dive(d["id"], tuple(path(f.strip()) for f in files), path(d["rig"]) if d.get("rig") else None,
+                d.get("vehicle") or None, d.get("test") or None, str(d["date"]) if d.get("date") else None)
+
+
+def read_manifest(path: str) -> list[Dive]:
+    """The dives of a manifest: a TOML file (``[[dive]]`` tables), a CSV file (columns
+    id, files with ``;`` between files, rig, vehicle, test, date) or a directory with
+    one folder per dive (every file in it is a raw file but ``*rig.toml``, which is
+    its rig). Relative paths are from the manifest's folder."""
+    if os.path.isdir(path):
+        dives = []
+        for name in sorted(os.listdir(path)):
+            d = os.path.join(path, name)
+            if not os.path.isdir(d) or name.startswith("."):
+                continue
+            files = sorted(f for f in os.listdir(d) if not f.startswith(".") and os.path.isfile(os.path.join(d, f)))
+            rigs = [f for f in files if f.endswith("rig.toml")]
+            raw = [os.path.join(d, f) for f in files if f not in rigs and not f.endswith((".truth.csv", ".json"))]
+            if raw:
+                dives.append(Dive(name, tuple(raw), os.path.join(d, rigs[0]) if rigs else None))
+        if not dives:
+            raise ConfigError("no dive folder with files in it", path)
+        return dives
+    base = os.path.dirname(os.path.abspath(path))
+    if path.lower().endswith(".csv"):
+        try:
+            with open(path, newline="", encoding="utf-8") as fh:
+                rows = list(csv.DictReader(fh))
+        except (OSError, UnicodeDecodeError, csv.Error) as e:
+            raise ConfigError(f"cannot be read as CSV ({e})", path) from None
+        dives = [_dive({k: v for k, v in r.items() if v not in (None, "")}, f"{path}, line {i + 2}", base)
+                 for i, r in enumerate(rows)]
+    else:
+        from dpreplay.config import load_toml
+
+        d = load_toml(path)
+        if set(d) - {"dive"} or not isinstance(d.get("dive"), list):
+            raise ConfigError("a manifest holds [[dive]] tables (id, files, rig, vehicle, test, date)", path)
+        dives = [_dive(x, f"{path}, dive {i + 1}", base) for i, x in enumerate(d["dive"])]
+    ids = [x.id for x in dives]
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise ConfigError(f"dive ids must be unique: {', '.join(dup)}", path)
+    if not dives:
+        raise ConfigError("no dive", path)
+    return dives
+
+
+# ------------------------------------------------------------------ one dive
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def dive_key(dive: Dive, settings: dict) -> dict:
+    """What a dive's outputs depend on: its inputs (sha256), the settings, the version
+    and the code itself (a hash of dpreplay's sources: an edit or upgrade redoes the dive)."""
+    from dpreplay._cache import source_hash
+
+    return {"version": __version__, "code": source_hash(), "settings": settings,
+            "inputs": {f: _sha256(f) for f in dive.files + ((dive.rig,) if dive.rig else ())}, "test": dive.test}
+
+
+def _write_json(path: str, obj) -> None:
+    from dpreplay.io.files import atomic_output
+
+    with atomic_output(path) as fh:
+        fh.write(json.dumps(obj, indent=2, sort_keys=True, allow_nan=False, default=str).encode())
+
+
+def _strict(v):
+    """None for a float that is not finite (the fleet table is strict JSON)."""
+    return None if isinstance(v, float) and not (abs(v) < float("inf")) else v
+
+
+def dive_row(dive: Dive, run, ev: dict) -> dict:
+    """The dive's line of the fleet table: ids, the report's metrics and criteria levels, diagnostics."""
+    row = {"id": dive.id, "date": dive.date, "vehicle": dive.vehicle, "test": ev.get("test"), "verdict": ev["verdict"]}
+    row.update({f"metric.{k}": _strict(v) for k, v in ev["metrics"].items()})
+    row.update({f"level.{c['metric']}": c["level"] for c in ev["criteria"]})
+    diag = run.meta.get("replay", {}).get("diagnostics", {})
+    for s in ("bottom_track", "water_track", "depth", "altitude"):
+        d = diag.get(s) or {}
+        row[f"diag.{s}.updates"] = d.get("updates", 0)
+        row[f"diag.{s}.nis_outside_share"] = _strict(d.get("nis_outside_share"))
+        row[f"diag.{s}.gate_rejected_share"] = _strict(d.get("gate_rejected_share"))
+    row["diag.overall"] = diag.get("overall", "n/a")
+    return row
+
+
+def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False) -> dict:
+    """One dive, start to end, into ``outdir/<id>/``: the fleet table's row with
+    ``status`` done, skipped (outputs up to date) or failed (``stage``, ``error``)."""
+    from dpreplay.config import control_settings, load_rig, replay_settings
+
+    import time
+
+    folder = os.path.join(outdir, dive.id)
+    stage = "read"
+    t0 = time.perf_counter()
+    try:
+        settings = {"configs": {p: _sha256(p) for p in configs}, "sets": list(sets)}
+        key = dive_key(dive, settings)
+        stamp = os.path.join(folder, "dive.json")
+        if not force and os.path.exists(stamp):
+            with open(stamp) as fh:
+                old = json.load(fh)
+            if old.get("key") == key and old.get("status") == "done":
+                return {**old["row"], "status": "skipped"}
+        os.makedirs(folder, exist_ok=True)
+        from dpreplay.ingest import ingest_files
+        from dpreplay.io.mcapio import save_run
+        from dpreplay.replay import replay
+
+        stage = "ingest"
+        rig = load_rig(dive.rig)
+        run = ingest_files(list(dive.files), rig)
+        if run.parser_totals().get("lines_accepted", 0) == 0:
+            raise ValueError("no line of the dive's files was accepted")
+        nav = run.primary
+        if nav not in ("togsnav", "pd0") or len(run.streams[nav]) == 0:
+            raise ValueError("no navigation stream (TOGSNAV or PD0) with samples: nothing to replay "
+                             f"({run.parser_totals().get('rejected_by_reason', {})} rejected)")
+        stage = "replay"
+        cfg, model = replay_settings(configs, sets)
+        out = replay(run, cfg, model, control=control_settings(configs, sets))
+        save_run(out, os.path.join(folder, "run.mcap"))
+        stage = "metrics"
+        from dpreplay.report.plan import default_plan
+        from dpreplay.report.results import evaluate_run, results_html
+
+        plan = default_plan()
+        ev = evaluate_run(out, plan, "run.mcap", dive.test)
+        row = dive_row(dive, out, ev)
+        stage = "report"
+        from dpreplay.io.files import atomic_output
+
+        summ = {"plan": plan.title, "overall": ev["verdict"], "runs": [ev]}
+        with atomic_output(os.path.join(folder, "report.html")) as fh:
+            fh.write(results_html([out], [f"{dive.id}/run.mcap"], plan, summ).encode())
+        row.update(status="done", stage=None, error=None, seconds=round(time.perf_counter() - t0, 3))
+        _write_json(stamp, {"key": key, "status": "done", "row": row})
+        return row
+    except Exception as e:  # noqa: BLE001 - a dive's failure is data for the fleet table, not the batch's end
+        msg = " ".join(f"{type(e).__name__}: {e}".split())[:500]
+        return {"id": dive.id, "date": dive.date, "vehicle": dive.vehicle, "test": dive.test, "verdict": "n/a",
+                "status": "failed", "stage": stage, "error": msg}
+    finally:
+        release_memory()
+
+
+_BASE_RSS: list = []  # this worker's resident memory after its first dive
+TRIM_ABOVE_MB = 256.0
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+    except (OSError, ValueError):
+        return 0.0
+
+
+def release_memory() -> None:
+    """Hand freed memory back to the system when a worker has grown by more than
+    TRIM_ABOVE_MB since its first dive. Without it glibc keeps the fragments of
+    each dive's arrays (the save's threads have their own arenas): a worker grew
+    about 3 MB per 10-minute dive, 1.26 GB after 200. A trim costs about 0.4 s,
+    so it is done only when the growth is there."""
+    import ctypes
+    import gc
+
+    now = _rss_mb()
+    if not _BASE_RSS:
+        _BASE_RSS.append(now)
+        return
+    if now < _BASE_RSS[0] + TRIM_ABOVE_MB:
+        return
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to trim this way
+        pass
+
+
+# ------------------------------------------------------------------ the fleet
+
+def local_client(workers: int | None = None):
+    """A distributed LocalCluster on this machine: one single-threaded worker process per core."""
+    from distributed import Client, LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
+    return Client(cluster)
+
+
+def run_fleet(dives: list, outdir: str, client, configs=(), sets=(), force: bool = False, progress=None) -> list[dict]:
+    """Every dive as one task on ``client``; rows in manifest order. ``progress(row)`` per finished dive."""
+    from distributed import as_completed
+
+    futures = client.map(run_dive, dives, outdir=outdir, configs=tuple(configs), sets=tuple(sets), force=force,
+                         pure=False, key=[f"dive-{d.id}" for d in dives])
+    rows = {}
+    for fut in as_completed(futures):
+        row = fut.result()
+        rows[row["id"]] = row
+        if progress:
+            progress(row)
+    return [rows[d.id] for d in dives]
+
+
+def fleet_frame(rows: list):
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    for c in ("stage", "error"):
+        if c not in df:
+            df[c] = None
+    return df

@@ -1,0 +1,118 @@
+"""The fleet report: one table of dives, population distributions with each
+dive's place in them (outliers flagged), and trends over date per vehicle with
+their significance. Pure: the fleet table in, HTML text out."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from dpreplay.report.html import esc, fig_tag, page, table
+
+TRENDS = ("metric.sk_r95_m", "metric.heading_error_rms_deg", "metric.depth_error_rms_m", "metric.dvl_availability",
+          "metric.saturation_share", "diag.bottom_track.nis_outside_share", "diag.depth.nis_outside_share")
+OUTLIER_Z = 3.5  # robust z (median and MAD) beyond which a dive is flagged
+MIN_FOR_OUTLIERS = 8  # fewer dives: no outlier is flagged (a median and a MAD of a handful say little)
+
+
+def robust_z(x: np.ndarray) -> np.ndarray:
+    """(x - median) / (1.4826 MAD); 0 where the spread is nil."""
+    x = np.asarray(x, float)
+    med = np.nanmedian(x)
+    mad = 1.4826 * np.nanmedian(np.abs(x - med))
+    if not np.isfinite(mad) or mad == 0:
+        return np.zeros_like(x)
+    return (x - med) / mad
+
+
+def trend(days: np.ndarray, y: np.ndarray) -> dict | None:
+    """Least-squares line of y over days: slope per 30 days, its standard error and
+    the two-sided p-value of no trend (t test, n - 2 degrees of freedom)."""
+    from scipy import stats
+
+    ok = np.isfinite(days) & np.isfinite(y)
+    if ok.sum() < 4 or np.ptp(days[ok]) == 0:
+        return None
+    r = stats.linregress(days[ok], y[ok])
+    return {"n": int(ok.sum()), "slope_per_30_days": float(30 * r.slope), "stderr_per_30_days": float(30 * r.stderr),
+            "p_value": float(r.pvalue), "significant": bool(r.pvalue < 0.05)}
+
+
+def fleet_trends(df: pd.DataFrame, columns=TRENDS) -> list[dict]:
+    """Trends of ``columns`` over the dives' dates, per vehicle (done or skipped dives)."""
+    ok = df[df["status"].isin(["done", "skipped"])].copy()
+    if "date" not in ok or ok["date"].isna().all():
+        return []
+    ok["days"] = (pd.to_datetime(ok["date"], errors="coerce") - pd.Timestamp("1970-01-01")).dt.days
+    out = []
+    for veh, g in ok.groupby(ok["vehicle"].fillna("(no vehicle)")):
+        for c in columns:
+            if c in g:
+                t = trend(g["days"].to_numpy(float), pd.to_numeric(g[c], errors="coerce").to_numpy(float))
+                if t:
+                    out.append({"vehicle": veh, "quantity": c, **t})
+    return out
+
+
+def _dist_figure(df: pd.DataFrame, c: str):
+    import matplotlib.pyplot as plt
+
+    x = pd.to_numeric(df[c], errors="coerce").to_numpy(float)
+    z = robust_z(x)
+    fig, ax = plt.subplots(figsize=(9, 2.4))
+    ok = np.isfinite(x)
+    ax.hist(x[ok], bins=min(30, max(5, ok.sum() // 3)), color="0.75")
+    out = ok & (np.abs(z) > OUTLIER_Z) & (ok.sum() >= MIN_FOR_OUTLIERS)
+    for v in x[out]:
+        ax.axvline(v, color="r", lw=0.8)
+    ax.set_xlabel(c)
+    ax.set_ylabel("dives")
+    fig.tight_layout()
+    return fig
+
+
+def fleet_html(df: pd.DataFrame, trends: list[dict]) -> str:
+    n = len(df)
+    st = df["status"].value_counts().to_dict()
+    body = [f"<p>{n} dives: {st.get('done', 0)} done, {st.get('skipped', 0)} up to date (skipped), "
+            f"{st.get('failed', 0)} failed.</p>"]
+    fails = df[df["status"] == "failed"]
+    if len(fails):
+        body.append("<h2>Failed dives</h2>" + table([(r.id, r.stage, r.error) for r in fails.itertuples()],
+                                                    ["dive", "stage", "error"]))
+    body.append("<h2>Trends over date</h2><p>Least-squares slope per 30 days per vehicle; significant: two-sided "
+                "p < 0.05 (t test). Fouling shows as damping or station-keeping footprint rising over months, a "
+                "failing thruster as saturation rising.</p>")
+    if trends:
+        body.append(table([(t["vehicle"], t["quantity"], t["n"], t["slope_per_30_days"], t["stderr_per_30_days"],
+                            t["p_value"], "yes" if t["significant"] else "no") for t in trends],
+                          ["vehicle", "quantity", "dives", "slope / 30 days", "std. error", "p", "significant"]))
+    else:
+        body.append("<p>n/a: fewer than four dated dives per vehicle.</p>")
+    good = df[df["status"].isin(["done", "skipped"])]
+    body.append("<h2>Distributions</h2><p>Red lines: dives further than a robust z of "
+                f"{OUTLIER_Z:g} (median and MAD) from the fleet's median (with {MIN_FOR_OUTLIERS} dives or more).</p>")
+    for c in TRENDS:
+        if c in good and pd.to_numeric(good[c], errors="coerce").notna().sum() >= 3:
+            body.append(fig_tag(_dist_figure(good, c), c))
+    rows = []
+    for r in df.itertuples():
+        link = f'<a href="{esc(r.id)}/report.html">{esc(r.id)}</a>' if r.status != "failed" else esc(r.id)
+        rows.append((link, r.date, r.vehicle, r.test, r.verdict, r.status))
+    body.append("<h2>Dives</h2>" + _raw_table(rows, ["dive", "date", "vehicle", "test", "verdict", "status"]))
+    return page("dpreplay fleet", body)
+
+
+def _none(x):
+    return None if x is None or (isinstance(x, float) and x != x) else x
+
+
+def _raw_table(rows, header) -> str:
+    """A table whose first column is already HTML (the link to each dive's report)."""
+    out = ["<table>", "<tr>" + "".join(f"<th>{esc(h)}</th>" for h in header) + "</tr>"]
+    for r in rows:
+        out.append("<tr><td>" + r[0] + "</td>" + "".join(
+            f'<td class="{esc(c)}">{esc(c)}</td>' if i == 3 else f"<td>{esc('-' if c is None else c)}</td>"
+            for i, c in enumerate(_none(x) for x in r[1:])) + "</tr>")
+    out.append("</table>")
+    return "\n".join(out)
