@@ -677,10 +677,18 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
     tr = [_read_csv(p) for p in truths] if truths else None
     hold = [_load(p, load_run, raw=False, **_recorded_streams(p)) for p in holdout]
     show = sys.stderr.isatty() and not as_json
-    with click.progressbar(length=1, label=f"fitting {target}", file=sys.stderr, hidden=not show,
-                           show_eta=False) as bar:  # the optimisers report no length: a spinner line
-        res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed, max_evaluations)
-        bar.update(1)
+    done = {}
+
+    def progress(what):  # the optimisers give no length: a line that counts the evaluations as they happen
+        done[what] = done.get(what, 0) + 1
+        if show:
+            n = ", ".join(f"{k} {v}" for k, v in done.items())
+            sys.stderr.write(f"\rfitting {target}: evaluations {n}   ")
+            sys.stderr.flush()
+
+    res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed, max_evaluations, progress)
+    if show and done:
+        sys.stderr.write("\n")
     header = f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}\n" + (
         "converged: true" if res.converged else
         "converged: false -- NOT A FIT TO USE AS IT IS; the best point found, kept for inspection:\n" +

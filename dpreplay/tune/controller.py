@@ -70,13 +70,15 @@ def evaluate(ctrl, model, seed: int = 0, est=None) -> dict:
     return terms
 
 
-def fit_controller(base, model, seed: int = 0, maxfev: int = 40, est=None) -> FitResult:
+def fit_controller(base, model, seed: int = 0, maxfev: int = 40, est=None, progress=None) -> FitResult:
     w_ref = max(base.ref_omega)
     lo = np.log([1.5 * w_ref, 1.5 * w_ref, 0.3])  # reference model slower than the loops
     hi = np.log([2.0, 3.0, 5.0])
     theta0 = np.log([base.lambda_eta[0], base.lambda_eta[5], base.lambda_nu[0]])
 
     def cost(th):
+        if progress:
+            progress("closed loop")
         th = np.clip(th, lo, hi)
         if th[2] < th[0]:  # the velocity loop must be faster than the position loop
             return 1e6 + float(th[0] - th[2])

@@ -95,7 +95,7 @@ def active_groups(decl, runs_args) -> list:
     return [g for g in decl.fit_groups if g.kind == "q" or any(seen[decl.meas_index(m)] for m in g.members)]
 
 
-def fit_filter(runs_args: list, quants: list, truth_fun=None) -> dict:
+def fit_filter(runs_args: list, quants: list, truth_fun=None, progress=None) -> dict:
     """Minimise the NLL (or ``truth_fun(theta, groups)``) over the log10 values of
     the filter's fit groups, from the configured values (deterministic: no random
     start; the objective is a pure function of theta, so thread timing cannot
@@ -103,7 +103,13 @@ def fit_filter(runs_args: list, quants: list, truth_fun=None) -> dict:
     decl = _decl(runs_args[0])
     groups = active_groups(decl, runs_args)
     theta0 = _theta0(runs_args[0], groups, quants[0])
-    fun = (lambda th: truth_fun(th, groups)) if truth_fun else (lambda th: nll(th, groups, runs_args, quants))
+    objective = (lambda th: truth_fun(th, groups)) if truth_fun else (lambda th: nll(th, groups, runs_args, quants))
+
+    def fun(th):
+        v = objective(th)
+        if progress:
+            progress(decl.name)  # one pass of the filters over every Run
+        return v
     with ThreadPoolExecutor(max_workers=THREADS or os.cpu_count() or 1) as pool:  # the filters release the GIL
 
         def fun_grad(th):
@@ -257,7 +263,7 @@ def _quant(args, cfg_params, decl) -> np.ndarray:
 
 
 def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: list | None = None, seed: int = 0,
-            resolutions: list | None = None) -> FitResult:
+            resolutions: list | None = None, progress=None) -> FitResult:
     """inputs_list: estimator-input tables (``replay.estimator_inputs``) of the Runs
     to fit on; ``holdout`` tables are only scored (cross-validation);
     ``truths``: per fitted Run, dict of truth arrays on its time base (N, E, u_s, v_s, D, D_dot);
@@ -275,7 +281,7 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
         quants = [_quant(a, getattr(cfg, which), decl) for a in args]
         no_tau[which] = not np.any([np.any(a.u != 0) for a in args])
         tf = _truth_objective(args, truths, quants, which)[0] if truths else None
-        fits[which] = fit_filter(args, quants, tf)
+        fits[which] = fit_filter(args, quants, tf, progress)
     fitted = _apply(cfg, fits["horizontal"], fits["vertical"], no_tau)
     for which, fit in fits.items():
         for name, p in fit["params"].items():

@@ -23,7 +23,9 @@ def thruster_table(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
 
 
 def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, holdout=None, seed: int = 0,
-         max_evaluations: int = 40) -> FitResult:
+         max_evaluations: int = 40, progress=None) -> FitResult:
+    """``progress(what)``: called once per evaluation of an objective (a pass of the
+    filters, a closed-loop simulation), from any thread."""
     if target == "ekf":
         from dpreplay.replay import estimator_inputs
         from dpreplay.tune.ekf import fit_ekf
@@ -37,7 +39,7 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
         _something_measured(inputs, ("u_bt", "v_bt", "u_wt", "v_wt", "depth", "altitude"), "Q and R")
         tr = [truth_on(df, t) for df, t in zip(inputs, truths)] if truths else None
         return fit_ekf(inputs, cfg, model, tr, [estimator_inputs(r) for r in holdout or []], seed,
-                       [resolution_of(r) for r in runs])
+                       [resolution_of(r) for r in runs], progress)
     if target == "damping":
         from dpreplay.tune.damping import damping_fragment, fit_log_dynamics, fit_tow_tank
 
@@ -67,7 +69,7 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
     if target == "controller":
         from dpreplay.tune.controller import fit_controller
 
-        return fit_controller(ctrl, model, seed, maxfev=max_evaluations, est=cfg)
+        return fit_controller(ctrl, model, seed, maxfev=max_evaluations, est=cfg, progress=progress)
     raise UsageError(f"unknown target '{target}'")
 
 
