@@ -20,9 +20,6 @@ from dataclasses import dataclass
 from dpreplay import __version__
 from dpreplay.errors import ConfigError
 
-STAGES = ("read", "ingest", "replay", "metrics", "report")
-
-
 @dataclass(frozen=True)
 class Dive:
     id: str

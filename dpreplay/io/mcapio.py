@@ -74,6 +74,10 @@ class FormatError(ValueError):
     """The file is not a Run this version of dpreplay can read."""
 
 
+class NoSuchStream(KeyError):
+    """``load_run(streams=[...])`` named a stream the Run does not have (the file is fine)."""
+
+
 # ------------------------------------------------------------------ schemas
 
 def field_name(column: str) -> str:
@@ -286,9 +290,9 @@ def load_run(path: str, raw: bool = True, streams=None, columns=None, verify: bo
         return _load(path, r, raw, streams, columns, verify, on_damage, notes)
     except DamagedFile as e:
         raise type(e)(f"{path}: {e}") from None
+    except NoSuchStream:
+        raise
     except (struct.error, UnicodeDecodeError, json.JSONDecodeError, KeyError, ValueError, zstandard.ZstdError) as e:
-        if isinstance(e, KeyError) and str(e).startswith(f"'{path}: no stream"):
-            raise
         raise DamagedFile(f"{path}: damaged ({type(e).__name__}: {e})") from None
 
 
@@ -332,7 +336,7 @@ def _load(path, r, raw, streams, columns, verify, on_damage, notes) -> Run:
         if streams is not None:
             missing = [s for s in streams if s not in out_s]
             if missing:
-                raise KeyError(f"{path}: no stream {', '.join(missing)} (streams: "
+                raise NoSuchStream(f"{path}: no stream {', '.join(missing)} (streams: "
                                f"{', '.join(k[16:] for k in md if k.startswith('dpreplay.stream.'))})")
         events = _decode_events(r.messages(topics["/events"].id, verify, on_damage)) if "/events" in topics else None
         rej_bytes = _attachment(r, "rejections.parquet", verify, notes if on_damage else None)

@@ -98,21 +98,7 @@ def fleet_html(df: pd.DataFrame, trends: list[dict]) -> str:
     rows = []
     for r in df.itertuples():
         link = f'<a href="{esc(r.id)}/report.html">{esc(r.id)}</a>' if r.status != "failed" else esc(r.id)
-        rows.append((link, r.date, r.vehicle, r.test, r.verdict, r.status))
-    body.append("<h2>Dives</h2>" + _raw_table(rows, ["dive", "date", "vehicle", "test", "verdict", "status"]))
+        rows.append((link, *("-" if pd.isna(v) else v for v in (r.date, r.vehicle, r.test, r.verdict, r.status))))
+    body.append("<h2>Dives</h2>" + table(rows, ["dive", "date", "vehicle", "test", "verdict", "status"], level_col=4,
+                                         html_col=0))
     return page("dpreplay fleet", body)
-
-
-def _none(x):
-    return None if x is None or (isinstance(x, float) and x != x) else x
-
-
-def _raw_table(rows, header) -> str:
-    """A table whose first column is already HTML (the link to each dive's report)."""
-    out = ["<table>", "<tr>" + "".join(f"<th>{esc(h)}</th>" for h in header) + "</tr>"]
-    for r in rows:
-        out.append("<tr><td>" + r[0] + "</td>" + "".join(
-            f'<td class="{esc(c)}">{esc(c)}</td>' if i == 3 else f"<td>{esc('-' if c is None else c)}</td>"
-            for i, c in enumerate(_none(x) for x in r[1:])) + "</tr>")
-    out.append("</table>")
-    return "\n".join(out)

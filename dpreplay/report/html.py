@@ -63,7 +63,8 @@ def fig_tag(fig, caption: str = "", alt: str = "") -> str:
     return f'<figure><img alt="{esc(alt or caption)}" src="data:image/png;base64,{data}">{cap}</figure>'
 
 
-def table(rows, header=None, level_col: int | None = None) -> str:
+def table(rows, header=None, level_col: int | None = None, html_col: int | None = None) -> str:
+    """An HTML table, every cell escaped but column ``html_col`` (markup the caller built, e.g. a link)."""
     out = ["<table>"]
     if header:
         out.append("<tr>" + "".join(f"<th>{esc(h)}</th>" for h in header) + "</tr>")
@@ -71,7 +72,7 @@ def table(rows, header=None, level_col: int | None = None) -> str:
         cells = []
         for i, c in enumerate(r):
             cls = f' class="{esc(c)}"' if level_col is not None and i == level_col else ""
-            cells.append(f"<td{cls}>{esc(_fmt(c))}</td>")
+            cells.append(f"<td{cls}>{c if i == html_col else esc(_fmt(c))}</td>")
         out.append("<tr>" + "".join(cells) + "</tr>")
     out.append("</table>")
     return "\n".join(out)
