@@ -533,6 +533,94 @@ def replay(run, output, configs, sets, variant, smooth, control_mode, no_control
         click.echo(f"  control      modes: {modes}; thrusters saturated {100 * c['saturated_share']:.1f}% of samples")
 
 
+@main.command(context_settings=CONTEXT)
+@click.argument("run", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The counterfactual dive as a Run (.mcap): every report, export and viewer reads it.")
+@click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="The candidate: a config or fragment ([control] gains, reference model, allocation weights, [estimators], [vehicle]); on top of the dive's own settings, later ones win.")
+@click.option("--set", "sets", multiple=True, help="One candidate value: --set control.lambda_eta='[0.4,0.4,0.3,1,1,0.6]'.")
+@click.option("--plant", "plants", multiple=True, type=click.Path(exists=True, dir_okay=False), help="The vehicle as identified (tune --target damping / thruster fragments): the simulated vehicle of both the dive's own settings and the candidate.")
+@click.option("--failed", multiple=True, type=click.IntRange(1, 64), help="A failed thruster of the candidate (1-based, as the PLC numbers them); repeat for several.")
+@click.option("--draws", type=click.IntRange(1, 1000), default=1, show_default=True, help="Noise draws per simulation: the figures are the median, with the range.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the noise draws.")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False), help="Write the comparison report (self-contained HTML).")
+@click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
+@_salvage
+def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path, as_json):
+    """What other settings would have done on this dive: a counterfactual replay.
+
+    RUN is a replayed dive with its PLC trace (commanded force, pilot inputs,
+    modes). From it: the disturbance the vehicle fought (the smoothed bias
+    forces b_X, b_Y, b_Z and the current of the two EKFs, turned into plant
+    forces; the yaw moment from the measured yaw rate), the pilot inputs and
+    the mode sequence, where the DVL had bottom lock, and sensor noise of the
+    size the dive's own data show. The closed loop (the controller, allocation
+    and estimator code of replay and simulate) flies the plant twice: with the
+    dive's own settings, the check that plant and forcing explain the dive, and
+    with the candidate (--config, --set, --failed).
+
+    \b
+    Example:
+      dpreplay whatif dive-replayed.mcap --set control.lambda_eta='[0.4,0.4,0.3,1,1,0.6]' \\
+          --plant damping.toml --draws 5 -o whatif.mcap --report whatif.html
+
+    The comparison gives footprint r50/r95/max, heading and depth error,
+    saturation share and thrust used for the dive as flown, own settings and
+    candidate. Exit status 1 when own settings do not reproduce the dive
+    (consistency fail): the candidate's figures are then not to be trusted.
+    """
+    _not_an_input(output, run, *configs, *plants)
+    _not_an_input(report_path, run, *configs, *plants)
+    if report_path and os.path.realpath(report_path) == os.path.realpath(output):
+        raise click.UsageError("--report and -o name the same file")
+    from dpreplay.config import layered
+    from dpreplay.io.mcapio import load_run, save_run
+    from dpreplay.whatif import whatif as do_whatif
+
+    layers, where = layered(configs, sets)
+    vehicle, _ = layered(plants)
+    extra = set(vehicle) - {"vehicle"}
+    if extra:
+        raise click.UsageError(f"--plant takes vehicle fragments ([vehicle]); {', '.join(plants)} also has "
+                               f"{', '.join(sorted(extra))}: give those with --config")
+    r = _load(run, load_run)
+    show = sys.stderr.isatty() and not as_json
+    done = {"n": 0}
+
+    def progress(case):
+        done["n"] += 1
+        if show:
+            sys.stderr.write(f"\rflying the dive again: {done['n']} / {2 * draws} simulations ({case})   ")
+            sys.stderr.flush()
+
+    w = do_whatif(r, layers, where, vehicle, tuple(failed), draws, seed, progress)
+    if show:
+        sys.stderr.write("\n")
+    save_run(w.run, output)
+    if report_path:
+        from dpreplay.io.files import atomic_output
+        from dpreplay.report.whatif import whatif_html
+
+        with atomic_output(report_path) as fh:
+            fh.write(whatif_html(w.summary, r, w.own_run, w.run, w.forcing.table, f"What if: {run}").encode())
+    con = w.summary["consistency"]
+    if as_json:
+        click.echo(_dumps({"output": output, "report": report_path, **w.summary}))
+    else:
+        from dpreplay.report.whatif import criteria_rows
+
+        click.echo(f"wrote {output}" + (f" and {report_path}" if report_path else ""))
+        click.echo(f"own settings against the dive: {con['level']}  (" + ", ".join(
+            f"{k} {_fmt(v['relative_error'], '.0f', 100)}% off" for k, v in con.items() if isinstance(v, dict)) +
+            "; pass within 10%, warn within 25%)")
+        click.echo(f"  {'criterion':28s} {'as flown':>10s} {'own':>24s} {'candidate':>24s}  change")
+        for name, _, a, o, c, ch in criteria_rows(w.summary):
+            click.echo(f"  {name:28s} {a:>10s} {o:>24s} {c:>24s}  {ch}")
+    if con["level"] == "fail":
+        click.echo("dpreplay: the dive's own settings do not reproduce the dive: plant or forcing is off, "
+                   "the candidate's figures are not to be trusted (see the report)", err=True)
+        sys.exit(1)
+
+
 def _fmt(x, spec: str, scale: float = 1.0) -> str:
     """A figure for the terminal; n/a for a value the diagnostics could not give (None, NaN)."""
     if x is None or not np.isfinite(x):
@@ -648,7 +736,9 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
                   with M known; also the thrust gain of the thruster map)
       thruster    frequency-thrust map from a pull-test table (CSV), compared
                   with the thesis' sine map on the same points
-      controller  Lambda gains by closed-loop simulation of ch. 8 scenarios
+      controller  Lambda gains by closed-loop simulation of ch. 8 scenarios,
+                  or, given replayed Runs, on the dives' own recovered
+                  disturbance, pilot inputs and modes (as dpreplay whatif)
 
     \b
     Example:
@@ -774,8 +864,11 @@ def _print_fit(res) -> None:
     elif res.target == "controller":
         b, a = s["before"], s["after"]
         click.echo(f"  Lambda {s['lambda_before']} -> {s['lambda_after']}")
+        if "source" in s:
+            click.echo(f"  flown on {s['source']}, {s['dives']} dive(s)")
         for k in ("position_rms_m", "heading_rms_deg", "disturbance_recovery_s", "effort", "saturation_share", "cost"):
-            click.echo(f"  {k:24s} {b[k]:.4g} -> {a[k]:.4g}")
+            if k in b:
+                click.echo(f"  {k:24s} {b[k]:.4g} -> {a[k]:.4g}")
     for w in res.warnings:
         click.echo(f"  warning: {w}")
 

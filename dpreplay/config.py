@@ -420,13 +420,14 @@ def estimator_config(d: dict, where: str, variant: str | None = None):
         raise ConfigError(f"must be one of {', '.join(VARIANTS)}", where, "estimators.variant")
     cfg = default_config(v)
     subs = {"horizontal", "vertical", "lock", "checks"}
-    _check(est, subs | {"variant", "h_max"}, where, "estimators.")
+    _check(est, subs | {"variant", "h_max", "gap_s"}, where, "estimators.")
     kw = {}
     for s in subs & set(est):
         part = getattr(cfg, s)
         kw[s] = _from_dataclass(type(part), est[s], where, f"estimators.{s}.", part, {"discretization": DISCRETIZATIONS})
-    if "h_max" in est:
-        kw["h_max"] = number(est["h_max"], where, "estimators.h_max")
+    for k in ("h_max", "gap_s"):
+        if k in est:
+            kw[k] = number(est[k], where, f"estimators.{k}")
     return replace(cfg, **kw)
 
 
@@ -545,11 +546,15 @@ def layered(config_paths=(), sets=()) -> tuple[dict, str]:
 
 def replay_settings(config_paths=(), sets=(), variant: str | None = None):
     """(EstimatorConfig, VehicleModel) from config files (later ones win), --set and --variant."""
+    return replay_settings_from(*layered(config_paths, sets), variant)
+
+
+def replay_settings_from(d: dict, where: str, variant: str | None = None):
+    """``replay_settings`` of one merged config dict (``where`` names its sources)."""
     import numpy as np
 
     from dpreplay.model.params import with_outfits
 
-    d, where = layered(config_paths, sets)
     _check(d, {"estimators", "vehicle", "rig", "togsnav", "plc", "control", "dvl"}, where, "")
     cfg = estimator_config(d, where, variant)
     control_config(d, where, variant)  # every table is checked, also the ones this command does not use

@@ -27,7 +27,7 @@ def without_derived(run: Run) -> Run:
     return replace(run, streams=streams, flags=flags, events=ev, meta=meta)
 
 
-def _hold(t_to: np.ndarray, t_from: np.ndarray, x: np.ndarray) -> np.ndarray:
+def hold_onto(t_to: np.ndarray, t_from: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Zero-order hold of x(t_from) onto t_to (what the PLC last computed); NaN before."""
     ok = np.isfinite(x)
     t_from, x = t_from[ok], x[ok]
@@ -56,7 +56,7 @@ def estimator_inputs(run: Run) -> pd.DataFrame:
             continue
         for name, df in run.streams.items():
             if name not in DERIVED and c in df.columns:
-                out[c] = _hold(t, df["t"].to_numpy(float), df[c].to_numpy(float))
+                out[c] = hold_onto(t, df["t"].to_numpy(float), df[c].to_numpy(float))
                 break
     return pd.DataFrame(out)
 

@@ -8,6 +8,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 MODES = ("manual", "auto_heading", "auto_depth", "auto_attitude_depth", "dp")
+#: the mode codes in which the controller holds the heading / the depth / roll and pitch (5.6, Table 6)
+HOLDS_HEADING = tuple(MODES.index(m) for m in ("auto_heading", "auto_attitude_depth", "dp"))
+HOLDS_DEPTH = tuple(MODES.index(m) for m in ("auto_depth", "auto_attitude_depth", "dp"))
+HOLDS_ATTITUDE = tuple(MODES.index(m) for m in ("auto_attitude_depth", "dp"))
+DP = MODES.index("dp")
 MANUAL, AUTO_HEADING, AUTO_DEPTH, AUTO_ATTITUDE_DEPTH, DP = range(5)
 
 

@@ -17,7 +17,7 @@ PILOT = ("u_s_d", "v_s_d", "D_dot_d", "phi_d", "theta_d", "psi_dot_d")
 DOF = ("X", "Y", "Z", "K", "M", "N")
 
 
-def _col(df: pd.DataFrame, c: str, fill: float) -> np.ndarray:
+def held_signal(df: pd.DataFrame, c: str, fill: float) -> np.ndarray:
     """A signal with its gaps held from the last valid sample (the first valid one
     before it), never filled with a number that was not measured; ``fill`` only
     where the Run has no valid sample at all."""
@@ -37,14 +37,14 @@ def _angle(df: pd.DataFrame, c: str) -> np.ndarray:
         return np.zeros(len(df))
     out = v.copy()
     out[ok] = np.unwrap(v[ok])
-    return np.mod(_col(pd.DataFrame({c: out}), c, 0.0), 2 * np.pi) if c == "psi" else _col(pd.DataFrame({c: out}), c, 0.0)
+    return np.mod(held_signal(pd.DataFrame({c: out}), c, 0.0), 2 * np.pi) if c == "psi" else held_signal(pd.DataFrame({c: out}), c, 0.0)
 
 
 def _rate(df: pd.DataFrame, c: str, angle: str) -> np.ndarray:
     """A body rate as measured, or, where the Run has no gyro, the backward difference
     of its attitude angle (small-angle T_Theta, eq. 3.4): never 0 for want of a value."""
     if c in df.columns and np.isfinite(df[c].to_numpy(float)).any():
-        return _col(df, c, 0.0)
+        return held_signal(df, c, 0.0)
     a = np.unwrap(_angle(df, angle))
     t = df["t"].to_numpy(float)
     out = np.zeros(len(t))
@@ -74,9 +74,9 @@ def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.nda
     psi = _angle(inputs, "psi")
     pqr = np.column_stack([_rate(inputs, c, a) for c, a in (("p", "phi"), ("q", "theta"), ("r", "psi"))])
     eta, eta_dot, nu, nu_c = controller_inputs_log(XH, XV, _angle(inputs, "phi"), _angle(inputs, "theta"), psi, pqr)
-    raw = np.column_stack([_col(inputs, c, 0.0) for c in PILOT])
+    raw = np.column_stack([held_signal(inputs, c, 0.0) for c in PILOT])
     has_mode = "mode" in inputs.columns and np.isfinite(inputs["mode"].to_numpy(float)).any()
-    mode_req = (_col(inputs, "mode", mode_code(cfg.mode)).astype(np.int64) if has_mode
+    mode_req = (held_signal(inputs, "mode", mode_code(cfg.mode)).astype(np.int64) if has_mode
                 else np.full(n, mode_code(cfg.mode), np.int64))
     mode_req = np.clip(mode_req, 0, len(MODES) - 1)
     suitable = (dvl_state == LOCKED) | (dvl_state == DEAD_RECKONING)
@@ -104,7 +104,7 @@ def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.nda
     stats = {"pilot_from_run": [c for c in PILOT if c in inputs.columns], "mode_from_run": bool(has_mode),
              "counterfactual": not has_dp_information(inputs),
              "requested_mode": cfg.mode if not has_mode else "from the Run",
-             "saturated_share": float(np.mean(sat.any(axis=1))) if n else 0.0,
+             "saturated_share": float(np.mean(sat.any(axis=1))) if n else 0.0, "tau_max": float(tp.tau_max),
              "residual_rms": {d: float(np.sqrt(np.mean((TAU[:, i] - ACH[:, i]) ** 2))) if n else 0.0 for i, d in enumerate(DOF)},
              "mode_share": mode_s}
     return df, stats

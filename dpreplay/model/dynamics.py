@@ -91,9 +91,21 @@ def coriolis(nu: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def hydro_force(eta: np.ndarray, nu: np.ndarray, nu_c: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The forces of the model other than tau: -(C(nu) nu + D(nu_r) nu_r + g(eta)), nu_r = nu - nu_c (3.14)."""
+    return -(coriolis(nu, p) + damping(nu - nu_c, p) + restoring(eta, p))
+
+
+@njit(cache=True)
+def mass(p: np.ndarray, i: int, j: int) -> float:
+    """M[i, j] of the packed model (rigid body plus added mass, 3.15)."""
+    return p[_M + i * 6 + j]
+
+
+@njit(cache=True)
 def nu_dot(eta: np.ndarray, nu: np.ndarray, nu_c: np.ndarray, tau: np.ndarray, p: np.ndarray) -> np.ndarray:
     """M^-1 (tau - C(nu) nu - D(nu_r) nu_r - g(eta)), nu_r = nu - nu_c (3.12, 3.14)."""
-    rhs = tau - coriolis(nu, p) - damping(nu - nu_c, p) - restoring(eta, p)
+    rhs = tau + hydro_force(eta, nu, nu_c, p)
     out = np.zeros(6)
     for i in range(6):
         for k in range(6):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dpreplay.control.params import MODES
+from dpreplay.control.params import DP, HOLDS_ATTITUDE, HOLDS_DEPTH, HOLDS_HEADING, MODES
 
 LEVELS = ("pass", "warn", "fail")
 
@@ -27,6 +27,7 @@ METRICS = {
     "depth_error_rms_m": ("m", "RMS of D - D_d over the last window with depth held"),
     "attitude_error_max_deg": ("deg", "largest roll or pitch error against the low-passed knob setpoints"),
     "saturation_share": ("-", "share of samples with any thruster at its limit"),
+    "thrust_used_share": ("-", "mean |thrust| over the thrusters and samples, per thruster limit"),
     "allocation_residual_rms_N": ("N", "RMS of the horizontal force the allocation could not give"),
     "dvl_availability": ("-", "share of navigation samples with bottom lock"),
     "dvl_longest_outage_s": ("s", "longest time without bottom lock"),
@@ -139,7 +140,7 @@ def run_metrics(run, windows: dict | None = None) -> dict:
             m[f"mode_share_{nm}"] = float(np.mean(mode == i))
         # station keeping is judged where the vehicle was in DP, never on a counterfactual
         # controller replayed over a log that had no DP (``replay --control hold``)
-        dp = (mode == 4) & (not counterfactual)
+        dp = (mode == DP) & (not counterfactual)
         dN, dE, dD = N - _col(ctl, "N_d"), E - _col(ctl, "E_d"), D - _col(ctl, "D_d")
         if dp.any():
             fp = footprint(dN[dp], dE[dp])
@@ -148,25 +149,29 @@ def run_metrics(run, windows: dict | None = None) -> dict:
             m["overshoot_m"] = overshoot(dN[dp], dE[dp])
             w = last_window(t, dp, windows.get("final_error_m", 20.0))
             m["final_error_m"] = float(np.nanmax(np.hypot(dN[w], dE[w])))
-        held_psi = np.isin(mode, (1, 3, 4))
+        held_psi = np.isin(mode, HOLDS_HEADING)
         psi = _col(nav, "psi") if nav is not None and len(nav) == len(est) else None
         if held_psi.any() and psi is not None:
             w = last_window(t, held_psi, windows.get("heading_error_max_deg", 90.0))
             he = wrap_deg(np.degrees(psi - _col(ctl, "psi_d")))[w]
             m["heading_error_max_deg"] = float(np.nanmax(np.abs(he)))
             m["heading_error_rms_deg"] = float(np.sqrt(np.nanmean(he ** 2)))
-        held_d = np.isin(mode, (2, 3, 4))
+        held_d = np.isin(mode, HOLDS_DEPTH)
         if held_d.any():
             w = last_window(t, held_d, windows.get("depth_error_max_m", 90.0))
             m["depth_error_max_m"] = float(np.nanmax(np.abs(dD[w])))
             m["depth_error_rms_m"] = float(np.sqrt(np.nanmean(dD[w] ** 2)))
-        held_att = np.isin(mode, (3, 4))
+        held_att = np.isin(mode, HOLDS_ATTITUDE)
         if held_att.any() and nav is not None and len(nav) == len(est) and "phi" in nav:
             ep = np.degrees(np.abs(_col(nav, "phi") - _col(ctl, "phi_d_lp")))[held_att]
             et = np.degrees(np.abs(_col(nav, "theta") - _col(ctl, "theta_d_lp")))[held_att]
             m["attitude_error_max_deg"] = float(np.nanmax(np.concatenate([ep, et])))
         sat = np.column_stack([ctl[c].to_numpy(bool) for c in ctl.columns if c.startswith("sat_")])
         m["saturation_share"] = float(np.mean(sat.any(axis=1)))
+        tau_max = run.meta.get("replay", {}).get("control", {}).get("tau_max")
+        thr = [c for c in ctl.columns if c.startswith("thrust_")]
+        if tau_max and thr:
+            m["thrust_used_share"] = float(np.mean(np.abs(ctl[thr].to_numpy(float)))) / float(tau_max)
         m["allocation_residual_rms_N"] = float(np.sqrt(np.nanmean(_col(ctl, "res_X") ** 2 + _col(ctl, "res_Y") ** 2)))
     if lock is not None and nav is not None and "bottom_lock" in nav:
         bl = nav["bottom_lock"].to_numpy(float) > 0.5

@@ -33,12 +33,12 @@ def _q(v, res):
     return np.round(v / res) * res
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # whatif flies its draws side by side in threads
 def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise, seabed, alt_lim,
                 p_plant, p_ctrl, cp, cs0, est, al, thrust_gain):
     """Simulate n = raw.shape[0] DP cycles of ``sub`` plant steps each.
 
-    current, ext: (n * sub, 3) and (n * sub, 6) per plant step; wave = [A_Z, A_K, A_M,
+    current, ext: (n * sub, 3) and (n * sub, 6) per plant step; seabed: (n,) its depth; wave = [A_Z, A_K, A_M,
     omega, k]: first-order wave forces attenuated with depth as exp(-k D); est: an
     ``EstimatorSetup``; al: an ``AllocSetup``; thrust_gain: the true thrust per
     commanded thrust of each thruster (1 = the map is right). The estimators run
@@ -81,7 +81,7 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
         us, vs = c * Nd + s * Ed, -s * Nd + c * Ed
         cur = current[k * sub]
         ucs, vcs = c * cur[0] + s * cur[1], -s * cur[0] + c * cur[1]
-        alt = seabed - x[2]
+        alt = seabed[k] - x[2]
         m = MEAS[k]
         m[M_PSI] = np.mod(_q(x[5] + noise[k, M_PSI], QUANT[M_PSI]), 2 * np.pi)
         m[M_PHI] = _q(x[3] + noise[k, M_PHI], QUANT[M_PHI])

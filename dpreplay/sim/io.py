@@ -100,3 +100,16 @@ def write_fleet(n: int, outdir: str, *, seed: int, duration_s: float = 60.0, bro
     with atomic_output(path) as fh:
         fh.write("\n".join(lines).encode())
     return path
+
+
+def trial_run(tr, folder: str, model, est, ctrl, seed: int = 0, name: str = "dive"):
+    """A closed-loop trial flown with ``ctrl``, written to ``folder`` (log, PLC trace,
+    truth, rig) and ingested from those files: the Run a dive with a PLC trace gives."""
+    from dpreplay.io.mcapio import load_run
+    from dpreplay.sim.trials import PLC_SIGNALS, run_trial
+
+    res = run_trial(tr, model, seed=seed, est=est, ctrl=ctrl)
+    stem = os.path.join(folder, name)
+    save_result(res, tr, f"{stem}.log", rate_hz=10.0, latitude_deg=58.5, spec_name="ikm1", signals=PLC_SIGNALS,
+                run_out=f"{stem}.mcap", seed=seed)
+    return load_run(f"{stem}.mcap")

@@ -136,32 +136,38 @@ def run_trial(tr: Trial, model: VehicleModel, seed: int = 0, rate_hz: float = 10
     x0 = np.zeros(12)
     x0[0], x0[1], x0[2], x0[5] = tr.start[0], tr.start[1], tr.start[2], np.radians(tr.start[3])
     plant = plant or model
-    T = configuration_matrix(model.thrusters)
-    Tp = pseudo_inverse(T, np.array(ctrl.available), np.array(ctrl.weights))
-    tp = model.thrusters
-    tab_F = np.array(tp.table_thrust if tp.map == "table" else (0.0, 1.0))
-    tab_f = np.array(tp.table_freq if tp.map == "table" else (0.0, 1.0))
     period = tr.waves[3]
     om = 2 * np.pi / period
     wave = np.array([tr.waves[0], tr.waves[1], tr.waves[2], om, om * om / 9.81])
     gain = np.ones(8) if thrust_gain is None else np.asarray(thrust_gain, float)
     out = closed_loop(
         x0, sub, SIM_DT, cur, _tether(tr, ts, x0[5]) + _disturbance(tr, rng, ns, SIM_DT), wave, _pilot_arrays(tr, t), np.full(n, mode_code(tr.mode), np.int64),
-        lost, noise, tr.seabed_depth, np.array([sm.altitude_min, sm.altitude_max]), pack(plant), pack(model),
+        lost, noise, np.full(n, float(tr.seabed_depth)), np.array([sm.altitude_min, sm.altitude_max]), pack(plant), pack(model),
         pack_control(ctrl), initial_memory(ctrl), estimator_setup(est, model, spec_name),
-        AllocSetup(Tp, T, float(tp.tau_max), 0 if tp.map == "sine" else 1, float(tp.map_a), float(tp.map_b), tab_F, tab_f),
-        gain)
+        alloc_setup(model, ctrl), gain)
     X, NUD, MEAS, LOCK, XH, XV, STATE, TAU, U, FREQ, ACH, DIAG = out
     return _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur[::sub], rng, latitude_deg, spec_name, _pilot_arrays(tr, t))
 
 
-def estimator_setup(est: EstimatorConfig, model: VehicleModel, spec_name: str = "ikm1") -> EstimatorSetup:
+def alloc_setup(model: VehicleModel, ctrl: ControlConfig) -> AllocSetup:
+    """Thrust allocation (3.31-3.33, the thrusters ``ctrl.available``) and the thruster map, for ``allocate_step``."""
+    T = configuration_matrix(model.thrusters)
+    Tp = pseudo_inverse(T, np.array(ctrl.available), np.array(ctrl.weights))
+    tp = model.thrusters
+    tab_F = np.array(tp.table_thrust if tp.map == "table" else (0.0, 1.0))
+    tab_f = np.array(tp.table_freq if tp.map == "table" else (0.0, 1.0))
+    return AllocSetup(Tp, T, float(tp.tau_max), 0 if tp.map == "sine" else 1, float(tp.map_a), float(tp.map_b), tab_F, tab_f)
+
+
+def estimator_setup(est: EstimatorConfig, model: VehicleModel, spec_name: str = "ikm1",
+                    res: dict | None = None) -> EstimatorSetup:
     """The estimators as the closed loop flies them: the commanded force is known to
-    them, and R includes the print step of the string the sensors are quantised to."""
+    them, and R includes the print step of the string the sensors are quantised to
+    (``res``, else that of the built-in spec ``spec_name``)."""
     from dpreplay.parsers.togsnav import TogsnavOptions, resolution
 
     hp, vp = est.horizontal, est.vertical
-    res = resolution(builtin_spec(spec_name), TogsnavOptions())
+    res = resolution(builtin_spec(spec_name), TogsnavOptions()) if res is None else res
     from dpreplay.estimators.ekf import options_record
 
     return EstimatorSetup(horizontal_model(model, est.variant),

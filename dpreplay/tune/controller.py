@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import minimize
 
+from dpreplay.control.params import DP
 from dpreplay.sim.trials import TRIALS, run_trial
 from dpreplay.tune import FitResult
 
@@ -40,7 +41,7 @@ def evaluate(ctrl, model, seed: int = 0, est=None) -> dict:
     for name, dur in SCENARIOS:
         res = run_trial(TRIALS[name], model, seed=seed, duration_s=dur, ctrl=ctrl, est=est)
         T = res.truth
-        dp = T["mode"].to_numpy() == 4
+        dp = T["mode"].to_numpy() == DP
         e = np.sqrt((T.N - T.N_d) ** 2 + (T.E - T.E_d) ** 2 + (T.D - T.D_d) ** 2).to_numpy()
         if name == "station_keeping_seabed":
             pos.append(e[dp] if dp.any() else e)
@@ -62,15 +63,66 @@ def evaluate(ctrl, model, seed: int = 0, est=None) -> dict:
              "heading_rms_deg": float(np.sqrt(np.mean(h ** 2))), "heading_max_deg": float(np.abs(h).max()),
              "effort": float(np.mean(effort)), "saturation_share": float(np.mean(sat)),
              "disturbance_recovery_s": recovery}
-    terms["cost"] = (WEIGHTS["position"] * (terms["position_rms_m"] / 0.05) ** 2
-                     + WEIGHTS["heading"] * (terms["heading_rms_deg"] / 0.25) ** 2
-                     + WEIGHTS["effort"] * terms["effort"] + WEIGHTS["saturation"] * terms["saturation_share"]
-                     + WEIGHTS["recovery"] * (recovery / 30.0) ** 2)
+    terms["cost"] = _cost(terms)
     terms["disturbance_response"] = responses
     return terms
 
 
+def _cost(terms: dict) -> float:
+    return (WEIGHTS["position"] * (terms["position_rms_m"] / 0.05) ** 2
+            + WEIGHTS["heading"] * (terms["heading_rms_deg"] / 0.25) ** 2
+            + WEIGHTS["effort"] * terms["effort"] + WEIGHTS["saturation"] * terms["saturation_share"]
+            + WEIGHTS["recovery"] * (terms.get("disturbance_recovery_s", 0.0) / 30.0) ** 2)
+
+
+def loop_terms(out, tau_max: float) -> dict:
+    """The cost terms of one closed-loop run (``sim.closed_loop`` outputs) from its
+    truth: horizontal distance from the setpoint in DP, heading error where the
+    heading is held (after 10 s), effort and saturation of the thrusters."""
+    from dpreplay.control.params import DP, HOLDS_HEADING
+
+    X, U, DIAG = out[0], out[8], out[11]
+    mode = DIAG[:, 0].astype(int)
+    dp = mode == DP
+    e = np.hypot(X[:, 0] - DIAG[:, 1], X[:, 1] - DIAG[:, 2])
+    p = e[dp] if dp.any() else e
+    held = np.isin(mode, HOLDS_HEADING)
+    held[:100] = False
+    he = np.degrees(np.angle(np.exp(1j * (X[:, 5] - DIAG[:, 6]))))[held]
+    h = he if len(he) else np.zeros(1)
+    return {"position_rms_m": float(np.sqrt(np.mean(p ** 2))), "position_max_m": float(p.max()),
+            "heading_rms_deg": float(np.sqrt(np.mean(h ** 2))), "heading_max_deg": float(np.abs(h).max()),
+            "effort": float(np.mean(np.sum((U / tau_max) ** 2, axis=1))),
+            "saturation_share": float(np.mean(np.any(np.abs(U) >= tau_max * (1 - 1e-6), axis=1)))}
+
+
+def fit_controller_on_dives(base, runs: list, model, est, seed: int = 0, maxfev: int = 40, progress=None) -> FitResult:
+    """The Lambda gains that would have flown these dives best: the cost of
+    ``fit_controller`` (without the tether-release term) on each dive's own
+    recovered disturbance, pilot inputs and modes (``dpreplay.whatif``), one
+    seeded noise draw (the same for every gain set: comparable)."""
+    from dpreplay.replay import resolution_of
+    from dpreplay.whatif import Settings, fly, forcing
+
+    dives = [(forcing(r, est, model), resolution_of(r)) for r in runs]
+    tau_max = float(model.thrusters.tau_max)
+
+    def evaluate_dives(ctrl) -> dict:
+        per = [loop_terms(fly(f, Settings(est, ctrl, model), seed, 0, res), tau_max) for f, res in dives]
+        terms = {k: float(np.mean([t[k] for t in per])) for k in per[0]}
+        terms["cost"] = _cost(terms)
+        return terms
+
+    return _fit(base, evaluate_dives, maxfev, progress, {"dives": len(runs), "seed": seed,
+                                                          "source": "the dives' recovered disturbance (whatif)"})
+
+
 def fit_controller(base, model, seed: int = 0, maxfev: int = 40, est=None, progress=None) -> FitResult:
+    return _fit(base, lambda c: evaluate(c, model, seed, est), maxfev, progress,
+                {"scenarios": [s for s, _ in SCENARIOS], "seed": seed})
+
+
+def _fit(base, evaluate_gains, maxfev: int, progress, about: dict) -> FitResult:
     w_ref = max(base.ref_omega)
     lo = np.log([1.5 * w_ref, 1.5 * w_ref, 0.3])  # reference model slower than the loops
     hi = np.log([2.0, 3.0, 5.0])
@@ -82,20 +134,19 @@ def fit_controller(base, model, seed: int = 0, maxfev: int = 40, est=None, progr
         th = np.clip(th, lo, hi)
         if th[2] < th[0]:  # the velocity loop must be faster than the position loop
             return 1e6 + float(th[0] - th[2])
-        return evaluate(_gains(base, th), model, seed, est)["cost"]
+        return evaluate_gains(_gains(base, th))["cost"]
 
     simplex = np.vstack([theta0] + [theta0 + 0.3 * e for e in np.eye(3)])  # +35 % steps in each Lambda
     r = minimize(cost, theta0, method="Nelder-Mead",
                  options={"maxfev": maxfev, "xatol": 0.02, "fatol": 0.01, "initial_simplex": simplex})
     th = np.clip(r.x, lo, hi)
-    before = evaluate(base, model, seed, est)
+    before = evaluate_gains(base)
     tuned = _gains(base, th)
-    after = evaluate(tuned, model, seed, est)
+    after = evaluate_gains(tuned)
     converged = bool(r.success)  # the optimiser's own criterion; a lower cost after a stopped search is not one
     frag = {"control": {"lambda_eta": [round(x, 4) for x in tuned.lambda_eta],
                         "lambda_nu": [round(x, 4) for x in tuned.lambda_nu]}}
-    summary = {"scenarios": [s for s, _ in SCENARIOS], "seed": seed, "evaluations": int(r.nfev),
-               "optimizer": str(r.message), "weights": WEIGHTS,
+    summary = {**about, "evaluations": int(r.nfev), "optimizer": str(r.message), "weights": WEIGHTS,
                "lambda_before": {"position": base.lambda_eta[0], "heading": base.lambda_eta[5], "velocity": base.lambda_nu[0]},
                "lambda_after": {"position": float(np.exp(th[0])), "heading": float(np.exp(th[1])), "velocity": float(np.exp(th[2]))},
                "before": before, "after": after, "reference_model_omega": w_ref}

@@ -67,8 +67,10 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
         f, F = thruster_table(pd.concat(tables, ignore_index=True))
         return fit_pull_test(f, F, model.thrusters.tau_max)
     if target == "controller":
-        from dpreplay.tune.controller import fit_controller
+        from dpreplay.tune.controller import fit_controller, fit_controller_on_dives
 
+        if runs:  # the dives' own disturbance, inputs and modes instead of the synthetic scenarios
+            return fit_controller_on_dives(ctrl, runs, model, cfg, seed, max_evaluations, progress)
         return fit_controller(ctrl, model, seed, maxfev=max_evaluations, est=cfg, progress=progress)
     raise UsageError(f"unknown target '{target}'")
 
