@@ -122,6 +122,11 @@ CATALOGUE: dict[str, Signal] = {
         _s("D_dot_hat", "m/s", "NED", "estimates", "estimated depth rate"),
         _s("A_hat", "m", "NED", "estimates", "estimated altitude"),
         _s("b_Z_hat", "N", "NED", "estimates", "estimated bias force Z"),
+        # the forcing a counterfactual dive is flown with (dpreplay whatif)
+        *[_s(f"ext_{a}", "N" if a in "XYZ" else "N m", "body", "forcing", f"recovered external force {a}")
+          for a in "XYZKMN"],
+        _s("N_c", "m/s", "NED", "forcing", "recovered current, north"),
+        _s("E_c", "m/s", "NED", "forcing", "recovered current, east"),
         # DVL logic (Figure 5.3)
         _s("dvl_state", "1", "-", "dvl_lock", "DVL logic state: 0 no lock, 1 acquiring, 2 locked, 3 dead reckoning, 4 unsuitable", "int64"),
         _s("dvl_suitable", "1", "-", "dvl_lock", "estimates approved by the DVL logic (locked or dead reckoning)", "bool"),
