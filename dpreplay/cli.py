@@ -410,12 +410,19 @@ def formats():
 @click.option("--set", "sets", multiple=True, help="Override a config value, e.g. --set vehicle.outfits='[\"skid\"]'.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="Estimators and controller flown in closed loop (default corrected).")
 @click.option("--list", "list_", is_flag=True, help="List the scenarios and exit.")
-@click.option("--fleet", type=click.IntRange(1, 10000), help="Write N dives of the ch. 8 scenarios into the folder -o, "
-              "one folder per dive, with a manifest.toml for `dpreplay batch` (60 s each unless --duration).")
+@click.option("--fleet", type=click.IntRange(1, 10000), help="Write N dives of the ch. 8 scenarios (or of SCENARIO) into "
+              "the folder -o, one folder per dive, with a manifest.toml for `dpreplay batch` (60 s each, SCENARIO's "
+              "own duration, or --duration).")
 @click.option("--no-broken", is_flag=True, help="With --fleet: leave out the deliberately broken dive.")
+@click.option("--vehicles", type=click.IntRange(1, 26), default=2, show_default=True,
+              help="With --fleet: the dives go to this many vehicles in turn (rov-a, rov-b, ...).")
+@click.option("--damping-drift", type=Number(Bound(lo=-0.9, hi=10.0, unit="relative")), default=0.0,
+              help="With --fleet: the plant's damping grows by this share from the first dive to the last (fouling: 0.15).")
+@click.option("--thruster-loss", metavar="N:SHARE:DATE",
+              help="With --fleet: thruster N gives 1 - SHARE of its thrust from DATE on (5:0.3:2026-03-01).")
 @click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
 def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, configs, sets, variant, list_, fleet,
-             no_broken, as_json):
+             no_broken, vehicles, damping_drift, thruster_loss, as_json):
     """Simulate a sea-trial scenario and write what the TOGSNAV would have logged.
 
     \b
@@ -446,7 +453,14 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
         if os.path.exists(output) and not os.path.isdir(output):
             raise click.UsageError(f"{output}: exists and is not a folder")
         os.makedirs(output, exist_ok=True)
-        path = write_fleet(fleet, output, seed=seed, duration_s=duration or 60.0, broken=not no_broken)
+        from dpreplay.sim.io import FLEET_SCENARIOS, PlantDrift
+
+        drift = PlantDrift(damping=damping_drift, **_thruster_loss(thruster_loss))
+        if scenario is not None and scenario not in {**OPEN, **TRIALS}:
+            raise click.UsageError(f"unknown scenario '{scenario}' (see --list)")
+        path = write_fleet(fleet, output, seed=seed, duration_s=duration or (None if scenario else 60.0), broken=not no_broken,
+                           scenarios=(scenario,) if scenario else FLEET_SCENARIOS,
+                           vehicles=tuple(f"rov-{chr(97 + i)}" for i in range(vehicles)), drift=drift)
         click.echo(_dumps({"manifest": path, "dives": fleet}) if as_json else f"wrote {fleet} dives and {path}")
         return
     SCENARIOS = {**OPEN, **TRIALS}
@@ -472,6 +486,25 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
         return
     for k, v in written.items():
         click.echo(f"{k}: {v}")
+
+
+def _thruster_loss(text: str | None) -> dict:
+    """--thruster-loss N:SHARE:DATE as PlantDrift fields."""
+    if not text:
+        return {}
+    parts = text.split(":")
+    try:
+        n, share = int(parts[0]), float(parts[1])
+        date = parts[2] if len(parts) > 2 and parts[2] else None
+        if date:
+            import datetime
+
+            datetime.date.fromisoformat(date)
+    except (ValueError, IndexError):
+        raise click.UsageError(f"--thruster-loss {text}: expected N:SHARE:DATE, e.g. 5:0.3:2026-03-01") from None
+    if not 1 <= n <= 64 or not 0.0 <= share <= 1.0:
+        raise click.UsageError(f"--thruster-loss {text}: the thruster is 1-based and the share within 0 to 1")
+    return {"thruster": n, "loss": share, "from_date": date}
 
 
 @main.command(context_settings=CONTEXT)
@@ -844,6 +877,14 @@ def _print_fit(res) -> None:
         for ax, g in s.get("thrust_gain", {}).items():
             if g.get("identifiable"):
                 click.echo(f"  {ax} thrust gain k = {g['k']:.3f} +- {g['k_std']:.3f} (1 = the thruster map is right)")
+        if s.get("per_run"):
+            click.echo("  per Run (its own fit; damping scale = fitted quadratic damping per the vehicle file's; "
+                       "z among the Runs, median and MAD):")
+            for p in s["per_run"]:
+                z = "n/a" if p["z"] is None else f"{p['z']:+.1f}"
+                click.echo(f"    Run {p['run'] + 1}: scale {_fmt(p['damping_scale'], '.3f')} +- "
+                           f"{_fmt(p['damping_scale_std'], '.3f')}, robust z {z}"
+                           + ("  DISAGREES" if p["disagrees"] else ""))
     elif res.target == "thruster":
         fit = s["fits"].get("positive") or s["fits"]["negative"]
         click.echo(f"  fitted F = {fit['k']:.4f} (|f| - {fit['f0']:.2f})^2: RMSE {s['fitted_map']['rmse_N']:.1f} N, "
@@ -884,8 +925,11 @@ def _print_fit(res) -> None:
               help="Config TOML or tune fragment for every dive's replay; several are applied in order.")
 @click.option("--set", "sets", multiple=True, help="Override a config value for every dive.")
 @click.option("--force", is_flag=True, help="Redo dives whose outputs are up to date.")
+@click.option("--tune", "tune_targets", default="", metavar="ekf,damping",
+              help="Fit these per dive (tune --target): fragments OUTDIR/<dive id>/tune-<target>.toml, the values "
+                   "and their uncertainties in the fleet table, and their trends over date.")
 @click.option("--json", "as_json", is_flag=True, help="Print the fleet summary as JSON.")
-def batch(manifest, outdir, scheduler, workers, configs, sets, force, as_json):
+def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targets, as_json):
     """A fleet's dives on Dask: per dive ingest -> replay -> metrics -> report,
     then the fleet table and report.
 
@@ -893,8 +937,9 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, as_json):
     MANIFEST is a TOML file of [[dive]] tables, a CSV file, or a folder with one
     folder per dive (datasets/fleet-manifest.toml shows the fields: id, files,
     rig, vehicle, test, date). Outputs:
-      OUTDIR/<dive id>/run.mcap, report.html, dive.json
-      OUTDIR/fleet.parquet   one row per dive: metrics, levels, diagnostics, failures
+      OUTDIR/<dive id>/run.mcap, report.html, dive.json (tune-<target>.toml)
+      OUTDIR/fleet.parquet   one row per dive: metrics, levels, diagnostics,
+                             fitted values (--tune), failures
       OUTDIR/fleet.html      trends over date per vehicle, distributions, dives
 
     \b
@@ -915,6 +960,12 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, as_json):
     from dpreplay.io.files import atomic_output
     from dpreplay.report.fleet import fleet_html, fleet_trends
 
+    from dpreplay.fleet import TUNE_TARGETS
+
+    targets = tuple(t.strip() for t in tune_targets.split(",") if t.strip())
+    bad = [t for t in targets if t not in TUNE_TARGETS]
+    if bad:
+        raise click.UsageError(f"--tune {bad[0]}: a batch fits {', '.join(TUNE_TARGETS)} per dive")
     dives = read_manifest(manifest)
     replay_settings(configs, sets)  # a wrong setting is refused before any dive starts
     if os.path.exists(outdir) and not os.path.isdir(outdir):
@@ -935,7 +986,7 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, as_json):
                 counts[row["status"]] += 1
                 bar.update(1)
 
-            rows = run_fleet(dives, os.path.abspath(outdir), client, configs, sets, force, progress)
+            rows = run_fleet(dives, os.path.abspath(outdir), client, configs, sets, force, progress, targets)
     finally:
         cluster = getattr(client, "cluster", None)
         client.close()

@@ -51,7 +51,8 @@ def _dive(d: dict, where: str, base: str) -> Dive:
         if p.startswith("file://"):
             p = p[len("file://"):]
         elif "://" in p:
-            raise ConfigError(f"{p}: only local or mounted paths (and file:// URLs) are read so far", where, "files")
+            _filesystem(p, where)  # an fsspec URL (s3://, gs://, https://, ...): read by the worker that needs it
+            return p
         return p if os.path.isabs(p) else os.path.normpath(os.path.join(base, p))
 
     for k in ("rig", "vehicle", "test", "date"):
@@ -59,6 +60,42 @@ def _dive(d: dict, where: str, base: str) -> Dive:
             raise ConfigError(f"must be a string, not {d[k]!r}", where, k)
     return Dive(d["id"], tuple(path(f.strip()) for f in files), path(d["rig"]) if d.get("rig") else None,
                 d.get("vehicle") or None, d.get("test") or None, str(d["date"]) if d.get("date") else None)
+
+
+def is_url(p: str) -> bool:
+    return "://" in p
+
+
+def _filesystem(url: str, where: str = ""):
+    """The fsspec filesystem of a URL; a ConfigError naming the protocol when its
+    package is missing (s3:// needs s3fs, gs:// gcsfs, ...)."""
+    import fsspec
+
+    proto = url.split("://", 1)[0]
+    try:
+        return fsspec.filesystem(proto)
+    except (ImportError, ValueError) as e:
+        raise ConfigError(f"{url}: the protocol '{proto}' cannot be read here ({e})", where or None, "files") from None
+
+
+def fetch(files, folder: str) -> tuple:
+    """Local paths for a dive's files: URLs copied into ``folder`` (under their own
+    names) with fsspec, local paths as they are."""
+    out = []
+    for f in files:
+        if not is_url(f):
+            out.append(f)
+            continue
+        os.makedirs(folder, exist_ok=True)
+        local = os.path.join(folder, os.path.basename(f.rstrip("/")) or "input")
+        fs = _filesystem(f)
+        from dpreplay.io.files import atomic_output
+
+        with fs.open(f, "rb") as src, atomic_output(local) as dst:
+            for block in iter(lambda: src.read(1 << 20), b""):
+                dst.write(block)
+        out.append(local)
+    return tuple(out)
 
 
 def read_manifest(path: str) -> list[Dive]:
@@ -115,13 +152,16 @@ def _sha256(path: str) -> str:
     return h.hexdigest()
 
 
-def dive_key(dive: Dive, settings: dict) -> dict:
-    """What a dive's outputs depend on: its inputs (sha256), the settings, the version
-    and the code itself (a hash of dpreplay's sources: an edit or upgrade redoes the dive)."""
+def dive_key(dive: Dive, settings: dict, local: tuple | None = None) -> dict:
+    """What a dive's outputs depend on: its inputs (sha256, of ``local`` copies of URL
+    inputs), the settings, the version and the code itself (a hash of dpreplay's
+    sources: an edit or upgrade redoes the dive)."""
     from dpreplay._cache import source_hash
 
-    return {"version": __version__, "code": source_hash(), "settings": settings,
-            "inputs": {f: _sha256(f) for f in dive.files + ((dive.rig,) if dive.rig else ())}, "test": dive.test}
+    inputs = {f: _sha256(loc) for f, loc in zip(dive.files, local or dive.files)}
+    if dive.rig:
+        inputs[dive.rig] = _sha256(dive.rig)
+    return {"version": __version__, "code": source_hash(), "settings": settings, "inputs": inputs, "test": dive.test}
 
 
 def _write_json(path: str, obj) -> None:
@@ -151,7 +191,55 @@ def dive_row(dive: Dive, run, ev: dict) -> dict:
     return row
 
 
-def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False) -> dict:
+TUNE_TARGETS = ("ekf", "damping")
+
+
+def fit_row(target: str, res, model) -> dict:
+    """A fit's values (and their uncertainties) as fleet-table columns ``fit.<target>.*``."""
+    s, row = res.summary, {f"fit.{target}.converged": bool(res.converged)}
+    if target == "damping":
+        for k, f in s.get("fits", {}).items():
+            if isinstance(f, dict) and "d_q" in f:
+                key = k.replace(" ", "_")
+                row[f"fit.damping.{key}"], row[f"fit.damping.{key}_std"] = f["d_q"], f["d_q_std"]
+        for axis, g in s.get("thrust_gain", {}).items():
+            if g.get("identifiable"):
+                row[f"fit.thrust_gain.{axis}"], row[f"fit.thrust_gain.{axis}_std"] = g["k"], g["k_std"]
+        from dpreplay.tune.damping import damping_scale
+
+        row["fit.damping.scale"], row["fit.damping.scale_std"] = damping_scale(s, model)
+    elif target == "ekf":
+        for which in ("horizontal", "vertical"):
+            for name, p in (s.get(which) or {}).get("params", {}).items():
+                if p.get("identifiable"):
+                    row[f"fit.ekf.{which}.{name}"] = p["value"]
+                    row[f"fit.ekf.{which}.{name}_log10_std"] = p.get("log10_std")
+    return {k: _strict(v) for k, v in row.items()}
+
+
+def _tune(target: str, run, cfg, ctrl, model, folder: str) -> dict:
+    """One fit of the dive, its fragment written next to its Run; a dive that cannot
+    tell the parameters says so in its row (the fit is data, not a failure)."""
+    from dpreplay.config import to_toml
+    from dpreplay.errors import DpreplayError
+    from dpreplay.io.files import atomic_output
+    from dpreplay.tune.run import tune
+
+    try:
+        res = tune(target, [run], [], cfg, ctrl, model)
+    except DpreplayError as e:
+        return {f"fit.{target}.converged": False, f"fit.{target}.note": str(e)}
+    head = f"dpreplay batch --tune {target}\n" + ("converged: true" if res.converged else
+                                                  "converged: false -- not a fit to use as it is")
+    with atomic_output(os.path.join(folder, f"tune-{target}.toml")) as fh:
+        fh.write(to_toml(res.fragment, head).encode())
+    row = fit_row(target, res, model)
+    if res.warnings:
+        row[f"fit.{target}.note"] = "; ".join(res.warnings)[:500]
+    return row
+
+
+def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, tune=()) -> dict:
     """One dive, start to end, into ``outdir/<id>/``: the fleet table's row with
     ``status`` done, skipped (outputs up to date) or failed (``stage``, ``error``)."""
     from dpreplay.config import control_settings, load_rig, replay_settings
@@ -162,8 +250,9 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False) 
     stage = "read"
     t0 = time.perf_counter()
     try:
-        settings = {"configs": {p: _sha256(p) for p in configs}, "sets": list(sets)}
-        key = dive_key(dive, settings)
+        settings = {"configs": {p: _sha256(p) for p in configs}, "sets": list(sets), "tune": list(tune)}
+        files = fetch(dive.files, os.path.join(folder, "inputs"))
+        key = dive_key(dive, settings, files)
         stamp = os.path.join(folder, "dive.json")
         if not force and os.path.exists(stamp):
             with open(stamp) as fh:
@@ -177,7 +266,7 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False) 
 
         stage = "ingest"
         rig = load_rig(dive.rig)
-        run = ingest_files(list(dive.files), rig)
+        run = ingest_files(list(files), rig)
         if run.parser_totals().get("lines_accepted", 0) == 0:
             raise ValueError("no line of the dive's files was accepted")
         nav = run.primary
@@ -186,7 +275,8 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False) 
                              f"({run.parser_totals().get('rejected_by_reason', {})} rejected)")
         stage = "replay"
         cfg, model = replay_settings(configs, sets)
-        out = replay(run, cfg, model, control=control_settings(configs, sets))
+        ctrl = control_settings(configs, sets)
+        out = replay(run, cfg, model, control=ctrl)
         save_run(out, os.path.join(folder, "run.mcap"))
         stage = "metrics"
         from dpreplay.report.plan import default_plan
@@ -195,6 +285,9 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False) 
         plan = default_plan()
         ev = evaluate_run(out, plan, "run.mcap", dive.test)
         row = dive_row(dive, out, ev)
+        for target in tune:
+            stage = f"tune {target}"
+            row.update(_tune(target, out, cfg, ctrl, model, folder))
         stage = "report"
         from dpreplay.io.files import atomic_output
 
@@ -257,12 +350,13 @@ def local_client(workers: int | None = None):
     return Client(cluster)
 
 
-def run_fleet(dives: list, outdir: str, client, configs=(), sets=(), force: bool = False, progress=None) -> list[dict]:
+def run_fleet(dives: list, outdir: str, client, configs=(), sets=(), force: bool = False, progress=None,
+              tune=()) -> list[dict]:
     """Every dive as one task on ``client``; rows in manifest order. ``progress(row)`` per finished dive."""
     from distributed import as_completed
 
     futures = client.map(run_dive, dives, outdir=outdir, configs=tuple(configs), sets=tuple(sets), force=force,
-                         pure=False, key=[f"dive-{d.id}" for d in dives])
+                         tune=tuple(tune), pure=False, key=[f"dive-{d.id}" for d in dives])
     rows = {}
     for fut in as_completed(futures):
         row = fut.result()

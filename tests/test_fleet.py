@@ -89,3 +89,67 @@ def test_a_drift_over_the_fleets_dates_is_a_significant_trend_with_its_sign():
                        "metric.sk_r95_m": 0.03 - 0.002 * days / 30 + noise})
     t = [x for x in fleet_trends(df) if x["quantity"] == "metric.sk_r95_m"][0]
     assert t["significant"] and t["slope_per_30_days"] < 0
+
+
+def test_a_damping_drift_in_a_simulated_fleet_is_a_significant_trend_of_the_fitted_damping(tmp_path):
+    """Two vehicles, ten identification dives each (speed steps, seeded): rov-a's
+    damping grows 15 % over its dives (fouling), rov-b's does not. batch --tune
+    damping on a LocalCluster: rov-a's fitted damping scale rises significantly,
+    rov-b's shows no significant trend. (A scale biased low is expected: the fit's
+    thrust gain and damping are collinear in steady motion, see the README.)"""
+    from dpreplay.fleet import local_client, run_fleet
+    from dpreplay.report.fleet import fleet_html
+    from dpreplay.sim.io import PlantDrift
+
+    dives = []
+    for veh, drift in (("rov-a", PlantDrift(damping=0.15)), ("rov-b", PlantDrift())):
+        m = write_fleet(10, str(tmp_path / veh), seed=100, duration_s=None, broken=False, scenarios=("speed_steps",),
+                        vehicles=(veh,), drift=drift, prefix=veh)
+        dives += read_manifest(m)
+    client = local_client(2)
+    try:
+        rows = run_fleet(dives, str(tmp_path / "out"), client, tune=("damping",))
+    finally:
+        cluster = client.cluster
+        client.close()
+        cluster.close()
+    df = pd.DataFrame(rows)
+    assert (df["status"] == "done").all() and df["fit.damping.scale"].notna().all()
+    assert (tmp_path / "out" / "rov-a-001" / "tune-damping.toml").exists()
+    t = {x["vehicle"]: x for x in fleet_trends(df) if x["quantity"] == "fit.damping.scale"}
+    assert t["rov-a"]["significant"] and t["rov-a"]["slope_per_30_days"] > 0
+    weeks = 9 * 7 / 30  # the 10 dives span 9 weeks
+    a0 = df[df.vehicle == "rov-a"]["fit.damping.scale"].iloc[0]
+    assert t["rov-a"]["slope_per_30_days"] * weeks / a0 == pytest.approx(0.15, abs=0.08)
+    assert not t["rov-b"]["significant"]
+    assert "fit.damping.scale" in fleet_html(df, list(t.values()))
+
+
+def test_url_inputs_are_read_with_fsspec(tmp_path):
+    """A manifest may name its files by fsspec URL; the worker copies them in and the
+    dive runs as from local files (memory:// stands in for s3:// here)."""
+    import fsspec
+
+    from dpreplay.fleet import Dive, fetch, run_dive
+
+    m = write_fleet(1, str(tmp_path / "in"), seed=3, duration_s=20.0, broken=False)
+    local = read_manifest(m)[0]
+    fs = fsspec.filesystem("memory")
+    urls = []
+    for f in local.files:
+        url = f"memory://bucket/{os.path.basename(f)}"
+        with fs.open(url, "wb") as out, open(f, "rb") as src:
+            out.write(src.read())
+        urls.append(url)
+    got = fetch(tuple(urls), str(tmp_path / "copies"))
+    assert [open(a, "rb").read() for a in got] == [open(b, "rb").read() for b in local.files]
+    row = run_dive(Dive("remote", tuple(urls), local.rig), str(tmp_path / "out"))
+    alone = run_dive(Dive("local", local.files, local.rig), str(tmp_path / "out"))
+    assert row["status"] == alone["status"] == "done"
+    assert row["metric.duration_s"] == alone["metric.duration_s"]
+    man = tmp_path / "m.toml"
+    man.write_text(f"[[dive]]\nid = 'a'\nfiles = ['{urls[0]}']\n")
+    assert read_manifest(str(man))[0].files == (urls[0],)
+    man.write_text("[[dive]]\nid = 'a'\nfiles = ['nosuchprotocol://x/y.log']\n")
+    with pytest.raises(ConfigError, match="nosuchprotocol"):
+        read_manifest(str(man))

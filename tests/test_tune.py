@@ -274,3 +274,26 @@ def test_a_tour_does_not_identify_the_thrust_gain_and_says_so(tmp_path_factory, 
     assert any(w.startswith("sway thrust gain: not identifiable") for w in r.warnings)
     used = r.summary["fits"]["surge quadratic"]
     assert used["samples"] > 100 and used["speed_m_s"][1] > 0.3
+
+
+def test_a_joint_damping_fit_lists_each_run_and_the_one_that_disagrees(tmp_path, merlin):
+    """Six identification dives (seeded), the sixth with 60 % more damping (a fouled
+    or differently outfitted vehicle): the joint fit's per-Run table flags that one
+    and none of the others."""
+    from dpreplay.io.mcapio import load_run
+    from dpreplay.sim.io import PlantDrift, write_simulation
+    from dpreplay.sim.trials import TRIALS
+
+    runs = []
+    for i in range(6):
+        plant = PlantDrift(damping=0.6 if i == 5 else 0.0).plant(replay_settings()[1], 1.0)
+        p = write_simulation(TRIALS["speed_steps"], str(tmp_path / f"s{i}.log"), seed=200 + i, duration_s=None,
+                             rate_hz=10.0, latitude_deg=58.5, spec_name="ikm1", run_out=str(tmp_path / f"s{i}.mcap"),
+                             plant=plant)
+        runs.append(load_run(p["run"]))
+    cfg, model = replay_settings()
+    res = tune("damping", runs, [], cfg, ControlConfig(), model)
+    per = res.summary["per_run"]
+    assert [p["disagrees"] for p in per] == [False] * 5 + [True]
+    assert per[5]["damping_scale"] > 1.3 * np.median([p["damping_scale"] for p in per[:5]])
+    assert res.summary["damping_scale"] is not None

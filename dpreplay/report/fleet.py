@@ -31,15 +31,23 @@ def trend(days: np.ndarray, y: np.ndarray) -> dict | None:
     from scipy import stats
 
     ok = np.isfinite(days) & np.isfinite(y)
-    if ok.sum() < 4 or np.ptp(days[ok]) == 0:
+    if ok.sum() < 4 or np.ptp(days[ok]) == 0 or np.ptp(y[ok]) == 0:  # no spread in time, or a constant: no trend to test
         return None
     r = stats.linregress(days[ok], y[ok])
     return {"n": int(ok.sum()), "slope_per_30_days": float(30 * r.slope), "stderr_per_30_days": float(30 * r.stderr),
             "p_value": float(r.pvalue), "significant": bool(r.pvalue < 0.05)}
 
 
-def fleet_trends(df: pd.DataFrame, columns=TRENDS) -> list[dict]:
-    """Trends of ``columns`` over the dives' dates, per vehicle (done or skipped dives)."""
+def fitted_columns(df: pd.DataFrame) -> list[str]:
+    """The fitted values of ``batch --tune`` in the table (not their uncertainties or flags)."""
+    return [c for c in df.columns if c.startswith("fit.") and not c.endswith(("_std", "_log10_std", ".converged", ".note"))
+            and pd.to_numeric(df[c], errors="coerce").notna().any()]
+
+
+def fleet_trends(df: pd.DataFrame, columns=None) -> list[dict]:
+    """Trends of ``columns`` (default: ``TRENDS`` and the fitted values) over the
+    dives' dates, per vehicle (done or skipped dives)."""
+    columns = tuple(TRENDS) + tuple(fitted_columns(df)) if columns is None else columns
     ok = df[df["status"].isin(["done", "skipped"])].copy()
     if "date" not in ok or ok["date"].isna().all():
         return []
@@ -81,8 +89,9 @@ def fleet_html(df: pd.DataFrame, trends: list[dict]) -> str:
         body.append("<h2>Failed dives</h2>" + table([(r.id, r.stage, r.error) for r in fails.itertuples()],
                                                     ["dive", "stage", "error"]))
     body.append("<h2>Trends over date</h2><p>Least-squares slope per 30 days per vehicle; significant: two-sided "
-                "p < 0.05 (t test). Fouling shows as damping or station-keeping footprint rising over months, a "
-                "failing thruster as saturation rising.</p>")
+                "p < 0.05 (t test). Fouling shows as damping (fit.damping.scale: the fitted quadratic damping per "
+                "the vehicle file's) or station-keeping footprint rising over months, a failing thruster as "
+                "thrust gain (fit.thrust_gain) dropping and saturation rising.</p>")
     if trends:
         body.append(table([(t["vehicle"], t["quantity"], t["n"], t["slope_per_30_days"], t["stderr_per_30_days"],
                             t["p_value"], "yes" if t["significant"] else "no") for t in trends],
@@ -92,7 +101,7 @@ def fleet_html(df: pd.DataFrame, trends: list[dict]) -> str:
     good = df[df["status"].isin(["done", "skipped"])]
     body.append("<h2>Distributions</h2><p>Red lines: dives further than a robust z of "
                 f"{OUTLIER_Z:g} (median and MAD) from the fleet's median (with {MIN_FOR_OUTLIERS} dives or more).</p>")
-    for c in TRENDS:
+    for c in tuple(TRENDS) + tuple(fitted_columns(good)):
         if c in good and pd.to_numeric(good[c], errors="coerce").notna().sum() >= 3:
             body.append(fig_tag(_dist_figure(good, c), c))
     rows = []

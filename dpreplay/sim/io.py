@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass, replace
 
 from dpreplay.io.files import atomic_output
 
@@ -13,9 +14,12 @@ def _write_text(path: str, text: str) -> None:
 
 
 def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, latitude_deg: float, spec_name: str,
-                     configs=(), sets=(), run_out: str | None = None, variant: str | None = None) -> dict:
+                     configs=(), sets=(), run_out: str | None = None, variant: str | None = None, plant=None,
+                     thrust_gain=None) -> dict:
     """Simulate ``sc`` (an open-loop Scenario or a closed-loop Trial) and write the
-    TOGSNAV log, the PLC trace, the truth and the rig file that ingests them."""
+    TOGSNAV log, the PLC trace, the truth and the rig file that ingests them.
+    ``plant``: the true vehicle when it differs from the model (a drifted one);
+    ``thrust_gain``: per thruster, the thrust it gives per commanded thrust."""
     from dpreplay.config import control_settings, replay_settings
     from dpreplay.sim.scenarios import TAU_NAMES, run_scenario
     from dpreplay.sim.trials import PLC_SIGNALS, Trial, run_trial
@@ -24,11 +28,11 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
     if isinstance(sc, Trial):
         ctrl = control_settings(configs, sets, variant, base_overrides=sc.control)
         res = run_trial(sc, model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg, duration_s=duration_s,
-                        spec_name=spec_name, est=est, ctrl=ctrl)
+                        spec_name=spec_name, est=est, ctrl=ctrl, plant=plant, thrust_gain=thrust_gain)
         signals = PLC_SIGNALS
-    else:
-        res = run_scenario(sc, model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg, duration_s=duration_s,
-                           spec_name=spec_name)
+    else:  # flown by a pilot on the true state: the plant is the vehicle, thrust as commanded
+        res = run_scenario(sc, plant or model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg,
+                           duration_s=duration_s, spec_name=spec_name)
         signals = TAU_NAMES + ("psi",)
     return save_result(res, sc, output, rate_hz=rate_hz, latitude_deg=latitude_deg, spec_name=spec_name,
                        signals=signals, run_out=run_out, seed=seed, variant=est.variant)
@@ -65,37 +69,69 @@ def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, sp
 FLEET_SCENARIOS = ("station_keeping_seabed", "drift", "heading_new", "depth")
 
 
-def write_fleet(n: int, outdir: str, *, seed: int, duration_s: float = 60.0, broken: bool = True,
-                start_date: str = "2026-01-05") -> str:
-    """``n`` simulated dives of the ch. 8 scenarios, one folder each, one dive a week
-    alternating between two vehicles, and ``outdir/manifest.toml``; with ``broken``
+@dataclass(frozen=True)
+class PlantDrift:
+    """Slow changes of the simulated vehicle over a fleet's dates: every damping
+    coefficient grows by ``damping`` (relative) from the first dive to the last,
+    linearly (fouling); thruster ``thruster`` (1-based) gives ``1 - loss`` of its
+    thrust from ``from_date`` on."""
+
+    damping: float = 0.0
+    thruster: int | None = None
+    loss: float = 0.0
+    from_date: str | None = None
+
+    def plant(self, model, share: float):
+        f = 1.0 + self.damping * share
+        return replace(model, D_l=tuple(f * x for x in model.D_l), D_q=tuple(f * x for x in model.D_q),
+                       D_q_neg=tuple(f * x for x in model.D_q_neg))
+
+    def gains(self, n: int, date) -> list:
+        g = [1.0] * n
+        if self.thruster and (self.from_date is None or str(date) >= self.from_date):
+            g[self.thruster - 1] = 1.0 - self.loss
+        return g
+
+
+def write_fleet(n: int, outdir: str, *, seed: int, duration_s: float | None = 60.0, broken: bool = True,
+                start_date: str = "2026-01-05", scenarios=FLEET_SCENARIOS, vehicles=("rov-a", "rov-b"),
+                drift: PlantDrift = PlantDrift(), prefix: str = "dive") -> str:
+    """``n`` simulated dives of the ch. 8 ``scenarios`` (in turn), one folder each, one
+    dive a week, the vehicles in turn, and ``outdir/manifest.toml``; the plant drifts
+    as ``drift`` says (the manifest notes the true values per dive); with ``broken``
     the last dive's log is line noise (a batch must report it and go on). The
     manifest's path is returned."""
     import pandas as pd
 
-    from dpreplay.config import _toml_value
+    from dpreplay.config import _toml_value, replay_settings
+    from dpreplay.model.thrusters import configuration_matrix
     from dpreplay.sim.scenarios import SCENARIOS
     from dpreplay.sim.trials import TRIALS
 
     every = {**SCENARIOS, **TRIALS}
+    _, model = replay_settings()
     lines = ["# a simulated fleet (dpreplay simulate --fleet): one [[dive]] per dive folder", ""]
     day0 = pd.Timestamp(start_date)
     for i in range(n):
-        name = FLEET_SCENARIOS[i % len(FLEET_SCENARIOS)]
-        dive = f"dive-{i + 1:03d}"
+        name = scenarios[i % len(scenarios)]
+        dive = f"{prefix}-{i + 1:03d}"
         folder = os.path.join(outdir, dive)
         os.makedirs(folder, exist_ok=True)
         log = os.path.join(folder, f"{dive}.log")
+        date = (day0 + pd.Timedelta(days=7 * i)).date().isoformat()
+        share = i / (n - 1) if n > 1 else 0.0
+        gains = drift.gains(configuration_matrix(model.thrusters).shape[1], date)
         paths = write_simulation(every[name], log, seed=seed + i, duration_s=duration_s, rate_hz=10.0,
-                                 latitude_deg=58.5, spec_name="ikm1")
+                                 latitude_deg=58.5, spec_name="ikm1", plant=drift.plant(model, share), thrust_gain=gains)
         if broken and i == n - 1:
             with atomic_output(log) as fh:  # line noise at the wrong baud rate: nothing a parser accepts
                 fh.write(bytes((37 * k + 11) % 256 for k in range(20000)))
         files = [os.path.relpath(paths[k], outdir) for k in ("log", "plc") if os.path.exists(paths[k])]
         entry = {"id": dive, "files": files, "rig": os.path.relpath(paths["rig"], outdir),
-                 "vehicle": ("rov-a", "rov-b")[i % 2], "test": name,
-                 "date": (day0 + pd.Timedelta(days=7 * i)).date().isoformat()}
-        lines += ["[[dive]]"] + [f"{k} = {_toml_value(v)}" for k, v in entry.items()] + [""]
+                 "vehicle": vehicles[i % len(vehicles)], "test": name, "date": date}
+        truth = f"# true plant: damping x{1.0 + drift.damping * share:.4f} of the vehicle file" + (
+            f", thruster {drift.thruster} gain {gains[drift.thruster - 1]:g}" if drift.thruster else "")
+        lines += [truth, "[[dive]]"] + [f"{k} = {_toml_value(v)}" for k, v in entry.items()] + [""]
     path = os.path.join(outdir, "manifest.toml")
     with atomic_output(path) as fh:
         fh.write("\n".join(lines).encode())

@@ -126,6 +126,21 @@ def fit_log_dynamics(table: pd.DataFrame, model, min_points: int = 200, fit_gain
     return FitResult("damping", frag, summary, bool(fits), warnings)
 
 
+def damping_scale(summary: dict, model) -> tuple[float | None, float | None]:
+    """The fitted quadratic damping per the vehicle file's, averaged over the axes and
+    directions the dive excited, with its standard error: one number for fouling."""
+    ratios, var = [], []
+    for axis, name in enumerate(("surge", "sway")):
+        for key, ref in (("quadratic", model.D_q[axis]), ("quadratic_negative", model.D_q_neg[axis])):
+            f = summary.get("fits", {}).get(f"{name} {key}")
+            if f and ref > 0:
+                ratios.append(f["d_q"] / ref)
+                var.append((f["d_q_std"] / ref) ** 2)
+    if not ratios:
+        return None, None
+    return float(np.mean(ratios)), float(np.sqrt(np.sum(var)) / len(var))
+
+
 def damping_fragment(model, axes: dict) -> dict:
     """Turn {"quadratic": {axis: d}} into full 6-vectors on top of the model's."""
     out = {}

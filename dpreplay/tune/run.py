@@ -48,8 +48,13 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
         elif runs:
             from dpreplay.tune.inputs import dynamics_table
 
-            res = fit_log_dynamics(pd.concat([dynamics_table(r, cfg, model) for r in runs], ignore_index=True), model,
-                                   fit_gain=True)
+            per_run = [dynamics_table(r, cfg, model) for r in runs]
+            res = fit_log_dynamics(pd.concat(per_run, ignore_index=True), model, fit_gain=True)
+            if len(runs) > 1:
+                from dpreplay.tune.damping import damping_scale
+
+                res.summary["damping_scale"] = damping_scale(res.summary, model)[0]
+                res.summary["per_run"] = per_run_damping(per_run, res.summary, model)
         else:
             raise UsageError("--target damping needs a tow-tank table (.csv) or Runs (.mcap)")
         frag = damping_fragment(model, res.fragment["damping_axes"])
@@ -73,6 +78,28 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
             return fit_controller_on_dives(ctrl, runs, model, cfg, seed, max_evaluations, progress)
         return fit_controller(ctrl, model, seed, maxfev=max_evaluations, est=cfg, progress=progress)
     raise UsageError(f"unknown target '{target}'")
+
+
+DISAGREES_Z = 3.5  # robust z (median and MAD of the Runs' own scales) beyond which a Run stands out
+MIN_RUNS_TO_COMPARE = 4
+
+
+def per_run_damping(tables: list, joint: dict, model) -> list[dict]:
+    """Each Run's own fit next to the joint one: its damping scale (fitted quadratic
+    damping per the vehicle file's) and its robust z among the Runs' scales (median
+    and MAD: the fits' own standard errors understate the scatter from dive to dive,
+    about four times on simulated speed steps, because the disturbance is slow and
+    the closed loop answers it). With ``MIN_RUNS_TO_COMPARE`` Runs or more, a Run
+    beyond ``DISAGREES_Z`` disagrees (fouled, another outfit, a bad log)."""
+    from dpreplay.report.fleet import robust_z
+    from dpreplay.tune.damping import damping_scale, fit_log_dynamics
+
+    own = [damping_scale(fit_log_dynamics(t, model, fit_gain=True).summary, model) for t in tables]
+    sc = np.array([np.nan if s is None else s for s, _ in own])
+    z = robust_z(sc) if np.isfinite(sc).sum() >= MIN_RUNS_TO_COMPARE else np.full(len(sc), np.nan)
+    return [{"run": i, "samples": int(len(t)), "damping_scale": s, "damping_scale_std": e,
+             "z": float(z[i]) if np.isfinite(z[i]) else None, "disagrees": bool(np.isfinite(z[i]) and abs(z[i]) > DISAGREES_Z)}
+            for i, (t, (s, e)) in enumerate(zip(tables, own))]
 
 
 def _something_measured(inputs: list, signals: tuple, what: str) -> None:
