@@ -187,10 +187,18 @@ def _print_counts(s: dict) -> None:
 def info(run, as_json):
     """Sources, time span, rates, signals, bottom lock and parser statistics of a Run."""
     from dpreplay.ingest import summarize
-    from dpreplay.io.mcapio import load_run
+    from dpreplay.io.mcapio import load_run, summary
 
-    r = _load(run, load_run, raw=False)
-    s = summarize(r)
+    ctx = click.get_current_context(silent=True)
+    stats = None
+    if not (ctx and ctx.meta.get("dpreplay.salvage")):
+        try:  # a Run file records each stream's figures: nothing needs decoding
+            st = summary(run)["streams"]
+            stats = {n: v["stats"] for n, v in st.items()} if all(v.get("stats") for v in st.values()) else None
+        except Exception:  # noqa: BLE001 - _load reports what is wrong with the file
+            stats = None
+    r = _load(run, load_run, raw=False, **({"streams": []} if stats is not None else {}))
+    s = summarize(r, stats)
     if as_json:
         click.echo(_dumps(s))
         return

@@ -22,7 +22,7 @@ from dpreplay.parsers.pd0 import looks_like_pd0, parse_pd0
 from dpreplay.parsers.plc import MIN_ALIGN_SAMPLES, align_offset, parse_plc
 from dpreplay.parsers.spec import BUILTIN, builtin_spec, load_spec_file
 from dpreplay.parsers.togsnav import detect_specs, parse_togsnav
-from dpreplay.run import Run, Source
+from dpreplay.run import Run, Source, stream_stats
 
 
 @dataclass(frozen=True)
@@ -209,8 +209,10 @@ def _align_plc(streams: dict, rig: RigConfig) -> dict:
     return {"aligned_by": f"cross-correlation of {sig}", "offset_s": float(lag)}
 
 
-def summarize(run: Run) -> dict:
-    """What ``dpreplay info`` prints: sources, span, rates, signals, lock, parser counts."""
+def summarize(run: Run, stats: dict | None = None) -> dict:
+    """What ``dpreplay info`` prints: sources, span, rates, signals, lock, parser counts;
+    ``stats``: the streams' ``run.stream_stats`` as a Run file records them (its
+    streams need not be decoded then)."""
     out = dict(run.parser_totals())
     out["start_time_utc"] = run.meta.get("start_time_utc")
     out["test"] = run.meta.get("test")
@@ -230,31 +232,10 @@ def summarize(run: Run) -> dict:
         for s in run.sources
     ]
     out["time_stamps"] = _stamp_totals(run.sources)
-    streams = {}
+    streams = dict(stats or {})
     for name, df in run.streams.items():
-        t = df["t"].to_numpy(dtype=float)
-        d = np.diff(t)
-        pos = d[d > 0]
-        st = {
-            "rows": len(df),
-            "t_start": float(t[0]) if len(t) else None,
-            "t_end": float(t[-1]) if len(t) else None,
-            "duration_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
-            "rate_hz": float(1.0 / np.median(pos)) if len(pos) else None,
-            "gaps": int((pos > 1.5 * np.median(pos)).sum()) if len(pos) else 0,
-            "longest_gap_s": float(pos.max()) if len(pos) else 0.0,
-            "time_source": run.meta.get("stream_meta", {}).get(name, {}).get("time_source"),
-            "signals": {},
-        }
-        for c in df.columns:
-            if c == "t":
-                continue
-            x = df[c]
-            st["signals"][c] = {"valid_share": float(x.notna().mean()) if x.dtype != bool else 1.0}
-        if "bottom_lock" in df and len(df):
-            lock = df["bottom_lock"].to_numpy(dtype=bool)
-            st["bottom_lock"] = _lock_stats(t, lock)
-        streams[name] = st
+        if name not in streams:
+            streams[name] = stream_stats(df, run.meta.get("stream_meta", {}).get(name, {}).get("time_source"))
     out["streams"] = streams
     return out
 
@@ -271,14 +252,3 @@ def _stamp_totals(sources) -> dict:
     return {"rejected": sum(by.values()), "rejected_by_detail": by, "clock_steps": steps}
 
 
-def _lock_stats(t: np.ndarray, lock: np.ndarray) -> dict:
-    """Share of samples with bottom lock, number of dropouts, longest dropout."""
-    if lock.all():
-        return {"share": 1.0, "dropouts": 0, "longest_dropout_s": 0.0}
-    dropouts = []
-    a = np.flatnonzero(np.diff(np.concatenate([[0], (~lock).astype(np.int8)])) == 1)
-    b = np.flatnonzero(np.diff(np.concatenate([(~lock).astype(np.int8), [0]])) == -1)
-    for i, j in zip(a, b):
-        t_end = t[j + 1] if j + 1 < len(t) else t[j]
-        dropouts.append(t_end - t[i])
-    return {"share": float(lock.mean()), "dropouts": len(dropouts), "longest_dropout_s": float(max(dropouts))}

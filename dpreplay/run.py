@@ -95,3 +95,40 @@ def empty_run(meta: dict | None = None) -> Run:
 
 def span(t: np.ndarray) -> float:
     return float(t[-1] - t[0]) if len(t) > 1 else 0.0
+
+
+def stream_stats(df: pd.DataFrame, time_source: str | None = None) -> dict:
+    """A stream's rows, span, rate, gaps, valid share per signal and bottom lock:
+    what ``dpreplay info`` prints of it (recorded in the Run file, so ``info`` reads
+    it without decoding the stream)."""
+    t = df["t"].to_numpy(dtype=float)
+    d = np.diff(t)
+    pos = d[d > 0]
+    st = {
+        "rows": len(df),
+        "t_start": float(t[0]) if len(t) else None,
+        "t_end": float(t[-1]) if len(t) else None,
+        "duration_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
+        "rate_hz": float(1.0 / np.median(pos)) if len(pos) else None,
+        "gaps": int((pos > 1.5 * np.median(pos)).sum()) if len(pos) else 0,
+        "longest_gap_s": float(pos.max()) if len(pos) else 0.0,
+        "time_source": time_source,
+        "signals": {c: {"valid_share": float(df[c].notna().mean()) if df[c].dtype != bool else 1.0}
+                    for c in df.columns if c != "t"},
+    }
+    if "bottom_lock" in df and len(df):
+        st["bottom_lock"] = lock_stats(t, df["bottom_lock"].to_numpy(dtype=bool))
+    return st
+
+
+def lock_stats(t: np.ndarray, lock: np.ndarray) -> dict:
+    """Share of samples with bottom lock, number of dropouts, longest dropout."""
+    if lock.all():
+        return {"share": 1.0, "dropouts": 0, "longest_dropout_s": 0.0}
+    dropouts = []
+    a = np.flatnonzero(np.diff(np.concatenate([[0], (~lock).astype(np.int8)])) == 1)
+    b = np.flatnonzero(np.diff(np.concatenate([(~lock).astype(np.int8), [0]])) == -1)
+    for i, j in zip(a, b):
+        t_end = t[j + 1] if j + 1 < len(t) else t[j]
+        dropouts.append(t_end - t[i])
+    return {"share": float(lock.mean()), "dropouts": len(dropouts), "longest_dropout_s": float(max(dropouts))}

@@ -119,3 +119,26 @@ def test_info_says_which_coordinate_system_each_source_was_in(tmp_path):
 def test_one_or_two_ensembles_get_no_pass(replayed, name):
     """A damaged file with one or two good ensembles has nothing to judge a filter by."""
     assert replayed[name].meta["replay"]["diagnostics"]["overall"] == "n/a"
+
+
+@pytest.mark.parametrize("name", ["RDI_test01.000", "ADCP_data_Corrupted.000"])
+def test_info_from_the_recorded_figures_equals_info_from_the_decoded_streams(tmp_path, name, monkeypatch):
+    """info reads each stream's figures from the Run file's metadata: the same JSON as
+    summarising the decoded Run, and no stream is decoded for it."""
+    import json
+
+    from dpreplay.ingest import summarize
+    from dpreplay.io import mcapio
+
+    path = str(tmp_path / "r.mcap")
+    assert CliRunner().invoke(main, ["ingest", os.path.join(REAL_DVL, name), "-o", path]).exit_code == 0
+    assert CliRunner().invoke(main, ["replay", path, "-o", str(tmp_path / "rr.mcap")]).exit_code == 0
+    for p in (path, str(tmp_path / "rr.mcap")):
+        full = json.loads(json.dumps(summarize(mcapio.load_run(p, raw=False))))
+        asked = []
+        real = mcapio.load_run
+        monkeypatch.setattr(mcapio, "load_run", lambda *a, **k: asked.append(k.get("streams")) or real(*a, **k))
+        r = CliRunner().invoke(main, ["info", p, "--json"])
+        monkeypatch.setattr(mcapio, "load_run", real)
+        assert r.exit_code == 0 and json.loads(r.output) == full
+        assert asked == [[]]  # the streams' figures came from the metadata

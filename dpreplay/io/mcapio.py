@@ -35,7 +35,7 @@ import zstandard
 from dpreplay.io.files import atomic_output
 from dpreplay.io.mcapfile import DamagedFile, McapReader, McapWriter
 from dpreplay.parsers.base import nanoseconds, seconds
-from dpreplay.run import Run, Source
+from dpreplay.run import Run, Source, stream_stats
 from dpreplay.signals import signal
 
 FORMAT_VERSION = "2"
@@ -202,6 +202,8 @@ def save_run(run: Run, path: str, compression: str = "zstd", pose: bool = True) 
                 "topic": f"/{name}", "rows": str(len(df)),
                 "layout": json.dumps(layout),
                 "clock": json.dumps(run.meta.get("stream_meta", {}).get(name, {}).get("clock", {"name": "derived"})),
+                "stats": json.dumps(stream_stats(df, run.meta.get("stream_meta", {}).get(name, {}).get("time_source")),
+                                    allow_nan=False),
             })
         if len(run.events):
             sid = w.add_schema("dpreplay/Event", "ros1msg", _EVENT.encode())
@@ -398,5 +400,6 @@ def summary(path: str) -> dict:
     if top is None:
         raise FormatError(f"{path}: not a dpreplay Run")
     return {"format_version": top.get("format_version", "1"), "meta": json.loads(top["json"]),
-            "streams": {k[16:]: {"rows": int(v["rows"]), "layout": json.loads(v["layout"]), "clock": json.loads(v["clock"])}
+            "streams": {k[16:]: {"rows": int(v["rows"]), "layout": json.loads(v["layout"]), "clock": json.loads(v["clock"]),
+                                 "stats": json.loads(v["stats"]) if "stats" in v else None}
                         for k, v in md.items() if k.startswith("dpreplay.stream.")}}
