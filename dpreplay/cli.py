@@ -762,9 +762,14 @@ def capability(output, failed, directions, configs, sets, as_json):
 @click.option("--max-evaluations", "max_evaluations", type=click.IntRange(4, 10000), default=40, show_default=True,
               help="Closed-loop evaluations the controller search may use (about 0.3 s each).")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False), help="Write a fit report (self-contained HTML).")
+@click.option("--scheduler", help="--target damping on many Runs: spread the per-Run work over Dask (local: a "
+                                  "LocalCluster on this machine; tcp://HOST:8786: a running scheduler whose workers "
+                                  "read the Run files themselves). Default: in this process.")
+@click.option("--workers", type=click.IntRange(1, 512), help="Worker processes of --scheduler local [one per core].")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
 @_salvage
-def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, max_evaluations, report_path, as_json):
+def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, max_evaluations, report_path, scheduler,
+         workers, as_json):
     """Fit what the data can tell and write it as a config fragment.
 
     \b
@@ -798,7 +803,18 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
 
     cfg, model = replay_settings(configs, sets, variant)
     ctrl = control_settings(configs, sets, variant)
-    runs = [_load(p, load_run, raw=False, **_recorded_streams(p)) for p in inputs if p.lower().endswith(".mcap")]
+    mcaps = [p for p in inputs if p.lower().endswith(".mcap")]
+    if scheduler:  # the workers read the Runs; here only their metadata is checked
+        from dpreplay.io.mcapio import summary
+
+        for p in mcaps:
+            try:
+                summary(p)
+            except Exception as e:  # noqa: BLE001 - the same message a full load would give
+                raise click.UsageError(f"{p} is not a dpreplay Run ({e})")
+        runs = mcaps
+    else:
+        runs = [_load(p, load_run, raw=False, **_recorded_streams(p)) for p in mcaps]
     tables = [_read_csv(p) for p in inputs if p.lower().endswith(".csv")]
     other = [p for p in inputs if not p.lower().endswith((".mcap", ".csv"))]
     if other:
@@ -817,7 +833,24 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
             sys.stderr.write(f"\rfitting {target}: evaluations {n}   ")
             sys.stderr.flush()
 
-    res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed, max_evaluations, progress)
+    client = None
+    if scheduler:
+        if target != "damping" or not runs:
+            raise click.UsageError("--scheduler spreads a joint damping fit over Runs (--target damping with .mcap inputs)")
+        from distributed import Client
+
+        from dpreplay.fleet import local_client
+
+        client = local_client(workers) if scheduler == "local" else Client(scheduler)
+        runs = [os.path.abspath(p) for p in runs]  # the workers read them
+    try:
+        res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed, max_evaluations, progress, client)
+    finally:
+        if client is not None:
+            cluster = getattr(client, "cluster", None)
+            client.close()
+            if scheduler == "local" and cluster is not None:
+                cluster.close()
     if show and done:
         sys.stderr.write("\n")
     header = f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}\n" + (

@@ -22,10 +22,24 @@ def thruster_table(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     raise UsageError("a pull-test table needs columns frequency_Hz, thrust_N (or output_frequency_Hz, pull_force_kg)")
 
 
+def dynamics_of(run, cfg, model) -> pd.DataFrame:
+    """The dynamics table (``tune.inputs.dynamics_table``) of a Run, or of the Run file at a path
+    (a Dask worker reads it itself)."""
+    from dpreplay.tune.inputs import dynamics_table
+
+    if isinstance(run, str):
+        from dpreplay.io.mcapio import load_run
+
+        run = load_run(run, raw=False)
+    return dynamics_table(run, cfg, model)
+
+
 def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, holdout=None, seed: int = 0,
-         max_evaluations: int = 40, progress=None) -> FitResult:
+         max_evaluations: int = 40, progress=None, client=None) -> FitResult:
     """``progress(what)``: called once per evaluation of an objective (a pass of the
-    filters, a closed-loop simulation), from any thread."""
+    filters, a closed-loop simulation), from any thread. ``client``: a Dask client
+    the per-Run work of a joint damping fit is spread over (``runs`` may then be
+    paths of Run files, read by the workers)."""
     if target == "ekf":
         from dpreplay.replay import estimator_inputs
         from dpreplay.tune.ekf import fit_ekf
@@ -46,9 +60,9 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
         if tables:
             res = fit_tow_tank(pd.concat(tables, ignore_index=True))
         elif runs:
-            from dpreplay.tune.inputs import dynamics_table
-
-            per_run = [dynamics_table(r, cfg, model) for r in runs]
+            # per Run the sufficient data of the regression (its dynamics table): on Dask when a client is given
+            per_run = (client.gather(client.map(dynamics_of, runs, cfg=cfg, model=model, pure=False)) if client
+                       else [dynamics_of(r, cfg, model) for r in runs])
             res = fit_log_dynamics(pd.concat(per_run, ignore_index=True), model, fit_gain=True)
             if len(runs) > 1:
                 from dpreplay.tune.damping import damping_scale
