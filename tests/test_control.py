@@ -5,7 +5,10 @@ import pytest
 
 from dpreplay.config import replay_settings
 from dpreplay.control.allocation import allocate, pseudo_inverse
-from dpreplay.control.reference import low_pass, second_order
+from dpreplay.control.controller import N_DIAG, REF_X, controller_step, initial_memory
+from dpreplay.control.params import ControlConfig, pack_control
+from dpreplay.control.reference import low_pass, velocity_reference
+from dpreplay.model.dynamics import pack
 from dpreplay.model.thrusters import configuration_matrix
 
 
@@ -61,22 +64,45 @@ def test_weights_shift_effort_between_thrusters(T):
 def test_reference_model_step_matches_the_analytic_second_order_response(zeta):
     h, w = 0.001, 0.5
     t = np.arange(0, 30, h)
-    x, v, a = second_order(np.ones_like(t), h, w, zeta, np.inf)
+    nu, a = velocity_reference(np.ones_like(t), h, w, zeta, np.inf)
     if zeta == 1.0:
         exact = 1 - (1 + w * t) * np.exp(-w * t)
     else:
         wd = w * np.sqrt(1 - zeta ** 2)
         exact = 1 - np.exp(-zeta * w * t) * (np.cos(wd * t) + zeta / np.sqrt(1 - zeta ** 2) * np.sin(wd * t))
-    assert np.max(np.abs(x - exact)) < 2e-3
-    assert np.allclose(v, np.gradient(x, h), atol=1e-3)
+    assert np.max(np.abs(nu - exact)) < 2e-3
+    assert np.allclose(a, np.gradient(nu, h), atol=1e-3)
 
 
-def test_reference_model_acceleration_saturates():
+def test_reference_model_saturates_the_desired_acceleration_not_the_jerk():
+    """5.6: the acceleration is saturated. With omega = 1 and a 0.1 m/s^2 limit a jerk
+    clip let the desired acceleration reach 0.165 m/s^2; now it stays at 0.1, and a
+    2 m/s step takes the 20 s that 0.1 m/s^2 allows."""
     h = 0.01
-    t = np.arange(0, 20, h)
-    _, v, a = second_order(np.full_like(t, 2.0), h, 1.0, 1.0, 0.1)
-    assert np.abs(a).max() <= 0.1 + 1e-12
-    assert v[:50] == pytest.approx(0.1 * t[:50], abs=1e-9)  # constant acceleration at first
+    t = np.arange(0, 40, h)
+    nu, a = velocity_reference(np.full_like(t, 2.0), h, 1.0, 1.0, 0.1)
+    assert np.abs(a).max() <= 0.1 + 1e-12 and np.abs(a).max() == pytest.approx(0.1)
+    assert np.allclose(np.diff(nu), h * a[1:])  # nu_d integrates its acceleration
+    assert t[np.argmax(nu > 1.9)] > 18.0
+    free, _ = velocity_reference(np.full_like(t, 2.0), h, 1.0, 1.0, np.inf)
+    assert t[np.argmax(free > 1.9)] < 6.0
+
+
+def test_the_controller_runs_the_reference_model_kernel():
+    """controller_step's desired velocity is velocity_reference's, sample for sample."""
+    cfg = ControlConfig(ref_omega=(1.0, 1.0, 1.0, 1.0), ref_acc_max=(0.1, 0.1, 0.1, 0.05))
+    cp, cs = pack_control(cfg), initial_memory(cfg)
+    p = pack(replay_settings()[1])
+    h, n = 0.1, 300
+    raw = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+    got = []
+    tau, diag = np.zeros(6), np.zeros(N_DIAG)
+    z6 = np.zeros(6)
+    for k in range(n):
+        got.append(cs[REF_X])
+        controller_step(cs, cp, p, h if k > 0 else 0.0, z6, z6, z6, z6, True, raw, 0, tau, diag)
+    nu, _ = velocity_reference(np.full(n, 0.5), h, 1.0, 1.0, 0.1)
+    assert np.array_equal(np.array(got)[1:], nu[:-1])
 
 
 def test_low_pass_first_order_step():

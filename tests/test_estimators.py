@@ -2,11 +2,15 @@
 filterpy; time, not samples (resampled logs, holes, sub-steps); the gates; the
 DVL logic against its transition table; the signal checks on planted faults."""
 
+import os
+
 import numpy as np
 import pandas as pd
 import pytest
+from click.testing import CliRunner
 from filterpy.kalman import ExtendedKalmanFilter
 
+from dpreplay.cli import main
 from dpreplay.config import replay_settings
 from dpreplay.estimators.checks import check_signals, frozen, unit_alive, unstable, wild_points
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
@@ -564,3 +568,89 @@ def test_state_names_come_from_the_declaration():
     assert [g.name for g in HORIZONTAL.groups] == ["bottom_track", "water_track"]
     assert STATE_NAMES[UNSUITABLE] == "unsuitable"
     assert isinstance(horizontal_model(replay_settings()[1], "corrected"), HModel)
+
+
+def test_rts_smoother_equals_filterpys_on_a_linear_model():
+    """The smoother kernel against filterpy's rts_smoother (an independent
+    implementation) on a seeded constant-velocity model: same means, same standard
+    deviations; a smoother that returned the filtered estimates would fail."""
+    from filterpy.kalman import KalmanFilter, rts_smoother
+
+    from dpreplay.estimators.kalman import rts_smooth
+
+    rng = np.random.default_rng(5)
+    h, n = 0.1, 400
+    F = np.array([[1.0, h], [0.0, 1.0]])
+    Q = np.array([[h ** 3 / 3, h ** 2 / 2], [h ** 2 / 2, h]]) * 0.01
+    kf = KalmanFilter(dim_x=2, dim_z=1)
+    kf.F, kf.Q, kf.H, kf.R = F, Q, np.array([[1.0, 0.0]]), np.array([[0.04]])
+    kf.x, kf.P = np.zeros(2), np.eye(2)
+    truth = np.cumsum(0.1 * np.sin(np.arange(n) * h) * h)
+    z = (truth + rng.normal(0.0, 0.2, n)).reshape(-1, 1)
+    xf, Pf, xp, Pp = kf.batch_filter(z)
+    xs_ref, Ps_ref, _, _ = rts_smoother(xf, Pf, np.array([F] * n), np.array([Q] * n))
+    xs, sd = rts_smooth(xf, Pf, xp, Pp, np.array([F] * n))
+    assert np.allclose(xs, xs_ref, rtol=0, atol=1e-9)
+    assert np.allclose(sd, np.sqrt(np.diagonal(Ps_ref, axis1=1, axis2=2)), rtol=0, atol=1e-9)
+    assert np.abs(xs - xf).max() > 0.05  # it did smooth
+
+
+def test_the_compiled_kernels_equal_their_python_source(tmp_path):
+    """A subset of the kernels with numba switched off (NUMBA_DISABLE_JIT=1: the same
+    functions run as plain Python) gives what the compiled kernels give: the signal
+    checks' running median, the controller with the allocation and thruster map over
+    300 cycles, the plant (RK4) under a pilot, the reference model and the whatif
+    disturbance. (The filters keep their state in numba records, which plain numpy
+    reads differently: they are checked against filterpy instead.)"""
+    import subprocess
+    import sys
+
+    script = r"""
+import sys
+import numpy as np
+import pandas as pd
+from dpreplay.config import control_settings, replay_settings
+from dpreplay.control.reference import velocity_reference
+from dpreplay.control.stack import run_control
+from dpreplay.estimators.checks import running_median
+from dpreplay.estimators.params import horizontal_model, vertical_model
+from dpreplay.model.dynamics import pack
+from dpreplay.sim.disturbance import plant_disturbance
+from dpreplay.sim.scenarios import SCENARIOS, run_scenario
+rng = np.random.default_rng(4)
+est, model = replay_settings()
+n = 300
+t = np.arange(n) * 0.1
+out = {"median": running_median(t, rng.normal(0, 1, n), 0.5, 5)}
+walk = lambda s: np.cumsum(rng.normal(0, s, n))
+estimates = pd.DataFrame({"t": t, "N_hat": walk(0.01), "u_s_hat": walk(0.002), "E_hat": walk(0.01), "v_s_hat": walk(0.002),
+                          "N_c_hat": 0.1 + walk(1e-4), "E_c_hat": walk(1e-4), "b_X_hat": walk(1.0), "b_Y_hat": walk(1.0),
+                          "D_hat": 20 + walk(0.005), "D_dot_hat": walk(0.001), "A_hat": 2 + walk(0.005), "b_Z_hat": walk(1.0)})
+inputs = pd.DataFrame({"t": t, "psi": 0.5 + walk(0.001), "phi": walk(1e-4), "theta": walk(1e-4), "r": walk(1e-4),
+                       "u_s_d": np.where(t > 10, 0.3, 0.0), "mode": np.where(t > 5, 4, 3).astype(float)})
+ctl, _ = run_control(inputs, estimates, np.full(n, 2), control_settings(), model)
+out.update({f"control.{c}": ctl[c].to_numpy(float) for c in ctl.columns})
+res = run_scenario(SCENARIOS["tour"], model, seed=1, duration_s=8.0)
+out.update({f"plant.{c}": res.truth[c].to_numpy(float) for c in ("N", "E", "D", "psi", "u", "v", "w", "r")})
+out["ref"] = np.concatenate(velocity_reference(np.full(n, 0.5), 0.1, 1.0, 0.9, 0.1))
+XH = estimates[["N_hat", "u_s_hat", "E_hat", "v_s_hat", "N_c_hat", "E_c_hat", "b_X_hat", "b_Y_hat"]].to_numpy()
+XV = estimates[["D_hat", "D_dot_hat", "A_hat", "b_Z_hat"]].to_numpy()
+pqr = rng.normal(0, 0.01, (n, 3))
+out["ext"] = plant_disturbance(XH, XV, inputs.phi.to_numpy(), inputs.theta.to_numpy(), inputs.psi.to_numpy(), pqr,
+                               rng.normal(0, 0.01, (n, 3)), rng.normal(0, 50, (n, 6)), horizontal_model(model, "corrected"),
+                               vertical_model(model, "corrected"), pack(model))
+np.savez(sys.argv[1], **out)
+"""
+    res = {}
+    for jit in ("0", "1"):
+        env = {**os.environ, "NUMBA_DISABLE_JIT": jit}
+        p = subprocess.run([sys.executable, "-c", script, str(tmp_path / f"o{jit}.npz")], env=env, capture_output=True,
+                           text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-2000:]
+        res[jit] = np.load(tmp_path / f"o{jit}.npz")
+    assert set(res["0"].files) == set(res["1"].files) and len(res["0"].files) > 40
+    for k in res["0"].files:
+        a, b = res["0"][k].astype(float), res["1"][k].astype(float)
+        assert np.array_equal(np.isnan(a), np.isnan(b)), k
+        ok = ~np.isnan(a)
+        assert np.allclose(a[ok], b[ok], rtol=1e-9, atol=1e-9), (k, np.abs(a[ok] - b[ok]).max())

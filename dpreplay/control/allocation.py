@@ -21,6 +21,16 @@ class Allocation:
     scale: np.ndarray  # (n,) the factor of 3.36 (1 when feasible)
 
 
+#: a thruster at this share of its limit or above is saturated: one threshold for the allocation, replay,
+#: metrics and tune; 1.9 mN below 1900 N, under a PLC trace's 1 mN print step
+SATURATED_SHARE = 1.0 - 1e-6
+
+
+def saturated(u, tau_max: float):
+    """Which thrust commands sit at their limit (``SATURATED_SHARE``)."""
+    return np.abs(u) >= tau_max * SATURATED_SHARE
+
+
 def pseudo_inverse(T: np.ndarray, available=None, weights=None) -> np.ndarray:
     """Weighted Moore-Penrose inverse (r x 6) of T with unavailable columns zeroed."""
     r = T.shape[1]
@@ -44,4 +54,4 @@ def allocate(tau: np.ndarray, T: np.ndarray, tau_max: float, available=None, wei
     scale = np.where(peak > tau_max, tau_max / np.where(peak > 0, peak, 1.0), 1.0)  # eq. 3.36
     u = u * scale[:, None]
     achieved = u @ T.T
-    return Allocation(u, achieved, tau - achieved, np.abs(u) >= tau_max * (1 - 1e-12), scale)
+    return Allocation(u, achieved, tau - achieved, saturated(u, tau_max), scale)

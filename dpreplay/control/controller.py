@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from dpreplay.control.reference import velocity_reference_step
 from dpreplay.control.params import AUTO_ATTITUDE_DEPTH, AUTO_DEPTH, AUTO_HEADING, DP, SLICES
 from dpreplay.model.dynamics import _M, damping, restoring
 from dpreplay.model.kinematics import heading_error
@@ -92,11 +93,7 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
     active = np.zeros(4, np.bool_)
     for c in range(4):
         w, z = cp[OMEGA + c], cp[ZETA + c]
-        x, v = cs[REF_X + c], cs[REF_V + c]
-        a = w * w * (r4[c] - x) - 2.0 * z * w * v
-        a = min(max(a, -cp[ACC + c]), cp[ACC + c])
-        cs[REF_V + c] = v + dt * a
-        cs[REF_X + c] = x + dt * cs[REF_V + c]
+        cs[REF_X + c], cs[REF_V + c] = velocity_reference_step(cs[REF_X + c], cs[REF_V + c], r4[c], dt, w, z, cp[ACC + c])
         active[c] = abs(cs[REF_X + c]) > cp[VTHR + c] or abs(cs[REF_V + c]) > cp[ATHR + c]  # 5.6.4
     lp = 1.0 - np.exp(-dt / cp[KNOB_T])
     cs[KNOB] += lp * (raw[3] - cs[KNOB])

@@ -14,20 +14,27 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, inline="always")
+def velocity_reference_step(nu_d, a_d, r, h, omega, zeta, acc_max):
+    """One step of 5.8 for a velocity command r: the desired velocity nu_d and its
+    acceleration a_d = nu_d_dot, semi-implicit Euler, with the acceleration
+    saturated to +-acc_max (5.6; Fossen 2011, 12.1.1). Returns (nu_d, a_d)."""
+    jerk = omega * omega * (r - nu_d) - 2.0 * zeta * omega * a_d  # 5.8
+    a_d = min(max(a_d + h * jerk, -acc_max), acc_max)
+    return nu_d + h * a_d, a_d
+
+
 @njit(cache=True)
-def second_order(r, h, omega, zeta, acc_max, x0=0.0, v0=0.0):
-    """Discrete 5.8 (semi-implicit Euler). Returns (x_d, x_d_dot, x_d_ddot) per sample;
-    the acceleration is clipped to +-acc_max (np.inf for none)."""
+def velocity_reference(r, h, omega, zeta, acc_max, nu0=0.0, a0=0.0):
+    """5.8 over a command series (one sample per step h): (nu_d, nu_d_dot) per sample,
+    each before the step is taken; the kernel the controller runs (``controller_step``)."""
     n = r.shape[0]
-    x, v = x0, v0
-    X, V, A = np.empty(n), np.empty(n), np.empty(n)
+    nu, a = nu0, a0
+    NU, A = np.empty(n), np.empty(n)
     for k in range(n):
-        a = omega * omega * (r[k] - x) - 2.0 * zeta * omega * v
-        a = min(max(a, -acc_max), acc_max)
-        X[k], V[k], A[k] = x, v, a
-        v += h * a
-        x += h * v
-    return X, V, A
+        NU[k], A[k] = nu, a
+        nu, a = velocity_reference_step(nu, a, r[k], h, omega, zeta, acc_max)
+    return NU, A
 
 
 @njit(cache=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from dpreplay.control.allocation import pseudo_inverse
+from dpreplay.control.allocation import pseudo_inverse, saturated
 from dpreplay.control.controller import controller_inputs_log, initial_memory, run_controller
 from dpreplay.control.params import MODES, ControlConfig, mode_code, pack_control
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED
@@ -88,7 +88,7 @@ def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.nda
     TAU, U, FREQ, ACH, SCALE, DIAG = run_controller(
         t, eta, eta_dot, nu, nu_c, suitable, raw, mode_req, pack_control(cfg), pack(model), Tp, T, tp.tau_max,
         0 if tp.map == "sine" else 1, tp.map_a, tp.map_b, tab_F, tab_f, initial_memory(cfg))
-    sat = np.abs(U) >= tp.tau_max * (1 - 1e-9)
+    sat = saturated(U, tp.tau_max)
     out = {"t": t, **{f"tau_{d}": TAU[:, i] for i, d in enumerate(DOF)}}
     out.update({f"thrust_{i + 1}": U[:, i] for i in range(U.shape[1])})
     out.update({f"freq_{i + 1}": FREQ[:, i] for i in range(U.shape[1])})

@@ -15,8 +15,10 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import minimize
 
+from dpreplay.control.allocation import saturated
 from dpreplay.control.params import DP
-from dpreplay.sim.trials import TRIALS, run_trial
+from dpreplay.sim.scenarios import plc_columns
+from dpreplay.sim.trials import PLC_SIGNALS, TRIALS, run_trial
 from dpreplay.tune import FitResult
 
 SCENARIOS = (("station_keeping_seabed", 120.0), ("heading_new", 90.0), ("forced_disturbance", 160.0))
@@ -47,9 +49,11 @@ def evaluate(ctrl, model, seed: int = 0, est=None) -> dict:
             pos.append(e[dp] if dp.any() else e)
         he = np.degrees(np.angle(np.exp(1j * (T.psi - T.psi_d).to_numpy())))
         head.append(he[T.t.to_numpy() > 10])
-        thr = res.plc[[c for c in res.plc.columns if c != "D1000"]].to_numpy()[:, 6:14] / 1000.0
-        effort.append(np.mean(np.sum((thr / 1900.0) ** 2, axis=1)))
-        sat.append(np.mean(np.any(np.abs(thr) >= 1900 * (1 - 1e-6), axis=1)))
+        addr = plc_columns(PLC_SIGNALS)
+        thr = res.plc[[addr[s] for s in PLC_SIGNALS if s.startswith("thrust_")]].to_numpy() / 1000.0  # 6.4: x 1000
+        tau_max = float(model.thrusters.tau_max)
+        effort.append(np.mean(np.sum((thr / tau_max) ** 2, axis=1)))
+        sat.append(np.mean(np.any(saturated(thr, tau_max), axis=1)))
         if name == "forced_disturbance":
             t = T.t.to_numpy()
             release = TRIALS[name].tether[0][1]
@@ -93,7 +97,7 @@ def loop_terms(out, tau_max: float) -> dict:
     return {"position_rms_m": float(np.sqrt(np.mean(p ** 2))), "position_max_m": float(p.max()),
             "heading_rms_deg": float(np.sqrt(np.mean(h ** 2))), "heading_max_deg": float(np.abs(h).max()),
             "effort": float(np.mean(np.sum((U / tau_max) ** 2, axis=1))),
-            "saturation_share": float(np.mean(np.any(np.abs(U) >= tau_max * (1 - 1e-6), axis=1)))}
+            "saturation_share": float(np.mean(np.any(saturated(U, tau_max), axis=1)))}
 
 
 def fit_controller_on_dives(base, runs: list, model, est, seed: int = 0, maxfev: int = 40, progress=None) -> FitResult:
