@@ -69,7 +69,7 @@ def _on_signal(signum, frame):
     os._exit(128 + signum)
 
 
-COMPILING = {"ingest", "replay", "tune", "simulate", "report", "capability"}  # commands that run compiled kernels
+COMPILING = {"ingest", "replay", "tune", "simulate", "report", "capability", "whatif", "live", "batch"}  # commands that run compiled kernels
 
 
 def _compile_notice(ctx) -> None:
@@ -165,6 +165,166 @@ def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
         click.echo(f"dpreplay: no line of {', '.join(raw)} was accepted ({'see the reasons above' if not as_json else 'rejected_by_reason'}); "
                    f"{output} holds the raw bytes and the rejections only", err=True)
         sys.exit(1)
+
+
+def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    try:
+        n = int(port)
+    except ValueError:
+        n = -1
+    if not 0 < n < 65536:
+        raise click.UsageError(f"{what} {text}: expected HOST:PORT (or :PORT), a port from 1 to 65535")
+    return host or host_default, n
+
+
+@main.command(context_settings=CONTEXT)
+@click.option("--tcp", help="HOST:PORT of a serial-to-Ethernet server (or `dpreplay play`).")
+@click.option("--udp", help="[HOST]:PORT to receive datagrams on.")
+@click.option("--serial", "device", type=click.Path(), help="Serial device, e.g. /dev/ttyUSB0 (pyserial).")
+@click.option("--baud", type=click.IntRange(50, 10_000_000), default=115200, show_default=True, help="Serial baud rate.")
+@click.option("--follow", type=click.Path(exists=True, dir_okay=False), help="A capture file another logger is still writing.")
+@click.option("--idle-end", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), help="With --follow: end after this long without new bytes.")
+@click.option("--record", required=True, type=click.Path(dir_okay=False),
+              help="The Run to write when the stream ends (.mcap); the raw capture goes to RECORD.capture.log as it arrives.")
+@click.option("--duration", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), help="Stop after this many seconds.")
+@click.option("--rig", type=click.Path(exists=True, dir_okay=False), help="Rig TOML, as for ingest.")
+@click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), help="A built-in string format (default: found from the content).")
+@click.option("--latitude", type=LATITUDE, help="Site latitude in degrees.")
+@click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Config for the replay of the recording.")
+@click.option("--set", "sets", multiple=True, help="Override a config value of the replay.")
+@click.option("--foxglove", "fox_port", type=click.IntRange(0, 65535), is_flag=False, flag_value=8765, default=None,
+              help="Serve the samples live to Foxglove (WebSocket, port 8765 or the one given; 0 picks a free one) "
+                   "with the Run file's channels and schemas.")
+@click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
+def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, latitude, configs, sets, fox_port, as_json):
+    """Record a TOGSNAV stream as it arrives and replay it when it ends.
+
+    \b
+    One source:
+      --tcp HOST:PORT     a serial-to-Ethernet server (ROV umbilicals), or dpreplay play
+      --udp [HOST]:PORT   datagrams
+      --serial DEV        a serial port (--baud)
+      --follow FILE       a capture another logger is still writing (--idle-end S)
+
+    Every line is appended to RECORD.capture.log as a logger writes it (host
+    time at arrival unless the line has its own stamp) and synced to disk at
+    least once a second: a kill -9 loses at most the last second, and `dpreplay
+    ingest RECORD.capture.log` gives the dive back. A status line (stderr) gives
+    the last minute: lines accepted and rejected with reasons, bottom lock, and
+    how long each signal has had no valid sample. When the source closes,
+    --duration passes or Ctrl-C is pressed, the capture is ingested and replayed
+    into RECORD: the same Run `dpreplay ingest` + `replay` make of it.
+
+    \b
+    Example:
+      dpreplay play dive.log --tcp 127.0.0.1:4001 --speed 10 &
+      dpreplay live --tcp 127.0.0.1:4001 --record live.mcap --rig rig.toml
+
+    With --foxglove the samples go to Foxglove as they are parsed (channel
+    /togsnav, the Run file's schema: one layout for live and recording).
+
+    Not yet (docs/live.md): estimates step by step while the stream runs,
+    Rerun live, alarms, PD0 streams.
+    """
+    from dpreplay import live as lv
+    from dpreplay.config import control_settings, load_rig, replay_settings, rig_with
+
+    picked = [x for x in (tcp, udp, device, follow) if x]
+    if len(picked) != 1:
+        raise click.UsageError("give one source: --tcp, --udp, --serial or --follow")
+    _not_an_input(record, *([follow] if follow else []), *configs)
+    capture = record + ".capture.log"
+    _not_an_input(capture, *([follow] if follow else []))
+    rcfg = rig_with(load_rig(rig), latitude_deg=latitude, fmt=fmt)
+    est, model = replay_settings(configs, sets)
+    ctrl = control_settings(configs, sets)
+    if tcp:
+        source = lv.tcp_source(*_host_port(tcp, "--tcp", "127.0.0.1"))
+    elif udp:
+        host, port = _host_port(udp, "--udp")
+        source = lv.udp_source(port, host)
+    elif device:
+        source = lv.serial_source(device, baud)
+    else:
+        source = lv.follow_source(follow, idle_end_s=idle_end)
+    stop = {"now": False}
+
+    def on_signal(_sig, _frame):  # Ctrl-C ends a live run normally: the Run is written
+        stop["now"] = True
+
+    old = {sg: signal.signal(sg, on_signal) for sg in (signal.SIGINT, signal.SIGTERM)}
+    tty = sys.stderr.isatty()
+    last = {"t": 0.0}
+
+    def show(st):
+        if tty:
+            sys.stderr.write("\r" + st.line()[:200].ljust(120))
+            sys.stderr.flush()
+        elif st.t_host - last["t"] >= 10.0:
+            click.echo(st.line(), err=True)
+            last["t"] = st.t_host
+
+    pub = None
+    if fox_port is not None:
+        pub = lv.FoxglovePublisher(port=fox_port)
+        click.echo(f"Foxglove: open a connection to ws://127.0.0.1:{pub.port}", err=True)
+    try:
+        cap = lv.Capture(capture)
+        try:
+            done = lv.run_live(source, cap, rcfg, duration, show, stop=lambda: stop["now"], publisher=pub)
+        except (OSError, ConnectionError) as e:
+            cap.close()
+            raise click.UsageError(f"the source cannot be read ({e}); what arrived is in {capture}")
+    finally:
+        for sg, h in old.items():
+            signal.signal(sg, h)
+        if pub is not None:
+            pub.close()
+    if tty:
+        sys.stderr.write("\n")
+    from dpreplay.ingest import ingest_files, summarize
+    from dpreplay.io.mcapio import save_run
+    from dpreplay.replay import replay as do_replay
+
+    run = ingest_files([capture], rcfg)
+    out = do_replay(run, est, model, control=ctrl)
+    save_run(out, record)
+    s = summarize(out)
+    if as_json:
+        click.echo(_dumps({"record": record, "capture": capture, **done, "lines_accepted": s["lines_accepted"],
+                           "lines_rejected": s["lines_rejected"], "rejected_by_reason": s["rejected_by_reason"]}))
+    else:
+        click.echo(f"wrote {record} and {capture}: {done['lines']} lines in {done['seconds']:.1f} s")
+        _print_counts(s)
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("log", type=click.Path(exists=True, dir_okay=False))
+@click.option("--tcp", required=True, help="HOST:PORT to serve on (:0 picks a free port and prints it).")
+@click.option("--speed", type=Number(Bound(lo=0.0, lo_open=True, hi=1e6)), default=1.0, show_default=True,
+              help="Times real time.")
+@click.option("--rate", type=RATE, default=10.0, show_default=True, help="Lines per second for lines without stamps.")
+@click.option("--loop", is_flag=True, help="Start again from the top after the last line (until Ctrl-C).")
+@click.option("--clients", type=click.IntRange(1, 1_000_000), default=1, show_default=True, help="Connections to serve, one after the other.")
+def play(log, tcp, speed, rate, loop, clients):
+    """Serve a recorded capture over TCP the way the TOGSNAV would.
+
+    The lines go out without their logger stamps, at the pace those stamps give
+    (divided by --speed), or at --rate for lines without stamps; the connection
+    closes after the last line. For tests, training and bench set-ups:
+
+    \b
+      dpreplay play dive.log --tcp 127.0.0.1:4001 --speed 20 &
+      dpreplay live --tcp 127.0.0.1:4001 --record live.mcap
+    """
+    from dpreplay.live import serve
+
+    host, port = _host_port(tcp, "--tcp", "127.0.0.1") if not tcp.endswith(":0") else (tcp[:-2] or "127.0.0.1", 0)
+    with open(log, "rb") as fh:
+        data = fh.read()
+    serve(data, host, port, speed, rate, loop, ready=lambda p: click.echo(f"serving {log} on {host}:{p}", err=True),
+          clients=clients)
 
 
 def _print_counts(s: dict) -> None:

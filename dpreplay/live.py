@@ -1,0 +1,369 @@
+"""``dpreplay live`` (first part) and ``dpreplay play``: a navigation stream as it
+arrives, recorded crash-safe, watched, and turned into a Run when it ends.
+
+Bytes come from a serial port (pyserial), a TCP connection (a serial-to-Ethernet
+server, as ROV umbilicals use), UDP datagrams or a file another logger is still
+writing. They arrive in arbitrary pieces; ``Lines`` cuts them into lines. Every
+complete line is appended to the capture as the logger would write it (``<unix
+seconds> <sentence>``, host time at arrival unless the line carries its own
+stamp), flushed at once and synced to disk at least once a second, so a kill -9
+loses at most the last second. When the stream ends the capture is ingested and
+replayed: the recorded Run is ``dpreplay ingest`` + ``replay`` of the capture,
+with the same rejections and reasons. While it runs, ``status`` parses the last
+minute of the capture with the ingest parser (accepted and rejected lines, bottom
+lock, the time since each signal's last valid sample)."""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import time
+from dataclasses import dataclass, field
+
+_STAMP = re.compile(rb"^\s*[0-9]+(\.[0-9]*)?\s")  # a logger's leading unix-seconds stamp
+SYNC_EVERY_S = 1.0  # the capture is synced to disk at least this often: a crash loses at most this much
+
+
+class Lines:
+    """Bytes in arbitrary pieces -> complete lines (without the line end); the
+    unterminated rest waits for the next piece."""
+
+    def __init__(self):
+        self._rest = b""
+
+    def feed(self, chunk: bytes) -> list[bytes]:
+        data = self._rest + chunk
+        parts = data.split(b"\n")
+        self._rest = parts.pop()
+        return [p[:-1] if p.endswith(b"\r") else p for p in parts]
+
+    def rest(self) -> bytes:
+        """What is left when the stream ends: a line without its end (ingest calls it truncated)."""
+        out, self._rest = self._rest, b""
+        return out
+
+
+def stamped(line: bytes, t_unix: float) -> bytes:
+    """The line as a logger writes it: its own stamp kept, else the host's arrival time."""
+    return line if _STAMP.match(line) else b"%.3f %s" % (t_unix, line)
+
+
+class Capture:
+    """The raw capture file: lines appended as they arrive, flushed at once, synced
+    to disk at least every ``SYNC_EVERY_S``. Opened for append: a restarted
+    ``live`` continues the same capture."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self._fh = open(path, "ab", buffering=0)
+        self._synced = time.monotonic()
+        self.lines = 0
+        self.bytes = 0
+
+    def add(self, lines: list[bytes], t_unix: float, stamp: bool = True) -> None:
+        if not lines:
+            return
+        data = b"".join((stamped(ln, t_unix) if stamp else ln) + b"\n" for ln in lines)
+        self._fh.write(data)
+        self.lines += len(lines)
+        self.bytes += len(data)
+        now = time.monotonic()
+        if now - self._synced >= SYNC_EVERY_S:
+            os.fsync(self._fh.fileno())
+            self._synced = now
+
+    def add_unterminated(self, rest: bytes, t_unix: float) -> None:
+        """The last piece of a stream that ended inside a line, written without a line end."""
+        if rest:
+            data = stamped(rest, t_unix)
+            self._fh.write(data)
+            self.bytes += len(data)
+
+    def close(self) -> None:
+        os.fsync(self._fh.fileno())
+        self._fh.close()
+
+
+# ------------------------------------------------------------------ sources
+
+def tcp_source(host: str, port: int, timeout_s: float = 10.0, chunk: int = 4096):
+    """Bytes from a TCP server until it closes the connection."""
+    with socket.create_connection((host, port), timeout=timeout_s) as s:
+        s.settimeout(0.5)
+        while True:
+            try:
+                data = s.recv(chunk)
+            except socket.timeout:
+                yield b""  # nothing for a while: the caller's clock still runs (status, --duration)
+                continue
+            if not data:
+                return
+            yield data
+
+
+def udp_source(port: int, host: str = "", chunk: int = 65535):
+    """Datagrams on a UDP port (each may hold one or several lines); never ends by itself."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, port))
+        s.settimeout(0.5)
+        while True:
+            try:
+                yield s.recv(chunk)
+            except socket.timeout:
+                yield b""
+
+
+def follow_source(path: str, poll_s: float = 0.1, idle_end_s: float | None = None, chunk: int = 1 << 16):
+    """Bytes a logger appends to ``path`` (from its start); ends after ``idle_end_s``
+    without growth (never when None)."""
+    with open(path, "rb") as fh:
+        idle = 0.0
+        while True:
+            data = fh.read(chunk)
+            if data:
+                idle = 0.0
+                yield data
+                continue
+            if idle_end_s is not None and idle >= idle_end_s:
+                return
+            time.sleep(poll_s)
+            idle += poll_s
+            yield b""
+
+
+def serial_source(device: str, baud: int = 115200, chunk: int = 4096):
+    """Bytes from a serial port (pyserial); ends when the port goes away."""
+    import serial
+
+    with serial.Serial(device, baud, timeout=0.5) as port:
+        while True:
+            try:
+                data = port.read(chunk)
+            except serial.SerialException:
+                return
+            yield data
+
+
+# ------------------------------------------------------------------ watching
+
+@dataclass
+class Status:
+    t_host: float
+    lines: int
+    window_s: float
+    accepted: int = 0
+    rejected: int = 0
+    rejected_by_reason: dict = field(default_factory=dict)
+    bottom_lock_share: float | None = None
+    since_valid_s: dict = field(default_factory=dict)  # signal -> seconds since its last valid sample (host clock)
+
+    def line(self) -> str:
+        rej = ", ".join(f"{k} {v}" for k, v in sorted(self.rejected_by_reason.items())) or "none"
+        bl = "n/a" if self.bottom_lock_share is None else f"{100 * self.bottom_lock_share:.0f}%"
+        stale = [f"{k} {v:.0f} s" for k, v in sorted(self.since_valid_s.items()) if v > 2.0]
+        return (f"{self.lines} lines; last {self.window_s:.0f} s: {self.accepted} accepted, {self.rejected} rejected "
+                f"({rej}); bottom lock {bl}" + (f"; no valid {', '.join(stale)}" if stale else ""))
+
+
+WATCHED = ("psi", "depth", "u_bt", "v_bt", "altitude")
+
+
+def status(tail: bytes, rig, now_unix: float, lines: int, window_s: float) -> Status:
+    """The last ``window_s`` of the capture (``tail``: its bytes) through the ingest parser."""
+    import numpy as np
+
+    from dpreplay.ingest import detect
+    from dpreplay.parsers.togsnav import parse_togsnav
+
+    st = Status(now_unix, lines, window_s)
+    if not tail:
+        return st
+    det = detect("<live>", tail, rig)
+    if det.kind != "togsnav" or not det.specs:
+        return st
+    from dataclasses import replace
+
+    res = parse_togsnav(tail, det.specs, "<live>", replace(rig.togsnav, latitude_deg=rig.latitude_deg))
+    s = res.stats
+    st.accepted = int(s.get("lines_accepted", 0))
+    st.rejected = int(sum(s.get("rejected_by_reason", {}).values()))
+    st.rejected_by_reason = dict(s.get("rejected_by_reason", {}))
+    df = res.table
+    t = None
+    if len(df) and res.start_time_utc:
+        import pandas as pd
+
+        t = pd.Timestamp(res.start_time_utc).timestamp() + df["t"].to_numpy(float)
+    if "bottom_lock" in df and len(df):
+        st.bottom_lock_share = float(np.mean(df["bottom_lock"].to_numpy(bool)))
+    if t is not None:
+        for c in WATCHED:
+            if c in df:
+                ok = np.isfinite(df[c].to_numpy(float))
+                st.since_valid_s[c] = float(now_unix - t[ok][-1]) if ok.any() else window_s
+    return st
+
+
+def run_live(source, capture: Capture, rig=None, duration_s: float | None = None, on_status=None,
+             status_every_s: float = 1.0, window_s: float = 60.0, stop=None, publisher=None) -> dict:
+    """Read ``source`` (an iterator of byte pieces) into ``capture`` until it ends,
+    ``duration_s`` passes or ``stop()`` says so; ``on_status(Status)`` about every
+    ``status_every_s`` (the last ``window_s`` of the capture parsed); the new
+    lines' samples to ``publisher`` (a ``FoxglovePublisher``) at the same pace."""
+    from collections import deque
+
+    lines = Lines()
+    recent: deque = deque()  # (host time, stamped line) of the last window
+    fresh: list = []  # stamped lines not yet published
+    t0 = time.monotonic()
+    next_status = t0 + status_every_s
+    for chunk in source:
+        now = time.time()
+        got = lines.feed(chunk) if chunk else []
+        capture.add(got, now)
+        for ln in got:
+            recent.append((now, stamped(ln, now)))
+            if publisher is not None:
+                fresh.append(stamped(ln, now))
+        while recent and recent[0][0] < now - window_s:
+            recent.popleft()
+        mono = time.monotonic()
+        if rig is not None and mono >= next_status:
+            if on_status:
+                on_status(status(b"\n".join(r for _, r in recent) + b"\n" if recent else b"", rig, now, capture.lines,
+                                 window_s))
+            if publisher is not None and fresh:
+                res = parse_lines(fresh, rig)
+                if res is not None:
+                    publisher.publish(res.table, res.flags, res.start_time_utc)
+                fresh = []
+            next_status = mono + status_every_s
+        if (duration_s is not None and mono - t0 >= duration_s) or (stop and stop()):
+            break
+    capture.add_unterminated(lines.rest(), time.time())
+    capture.close()
+    return {"lines": capture.lines, "bytes": capture.bytes, "seconds": time.monotonic() - t0}
+
+
+# ------------------------------------------------------------------ play
+
+def paced(data: bytes, speed: float = 1.0, rate_hz: float = 10.0):
+    """(delay before it, sentence) per line of a capture: logger stamps removed and
+    kept as the pace (divided by ``speed``), else one line per 1 / rate_hz."""
+    prev = None
+    for raw in data.split(b"\n"):
+        if not raw.strip():
+            continue
+        m = _STAMP.match(raw)
+        if m:
+            try:
+                t = float(raw[:m.end()].strip())
+            except ValueError:
+                t = None
+            line = raw[m.end():]
+        else:
+            t, line = None, raw
+        if t is not None and prev is not None and 0 <= t - prev < 3600:
+            delay = (t - prev) / speed
+        else:
+            delay = 0.0 if prev is None else 1.0 / (rate_hz * speed)
+        prev = t if t is not None else (prev or 0.0)
+        yield delay, line + b"\r\n"
+
+
+def serve(data: bytes, host: str = "127.0.0.1", port: int = 0, speed: float = 1.0, rate_hz: float = 10.0,
+          loop: bool = False, ready=None, clients: int = 1) -> None:
+    """Serve a capture over TCP the way a TOGSNAV would: one client at a time, the
+    lines at their pace; the connection is closed at the end (``loop``: again from
+    the start). ``ready(port)`` is called once listening."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as srv:
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((host, port))
+        srv.listen(1)
+        if ready:
+            ready(srv.getsockname()[1])
+        for _ in range(clients):
+            conn, _addr = srv.accept()
+            with conn:
+                try:
+                    while True:
+                        for delay, line in paced(data, speed, rate_hz):
+                            if delay > 0:
+                                time.sleep(delay)
+                            conn.sendall(line)
+                        if not loop:
+                            break
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+
+
+# ------------------------------------------------------------------ Foxglove
+
+class FoxglovePublisher:
+    """The navigation samples as they are parsed, on a Foxglove WebSocket server
+    (foxglove-sdk), as channel ``/<stream>`` with the Run file's ``ros1msg``
+    schema and message layout (docs/run-format.md): a Foxglove layout made for the
+    recording works live. Every column has its ``why_<column>`` code here, so the
+    schema stays the same from sample to sample."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, stream: str = "togsnav"):
+        import foxglove
+
+        self._fg = foxglove
+        self.server = foxglove.start_server(name="dpreplay live", host=host, port=port)
+        self.port = self.server.port
+        self.stream = stream
+        self._channel = None
+        self._layout = None
+        self._t0_ns = None
+
+    def publish(self, table, flags, start_utc: str | None) -> int:
+        """Log each row of a parsed table (``t`` from ``start_utc``); returns the rows sent."""
+        import numpy as np
+        import pandas as pd
+
+        from dpreplay.io.mcapio import payload_dtype, schema_text, stream_layout
+
+        if not len(table) or not start_utc:
+            return 0
+        t_abs = pd.Timestamp(start_utc).value + np.round(table["t"].to_numpy(float) * 1e9).astype(np.int64)
+        if self._layout is None:
+            cols = [c for c in table.columns if c != "t"]
+            self._layout = stream_layout(table, pd.DataFrame({c: np.zeros(len(table), np.int8) for c in cols}))
+            self._t0_ns = int(t_abs[0])
+            schema = self._fg.Schema(name="dpreplay/" + self.stream.capitalize(), encoding="ros1msg",
+                                     data=schema_text(self._layout).encode())
+            self._channel = self._fg.Channel(f"/{self.stream}", schema=schema, message_encoding="ros1")
+        dt = payload_dtype(self._layout)
+        rec = np.zeros(len(table), dt)
+        rec["t_ns"] = t_abs - self._t0_ns
+        for f, c, _k in self._layout[1:]:
+            if c.startswith("why:"):
+                name = c[4:]
+                rec[f] = flags[name].to_numpy(np.int8) if name in flags else 0
+            elif c in table:
+                rec[f] = table[c].to_numpy()
+            else:
+                rec[f] = np.nan if np.issubdtype(rec[f].dtype, np.floating) else 0
+        for k in range(len(rec)):
+            self._channel.log(rec[k].tobytes(), log_time=int(t_abs[k]))
+        return len(rec)
+
+    def close(self) -> None:
+        self.server.stop()
+
+
+def parse_lines(lines: list[bytes], rig):
+    """New lines (as the capture holds them) through the ingest parser: the
+    ParseResult, or None when they are not TOGSNAV."""
+    from dataclasses import replace
+
+    from dpreplay.ingest import detect
+    from dpreplay.parsers.togsnav import parse_togsnav
+
+    data = b"\n".join(lines) + b"\n"
+    det = detect("<live>", data, rig)
+    if det.kind != "togsnav" or not det.specs:
+        return None
+    return parse_togsnav(data, det.specs, "<live>", replace(rig.togsnav, latitude_deg=rig.latitude_deg))

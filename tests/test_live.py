@@ -1,0 +1,230 @@
+"""dpreplay live (first part) and play: a capture served over TCP and a
+pseudo-terminal in random-sized pieces, recorded, and compared with ingest of the
+same bytes; a kill -9 mid-stream; the status of the last minute."""
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dpreplay.cli import main
+from dpreplay.config import load_rig
+from dpreplay.ingest import ingest_files, summarize
+from dpreplay.io.mcapio import load_run
+from dpreplay.live import Lines, paced, serve, status
+
+GARBAGE = [b"\x00\xff\xfe garbage at the wrong baud rate \x81\x82", b"$IKM1,1,2,3", b"TOGS BOOT v2.1 ready"]
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """A simulated 60 s station-keeping log with garbage bursts and a device reset
+    (boot chatter) in the middle, and its rig."""
+    d = tmp_path_factory.mktemp("live")
+    r = CliRunner().invoke(main, ["simulate", "station_keeping_seabed", "-o", str(d / "sk.log"), "--duration", "60",
+                                  "--seed", "4"])
+    assert r.exit_code == 0, r.output
+    lines = (d / "sk.log").read_bytes().splitlines()
+    rng = random.Random(3)
+    for at in sorted(rng.sample(range(50, len(lines) - 50), 3), reverse=True):
+        stamp = lines[at].split(b" ", 1)[0]
+        lines[at:at] = [stamp + b" " + g for g in GARBAGE]
+    (d / "dirty.log").write_bytes(b"\n".join(lines) + b"\n")
+    return d
+
+
+def _sentences(data: bytes) -> list[bytes]:
+    """The lines of a capture without their logger stamps."""
+    return [line for _, line in ((d, ln.rstrip(b"\r\n")) for d, ln in paced(data))]
+
+
+def _served(data: bytes, speed: float):
+    port, ready = [], threading.Event()
+    th = threading.Thread(target=serve, args=(data,), kwargs=dict(speed=speed, ready=lambda p: (port.append(p), ready.set())),
+                          daemon=True)
+    th.start()
+    ready.wait(10)
+    return port[0], th
+
+
+def test_live_over_tcp_records_every_line_and_gives_the_run_ingest_gives(capture):
+    data = (capture / "dirty.log").read_bytes()
+    port, th = _served(data, speed=20.0)
+    rec = capture / "tcp.mcap"
+    r = CliRunner().invoke(main, ["live", "--tcp", f"127.0.0.1:{port}", "--record", str(rec), "--rig",
+                                  str(capture / "sk.rig.toml"), "--json"])
+    assert r.exit_code == 0, r.output
+    th.join(5)
+    cap = (capture / "tcp.mcap.capture.log").read_bytes()
+    assert _sentences(cap) == _sentences(data)  # nothing lost, nothing added, in order
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    live_run = load_run(str(rec))
+    alone = summarize(ingest_files([str(capture / "tcp.mcap.capture.log")], rig))
+    orig = summarize(ingest_files([str(capture / "dirty.log")], rig))
+    got = summarize(live_run)
+    assert got["rejected_by_reason"] == alone["rejected_by_reason"] == orig["rejected_by_reason"]
+    assert got["lines_rejected"] == len(GARBAGE) * 3 and got["lines_accepted"] == orig["lines_accepted"]
+    # the recording is ingest + replay of the capture
+    from dpreplay.config import control_settings, replay_settings
+    from dpreplay.replay import replay
+
+    est, model = replay_settings()
+    again = replay(ingest_files([str(capture / "tcp.mcap.capture.log")], rig), est, model, control=control_settings())
+    for c in ("N_hat", "E_hat", "D_hat", "u_s_hat"):
+        assert np.array_equal(live_run.streams["estimates"][c].to_numpy(), again.streams["estimates"][c].to_numpy())
+
+
+def test_live_from_a_serial_port_in_random_pieces(capture):
+    """A pseudo-terminal pair stands in for the serial port; the bytes go in pieces
+    of 1 to 300 bytes at about 20x real time."""
+    data = b"".join(line + b"\r\n" for line in _sentences((capture / "dirty.log").read_bytes())[:400])
+    master, slave = os.openpty()
+    name = os.ttyname(slave)
+    rng = random.Random(9)
+
+    def write():
+        time.sleep(1.0)
+        i = 0
+        while i < len(data):
+            n = rng.randint(1, 300)
+            os.write(master, data[i:i + n])
+            i += n
+            time.sleep(n / 40000.0)
+
+    th = threading.Thread(target=write, daemon=True)
+    th.start()
+    rec = capture / "pty.mcap"
+    r = CliRunner().invoke(main, ["live", "--serial", name, "--record", str(rec), "--duration", "6", "--rig",
+                                  str(capture / "sk.rig.toml")])
+    th.join(10)
+    os.close(master)
+    os.close(slave)
+    assert r.exit_code == 0, r.output
+    cap = (capture / "pty.mcap.capture.log").read_bytes()
+    assert _sentences(cap) == _sentences(data)
+
+
+def test_kill_9_mid_stream_loses_at_most_the_last_second(capture, tmp_path):
+    """live --follow of a file a 'logger' writes at 50 lines/s; kill -9 after 3 s: every
+    line written more than a second before the kill is in the capture, which ingests."""
+    src = tmp_path / "growing.log"
+    src.write_bytes(b"")
+    lines = _sentences((capture / "sk.log").read_bytes())
+    rec = tmp_path / "k.mcap"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "dpreplay", "live", "--follow", str(src), "--record", str(rec)],
+                         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    written = []  # (time written, line)
+    try:
+        time.sleep(2.0)  # the process starts (imports)
+        with open(src, "ab", buffering=0) as fh:
+            t_end = time.monotonic() + 3.0
+            i = 0
+            while time.monotonic() < t_end:
+                fh.write(lines[i] + b"\n")
+                written.append((time.monotonic(), lines[i]))
+                i += 1
+                time.sleep(0.02)
+        t_kill = time.monotonic()
+        p.send_signal(signal.SIGKILL)
+        p.wait(10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    cap = (tmp_path / "k.mcap.capture.log").read_bytes()
+    got = [ln for ln in (x.split(b" ", 1)[1] if b" " in x else x for x in cap.splitlines())]
+    must = [ln for t, ln in written if t < t_kill - 1.0]
+    assert len(must) > 50 and got[:len(must)] == must
+    assert not rec.exists()  # no Run: the process never got to write it
+    r = CliRunner().invoke(main, ["ingest", str(tmp_path / "k.mcap.capture.log"), "-o", str(tmp_path / "back.mcap")])
+    assert r.exit_code == 0, r.output
+    back = summarize(load_run(str(tmp_path / "back.mcap")))
+    assert back["lines_accepted"] >= len(must) and back["lines_rejected"] <= 1  # at most a line cut by the kill
+
+
+def test_status_names_the_silent_signals_and_the_rejections_of_the_last_minute(capture):
+    """The stream stopped 30 s ago after a garbage line: every watched signal has been
+    without a valid sample for 30 s, and the rejection is counted with its reason."""
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    raw = (capture / "sk.log").read_bytes().splitlines()[:400]
+    t_last = float(raw[-1].split(b" ", 1)[0])
+    tail = b"\n".join(raw + [b"%.3f " % t_last + GARBAGE[0]]) + b"\n"
+    s = status(tail, rig, t_last + 30.0, 401, 60.0)
+    assert s.accepted == 400 and s.rejected == 1 and sum(s.rejected_by_reason.values()) == 1
+    assert s.since_valid_s["u_bt"] == pytest.approx(30.0, abs=0.2)
+    assert "no valid" in s.line() and "u_bt 30 s" in s.line()
+    assert status(b"", rig, 0.0, 0, 60.0).accepted == 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.binary(max_size=400), st.lists(st.integers(1, 50), min_size=1, max_size=40))
+def test_lines_in_any_pieces_are_the_lines_of_the_whole(data, cuts):
+    """Bytes cut anywhere (half a line, several at once) give the lines of the whole."""
+    lines, out, i, k = Lines(), [], 0, 0
+    while i < len(data):
+        n = cuts[k % len(cuts)]
+        out += lines.feed(data[i:i + n])
+        i, k = i + n, k + 1
+    rest = lines.rest()
+    whole = data.split(b"\n")
+    assert out == [p[:-1] if p.endswith(b"\r") else p for p in whole[:-1]] and rest == whole[-1]
+
+
+def test_foxglove_websocket_client_receives_samples_that_decode_with_the_advertised_schema(capture):
+    """A client speaking the Foxglove WebSocket protocol (the websockets package):
+    it sees /togsnav advertised with a ros1msg schema, subscribes, and every sample
+    it receives decodes, by that schema alone, to the parsed values."""
+    import asyncio
+    import json
+
+    import websockets
+    from dpreplay.live import FoxglovePublisher, parse_lines
+
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    lines = (capture / "sk.log").read_bytes().splitlines()
+    first, second = parse_lines(lines[:50], rig), parse_lines(lines[50:90], rig)
+    pub = FoxglovePublisher(port=0)
+    try:
+        pub.publish(first.table, first.flags, first.start_time_utc)  # the channel exists from the first samples on
+
+        async def client():
+            async with websockets.connect(f"ws://127.0.0.1:{pub.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+                chan = None
+                while chan is None:
+                    msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                    if msg.get("op") == "advertise":
+                        chan = next(c for c in msg["channels"] if c["topic"] == "/togsnav")
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": chan["id"]}]}))
+                await asyncio.sleep(0.5)
+                await asyncio.get_running_loop().run_in_executor(
+                    None, pub.publish, second.table, second.flags, second.start_time_utc)
+                got = []
+                while len(got) < len(second.table):
+                    m = await asyncio.wait_for(ws.recv(), 10)
+                    if isinstance(m, bytes) and m[0] == 1:
+                        got.append(m)
+                return chan, got
+
+        chan, got = asyncio.run(client())
+    finally:
+        pub.close()
+    assert chan["encoding"] == "ros1" and chan["schemaEncoding"] == "ros1msg"
+    ros = {"float64": "<f8", "float32": "<f4", "int64": "<i8", "int32": "<i4", "int16": "<i2", "int8": "i1",
+           "uint8": "u1", "bool": "?"}
+    fields = [ln.split("#")[0].split() for ln in chan["schema"].splitlines() if ln.strip()]
+    dt = np.dtype([(name, ros[typ]) for typ, name in fields])
+    sub = {int.from_bytes(m[1:5], "little") for m in got}
+    rec = np.concatenate([np.frombuffer(m[13:], dt) for m in got])
+    assert sub == {7} and len(rec) == len(second.table)
+    for c in ("psi", "depth", "u_bt", "altitude"):
+        assert np.allclose(rec[c], second.table[c].to_numpy(float), equal_nan=True), c
+    assert np.all(np.diff(rec["t_ns"]) > 0)
