@@ -196,8 +196,13 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
 @click.option("--foxglove", "fox_port", type=click.IntRange(0, 65535), is_flag=False, flag_value=8765, default=None,
               help="Serve the samples live to Foxglove (WebSocket, port 8765 or the one given; 0 picks a free one) "
                    "with the Run file's channels and schemas.")
+@click.option("--alarm-no-data", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), default=5.0, show_default=True,
+              help="Alarm when no line has arrived for this long.")
+@click.option("--alarm-stale", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), default=10.0, show_default=True,
+              help="Alarm when heading, depth or bottom track has had no valid sample for this long.")
 @click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
-def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, latitude, configs, sets, fox_port, as_json):
+def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, latitude, configs, sets, fox_port,
+         alarm_no_data, alarm_stale, as_json):
     """Record a TOGSNAV stream as it arrives and replay it when it ends.
 
     \b
@@ -212,7 +217,9 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     least once a second: a kill -9 loses at most the last second, and `dpreplay
     ingest RECORD.capture.log` gives the dive back. A status line (stderr) gives
     the last minute: lines accepted and rejected with reasons, bottom lock, and
-    how long each signal has had no valid sample. When the source closes,
+    how long each signal has had no valid sample. Alarms (no data, a sensor
+    without valid samples, rejected lines) are printed when raised and cleared
+    and kept in the Run's events (stream "live"). When the source closes,
     --duration passes or Ctrl-C is pressed, the capture is ingested and replayed
     into RECORD: the same Run `dpreplay ingest` + `replay` make of it.
 
@@ -225,7 +232,7 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     /togsnav, the Run file's schema: one layout for live and recording).
 
     Not yet (docs/live.md): estimates step by step while the stream runs,
-    Rerun live, alarms, PD0 streams.
+    Rerun live, PD0 streams.
     """
     from dpreplay import live as lv
     from dpreplay.config import control_settings, load_rig, replay_settings, rig_with
@@ -272,7 +279,11 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     try:
         cap = lv.Capture(capture)
         try:
-            done = lv.run_live(source, cap, rcfg, duration, show, stop=lambda: stop["now"], publisher=pub)
+            def alarm(ev):
+                sys.stderr.write(("\n" if tty else "") + f"dpreplay live: ALARM {ev[1]} {ev[2]}\n")
+
+            done = lv.run_live(source, cap, rcfg, duration, show, stop=lambda: stop["now"], publisher=pub,
+                               alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale), on_alarm=alarm)
         except (OSError, ConnectionError) as e:
             cap.close()
             raise click.UsageError(f"the source cannot be read ({e}); what arrived is in {capture}")
@@ -288,11 +299,13 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     from dpreplay.replay import replay as do_replay
 
     run = ingest_files([capture], rcfg)
-    out = do_replay(run, est, model, control=ctrl)
+    out = lv.with_alarm_events(do_replay(run, est, model, control=ctrl), done["events"])
     save_run(out, record)
     s = summarize(out)
     if as_json:
-        click.echo(_dumps({"record": record, "capture": capture, **done, "lines_accepted": s["lines_accepted"],
+        click.echo(_dumps({"record": record, "capture": capture, **done,
+                           "events": [{"t_unix": t, "kind": k, "detail": d} for t, k, d in done["events"]],
+                           "lines_accepted": s["lines_accepted"],
                            "lines_rejected": s["lines_rejected"], "rejected_by_reason": s["rejected_by_reason"]}))
     else:
         click.echo(f"wrote {record} and {capture}: {done['lines']} lines in {done['seconds']:.1f} s")

@@ -205,23 +205,66 @@ def status(tail: bytes, rig, now_unix: float, lines: int, window_s: float) -> St
     return st
 
 
+@dataclass
+class Alarms:
+    """Alarm conditions of a live stream, raised when they start and cleared when
+    they end (each an event ``(t_unix, kind, detail)``):
+
+    - ``no_data``: no line for ``no_data_s``;
+    - ``no_valid_<signal>``: heading, depth or bottom track without a valid sample
+      for ``stale_s`` while lines still arrive (a frozen or dead sensor, lost bottom);
+    - ``rejections``: rejected lines (garbage, a device reset's chatter) among the
+      last ``window_s`` of lines."""
+
+    no_data_s: float = 5.0
+    stale_s: float = 10.0
+    signals: tuple = ("psi", "depth", "u_bt")
+    active: dict = field(default_factory=dict)  # kind -> t raised
+
+    def update(self, st: Status, t_last_line: float | None) -> list[tuple[float, str, str]]:
+        now = st.t_host
+        silent = t_last_line is None or now - t_last_line > self.no_data_s
+        cond = {"no_data": (silent, f"no line for {0 if t_last_line is None else now - t_last_line:.1f} s")}
+        for sig in self.signals:
+            since = st.since_valid_s.get(sig)
+            cond[f"no_valid_{sig}"] = (not silent and since is not None and since > self.stale_s,
+                                       f"{sig}: no valid sample for {since or 0:.1f} s")
+        reasons = ", ".join(f"{k} {v}" for k, v in sorted(st.rejected_by_reason.items()))
+        cond["rejections"] = (st.rejected > 0, f"{st.rejected} rejected lines in the last {st.window_s:.0f} s ({reasons})")
+        events = []
+        for kind, (on, detail) in cond.items():
+            if on and kind not in self.active:
+                self.active[kind] = now
+                events.append((now, kind, f"raised: {detail}"))
+            elif not on and kind in self.active:
+                events.append((now, kind, f"cleared after {now - self.active.pop(kind):.1f} s"))
+        return events
+
+
 def run_live(source, capture: Capture, rig=None, duration_s: float | None = None, on_status=None,
-             status_every_s: float = 1.0, window_s: float = 60.0, stop=None, publisher=None) -> dict:
+             status_every_s: float = 1.0, window_s: float = 60.0, stop=None, publisher=None, alarms=None,
+             on_alarm=None) -> dict:
     """Read ``source`` (an iterator of byte pieces) into ``capture`` until it ends,
     ``duration_s`` passes or ``stop()`` says so; ``on_status(Status)`` about every
     ``status_every_s`` (the last ``window_s`` of the capture parsed); the new
-    lines' samples to ``publisher`` (a ``FoxglovePublisher``) at the same pace."""
+    lines' samples to ``publisher`` (a ``FoxglovePublisher``) at the same pace;
+    ``alarms`` (an ``Alarms``) judged on each status, its events to ``on_alarm``
+    and in the result's ``events``."""
     from collections import deque
 
     lines = Lines()
     recent: deque = deque()  # (host time, stamped line) of the last window
     fresh: list = []  # stamped lines not yet published
+    events: list = []
+    t_last_line = None
     t0 = time.monotonic()
     next_status = t0 + status_every_s
     for chunk in source:
         now = time.time()
         got = lines.feed(chunk) if chunk else []
         capture.add(got, now)
+        if got:
+            t_last_line = now
         for ln in got:
             recent.append((now, stamped(ln, now)))
             if publisher is not None:
@@ -230,9 +273,15 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             recent.popleft()
         mono = time.monotonic()
         if rig is not None and mono >= next_status:
-            if on_status:
-                on_status(status(b"\n".join(r for _, r in recent) + b"\n" if recent else b"", rig, now, capture.lines,
-                                 window_s))
+            if on_status or alarms is not None:
+                st = status(b"\n".join(r for _, r in recent) + b"\n" if recent else b"", rig, now, capture.lines,
+                            window_s)
+                if on_status:
+                    on_status(st)
+                for ev in alarms.update(st, t_last_line) if alarms is not None else []:
+                    events.append(ev)
+                    if on_alarm:
+                        on_alarm(ev)
             if publisher is not None and fresh:
                 res = parse_lines(fresh, rig)
                 if res is not None:
@@ -243,7 +292,23 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             break
     capture.add_unterminated(lines.rest(), time.time())
     capture.close()
-    return {"lines": capture.lines, "bytes": capture.bytes, "seconds": time.monotonic() - t0}
+    return {"lines": capture.lines, "bytes": capture.bytes, "seconds": time.monotonic() - t0, "events": events}
+
+
+def with_alarm_events(run, events):
+    """The Run with the live alarm events (host time) in its events table (stream
+    ``live``, time from the Run's start)."""
+    import pandas as pd
+
+    from dataclasses import replace
+
+    start = run.meta.get("start_time_utc")
+    if not events or not start:
+        return run
+    t0 = pd.Timestamp(start).timestamp()
+    ev = pd.DataFrame([(t - t0, "live", kind, detail) for t, kind, detail in events], columns=["t", "stream", "kind", "detail"])
+    allev = pd.concat([run.events, ev], ignore_index=True).sort_values("t", kind="stable").reset_index(drop=True)
+    return replace(run, events=allev)
 
 
 # ------------------------------------------------------------------ play

@@ -228,3 +228,44 @@ def test_foxglove_websocket_client_receives_samples_that_decode_with_the_adverti
     for c in ("psi", "depth", "u_bt", "altitude"):
         assert np.allclose(rec[c], second.table[c].to_numpy(float), equal_nan=True), c
     assert np.all(np.diff(rec["t_ns"]) > 0)
+
+
+def test_alarms_are_raised_and_cleared_at_the_right_times_and_nothing_is_lost(capture, tmp_path):
+    """A 30 s silence (1.5 s at 20x) and a device reset (boot chatter) in the middle of
+    the stream: no_data is raised once the silence has lasted no_data_s and cleared
+    when lines come back; rejections while the chatter is in the window; every line
+    is in the capture."""
+    from dpreplay.live import Alarms, Capture, run_live, tcp_source, with_alarm_events
+
+    raw = (capture / "sk.log").read_bytes().splitlines()
+    stamps = [float(x.split(b" ", 1)[0]) for x in raw]
+    mid = len(raw) // 2
+    lines = [b"%.3f %s" % (t + (30.0 if i >= mid else 0.0), x.split(b" ", 1)[1]) for i, (t, x) in enumerate(zip(stamps, raw))]
+    lines[mid:mid] = [b"%.3f TOGS BOOT v2.1 ready" % (stamps[mid] + 30.0), b"%.3f \x00\xff\xfe" % (stamps[mid] + 30.0)]
+    data = b"\n".join(lines) + b"\n"
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    from dpreplay.live import parse_lines
+
+    parse_lines(raw[:20], rig)  # the parser loaded before the clock matters
+    port, th = _served(data, speed=20.0)
+    cap = Capture(str(tmp_path / "a.capture.log"))
+    done = run_live(tcp_source("127.0.0.1", port), cap, rig, status_every_s=0.1, window_s=1.0,
+                    alarms=Alarms(no_data_s=0.5, stale_s=5.0))
+    th.join(5)
+    got = (tmp_path / "a.capture.log").read_bytes()
+    assert _sentences(got) == _sentences(data)
+    host = [float(x.split(b" ", 1)[0]) for x in got.splitlines()]
+    back = next(i for i, x in enumerate(got.splitlines()) if b"TOGS BOOT" in x)  # the first line after the silence
+    t_quiet, t_back = host[back - 1], host[back]
+    assert 1.2 < t_back - t_quiet < 2.0  # 30 s at 20x
+    raised = [t for t, k, d in done["events"] if k == "no_data" and d.startswith("raised")]
+    assert len(raised) == 1 and raised[0] - t_quiet == pytest.approx(0.5, abs=0.3)
+    cleared = [t for t, k, d in done["events"] if k == "no_data" and d.startswith("cleared")]
+    assert len(cleared) == 1 and cleared[0] - t_back == pytest.approx(0.0, abs=0.3)
+    rej = [(t, d) for t, k, d in done["events"] if k == "rejections"]
+    assert rej[0][1].startswith("raised") and rej[0][0] - t_back == pytest.approx(0.0, abs=0.3)
+    assert rej[1][1].startswith("cleared") and rej[1][0] - rej[0][0] == pytest.approx(1.0, abs=0.4)
+    assert [k for _, k, _ in done["events"]].count("no_data") == 2  # raised once, cleared once
+    run = with_alarm_events(ingest_files([str(tmp_path / "a.capture.log")], rig), done["events"])
+    live_ev = run.events[run.events.stream == "live"]
+    assert len(live_ev) == len(done["events"]) and live_ev.t.between(0, 200).all()
