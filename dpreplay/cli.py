@@ -765,7 +765,7 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
     RUN is a replayed dive with its PLC trace (commanded force, pilot inputs,
     modes). From it: the disturbance the vehicle fought (the smoothed bias
     forces b_X, b_Y, b_Z and the current of the two EKFs, turned into plant
-    forces; the yaw moment from the measured yaw rate), the pilot inputs and
+    forces; the moments from the measured rates), the pilot inputs and
     the mode sequence, where the DVL had bottom lock, and sensor noise of the
     size the dive's own data show. The closed loop (the controller, allocation
     and estimator code of replay and simulate) flies the plant twice: with the

@@ -5,8 +5,8 @@ From the Run (pure: Runs in, Runs and tables out, no I/O):
 
 * the forcing: the disturbance the vehicle fought, from the RTS-smoothed bias
   forces and current of the two EKFs (thesis 6.1) turned into plant terms
-  (``sim.disturbance``), the yaw moment from the plant's yaw equation on the
-  measured rate, the pilot inputs and the mode sequence of the PLC trace, where
+  (``sim.disturbance``), the moments from the plant's rotational equations on
+  the measured rates, the pilot inputs and the mode sequence of the PLC trace, where
   the DVL had bottom lock, and the sensor noise from the Run's own innovations;
 * the plant: the vehicle model with the fragments given (damping, thruster map);
 * the closed loop (``sim.closed_loop``: the controller, allocation and estimator

@@ -91,7 +91,7 @@ def errors_plot(cases: dict):
 
 
 def forcing_plot(table):
-    """The recovered forcing: external force and yaw moment (body) and the current."""
+    """The recovered forcing: external forces and moments (body) and the current."""
     from dpreplay.report.figures import _legend, plt
 
     fig, axs = plt.subplots(3, 1, figsize=(9, 6.4), sharex=True)
@@ -99,7 +99,8 @@ def forcing_plot(table):
     for c in ("ext_X", "ext_Y", "ext_Z"):
         axs[0].plot(t, table[c].to_numpy(), lw=0.8, label=c.replace("ext_", "tau_ext,"))
     axs[0].set_ylabel("force [N]")
-    axs[1].plot(t, table.ext_N.to_numpy(), lw=0.8, label="tau_ext,N")
+    for c in ("ext_K", "ext_M", "ext_N"):
+        axs[1].plot(t, table[c].to_numpy(), lw=0.8, label=c.replace("ext_", "tau_ext,"))
     axs[1].set_ylabel("moment [N m]")
     for c in ("N_c", "E_c"):
         x, sd = table[c].to_numpy(), table[f"{c}_std"].to_numpy()
@@ -119,7 +120,7 @@ def whatif_html(summary: dict, dive, own, cand, forcing_table, title: str) -> st
     changed = {**summary.get("changed", {}), **summary.get("changed_estimators", {}), **summary.get("changed_vehicle", {})}
     body = [
         "<p>The dive flown again in closed-loop simulation: the plant driven by the disturbance the dive's estimators "
-        "recovered (smoothed bias forces and current, the yaw moment from the measured rate), with the pilot inputs "
+        "recovered (smoothed bias forces and current, the moments from the measured rates), with the pilot inputs "
         "and modes the dive had and sensor noise of the dive's own size. <b>Own settings</b> is the check that plant "
         "and forcing explain the dive; <b>candidate</b> is the what-if. Every figure of the two simulated columns is "
         f"the median over {summary['draws']} noise draw(s), with the range in brackets.</p>",
