@@ -228,11 +228,15 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
       dpreplay play dive.log --tcp 127.0.0.1:4001 --speed 10 &
       dpreplay live --tcp 127.0.0.1:4001 --record live.mcap --rig rig.toml
 
-    With --foxglove the samples go to Foxglove as they are parsed (channel
-    /togsnav, the Run file's schema: one layout for live and recording).
+    The estimators run on the capture every 5 s (longer when a pass takes
+    long): the status line shows the latest position, DVL state and verdict.
+    With --foxglove the samples go to Foxglove as they are parsed (/togsnav)
+    and the estimates once settled, a second after their sample (/estimates,
+    /innovations, /dvl_lock): the Run file's channels and schemas, one layout
+    for live and recording.
 
-    Not yet (docs/live.md): estimates step by step while the stream runs,
-    Rerun live, PD0 streams.
+    Not yet (docs/live.md): a step-by-step estimator (each pass replays the
+    whole capture), Rerun live, PD0 streams.
     """
     from dpreplay import live as lv
     from dpreplay.config import control_settings, load_rig, replay_settings, rig_with
@@ -264,12 +268,19 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     tty = sys.stderr.isatty()
     last = {"t": 0.0}
 
+    from dpreplay.estimators.lock import STATE_NAMES
+
+    live_est = lv.LiveEstimates(capture, rcfg, est, model)
+
     def show(st):
+        e = live_est.latest
+        text = st.line() + (f" | N {e['N']:.2f} E {e['E']:.2f} D {e['D']:.2f} m, DVL {STATE_NAMES[e['dvl_state']]}, "
+                            f"estimators {e['overall']}" if e else "")
         if tty:
-            sys.stderr.write("\r" + st.line()[:200].ljust(120))
+            sys.stderr.write("\r" + text[:240].ljust(120))
             sys.stderr.flush()
         elif st.t_host - last["t"] >= 10.0:
-            click.echo(st.line(), err=True)
+            click.echo(text, err=True)
             last["t"] = st.t_host
 
     pub = None
@@ -283,7 +294,8 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
                 sys.stderr.write(("\n" if tty else "") + f"dpreplay live: ALARM {ev[1]} {ev[2]}\n")
 
             done = lv.run_live(source, cap, rcfg, duration, show, stop=lambda: stop["now"], publisher=pub,
-                               alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale), on_alarm=alarm)
+                               alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale), on_alarm=alarm,
+                               estimates=live_est)
         except (OSError, ConnectionError) as e:
             cap.close()
             raise click.UsageError(f"the source cannot be read ({e}); what arrived is in {capture}")

@@ -243,13 +243,14 @@ class Alarms:
 
 def run_live(source, capture: Capture, rig=None, duration_s: float | None = None, on_status=None,
              status_every_s: float = 1.0, window_s: float = 60.0, stop=None, publisher=None, alarms=None,
-             on_alarm=None) -> dict:
+             on_alarm=None, estimates: LiveEstimates | None = None, on_estimates=None) -> dict:
     """Read ``source`` (an iterator of byte pieces) into ``capture`` until it ends,
     ``duration_s`` passes or ``stop()`` says so; ``on_status(Status)`` about every
     ``status_every_s`` (the last ``window_s`` of the capture parsed); the new
     lines' samples to ``publisher`` (a ``FoxglovePublisher``) at the same pace;
     ``alarms`` (an ``Alarms``) judged on each status, its events to ``on_alarm``
-    and in the result's ``events``."""
+    and in the result's ``events``; ``estimates`` (a ``LiveEstimates``) run when
+    due, their settled rows to ``publisher`` and ``on_estimates``."""
     from collections import deque
 
     lines = Lines()
@@ -288,11 +289,27 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
                     publisher.publish(res.table, res.flags, res.start_time_utc)
                 fresh = []
             next_status = mono + status_every_s
+        if estimates is not None and estimates.due():
+            _estimated(estimates.update(), publisher, on_estimates)
         if (duration_s is not None and mono - t0 >= duration_s) or (stop and stop()):
             break
     capture.add_unterminated(lines.rest(), time.time())
     capture.close()
+    if estimates is not None:
+        _estimated(estimates.update(final=True), publisher, on_estimates)
     return {"lines": capture.lines, "bytes": capture.bytes, "seconds": time.monotonic() - t0, "events": events}
+
+
+def _estimated(got, publisher, on_estimates) -> None:
+    if got is None:
+        return
+    start, est, inn, lock = got
+    if publisher is not None:
+        publisher.publish(est, None, start, "estimates")
+        publisher.publish(inn, None, start, "innovations")
+        publisher.publish(lock, None, start, "dvl_lock")
+    if on_estimates:
+        on_estimates(start, est, inn, lock)
 
 
 def with_alarm_events(run, events):
@@ -366,25 +383,23 @@ def serve(data: bytes, host: str = "127.0.0.1", port: int = 0, speed: float = 1.
 # ------------------------------------------------------------------ Foxglove
 
 class FoxglovePublisher:
-    """The navigation samples as they are parsed, on a Foxglove WebSocket server
-    (foxglove-sdk), as channel ``/<stream>`` with the Run file's ``ros1msg``
-    schema and message layout (docs/run-format.md): a Foxglove layout made for the
-    recording works live. Every column has its ``why_<column>`` code here, so the
+    """Samples as they become known, on a Foxglove WebSocket server (foxglove-sdk),
+    one channel ``/<stream>`` per stream with the Run file's ``ros1msg`` schema and
+    message layout (docs/run-format.md): a Foxglove layout made for the recording
+    works live. Every column has its ``why_<column>`` code here, so a channel's
     schema stays the same from sample to sample."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, stream: str = "togsnav"):
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765):
         import foxglove
 
         self._fg = foxglove
         self.server = foxglove.start_server(name="dpreplay live", host=host, port=port)
         self.port = self.server.port
-        self.stream = stream
-        self._channel = None
-        self._layout = None
+        self._channels: dict = {}  # stream -> (channel, layout)
         self._t0_ns = None
 
-    def publish(self, table, flags, start_utc: str | None) -> int:
-        """Log each row of a parsed table (``t`` from ``start_utc``); returns the rows sent."""
+    def publish(self, table, flags, start_utc: str | None, stream: str = "togsnav") -> int:
+        """Log each row of a table (``t`` in s from ``start_utc``) on ``/<stream>``; returns the rows sent."""
         import numpy as np
         import pandas as pd
 
@@ -393,30 +408,84 @@ class FoxglovePublisher:
         if not len(table) or not start_utc:
             return 0
         t_abs = pd.Timestamp(start_utc).value + np.round(table["t"].to_numpy(float) * 1e9).astype(np.int64)
-        if self._layout is None:
-            cols = [c for c in table.columns if c != "t"]
-            self._layout = stream_layout(table, pd.DataFrame({c: np.zeros(len(table), np.int8) for c in cols}))
+        if self._t0_ns is None:
             self._t0_ns = int(t_abs[0])
-            schema = self._fg.Schema(name="dpreplay/" + self.stream.capitalize(), encoding="ros1msg",
-                                     data=schema_text(self._layout).encode())
-            self._channel = self._fg.Channel(f"/{self.stream}", schema=schema, message_encoding="ros1")
-        dt = payload_dtype(self._layout)
-        rec = np.zeros(len(table), dt)
+        if stream not in self._channels:
+            cols = [c for c in table.columns if c != "t"]
+            layout = stream_layout(table, pd.DataFrame({c: np.zeros(len(table), np.int8) for c in cols}))
+            schema = self._fg.Schema(name="dpreplay/" + "".join(p.capitalize() for p in stream.split("_")),
+                                     encoding="ros1msg", data=schema_text(layout).encode())
+            self._channels[stream] = (self._fg.Channel(f"/{stream}", schema=schema, message_encoding="ros1"), layout)
+        channel, layout = self._channels[stream]
+        rec = np.zeros(len(table), payload_dtype(layout))
         rec["t_ns"] = t_abs - self._t0_ns
-        for f, c, _k in self._layout[1:]:
+        for f, c, _k in layout[1:]:
             if c.startswith("why:"):
                 name = c[4:]
-                rec[f] = flags[name].to_numpy(np.int8) if name in flags else 0
+                rec[f] = flags[name].to_numpy(np.int8) if flags is not None and name in flags else 0
             elif c in table:
                 rec[f] = table[c].to_numpy()
             else:
                 rec[f] = np.nan if np.issubdtype(rec[f].dtype, np.floating) else 0
         for k in range(len(rec)):
-            self._channel.log(rec[k].tobytes(), log_time=int(t_abs[k]))
+            channel.log(rec[k].tobytes(), log_time=int(t_abs[k]))
         return len(rec)
 
     def close(self) -> None:
         self.server.stop()
+
+
+SETTLE_S = 1.0  # estimates this much older than the newest sample are published: the checks' look-ahead has passed
+
+
+class LiveEstimates:
+    """The estimators on the capture so far, every ``every_s`` (or five times as long
+    as the last pass took, whichever is longer): the Run ``ingest`` would make of the
+    capture, its estimates by ``run_stack``. Rows more than ``SETTLE_S`` older than
+    the newest sample are settled (the signal checks look 0.5 s ahead; a frozen
+    signal, 10 s) and handed on once: they are the rows replay of the recording
+    gives. Each pass costs a whole replay of the capture (about 0.6 s per hour of
+    10 Hz data here): the step-by-step estimator is the next part of issue 13."""
+
+    def __init__(self, capture_path: str, rig, est, model, every_s: float = 5.0):
+        self.path, self.rig, self.est, self.model, self.every_s = capture_path, rig, est, model, every_s
+        self.next_at = time.monotonic() + every_s
+        self.published_t = -float("inf")
+        self.latest: dict = {}
+
+    def due(self) -> bool:
+        return time.monotonic() >= self.next_at
+
+    def update(self, final: bool = False):
+        """(start_utc, settled estimates, their innovations, DVL states) since the last call, or None."""
+        from dpreplay.estimators.stack import run_stack
+        from dpreplay.ingest import ingest_files
+        from dpreplay.replay import estimator_inputs, resolution_of
+
+        t0 = time.monotonic()
+        try:
+            run = ingest_files([self.path], self.rig)
+        except Exception:  # noqa: BLE001 - nothing usable yet (no line accepted): try again later
+            self.next_at = t0 + self.every_s
+            return None
+        inputs = estimator_inputs(run)
+        if len(inputs) < 2:
+            self.next_at = t0 + self.every_s
+            return None
+        res = run_stack(inputs, self.est, self.model, False, resolution_of(run))
+        t = res.estimates["t"].to_numpy(float)
+        upto = t[-1] if final else t[-1] - SETTLE_S
+        new = (t > self.published_t) & (t <= upto)
+        self.next_at = time.monotonic() + max(self.every_s, 5.0 * (time.monotonic() - t0))
+        last = res.estimates.iloc[-1]
+        self.latest = {"N": float(last["N_hat"]), "E": float(last["E_hat"]), "D": float(last["D_hat"]),
+                       "dvl_state": int(res.dvl_lock["dvl_state"].iloc[-1]),
+                       "overall": res.diagnostics.get("overall", "n/a")}
+        if not new.any():
+            return None
+        self.published_t = float(t[new][-1])
+        pick = lambda df: df[new].reset_index(drop=True)  # noqa: E731
+        return run.meta.get("start_time_utc"), pick(res.estimates), pick(res.innovations), pick(res.dvl_lock)
 
 
 def parse_lines(lines: list[bytes], rig):

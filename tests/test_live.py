@@ -269,3 +269,41 @@ def test_alarms_are_raised_and_cleared_at_the_right_times_and_nothing_is_lost(ca
     run = with_alarm_events(ingest_files([str(tmp_path / "a.capture.log")], rig), done["events"])
     live_ev = run.events[run.events.stream == "live"]
     assert len(live_ev) == len(done["events"]) and live_ev.t.between(0, 200).all()
+
+
+def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, tmp_path):
+    """The estimators run on the capture every 0.5 s while a 60 s log streams in at
+    20x; every settled row they hand on (estimates, innovations, DVL state) is,
+    to the last bit, the row replay of the recording gives; together they cover
+    every sample once."""
+    import pandas as pd
+
+    from dpreplay.config import replay_settings
+    from dpreplay.estimators.stack import run_stack
+    from dpreplay.live import Capture, LiveEstimates, parse_lines, run_live, tcp_source
+    from dpreplay.replay import estimator_inputs, resolution_of
+
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    parse_lines((capture / "sk.log").read_bytes().splitlines()[:20], rig)
+    est, model = replay_settings()
+    warm = tmp_path / "warm.log"  # the filters loaded before the clock matters
+    warm.write_bytes(b"\n".join((capture / "sk.log").read_bytes().splitlines()[:50]) + b"\n")
+    LiveEstimates(str(warm), rig, est, model).update(final=True)
+    port, th = _served((capture / "dirty.log").read_bytes(), speed=20.0)
+    path = str(tmp_path / "e.capture.log")
+    got = []
+    done = run_live(tcp_source("127.0.0.1", port), Capture(path), rig,
+                    estimates=LiveEstimates(path, rig, est, model, every_s=0.5),
+                    on_estimates=lambda start, e, i, lk: got.append((e, i, lk)))
+    th.join(5)
+    assert done["lines"] > 600 and len(got) >= 3  # several passes while it streamed, and the last one
+    run = ingest_files([path], rig)
+    final = run_stack(estimator_inputs(run), est, model, False, resolution_of(run))
+    live_est = pd.concat([g[0] for g in got], ignore_index=True)
+    live_inn = pd.concat([g[1] for g in got], ignore_index=True)
+    live_lock = pd.concat([g[2] for g in got], ignore_index=True)
+    assert np.array_equal(live_est["t"].to_numpy(), final.estimates["t"].to_numpy())  # every sample, once
+    for live_df, ref in ((live_est, final.estimates), (live_inn, final.innovations), (live_lock, final.dvl_lock)):
+        for c in ref.columns:
+            a, b = live_df[c].to_numpy(float), ref[c].to_numpy(float)
+            assert np.array_equal(a, b, equal_nan=True), c
