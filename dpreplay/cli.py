@@ -1018,24 +1018,16 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
             sys.stderr.write(f"\rfitting {target}: evaluations {n}   ")
             sys.stderr.flush()
 
-    client = None
     if scheduler:
         if target != "damping" or not runs:
             raise click.UsageError("--scheduler spreads a joint damping fit over Runs (--target damping with .mcap inputs)")
-        from distributed import Client
+        from dpreplay.fleet import dask_client
 
-        from dpreplay.fleet import local_client
-
-        client = local_client(workers) if scheduler == "local" else Client(scheduler)
-        runs = [os.path.abspath(p) for p in runs]  # the workers read them
-    try:
-        res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed, max_evaluations, progress, client)
-    finally:
-        if client is not None:
-            cluster = getattr(client, "cluster", None)
-            client.close()
-            if scheduler == "local" and cluster is not None:
-                cluster.close()
+        with dask_client(scheduler, workers) as client:  # the workers read the Run files
+            res = do_tune(target, [os.path.abspath(p) for p in runs], tables, cfg, ctrl, model, tr, hold, seed,
+                          max_evaluations, progress, client)
+    else:
+        res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed, max_evaluations, progress)
     if show and done:
         sys.stderr.write("\n")
     header = f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}\n" + (
@@ -1182,7 +1174,7 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
     the others (dpreplay installed), then --scheduler tcp://HOST:8786 (docs/fleet.md).
     """
     from dpreplay.config import replay_settings
-    from dpreplay.fleet import fleet_frame, local_client, read_manifest, run_fleet
+    from dpreplay.fleet import dask_client, fleet_frame, read_manifest, run_fleet
     from dpreplay.io.files import atomic_output
     from dpreplay.report.fleet import fleet_html, fleet_trends
 
@@ -1198,14 +1190,11 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
         raise click.UsageError(f"{outdir}: exists and is not a folder")
     os.makedirs(outdir, exist_ok=True)
     _not_an_input(os.path.join(outdir, "fleet.html"), manifest)
-    from distributed import Client
-
-    client = local_client(workers) if scheduler == "local" else Client(scheduler)
     show = sys.stderr.isatty() and not as_json
-    if not as_json:
-        click.echo(f"{len(dives)} dives on {scheduler}; Dask dashboard: {client.dashboard_link}", err=True)
     counts = {"done": 0, "skipped": 0, "failed": 0}
-    try:
+    with dask_client(scheduler, workers) as client:
+        if not as_json:
+            click.echo(f"{len(dives)} dives on {scheduler}; Dask dashboard: {client.dashboard_link}", err=True)
         with click.progressbar(length=len(dives), label="dives", file=sys.stderr, hidden=not show,
                                item_show_func=lambda _x: ", ".join(f"{k} {v}" for k, v in counts.items())) as bar:
             def progress(row):
@@ -1213,11 +1202,6 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
                 bar.update(1)
 
             rows = run_fleet(dives, os.path.abspath(outdir), client, configs, sets, force, progress, targets)
-    finally:
-        cluster = getattr(client, "cluster", None)
-        client.close()
-        if scheduler == "local" and cluster is not None:
-            cluster.close()
     df = fleet_frame(rows)
     trends = fleet_trends(df)
     with atomic_output(os.path.join(outdir, "fleet.parquet")) as fh:

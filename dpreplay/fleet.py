@@ -14,7 +14,7 @@ import csv
 import hashlib
 import json
 import os
-import tomllib
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from dpreplay import __version__
@@ -50,7 +50,7 @@ def _dive(d: dict, where: str, base: str) -> Dive:
     def path(p):
         if p.startswith("file://"):
             p = p[len("file://"):]
-        elif "://" in p:
+        elif is_url(p):
             _filesystem(p, where)  # an fsspec URL (s3://, gs://, https://, ...): read by the worker that needs it
             return p
         return p if os.path.isabs(p) else os.path.normpath(os.path.join(base, p))
@@ -348,6 +348,22 @@ def local_client(workers: int | None = None):
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
     return Client(cluster)
+
+
+@contextmanager
+def dask_client(scheduler: str = "local", workers: int | None = None):
+    """A Dask client for the duration of a ``with``: a LocalCluster of this machine
+    (``local_client``, closed after) or a running scheduler at ``tcp://HOST:PORT``."""
+    from distributed import Client
+
+    client = local_client(workers) if scheduler == "local" else Client(scheduler)
+    try:
+        yield client
+    finally:
+        cluster = getattr(client, "cluster", None)
+        client.close()
+        if scheduler == "local" and cluster is not None:
+            cluster.close()
 
 
 def run_fleet(dives: list, outdir: str, client, configs=(), sets=(), force: bool = False, progress=None,

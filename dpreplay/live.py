@@ -61,10 +61,12 @@ class Capture:
         self.lines = 0
         self.bytes = 0
 
-    def add(self, lines: list[bytes], t_unix: float, stamp: bool = True) -> None:
+    def add(self, lines: list[bytes], t_unix: float) -> list[bytes]:
+        """Append the lines as the logger writes them; returns them so written (stamped)."""
         if not lines:
-            return
-        data = b"".join((stamped(ln, t_unix) if stamp else ln) + b"\n" for ln in lines)
+            return []
+        out = [stamped(ln, t_unix) for ln in lines]
+        data = b"".join(ln + b"\n" for ln in out)
         self._fh.write(data)
         self.lines += len(lines)
         self.bytes += len(data)
@@ -72,6 +74,7 @@ class Capture:
         if now - self._synced >= SYNC_EVERY_S:
             os.fsync(self._fh.fileno())
             self._synced = now
+        return out
 
     def add_unterminated(self, rest: bytes, t_unix: float) -> None:
         """The last piece of a stream that ended inside a line, written without a line end."""
@@ -173,18 +176,10 @@ def status(tail: bytes, rig, now_unix: float, lines: int, window_s: float) -> St
     """The last ``window_s`` of the capture (``tail``: its bytes) through the ingest parser."""
     import numpy as np
 
-    from dpreplay.ingest import detect
-    from dpreplay.parsers.togsnav import parse_togsnav
-
     st = Status(now_unix, lines, window_s)
-    if not tail:
+    res = parse_lines(tail.splitlines(), rig) if tail else None
+    if res is None:
         return st
-    det = detect("<live>", tail, rig)
-    if det.kind != "togsnav" or not det.specs:
-        return st
-    from dataclasses import replace
-
-    res = parse_togsnav(tail, det.specs, "<live>", replace(rig.togsnav, latitude_deg=rig.latitude_deg))
     s = res.stats
     st.accepted = int(s.get("lines_accepted", 0))
     st.rejected = int(sum(s.get("rejected_by_reason", {}).values()))
@@ -262,14 +257,12 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     next_status = t0 + status_every_s
     for chunk in source:
         now = time.time()
-        got = lines.feed(chunk) if chunk else []
-        capture.add(got, now)
-        if got:
+        written = capture.add(lines.feed(chunk) if chunk else [], now)
+        if written:
             t_last_line = now
-        for ln in got:
-            recent.append((now, stamped(ln, now)))
-            if publisher is not None:
-                fresh.append(stamped(ln, now))
+        recent.extend((now, ln) for ln in written)
+        if publisher is not None:
+            fresh.extend(written)
         while recent and recent[0][0] < now - window_s:
             recent.popleft()
         mono = time.monotonic()

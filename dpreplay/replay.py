@@ -51,14 +51,22 @@ def estimator_inputs(run: Run) -> pd.DataFrame:
     t = base["t"].to_numpy(float)
     out = {"t": t}
     for c in INPUTS + ("phi", "theta", "p", "q", "r", "acc_x", "acc_y", "acc_z", "mode") + PILOT:
-        if c in base.columns:
-            out[c] = base[c].to_numpy(float)
-            continue
-        for name, df in run.streams.items():
-            if name not in DERIVED and c in df.columns:
-                out[c] = hold_onto(t, df["t"].to_numpy(float), df[c].to_numpy(float))
-                break
+        x = signal_on(run, t, c)
+        if x is not None:
+            out[c] = x
     return pd.DataFrame(out)
+
+
+def signal_on(run: Run, t: np.ndarray, c: str) -> np.ndarray | None:
+    """Signal ``c`` on the primary stream's times ``t``: the primary stream's own
+    values, else held from the recorded stream that has it; None where none has it."""
+    base = run.streams.get(run.primary) if run.primary else None
+    if base is not None and c in base.columns:
+        return base[c].to_numpy(float)
+    for name, df in run.streams.items():
+        if name not in DERIVED and c in df.columns:
+            return hold_onto(t, df["t"].to_numpy(float), df[c].to_numpy(float))
+    return None
 
 
 def _events(result) -> pd.DataFrame:

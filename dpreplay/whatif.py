@@ -155,12 +155,11 @@ def disturbance_smoother(est):
 
 def forcing(run: Run, est, plant) -> Forcing:
     """The forcing of a replayed dive (see the module docstring), in the terms of ``plant``."""
-    from dpreplay.control.stack import PILOT, held_signal
-    from dpreplay.control.params import mode_code
+    from dpreplay.control.stack import held_signal, pilot_and_mode
     from dpreplay.estimators.params import horizontal_model, vertical_model
     from dpreplay.estimators.stack import run_stack
     from dpreplay.model.dynamics import pack
-    from dpreplay.replay import estimator_inputs, hold_onto, resolution_of
+    from dpreplay.replay import estimator_inputs, hold_onto, resolution_of, signal_on
     from dpreplay.sim.disturbance import low_pass, plant_disturbance, rate_of
 
     inputs = estimator_inputs(run)
@@ -191,8 +190,7 @@ def forcing(run: Run, est, plant) -> Forcing:
     pqr = np.column_stack([on_grid(held_signal(inputs, c, 0.0)) for c in ("p", "q", "r")])
     if "r" not in inputs or not np.isfinite(inputs["r"].to_numpy(float)).any():
         pqr[:, 2] = rate_of(tg, ang["psi"])  # no gyro: the heading's own rate (3.4, small angles)
-    tau = np.column_stack([hold_onto(tg, tn, held_signal(inputs, f"tau_{d}", 0.0)) if f"tau_{d}" in inputs
-                           else hold_onto(tg, *_plc(run, f"tau_{d}")) for d in "XYZKMN"])
+    tau = np.column_stack([hold_onto(tg, tn, _or_zero(signal_on(run, tn, f"tau_{d}"), len(tn))) for d in "XYZKMN"])
     tau = np.nan_to_num(tau)
     win = int(round(MOMENT_LOW_PASS_S / h))
     pqr_dot = np.column_stack([low_pass(rate_of(tg, pqr[:, i]), win) for i in range(3)])
@@ -209,11 +207,10 @@ def forcing(run: Run, est, plant) -> Forcing:
     x0[:6] = XH[0, 0], XH[0, 2], XV[0, 0], ang["phi"][0], ang["theta"][0], ang["psi"][0]
     x0[6:] = XH[0, 1], XH[0, 3], XV[0, 1], pqr[0, 0], pqr[0, 1], pqr[0, 2]
     x0 = np.nan_to_num(x0)
-    raw = np.column_stack([hold_onto(tg, tn, held_signal(inputs, c, 0.0)) for c in PILOT])
     ctrl_mode = (run.meta.get("replay", {}).get("control", {}).get("config") or {}).get("mode", "dp")
-    has_mode = "mode" in inputs and np.isfinite(inputs["mode"].to_numpy(float)).any()
-    mode_req = (hold_onto(tg, tn, held_signal(inputs, "mode", mode_code(ctrl_mode))) if has_mode
-                else np.full(n, float(mode_code(ctrl_mode)))).astype(np.int64)
+    raw_n, mode_n, _ = pilot_and_mode(inputs, ctrl_mode)
+    raw = np.column_stack([hold_onto(tg, tn, raw_n[:, i]) for i in range(raw_n.shape[1])])
+    mode_req = hold_onto(tg, tn, mode_n.astype(float)).astype(np.int64)
     bl = held_signal(inputs, "bottom_lock", 0.0) > 0.5
     lost = hold_onto(tg, tn, bl.astype(float)) < 0.5
     seabed = XV[:, 0] + XV[:, 2]
@@ -224,11 +221,9 @@ def forcing(run: Run, est, plant) -> Forcing:
     return Forcing(tg, sub, dt_sim, x0, cur_s, ext_s, raw, mode_req, lost, seabed, sig, table)
 
 
-def _plc(run: Run, c: str):
-    for name, df in run.streams.items():
-        if c in df.columns and name != "control":
-            return df["t"].to_numpy(float), df[c].to_numpy(float)
-    return np.array([0.0]), np.array([0.0])
+def _or_zero(x, n: int) -> np.ndarray:
+    """A signal with its gaps held (``control.stack.held_signal``), 0 where the Run has none (a force nobody logged)."""
+    return np.zeros(n) if x is None else np.nan_to_num(pd.Series(x).ffill().bfill().to_numpy(), nan=0.0)
 
 
 def fly(f: Forcing, s: Settings, seed: int, draw: int, resolution: dict):

@@ -97,7 +97,7 @@ def test_a_damping_drift_in_a_simulated_fleet_is_a_significant_trend_of_the_fitt
     damping on a LocalCluster: rov-a's fitted damping scale rises significantly,
     rov-b's shows no significant trend. (A scale biased low is expected: the fit's
     thrust gain and damping are collinear in steady motion, see the README.)"""
-    from dpreplay.fleet import local_client, run_fleet
+    from dpreplay.fleet import dask_client, run_fleet
     from dpreplay.report.fleet import fleet_html
     from dpreplay.sim.io import PlantDrift
 
@@ -106,13 +106,8 @@ def test_a_damping_drift_in_a_simulated_fleet_is_a_significant_trend_of_the_fitt
         m = write_fleet(10, str(tmp_path / veh), seed=100, duration_s=None, broken=False, scenarios=("speed_steps",),
                         vehicles=(veh,), drift=drift, prefix=veh)
         dives += read_manifest(m)
-    client = local_client(2)
-    try:
+    with dask_client("local", 2) as client:
         rows = run_fleet(dives, str(tmp_path / "out"), client, tune=("damping",))
-    finally:
-        cluster = client.cluster
-        client.close()
-        cluster.close()
     df = pd.DataFrame(rows)
     assert (df["status"] == "done").all() and df["fit.damping.scale"].notna().all()
     assert (tmp_path / "out" / "rov-a-001" / "tune-damping.toml").exists()

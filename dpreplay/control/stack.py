@@ -54,6 +54,17 @@ def _rate(df: pd.DataFrame, c: str, angle: str) -> np.ndarray:
     return out
 
 
+def pilot_and_mode(inputs: pd.DataFrame, default_mode: str) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(n, 6) pilot inputs (``PILOT``, gaps held, 0 where never given), the requested
+    mode per sample (the Run's, held; ``default_mode`` where it has none) and
+    whether the Run had a mode channel."""
+    raw = np.column_stack([held_signal(inputs, c, 0.0) for c in PILOT])
+    has_mode = "mode" in inputs.columns and np.isfinite(inputs["mode"].to_numpy(float)).any()
+    mode_req = (held_signal(inputs, "mode", mode_code(default_mode)).astype(np.int64) if has_mode
+                else np.full(len(inputs), mode_code(default_mode), np.int64))
+    return raw, np.clip(mode_req, 0, len(MODES) - 1), has_mode
+
+
 def has_dp_information(inputs: pd.DataFrame) -> bool:
     """The Run says what the pilot did: a mode channel or pilot inputs (a PLC trace)."""
     return any(c in inputs.columns and np.isfinite(inputs[c].to_numpy(float)).any() for c in ("mode",) + PILOT)
@@ -74,11 +85,7 @@ def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.nda
     psi = _angle(inputs, "psi")
     pqr = np.column_stack([_rate(inputs, c, a) for c, a in (("p", "phi"), ("q", "theta"), ("r", "psi"))])
     eta, eta_dot, nu, nu_c = controller_inputs_log(XH, XV, _angle(inputs, "phi"), _angle(inputs, "theta"), psi, pqr)
-    raw = np.column_stack([held_signal(inputs, c, 0.0) for c in PILOT])
-    has_mode = "mode" in inputs.columns and np.isfinite(inputs["mode"].to_numpy(float)).any()
-    mode_req = (held_signal(inputs, "mode", mode_code(cfg.mode)).astype(np.int64) if has_mode
-                else np.full(n, mode_code(cfg.mode), np.int64))
-    mode_req = np.clip(mode_req, 0, len(MODES) - 1)
+    raw, mode_req, has_mode = pilot_and_mode(inputs, cfg.mode)
     suitable = (dvl_state == LOCKED) | (dvl_state == DEAD_RECKONING)
     T = configuration_matrix(model.thrusters)
     Tp = pseudo_inverse(T, np.array(cfg.available), np.array(cfg.weights))
