@@ -1,6 +1,8 @@
-"""tune --target ekf on a one-hour 10 Hz log: wall time, and filter evaluations
-per second against evaluating the same innovation likelihood with filterpy in
-the same process.
+"""tune --target ekf on a one-hour 10 Hz log: wall time of the staged search
+(excerpts, then the whole log, curvature-scaled) against the single unscaled
+search it replaced, in the same process and on the same log (the same optimum
+within the stopping rule: the NLLs are printed), and filter evaluations per
+second against evaluating the same innovation likelihood with filterpy.
 
     python3 benchmarks/bench_tune.py [--minutes 60]
 """
@@ -44,9 +46,15 @@ def main() -> None:
     n = len(df)
     tune("ekf", [run.with_stream("togsnav", run.streams["togsnav"].iloc[:600].reset_index(drop=True))], [], cfg,
          ControlConfig(), model)  # compile / load
+    from dpreplay.replay import resolution_of
+    from dpreplay.tune.ekf import fit_ekf
+
     t0 = time.perf_counter()
     r = tune("ekf", [run], [], cfg, ControlConfig(), model)
     wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    r0 = fit_ekf([df], cfg, model, resolutions=[resolution_of(run)], staged=False)
+    wall0 = time.perf_counter() - t0
     args = prepare(df, cfg, model).horizontal
     t0 = time.perf_counter()
     k = 20
@@ -57,7 +65,11 @@ def main() -> None:
     fp_ev = fp_steps / n
     h, v = r.summary["horizontal"], r.summary["vertical"]
     print(f"log: {a.minutes:g} min at 10 Hz ({n} samples); tune --target ekf: {wall:.1f} s "
-          f"({h['evaluations']} + {v['evaluations']} optimiser steps, converged {r.converged})")
+          f"({h['evaluations']} + {v['evaluations']} objective evaluations, converged {r.converged})")
+    h0, v0 = r0.summary["horizontal"], r0.summary["vertical"]
+    print(f"single unscaled search (the former method): {wall0:.1f} s ({h0['evaluations']} + {v0['evaluations']}); "
+          f"staged {wall0 / wall:.1f}x faster; NLL horizontal {h['objective']:.2f} vs {h0['objective']:.2f}, "
+          f"vertical {v['objective']:.2f} vs {v0['objective']:.2f}")
     print(f"horizontal filter likelihood evaluations: {ev:.1f}/s compiled vs {fp_ev:.2f}/s with filterpy "
           f"({ev / fp_ev:.0f}x)")
 

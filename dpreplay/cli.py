@@ -1111,6 +1111,9 @@ def _print_fit(res) -> None:
     elif res.target == "ekf":
         for f in ("horizontal", "vertical"):
             for k, p in s[f]["params"].items():
+                if p.get("bound_only"):
+                    click.echo(f"  {f:10s} {k:16s} {p['value']:.3g} (flat: the data say only that it is this small or smaller)")
+                    continue
                 sd = f"x/ {10 ** p['log10_std']:.2f}" if p["log10_std"] is not None and p["log10_std"] < 3 else "flat"
                 click.echo(f"  {f:10s} {k:16s} {p['value']:.3g} ({sd}){'' if p['identifiable'] else '  NOT IDENTIFIABLE'}")
         for k in s["nis_before"]:
@@ -1283,22 +1286,31 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
         raise click.UsageError(f"--test {test_id}: not in the plan ({', '.join(t.id for t in plan.tests)})")
     cfg, model = replay_settings()
     ctrl = control_settings()
-    loaded = []
     show = sys.stderr.isatty() and json_out != "-"
-    with click.progressbar(runs, label="loading and replaying", file=sys.stderr, hidden=not show) as bar:
-        for p in bar:
-            r = _load(p, load_run, raw=False)
-            if "estimates" not in r.streams:
-                r = do_replay(r, cfg, model, control=ctrl)
-            loaded.append(r)
-    compares = None
-    if compare_cfg:
-        c2, m2 = replay_settings([compare_cfg])
-        compares = [do_replay(r, c2, m2, control=control_settings([compare_cfg])) for r in loaded]
-    tr = [pd.read_csv(t) for t in truths] if truths else None
     names = [os.path.basename(p) for p in runs]
-    summ = summary(loaded, names, plan, test_id)
-    html = results_html(loaded, names, plan, summ, {"all thrusters": cap(model, 180)}, compares, tr)
+
+    def loaded_run(p):
+        r = _load(p, load_run, raw=False)
+        return r if "estimates" in r.streams else do_replay(r, cfg, model, control=ctrl)
+    c2 = replay_settings([compare_cfg]) if compare_cfg else None
+    done = {}  # the stages, in order; each a step of the bar
+    stages = [(f"loading and replaying {n}", lambda p=p: done.setdefault("loaded", []).append(loaded_run(p)))
+              for n, p in zip(names, runs)]
+    if c2:
+        stages += [(f"replaying {n} with {os.path.basename(compare_cfg)}",
+                    lambda i=i: done.setdefault("compares", []).append(
+                        do_replay(done["loaded"][i], *c2, control=control_settings([compare_cfg]))))
+                   for i, n in enumerate(names)]
+    stages += [("judging against the plan", lambda: done.update(summ=summary(done["loaded"], names, plan, test_id))),
+               ("DP capability", lambda: done.update(cap={"all thrusters": cap(model, 180)})),
+               ("figures and page", lambda: done.update(html=results_html(
+                   done["loaded"], names, plan, done["summ"], done["cap"], done.get("compares"),
+                   [pd.read_csv(t) for t in truths] if truths else None)))]
+    with click.progressbar(stages, label="report", file=sys.stderr, hidden=not show,
+                           item_show_func=lambda st: st[0] if st else "") as bar:
+        for _label, step in bar:
+            step()
+    summ, html = done["summ"], done["html"]
     with atomic_output(output) as fh:
         fh.write(html.encode())
     if json_out:

@@ -309,3 +309,35 @@ def test_a_joint_damping_fit_lists_each_run_and_the_one_that_disagrees(tmp_path,
     assert out["dask"]["summary"]["per_run"] == out["here"]["summary"]["per_run"]
     r = CliRunner().invoke(main, ["tune", paths[0], "--target", "ekf", "-o", str(tmp_path / "e.toml"), "--scheduler", "local"])
     assert r.exit_code == 2 and "joint damping fit" in r.output
+
+
+def test_the_staged_ekf_search_reaches_the_single_searchs_optimum(tmp_path_factory, merlin):
+    """On a log long enough for the excerpt stage (25 min at 10 Hz), the staged
+    search ends where one unscaled search on the whole log ends (the former method):
+    the same NLL within the stopping rule's 0.01 per step times a few steps, and the
+    identifiable values within a tenth of a decade. A noise the data only bound
+    (q_velocity: any value below ~1e-9 fits, the configured 2.5e-4 is thousands
+    worse) is written as fitted and called bounded; one the data cannot see at all
+    (q_position: the position is never measured) keeps its configured value."""
+    import dpreplay.tune.ekf as ekf
+    from dpreplay.replay import estimator_inputs, resolution_of
+    from dpreplay.tune.ekf import fit_ekf
+
+    cfg, model = merlin
+    run, _, _ = simulated(tmp_path_factory, "tour", seed=2, duration=1500)
+    df = estimator_inputs(run)
+    assert len(df) >= ekf.COARSE_MIN
+    staged = fit_ekf([df], cfg, model, resolutions=[resolution_of(run)])
+    single = fit_ekf([df], cfg, model, resolutions=[resolution_of(run)], staged=False)
+    for which in ("horizontal", "vertical"):
+        a, b = staged.summary[which], single.summary[which]
+        assert abs(a["objective"] - b["objective"]) < 0.5, which
+        for name, p in a["params"].items():
+            if p["identifiable"] and b["params"][name]["identifiable"]:
+                assert p["log10"] == pytest.approx(b["params"][name]["log10"], abs=0.1), (which, name)
+    h = staged.summary["horizontal"]["params"]
+    assert h["q_position"]["configured_worse_by"] == 0.0 and not h["q_position"]["bound_only"]
+    assert h["q_position"]["value"] == pytest.approx(cfg.horizontal.q["N"])
+    assert h["q_velocity"]["bound_only"] and h["q_velocity"]["configured_worse_by"] > 100
+    assert h["q_velocity"]["value"] < 1e-3 * cfg.horizontal.q["u_s"]
+    assert any("q_velocity: only bounded" in w for w in staged.warnings)

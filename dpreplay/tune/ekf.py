@@ -25,6 +25,11 @@ from dpreplay.tune import FitResult
 BOUNDS = (-9.0, 7.0)  # log10
 THREADS: int | None = None  # filter runs in parallel (None: one per core); the answer does not depend on it
 FLAT = 0.5  # NLL change over one decade below this: not identifiable
+TOL_NLL = 0.01  # the search stops when a step improves the NLL by less (a likelihood ratio of 1.01)
+COARSE_MIN = 12000  # samples over all Runs from which a first search runs on excerpts of the logs
+COARSE_SHARE = 0.15  # the excerpts' share of the samples
+COARSE_CHUNKS = 2  # excerpts per Run, spread over it
+LR_95 = 3.841  # chi-square(1) at 95 %: twice the NLL change a parameter must make to matter
 
 
 def _decl(args):
@@ -43,8 +48,7 @@ def _apply_theta(args, groups, theta, quant):
             else:
                 i = decl.meas_index(name)
                 r[i] = 10.0 ** v + quant[i]
-    opts = args.opts._replace(q=q, r=r, gate2=np.full(len(args.opts.gate2), np.inf))
-    return args._replace(opts=opts)
+    return _ungated(args._replace(opts=args.opts._replace(q=q, r=r)))
 
 
 def _theta0(args, groups, quant) -> np.ndarray:
@@ -75,18 +79,14 @@ def nll(theta, groups, runs_args, quants) -> float:
     return total if np.isfinite(total) else 1e300
 
 
-def updates(runs_args) -> int:
-    return int(sum(np.isfinite(_run(a).ll).sum() for a in runs_args))
-
-
-def curvature(fun, theta, h: float = 0.25, pool=None) -> np.ndarray:
-    """Diagonal second differences of ``fun`` (per decade squared); the 2 p + 1
-    evaluations in ``pool`` when given."""
+def curvature(fun, theta, h: float = 0.25, pool=None) -> tuple[np.ndarray, float]:
+    """Diagonal second differences of ``fun`` (per decade squared) and ``fun(theta)``;
+    the 2 p + 1 evaluations in ``pool`` when given."""
     p = len(theta)
     pts = [theta] + [theta + s * h * e for e in np.eye(p) for s in (1.0, -1.0)]
     vals = list(pool.map(fun, pts)) if pool is not None else [fun(x) for x in pts]
     f0 = vals[0]
-    return np.array([(vals[1 + 2 * i] - 2 * f0 + vals[2 + 2 * i]) / (h * h) for i in range(p)])
+    return np.array([(vals[1 + 2 * i] - 2 * f0 + vals[2 + 2 * i]) / (h * h) for i in range(p)]), f0
 
 
 def active_groups(decl, runs_args) -> list:
@@ -95,45 +95,106 @@ def active_groups(decl, runs_args) -> list:
     return [g for g in decl.fit_groups if g.kind == "q" or any(seen[decl.meas_index(m)] for m in g.members)]
 
 
-def fit_filter(runs_args: list, quants: list, truth_fun=None, progress=None) -> dict:
+def excerpts(args, share: float = COARSE_SHARE, chunks: int = COARSE_CHUNKS) -> list:
+    """``chunks`` stretches of one filter's log, spread evenly over it, together
+    ``share`` of its samples, each run as a log of its own."""
+    n = len(args.t)
+    m = max(int(n * share / chunks), 1)
+    starts = np.linspace(0, n - m, chunks).astype(int)
+    cut = lambda a, k: None if a is None else a[k:k + m]  # noqa: E731
+    return [args._replace(t=cut(args.t, k), psi=cut(args.psi, k), z=cut(args.z, k), zok=cut(args.zok, k),
+                          u=cut(args.u, k)) for k in starts]
+
+
+def _search(fun, theta0, pool, curv_f0, tol: float):
+    """L-BFGS-B in log10 space from theta0, each coordinate scaled by the inverse
+    square root of the objective's curvature there (``curv_f0``: ``curvature``'s
+    answer there, and the objective's value; at least a decade per unit), with a forward-difference gradient whose p + 1 filter passes run in
+    parallel; stops when a step gains less than ``tol``. Returns (theta, result)."""
+    curv, f0 = curv_f0
+    s = 1.0 / np.sqrt(np.maximum(np.abs(curv), 1.0))
+    lo, hi = BOUNDS
+
+    def fun_grad(z):
+        th, h = theta0 + s * z, 1e-4
+        vals = list(pool.map(fun, [th] + [th + h * si * e for si, e in zip(s, np.eye(len(th)))]))
+        return vals[0], (np.array(vals[1:]) - vals[0]) / h
+
+    res = minimize(fun_grad, np.zeros(len(theta0)), jac=True, method="L-BFGS-B",
+                   bounds=[((lo - t) / si, (hi - t) / si) for t, si in zip(theta0, s)],
+                   options={"maxiter": 200, "ftol": tol / max(abs(f0), 1e-300), "gtol": 1e-3})
+    return np.clip(theta0 + s * res.x, lo, hi), res
+
+
+def fit_filter(runs_args: list, quants: list, truth_fun=None, progress=None, staged: bool = True) -> dict:
     """Minimise the NLL (or ``truth_fun(theta, groups)``) over the log10 values of
     the filter's fit groups, from the configured values (deterministic: no random
     start; the objective is a pure function of theta, so thread timing cannot
-    change the answer)."""
+    change the answer).
+
+    The likelihood search runs twice: first on excerpts of the logs (two
+    stretches, ``COARSE_SHARE`` of the samples, when there are ``COARSE_MIN`` or
+    more; else on the whole logs), scaled by the curvature at the start; then on
+    the whole logs from that optimum, scaled by the excerpts' curvature there.
+    The second search ends by the same stopping rule on the whole logs, so the
+    answer is their optimum; it takes a few steps instead of thirty.
+    ``staged=False``: one unscaled search on the whole logs (the former method, kept
+    as the benchmark's baseline)."""
     decl = _decl(runs_args[0])
     groups = active_groups(decl, runs_args)
     theta0 = _theta0(runs_args[0], groups, quants[0])
     objective = (lambda th: truth_fun(th, groups)) if truth_fun else (lambda th: nll(th, groups, runs_args, quants))
 
-    def fun(th):
-        v = objective(th)
-        if progress:
-            progress(decl.name)  # one pass of the filters over every Run
-        return v
+    def counted(f):
+        def g(th):
+            v = f(th)
+            if progress:
+                progress(decl.name)  # one pass of the filters over every Run (or its excerpts)
+            return v
+        return g
+    fun = counted(objective)
+    n = sum(len(a.t) for a in runs_args)
     with ThreadPoolExecutor(max_workers=THREADS or os.cpu_count() or 1) as pool:  # the filters release the GIL
+        start = pool.submit(fun, theta0)  # the objective at the configured values, for the record
+        if not staged:
+            x, best = _search(fun, theta0, pool, (np.ones(len(theta0)), start.result()), 1e-8 * abs(start.result()))
+        elif truth_fun is not None:
+            c0 = curvature(fun, theta0, pool=pool)
+            x, best = _search(fun, theta0, pool, c0, 1e-8 * abs(c0[1]))
+        else:
+            ex = [(e, qz) for a, qz in zip(runs_args, quants) for e in (excerpts(a) if n >= COARSE_MIN else [a])]
+            share = sum(len(e.t) for e, _ in ex) / max(n, 1)
+            efun = counted(lambda th: nll(th, groups, [e for e, _ in ex], [qz for _, qz in ex]))
+            per_log = lambda c: (c[0] / share, c[1] / share)  # noqa: E731  (the excerpts' curvature, whole-log scale)
+            x1, first = _search(efun, theta0, pool, per_log(curvature(efun, theta0, pool=pool)), TOL_NLL)
+            c1 = per_log(curvature(efun, x1, pool=pool))
+            x, best = _search(fun, x1, pool, c1, TOL_NLL)
+            best.nfev += first.nfev
+        curv, f_best = curvature(fun, x, pool=pool)
+        # what matters: a likelihood-ratio test at 95 %; 1 % of a truth objective (a normalised error)
+        worse = LR_95 / 2 if truth_fun is None else 0.01 * abs(start.result())
 
-        def fun_grad(th):
-            """Objective and forward-difference gradient, the p + 1 filter runs in parallel."""
-            h = 1e-4
-            pts = [th] + [th + h * e for e in np.eye(len(th))]
-            vals = list(pool.map(fun, pts))
-            return vals[0], (np.array(vals[1:]) - vals[0]) / h
-
-        best = minimize(fun_grad, theta0, jac=True, method="L-BFGS-B", bounds=[BOUNDS] * len(theta0),
-                        options={"maxiter": 200, "ftol": 1e-8, "gtol": 1e-3})
-        curv = curvature(fun, best.x, pool=pool)
-    theta = best.x.copy()
+        def reset_cost(i):
+            th = x.copy()
+            th[i] = theta0[i]
+            return fun(th) - f_best
+        flat = [i for i, c in enumerate(curv) if abs(c) < 2 * FLAT]  # 0.5 c (1 decade)^2 < FLAT
+        cost = dict(zip(flat, pool.map(reset_cost, flat)))
+    theta = x.copy()
     out = {}
-    for i, (g, v, c) in enumerate(zip(groups, best.x, curv)):
+    for i, (g, v, c) in enumerate(zip(groups, x, curv)):
         at_bound = v <= BOUNDS[0] + 1e-3 or v >= BOUNDS[1] - 1e-3
-        flat = abs(c) < 2 * FLAT  # 0.5 c (1 decade)^2 < FLAT
-        if flat:  # no fit for what the data cannot tell: the configured value stays
+        is_flat = i in cost
+        bound_only = is_flat and cost[i] > worse  # flat here, but the configured value is rejected by the data
+        if is_flat and not bound_only:  # no fit for what the data cannot tell: the configured value stays
             theta[i] = theta0[i]
         out[g.name] = {"value": float(10 ** theta[i]), "log10": float(theta[i]),
                        "log10_std": float(1 / np.sqrt(c)) if c > 0 else None, "curvature": float(c),
-                       "identifiable": bool(not flat), "at_bound": bool(at_bound and not flat), "kind": g.kind}
-    obj = float(fun(theta)) if (theta != best.x).any() else float(best.fun)
-    return {"params": out, "objective": obj, "objective_start": float(fun(theta0)),
+                       "identifiable": bool(not is_flat), "bound_only": bool(bound_only),
+                       "configured_worse_by": float(cost[i]) if is_flat else None,
+                       "at_bound": bool(at_bound and not is_flat), "kind": g.kind}
+    obj = float(fun(theta)) if (theta != x).any() else float(f_best)
+    return {"params": out, "objective": obj, "objective_start": float(start.result()),
             "converged": bool(best.success), "message": str(best.message), "evaluations": int(best.nfev),
             "groups": groups, "theta": theta, "theta0": theta0}
 
@@ -191,30 +252,32 @@ def _apply(cfg, hfit, vfit, no_tau: dict):
     return replace(cfg, **parts)
 
 
-def _nis_summary(prepared, cfg, model, quants):
-    """NIS consistency per measurement group for the weights of ``cfg`` (gates off)."""
+def _ungated(args):
+    return args._replace(opts=args.opts._replace(gate2=np.full(len(args.opts.gate2), np.inf)))
+
+
+def _nis_summary(prepared: list) -> dict:
+    """NIS consistency per measurement group of the filters in ``prepared``
+    (``FilterInputs``, gates off), and the number of likelihood terms; the passes
+    in parallel."""
     from scipy.stats import chi2
 
-    from dpreplay.estimators.stack import prepare
-
-    out = {}
+    jobs = [(which, getattr(p, which)) for which in ("horizontal", "vertical") for p in prepared]
+    with ThreadPoolExecutor(max_workers=THREADS or os.cpu_count() or 1) as pool:
+        outs = list(pool.map(lambda j: _run(_ungated(j[1])), jobs))
+    out, terms = {}, 0
     for which in ("horizontal", "vertical"):
         decl = FILTERS[which]
-        vals = {g.name: [] for g in decl.groups}
-        for df, res in prepared:
-            args = getattr(prepare(df, cfg, model, res), which)
-            args = args._replace(opts=args.opts._replace(gate2=np.full(len(args.opts.gate2), np.inf)))
-            o = _run(args)
-            for i, g in enumerate(decl.groups):
-                vals[g.name].append(o.nis[:, i])
-        for g in decl.groups:
-            v = np.concatenate(vals[g.name])
+        mine = [o for (w, _), o in zip(jobs, outs) if w == which]
+        terms += sum(int(np.isfinite(o.ll).sum()) for o in mine)
+        for i, g in enumerate(decl.groups):
+            v = np.concatenate([o.nis[:, i] for o in mine])
             v = v[np.isfinite(v)]
             dof = len(g.measurements)
             if len(v):
                 out[g.name] = {"updates": int(len(v)), "dof": dof, "nis_mean": float(v.mean()),
                                "nis_outside_share": float(np.mean(v > chi2.ppf(0.95, dof)))}
-    return out
+    return out, terms
 
 
 def _truth_objective(args_list, truths, quants, which):
@@ -263,7 +326,7 @@ def _quant(args, cfg_params, decl) -> np.ndarray:
 
 
 def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: list | None = None, seed: int = 0,
-            resolutions: list | None = None, progress=None) -> FitResult:
+            resolutions: list | None = None, progress=None, staged: bool = True) -> FitResult:
     """inputs_list: estimator-input tables (``replay.estimator_inputs``) of the Runs
     to fit on; ``holdout`` tables are only scored (cross-validation);
     ``truths``: per fitted Run, dict of truth arrays on its time base (N, E, u_s, v_s, D, D_dot);
@@ -281,22 +344,26 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
         quants = [_quant(a, getattr(cfg, which), decl) for a in args]
         no_tau[which] = not np.any([np.any(a.u != 0) for a in args])
         tf = _truth_objective(args, truths, quants, which)[0] if truths else None
-        fits[which] = fit_filter(args, quants, tf, progress)
+        fits[which] = fit_filter(args, quants, tf, progress, staged)
     fitted = _apply(cfg, fits["horizontal"], fits["vertical"], no_tau)
     for which, fit in fits.items():
         for name, p in fit["params"].items():
-            if not p["identifiable"]:
+            if p["bound_only"]:
+                warnings.append(f"{which} {name}: only bounded by these data: the objective is flat at {p['value']:.2g} "
+                                f"(smaller fits as well), while the configured value is worse by "
+                                f"{p['configured_worse_by']:.0f} in log-likelihood; {p['value']:.2g} is written")
+            elif not p["identifiable"]:
                 warnings.append(f"{which} {name}: not identifiable from these data (the objective is flat): no fit, "
                                 f"the configured {p['value']:.3g} is kept")
             elif p["at_bound"] and p["log10"] < 0:
                 warnings.append(f"{which} {name}: at the lower bound 1e{p['log10']:.0f} of the search: "
                                 "indistinguishable from zero in these data")
     pairs = list(zip(inputs_list, res))
+    nis_before, n_up = _nis_summary(prepared)
     summary = {"runs": len(inputs_list), "seed": seed,
                **{w: {k: v for k, v in f.items() if k not in ("groups", "theta", "theta0")} for w, f in fits.items()},
-               "nis_before": _nis_summary(pairs, cfg, model, res), "nis_after": _nis_summary(pairs, fitted, model, res)}
+               "nis_before": nis_before, "nis_after": _nis_summary([prepare(df, fitted, model, r) for df, r in pairs])[0]}
     if not truths:
-        n_up = updates(args_of["horizontal"]) + updates(args_of["vertical"])
         summary["nll_per_update"] = {"before": sum(f["objective_start"] for f in fits.values()) / max(n_up, 1),
                                      "after": sum(f["objective"] for f in fits.values()) / max(n_up, 1)}
     else:
@@ -310,9 +377,9 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
     if holdout:
         hp = [prepare(df, cfg, model) for df in holdout]
         hp2 = [prepare(df, fitted, model) for df in holdout]
-        n_up = sum(updates([p.horizontal, p.vertical]) for p in hp)
-        before = sum(_ll(_run(a)) for p in hp for a in (p.horizontal, p.vertical))
-        after = sum(_ll(_run(a)) for p in hp2 for a in (p.horizontal, p.vertical))
+        n_up = _nis_summary(hp)[1]  # the objective of the fit, gates off
+        before = sum(_ll(_run(_ungated(a))) for p in hp for a in (p.horizontal, p.vertical))
+        after = sum(_ll(_run(_ungated(a))) for p in hp2 for a in (p.horizontal, p.vertical))
         summary["holdout"] = {"runs": len(holdout), "nll_per_update_before": before / max(n_up, 1),
                               "nll_per_update_after": after / max(n_up, 1)}
     frag = {"estimators": {}}
