@@ -894,7 +894,7 @@ def _print_diagnostics(d: dict) -> None:
 
 @main.command(context_settings=CONTEXT)
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Polar plot to write (.png, .svg, .pdf).")
-@click.option("--failed", multiple=True, type=click.IntRange(1, 8), help="A failed thruster (1-8); repeat for several. The plot shows intact and failed.")
+@click.option("--failed", multiple=True, type=click.IntRange(1, 64), help="A failed thruster (1-based, in the vehicle file's order: Merlin 1-8); repeat for several. The plot shows intact and failed.")
 @click.option("--directions", type=click.IntRange(8, 3600), default=360, show_default=True, help="Number of directions.")
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Vehicle/config TOML (damping, thrusters).")
 @click.option("--set", "sets", multiple=True, help="Override a value, e.g. --set vehicle.thrusters.tau_max=1500.")
@@ -918,7 +918,10 @@ def capability(output, failed, directions, configs, sets, as_json):
     _, model = replay_settings(configs, sets)
     cases = {"all thrusters": cap(model, directions)}
     if failed:
-        avail = [i + 1 not in failed for i in range(8)]
+        from dpreplay.control.params import ControlConfig
+        from dpreplay.whatif import failed_out
+
+        avail = failed_out(ControlConfig(), model, failed)
         cases[f"thruster {', '.join(map(str, failed))} failed"] = cap(model, directions, avail)
     if output:
         from dpreplay.report.figures import capability_polar, save

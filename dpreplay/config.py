@@ -366,6 +366,9 @@ def as_dict(rig: RigConfig) -> dict:
 # A replay config (or a tune fragment) may hold [estimators], [vehicle] and the rig
 # sections; a fragment changes only what it names.
 
+PER_THRUSTER = {"control.available": bool, "control.weights": float}
+
+
 def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict | None = None):
     """A frozen dataclass ``base`` with the keys of ``d`` replaced, typed like the
     defaults (tuples keep their length and element type), every number checked
@@ -390,6 +393,12 @@ def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict |
                     raise ConfigError(f"unknown name (known: {', '.join(cur)})", where, f"{key}.{n}")
                 new[n] = number(x, where, f"{key}.{n}")
             kw[k] = new
+        elif key in PER_THRUSTER:  # one entry per thruster of whichever vehicle: any length, checked at allocation
+            kind = PER_THRUSTER[key]
+            if not isinstance(v, list) or not all(isinstance(a, bool) == (kind is bool) for a in v):
+                raise ConfigError(f"must be a list of {'true/false' if kind is bool else 'numbers'}, one per thruster",
+                                  where, key)
+            kw[k] = tuple(v) if kind is bool else tuple(float(a) for a in numbers(v, where, key))
         elif isinstance(cur, tuple) and cur and all(isinstance(a, bool) for a in cur):
             if not isinstance(v, list) or len(v) != len(cur) or not all(isinstance(a, bool) for a in v):
                 raise ConfigError(f"must be a list of {len(cur)} true/false", where, key)
@@ -438,15 +447,58 @@ def _vehicle_file(name: str) -> tuple[dict, str]:
         return load_toml(name), name
     res = resources.files("dpreplay.data").joinpath("vehicles", f"{name}.toml")
     if not res.is_file():
-        raise ConfigError(f"unknown vehicle '{name}' (built in: merlin-wr200; or a path to a .toml)", "vehicle.name")
+        known = sorted(p.name[:-5] for p in resources.files("dpreplay.data").joinpath("vehicles").iterdir()
+                       if p.name.endswith(".toml"))
+        raise ConfigError(f"unknown vehicle '{name}' (built in: {', '.join(known)}; or a path to a .toml)", "vehicle.name")
     return tomllib.loads(res.read_text()), f"<built-in {name}.toml>"
+
+
+UNIT_KEYS = {"name", "position", "direction", "tau_max", "plc"}
+
+
+def thruster_units(units, where: str) -> tuple:
+    """The ``[[thrusters.units]]`` entries as ``Thruster``s: a name (unique; the
+    signals are thrust_<name>, freq_<name>), position (m) and direction of positive
+    thrust (any length but 0) in body axes at CO, its own limit (N, optional) and the
+    PLC trace's name of its force (optional)."""
+    import numpy as np
+
+    from dpreplay.model.params import Thruster
+
+    if not isinstance(units, list) or not units or not all(isinstance(u, dict) for u in units):
+        raise ConfigError("must be one [[thrusters.units]] table per thruster", where, "thrusters.units")
+    out = []
+    for i, u in enumerate(units):
+        key = f"thrusters.units[{i}]"
+        _check(u, UNIT_KEYS, where, f"{key}.")
+        for need in ("name", "position", "direction"):
+            if need not in u:
+                raise ConfigError(f"is missing '{need}'", where, key)
+        name = str(_typed(u["name"], (str, int), where, f"{key}.name"))
+        if not name.replace("_", "").isalnum():
+            raise ConfigError(f"must be letters, digits or _ (it names the signals thrust_<name>), not {name!r}",
+                              where, f"{key}.name")
+        r = numbers(u["position"], where, f"{key}.position", n=3)
+        dvec = numbers(u["direction"], where, f"{key}.direction", n=3)
+        if not np.linalg.norm(dvec) > 0:
+            raise ConfigError("must not be zero", where, f"{key}.direction")
+        lim = number(u.get("tau_max", 0.0), where, f"{key}.tau_max")
+        if lim < 0:
+            raise ConfigError("must be > 0 (or left out for the vehicle's thrusters.tau_max)", where, f"{key}.tau_max")
+        out.append(Thruster(name, tuple(map(float, r)), tuple(map(float, dvec)), float(lim),
+                            _typed(u.get("plc", ""), str, where, f"{key}.plc")))
+    names = [u.name for u in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"thruster names must be unique ({', '.join(dup)} repeated)", where, "thrusters.units")
+    return tuple(out)
 
 
 def vehicle_from_dict(d: dict, where: str):
     """VehicleModel from the vehicle TOML layout (dpreplay/data/vehicles/merlin-wr200.toml)."""
     import numpy as np
 
-    from dpreplay.model.params import Outfit, ThrusterParams, VehicleModel
+    from dpreplay.model.params import Outfit, ThrusterParams, VehicleModel, units_from_arms
 
     _check(d, {"vehicle", "mass", "damping", "restoring", "thrusters", "outfits"}, where, "")
     kw = {}
@@ -476,10 +528,22 @@ def vehicle_from_dict(d: dict, where: str):
     for k in ("r_g", "r_b"):
         if k in rs:
             kw[k] = numbers(rs[k], where, f"restoring.{k}", n=3)
-    th = table(d, "thrusters", where)
+    th = dict(table(d, "thrusters", where))
     if th:
-        kw["thrusters"] = _from_dataclass(ThrusterParams, th, where, "thrusters.", ThrusterParams())
-        tp = kw["thrusters"]
+        units, matrix = th.pop("units", None), th.pop("matrix", None)
+        tp = _from_dataclass(ThrusterParams, th, where, "thrusters.", ThrusterParams())
+        if units is not None and ("alpha_deg" in th or "l" in th):
+            raise ConfigError("the vehicle gives its thrusters as [[thrusters.units]]: set their position and "
+                              "direction, not the arms of thesis 3.3.2", where, "thrusters.alpha_deg" if "alpha_deg" in th
+                              else "thrusters.l")
+        if units is not None:
+            tp = replace(tp, units=thruster_units(units, where))
+        elif "alpha_deg" in th or "l" in th:
+            tp = replace(tp, units=units_from_arms(tp.alpha_deg, tp.l))
+        if matrix is not None:
+            M = numbers(matrix, where, "thrusters.matrix", shape=(6, len(tp.units)))
+            tp = replace(tp, matrix=tuple(tuple(float(x) for x in row) for row in M))
+        kw["thrusters"] = tp
         if tp.map not in ("sine", "table"):
             raise ConfigError(f"must be one of sine, table, not {tp.map!r}", where, "thrusters.map")
         if len(tp.table_thrust) != len(tp.table_freq) or (tp.map == "table" and len(tp.table_thrust) < 2):

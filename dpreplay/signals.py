@@ -160,12 +160,21 @@ CATALOGUE["mode_requested"] = _s("mode_requested", "1", "-", "control", "mode th
 for _g in NIS_GROUPS:
     CATALOGUE[f"nis_{_g}"] = _s(f"nis_{_g}", "1", "-", "nis", f"normalised innovation squared, {_g}")
 
+#: per-thruster signals: <kind><thruster name from the vehicle file>; the catalogue lists Merlin's 1-8
+PER_THRUSTER = {"thrust_": ("N", "float64", "force"), "freq_": ("Hz", "float64", "frequency"),
+                "sat_": ("1", "bool", "at its limit")}
+
 GROUPS: tuple[str, ...] = tuple(dict.fromkeys(s.group for s in CATALOGUE.values()))
 
 
 def signal(name: str) -> Signal:
     """The catalogue entry of ``name``; names outside it (raw columns) get a generic entry."""
     base = name.split("@", 1)[0]
+    for kind, (unit, dtype, what) in PER_THRUSTER.items():  # any vehicle's thrusters, by the name in its file
+        if base.startswith(kind) and base not in CATALOGUE and len(base) > len(kind):
+            group = "allocation" if kind == "sat_" else "thrusters"
+            return Signal(name, unit, "thruster" if kind != "sat_" else "-", group,
+                          f"thruster {base[len(kind):]} {what}", dtype)
     if base.startswith("check_") and base not in CATALOGUE:
         return Signal(name, "1", "-", "checks", f"signal-check code of {base[6:]} (Invalid: 0 valid, 9 wild, 10 frozen, 11 unstable)", "int64")
     return CATALOGUE.get(base) or Signal(name, "", "-", "other", "uncatalogued signal")

@@ -91,6 +91,19 @@ def _lists(v):
     return v
 
 
+def failed_out(ctrl, model, failed) -> list[bool]:
+    """The control config's availability with the ``failed`` thrusters (1-based, in
+    the vehicle's order) taken out; UsageError for a thruster the vehicle has not."""
+    from dpreplay.control.allocation import mask_and_weights
+
+    r = len(model.thrusters.units)
+    bad = [i for i in failed if not 1 <= i <= r]
+    if bad:
+        raise UsageError(f"--failed {bad[0]}: the vehicle has thrusters 1 to {r}")
+    avail, _ = mask_and_weights(ctrl.available, ctrl.weights, r)
+    return [bool(a) and (i + 1) not in failed for i, a in enumerate(avail)]
+
+
 def settings_from(base: dict, vehicle: dict, layers: dict, where: str, failed=()) -> Settings:
     """The dive's settings ``base`` with the vehicle as identified (``vehicle``:
     damping, thruster fragments) and the candidate ``layers`` on top; failed
@@ -101,11 +114,7 @@ def settings_from(base: dict, vehicle: dict, layers: dict, where: str, failed=()
     est = estimator_config(d, where)
     ctrl = control_config(d, where)
     _, model = replay_settings_from(d, where)
-    r = len(ctrl.available)
-    bad = [i for i in failed if not 1 <= i <= r]
-    if bad:
-        raise UsageError(f"--failed {bad[0]}: the vehicle has thrusters 1 to {r}")
-    ctrl = replace(ctrl, available=tuple(a and (i + 1) not in failed for i, a in enumerate(ctrl.available)))
+    ctrl = replace(ctrl, available=tuple(failed_out(ctrl, model, failed)))
     return Settings(est, ctrl, model, tuple(sorted(set(failed))))
 
 
@@ -233,7 +242,8 @@ def fly(f: Forcing, s: Settings, seed: int, draw: int, resolution: dict):
     from dpreplay.model.dynamics import pack
     from dpreplay.sim.closed_loop import (M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA, M_UBT, M_UWT, M_VBT, M_VWT,
                                           N_MEAS, closed_loop)
-    from dpreplay.sim.trials import alloc_setup, estimator_setup
+    from dpreplay.control.allocation import alloc_setup
+    from dpreplay.sim.trials import estimator_setup
 
     cols = {M_PSI: "psi", M_PHI: "phi", M_THETA: "theta", M_P: "p", M_P + 1: "q", M_P + 2: "r", M_DEPTH: "depth",
             M_UBT: "u_bt", M_VBT: "v_bt", M_UWT: "u_wt", M_VWT: "v_wt", M_ALT: "altitude"}
@@ -243,7 +253,7 @@ def fly(f: Forcing, s: Settings, seed: int, draw: int, resolution: dict):
     return closed_loop(f.x0, f.sub, f.dt_sim, f.current, f.ext, np.zeros(5), f.raw, f.mode_req, f.lost, noise,
                        f.seabed, np.array([0.0, np.inf]), pack(s.model), pack(s.model), pack_control(s.ctrl),
                        initial_memory(s.ctrl), estimator_setup(s.est, s.model, res=resolution),
-                       alloc_setup(s.model, s.ctrl), np.ones(len(s.ctrl.available)))  # the map is taken as right
+                       alloc_setup(s.model, s.ctrl), np.ones(len(s.model.thrusters.units)))  # the map is taken as right
 
 
 def counterfactual_run(dive: Run, f: Forcing, out, s: Settings, meta: dict) -> Run:

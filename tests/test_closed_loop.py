@@ -257,3 +257,40 @@ def test_replay_holds_setpoints_given_with_set(tmp_path_factory, merlin):
     dp = (c["mode"] == 4).to_numpy()
     first = int(np.argmax(dp))
     assert (c.N_d[dp] == out.streams["estimates"].N_hat.to_numpy()[first]).all()
+
+
+REXROV = ['vehicle.name="rexrov2"']
+
+
+def test_station_keeping_on_a_six_thruster_vehicle_from_its_file(tmp_path):
+    """The second vehicle file (RexROV 2: six thrusters, 1540 N, another mass, damping
+    and a table map) flies station keeping test I through the same controller,
+    allocation and closed loop: the 0.2 m sphere holds; replayed from the files the
+    simulator wrote, the offline controller gives six thruster columns named from
+    the file and reproduces what the simulated PLC commanded."""
+    est, rex = replay_settings(sets=REXROV)
+    T = run_trial(TRIALS["station_keeping_seabed"], rex, seed=1, est=est).truth
+    dp = T["mode"] == 4
+    err = np.sqrt((T.N - T.N_d) ** 2 + (T.E - T.E_d) ** 2 + (T.D - T.D_d) ** 2)[dp]
+    assert dp.mean() > 0.95 and err.max() < 0.2
+    r = CliRunner()
+    res = r.invoke(main, ["simulate", "station_keeping_seabed", "-o", str(tmp_path / "rex.log"), "--run",
+                          str(tmp_path / "rex.mcap"), "--duration", "60", "--set", REXROV[0]])
+    assert res.exit_code == 0, res.output
+    res = r.invoke(main, ["replay", str(tmp_path / "rex.mcap"), "-o", str(tmp_path / "o.mcap"), "--json", "--set", REXROV[0]])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.output)
+    assert d["control"]["thrusters"] == [str(i) for i in range(1, 7)] and d["control"]["thruster_limits"] == [1540.0] * 6
+    from dpreplay.io.mcapio import load_run
+
+    out = load_run(str(tmp_path / "o.mcap"), raw=False)
+    c, plc = out.streams["control"], out.streams["plc"]
+    assert [k for k in c.columns if k.startswith("thrust_")] == [f"thrust_{i}" for i in range(1, 7)]
+    n = min(len(c), len(plc))
+    for k in ("tau_X", "tau_Y", "thrust_5"):
+        assert np.corrcoef(c[k][:n], plc[k][:n])[0, 1] > 0.999, k
+    res = r.invoke(main, ["capability", "--set", REXROV[0], "--failed", "7"])
+    assert res.exit_code == 2 and "the vehicle has thrusters 1 to 6" in res.output
+    res = r.invoke(main, ["replay", str(tmp_path / "rex.mcap"), "-o", str(tmp_path / "x.mcap"), "--set", REXROV[0],
+                          "--set", "control.weights=[1,1,1,1,1,1,1,1]"])
+    assert res.exit_code == 2 and "control.weights" in res.output and "6 thrusters" in res.output

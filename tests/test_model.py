@@ -1,5 +1,7 @@
 """Vehicle model against the thesis' numbers and closed forms."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -27,17 +29,55 @@ def test_shipped_toml_holds_the_thesis_numbers(merlin):
     assert merlin.W == pytest.approx(3300 * 9.81) and merlin.B == pytest.approx(1024 * 9.81 * 3.2)
 
 
-def test_configuration_matrix_matches_the_printed_one(merlin):
+PRINTED_T = np.array([  # 3.4 "The Thruster Configuration Matrix" (M row's 8th entry restored from 3.31)
+    [0, 0, 0, 0, 0.71, 0.71, 0.71, 0.71],
+    [0, 0, 0, 0, -0.71, 0.71, -0.71, 0.71],
+    [1, 1, 1, 1, 0, 0, 0, 0],
+    [0.24, -0.24, -0.24, 0.24, -0.10, 0.10, -0.10, 0.10],
+    [-0.73, -0.73, 0.73, 0.73, -0.10, -0.10, -0.10, -0.10],
+    [0, 0, 0, 0, -0.84, 0.84, 0.84, -0.84]])
+
+
+def test_configuration_matrix_from_the_thrusters_positions_is_3_31_with_l5_projected(merlin):
+    """T computed from the vehicle file's [[thrusters.units]] (d and r x d) is the
+    printed 3.31 except the horizontal thrusters' roll and pitch arms, which come out
+    l5 cos 45 = 0.0707 m, not l5 (the printed matrix does not project the 0.10 m
+    height of a thrust at 45 deg onto x and y)."""
     T = configuration_matrix(merlin.thrusters)
-    printed = np.array([  # 3.4 "The Thruster Configuration Matrix" (M row's 8th entry restored from 3.31)
-        [0, 0, 0, 0, 0.71, 0.71, 0.71, 0.71],
-        [0, 0, 0, 0, -0.71, 0.71, -0.71, 0.71],
-        [1, 1, 1, 1, 0, 0, 0, 0],
-        [0.24, -0.24, -0.24, 0.24, -0.10, 0.10, -0.10, 0.10],
-        [-0.73, -0.73, 0.73, 0.73, -0.10, -0.10, -0.10, -0.10],
-        [0, 0, 0, 0, -0.84, 0.84, 0.84, -0.84]])
-    assert np.allclose(np.round(T, 2), printed)
-    assert np.linalg.matrix_rank(T) == 6
+    assert T.shape == (6, 8) and np.linalg.matrix_rank(T) == 6
+    expected = PRINTED_T.copy()
+    expected[3:5, 4:] = np.sign(PRINTED_T[3:5, 4:]) * 0.10 * np.cos(np.radians(45))
+    expected[:2, 4:] = np.sign(PRINTED_T[:2, 4:]) * np.cos(np.radians(45))
+    assert np.allclose(T, expected, atol=1e-6)
+    from dpreplay.model.params import ThrusterParams
+
+    assert np.allclose(configuration_matrix(ThrusterParams()), T, atol=1e-6)  # the arms of 3.3.2 give the same
+    printed = replace(merlin.thrusters, matrix=tuple(map(tuple, PRINTED_T)))
+    assert np.array_equal(configuration_matrix(printed), PRINTED_T)  # a matrix given as it is
+
+
+def test_the_second_vehicle_file_gives_its_published_allocation_matrix():
+    """The six-thruster RexROV 2 file: T from its thrusters' poses equals the TAM the
+    UUV Simulator package publishes (rexrov2_control/config/TAM.yaml, ROS axes),
+    turned to SNAME (y and z, and the moments about them, change sign)."""
+    from dpreplay.config import replay_settings
+
+    _, rex = replay_settings(sets=['vehicle.name="rexrov2"'])
+    tam = np.array([
+        [0.0, 0.2588192276583895, 0.0, 0.0, 0.9063078136609996, 0.9063078136609996],
+        [0.9999999999999744, 0.0, 0.3826835895134471, 0.3826835895134471, 0.4226182046445928, -0.4226182046445928],
+        [0.0, 0.9659257773733522, 0.9238794674182862, -0.9238794674182862, 0.0, 0.0],
+        [-0.23729999999999393, 0.0, -0.6957355424885819, -0.6957355424885819, -0.10159741639656011, 0.10159741639656011],
+        [0.0, 0.946145736358475, -0.7995252448269914, 0.7995253373805782, 0.2178763984041043, 0.2178763984041043],
+        [0.4877999999999876, 0.0, 0.3311744245549398, 0.33117433217493447, -0.7638899192332406, 0.7638899192332406]])
+    T = configuration_matrix(rex.thrusters)
+    assert T.shape == (6, 6)
+    assert np.allclose(T, np.diag([1, -1, -1, 1, -1, -1]) @ tam, atol=1e-6)
+    from dpreplay.model.thrusters import limits, signal_names
+
+    assert signal_names(rex.thrusters, "thrust") == [f"thrust_{i}" for i in range(1, 7)]
+    assert (limits(rex.thrusters) == 1540.0).all()
+    assert rex.M[3, 5] == pytest.approx(-33.41) and rex.B - rex.W == pytest.approx(263.5, abs=0.1)
 
 
 def test_thruster_map_eq_329_and_inverse(merlin):

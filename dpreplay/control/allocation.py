@@ -7,9 +7,13 @@ A failed thruster's column is removed and the others re-allocated."""
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
+
+#: what ``controller.allocate_step`` takes: T^+, T, each thruster's limit and the thruster map
+AllocSetup = namedtuple("AllocSetup", ["Tp", "T", "tau_max", "map_kind", "map_a", "map_b", "tab_F", "tab_f"])
 
 
 @dataclass(frozen=True)
@@ -26,9 +30,24 @@ class Allocation:
 SATURATED_SHARE = 1.0 - 1e-6
 
 
-def saturated(u, tau_max: float):
-    """Which thrust commands sit at their limit (``SATURATED_SHARE``)."""
+def saturated(u, tau_max):
+    """Which thrust commands sit at their limit (``SATURATED_SHARE``); ``tau_max``
+    one limit or one per thruster (the last axis of u)."""
     return np.abs(u) >= tau_max * SATURATED_SHARE
+
+
+def mask_and_weights(available, weights, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """The control config's availability and weights for a vehicle with r thrusters
+    (empty: all available, weight 1). Raises ConfigError when a list has another length."""
+    from dpreplay.errors import ConfigError
+
+    out = []
+    for name, v, default in (("available", available, True), ("weights", weights, 1.0)):
+        if len(v) and len(v) != r:
+            raise ConfigError(f"has {len(v)} entries; the vehicle has {r} thrusters", "the control settings",
+                              f"control.{name}")
+        out.append(np.asarray(v if len(v) else [default] * r, bool if name == "available" else float))
+    return out[0], out[1]
 
 
 def pseudo_inverse(T: np.ndarray, available=None, weights=None) -> np.ndarray:
@@ -45,13 +64,28 @@ def pseudo_inverse(T: np.ndarray, available=None, weights=None) -> np.ndarray:
     return out
 
 
-def allocate(tau: np.ndarray, T: np.ndarray, tau_max: float, available=None, weights=None) -> Allocation:
-    """Allocate generalized forces tau (n, 6) or (6,) to the thrusters."""
+def alloc_setup(model, ctrl) -> AllocSetup:
+    """Thrust allocation (3.31-3.34) of the vehicle's thrusters with the control
+    config's availability and weights, and its thruster map, for ``allocate_step``
+    (replay, the closed-loop simulation and whatif alike)."""
+    from dpreplay.model.thrusters import configuration_matrix, limits
+
+    tp = model.thrusters
+    T = configuration_matrix(tp)
+    Tp = pseudo_inverse(T, *mask_and_weights(ctrl.available, ctrl.weights, T.shape[1]))
+    tab_F = np.array(tp.table_thrust if tp.map == "table" else (0.0, 1.0))
+    tab_f = np.array(tp.table_freq if tp.map == "table" else (0.0, 1.0))
+    return AllocSetup(Tp, T, limits(tp), 0 if tp.map == "sine" else 1, float(tp.map_a), float(tp.map_b), tab_F, tab_f)
+
+
+def allocate(tau: np.ndarray, T: np.ndarray, tau_max, available=None, weights=None) -> Allocation:
+    """Allocate generalized forces tau (n, 6) or (6,) to the thrusters; ``tau_max``
+    one limit or one per thruster."""
     tau = np.atleast_2d(np.asarray(tau, float))
     Tp = pseudo_inverse(T, available, weights)
     u = tau @ Tp.T  # eq. 3.34
-    peak = np.max(np.abs(u), axis=1)
-    scale = np.where(peak > tau_max, tau_max / np.where(peak > 0, peak, 1.0), 1.0)  # eq. 3.36
+    ratio = np.max(np.abs(u) / np.broadcast_to(np.asarray(tau_max, float), (T.shape[1],)), axis=1)
+    scale = np.where(ratio > 1.0, 1.0 / np.where(ratio > 0, ratio, 1.0), 1.0)  # eq. 3.36
     u = u * scale[:, None]
     achieved = u @ T.T
     return Allocation(u, achieved, tau - achieved, saturated(u, tau_max), scale)

@@ -5,7 +5,8 @@ Holding still in a current of speed V from direction beta needs the thrust that
 cancels the quadratic drag, tau = [X(beta) V^2 c|c|, Y V^2 s|s|, 0, 0, 0, 0]
 (c, s of beta; X is surge+ or surge- by the sign of c). The allocation is linear
 (3.34), so the thruster peak grows with V^2 and the limit is
-V_max = sqrt(tau_max / peak(V = 1)), with no search."""
+V_max = sqrt(1 / peak(V = 1)), peak the largest share of its own limit a
+thruster needs, with no search."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from dpreplay.control.allocation import pseudo_inverse
 from dpreplay.model.params import VehicleModel
-from dpreplay.model.thrusters import configuration_matrix
+from dpreplay.model.thrusters import configuration_matrix, limits
 
 
 @dataclass(frozen=True)
@@ -42,8 +43,8 @@ def capability(model: VehicleModel, n_dir: int = 72, available=None, weights=Non
     tau[:, 0] = X * c * np.abs(c)  # at V = 1 m/s
     tau[:, 1] = Y * s * np.abs(s)
     u = tau @ Tp.T
-    peak = np.max(np.abs(u), axis=1)
+    peak = np.max(np.abs(u) / limits(model.thrusters), axis=1)  # the share of its limit the busiest thruster needs
     achieved = u @ T.T
     feasible = np.all(np.isclose(achieved, tau, atol=1e-6 * np.abs(tau).max()), axis=1)
-    v = np.where(feasible, np.sqrt(model.thrusters.tau_max / np.where(peak > 0, peak, np.inf)), 0.0)
+    v = np.where(feasible, np.sqrt(1.0 / np.where(peak > 0, peak, np.inf)), 0.0)
     return Capability(beta, v, tuple(bool(a) for a in avail))

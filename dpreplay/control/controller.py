@@ -200,17 +200,17 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
 
 @njit(cache=True, inline="always")
 def allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, u, freq, achieved):
-    """tau_u = T^+ tau (3.34), infinity-norm scaling (3.36), the thruster map (3.37).
-    Returns the scale factor (1 when feasible)."""
+    """tau_u = T^+ tau (3.34), infinity-norm scaling (3.36) against each thruster's
+    limit ``tau_max[i]``, the thruster map (3.37). Returns the scale factor (1 when feasible)."""
     r = u.shape[0]
-    peak = 0.0
+    ratio = 0.0  # the largest |u_i| / tau_max_i
     for i in range(r):
         s = 0.0
         for k in range(6):
             s += Tp[i, k] * tau[k]
         u[i] = s
-        peak = max(peak, abs(s))
-    scale = tau_max / peak if peak > tau_max else 1.0
+        ratio = max(ratio, abs(s) / tau_max[i])
+    scale = 1.0 / ratio if ratio > 1.0 else 1.0  # eq. 3.36
     for i in range(r):
         u[i] *= scale
         if map_kind == 0:

@@ -48,8 +48,8 @@ class ControlConfig:
     setpoint_E: float = float("nan")
     setpoint_D: float = float("nan")
     setpoint_psi_deg: float = float("nan")
-    available: tuple = (True,) * 8  # thruster availability mask
-    weights: tuple = (1.0,) * 8  # allocation weights
+    available: tuple = ()  # thruster availability mask, one per thruster of the vehicle (empty: all)
+    weights: tuple = ()  # allocation weights, one per thruster (empty: all 1)
 
 
 AS_FLOWN = ControlConfig(

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from dpreplay.control.allocation import pseudo_inverse, saturated
+from dpreplay.control.allocation import alloc_setup, saturated
 from dpreplay.control.controller import controller_inputs_log, initial_memory, run_controller
 from dpreplay.control.params import MODES, ControlConfig, mode_code, pack_control
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED
 from dpreplay.model.dynamics import pack
 from dpreplay.model.params import VehicleModel
-from dpreplay.model.thrusters import configuration_matrix
+from dpreplay.model.thrusters import signal_names, thruster_names
 
 PILOT = ("u_s_d", "v_s_d", "D_dot_d", "phi_d", "theta_d", "psi_dot_d")
 DOF = ("X", "Y", "Z", "K", "M", "N")
@@ -87,20 +87,16 @@ def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.nda
     eta, eta_dot, nu, nu_c = controller_inputs_log(XH, XV, _angle(inputs, "phi"), _angle(inputs, "theta"), psi, pqr)
     raw, mode_req, has_mode = pilot_and_mode(inputs, cfg.mode)
     suitable = (dvl_state == LOCKED) | (dvl_state == DEAD_RECKONING)
-    T = configuration_matrix(model.thrusters)
-    Tp = pseudo_inverse(T, np.array(cfg.available), np.array(cfg.weights))
-    tp = model.thrusters
-    tab_F = np.array(tp.table_thrust if tp.map == "table" else (0.0, 1.0))
-    tab_f = np.array(tp.table_freq if tp.map == "table" else (0.0, 1.0))
+    al = alloc_setup(model, cfg)
     TAU, U, FREQ, ACH, SCALE, DIAG = run_controller(
-        t, eta, eta_dot, nu, nu_c, suitable, raw, mode_req, pack_control(cfg), pack(model), Tp, T, tp.tau_max,
-        0 if tp.map == "sine" else 1, tp.map_a, tp.map_b, tab_F, tab_f, initial_memory(cfg))
-    sat = saturated(U, tp.tau_max)
+        t, eta, eta_dot, nu, nu_c, suitable, raw, mode_req, pack_control(cfg), pack(model), *al, initial_memory(cfg))
+    sat = saturated(U, al.tau_max)
+    tp = model.thrusters
     out = {"t": t, **{f"tau_{d}": TAU[:, i] for i, d in enumerate(DOF)}}
-    out.update({f"thrust_{i + 1}": U[:, i] for i in range(U.shape[1])})
-    out.update({f"freq_{i + 1}": FREQ[:, i] for i in range(U.shape[1])})
+    out.update(dict(zip(signal_names(tp, "thrust"), U.T)))
+    out.update(dict(zip(signal_names(tp, "freq"), FREQ.T)))
     out.update({f"res_{d}": TAU[:, i] - ACH[:, i] for i, d in enumerate(DOF)})
-    out.update({f"sat_{i + 1}": sat[:, i] for i in range(U.shape[1])})
+    out.update(dict(zip(signal_names(tp, "sat"), sat.T)))
     out["alloc_scale"] = SCALE
     out["mode"] = DIAG[:, 0].astype(np.int64)
     out["mode_requested"] = mode_req
@@ -112,6 +108,7 @@ def run_control(inputs: pd.DataFrame, estimates: pd.DataFrame, dvl_state: np.nda
              "counterfactual": not has_dp_information(inputs),
              "requested_mode": cfg.mode if not has_mode else "from the Run",
              "saturated_share": float(np.mean(sat.any(axis=1))) if n else 0.0, "tau_max": float(tp.tau_max),
+             "thrusters": thruster_names(tp), "thruster_limits": al.tau_max.tolist(),
              "residual_rms": {d: float(np.sqrt(np.mean((TAU[:, i] - ACH[:, i]) ** 2))) if n else 0.0 for i, d in enumerate(DOF)},
              "mode_share": mode_s}
     return df, stats

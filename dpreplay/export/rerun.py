@@ -31,6 +31,18 @@ def _series(rec, rr, path, t, values):
         rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=t[ok])], columns=rr.Scalars.columns(scalars=v[ok]))
 
 
+def _changes(rec, rr, path: str, t: np.ndarray, code: np.ndarray, names: tuple) -> list[str]:
+    """A text line at each change of a coded state, named from its table (the
+    controller's modes, the DVL logic's states): 'dp', not 4."""
+    code = np.asarray(code).astype(int)
+    if not len(code):
+        return []
+    k = np.concatenate([[0], np.flatnonzero(np.diff(code)) + 1])
+    text = [names[c] if 0 <= c < len(names) else str(c) for c in code[k]]
+    rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=t[k])], columns=rr.TextLog.columns(text=text))
+    return [path]
+
+
 def blueprint():
     import rerun.blueprint as rrb
 
@@ -44,6 +56,7 @@ def blueprint():
                 rrb.TimeSeriesView(name="heading", origin="/timeseries/heading"),
                 rrb.TimeSeriesView(name="control", origin="/timeseries/control"),
                 rrb.TimeSeriesView(name="DVL and mode", origin="/timeseries/state"),
+                rrb.TextLogView(name="mode and DVL state changes", origin="/events"),
             ),
             column_shares=[2, 3],
         ),
@@ -96,7 +109,9 @@ def write_rrd(run, path: str, application_id: str = "dpreplay") -> list[str]:
     if ctl is not None:
         tc = ctl["t"].to_numpy(float)
         sp = np.column_stack([ctl[c].to_numpy(float) for c in ("N_d", "E_d", "D_d")])
-        dp = ctl["mode"].to_numpy() == 4
+        from dpreplay.control.params import DP
+
+        dp = ctl["mode"].to_numpy() == DP
         if dp.any():
             rec.send_columns("/world/setpoint", indexes=[rr.TimeColumn("time", duration=tc[dp])],
                              columns=rr.Points3D.columns(positions=sp[dp]))
@@ -106,9 +121,15 @@ def write_rrd(run, path: str, application_id: str = "dpreplay") -> list[str]:
             _series(rec, rr, f"/timeseries/control/{c}", tc, ctl[c].to_numpy(float))
         _series(rec, rr, "/timeseries/state/mode", tc, ctl["mode"].to_numpy(float))
         written.append("/timeseries/control/tau_X")
+        from dpreplay.control.params import MODES
+
+        written += _changes(rec, rr, "/events/mode", tc, ctl["mode"].to_numpy(), MODES)
     if lock is not None:
+        from dpreplay.estimators.lock import STATE_NAMES
+
         _series(rec, rr, "/timeseries/state/dvl_state", lock["t"].to_numpy(float), lock["dvl_state"].to_numpy(float))
         written.append("/timeseries/state/dvl_state")
+        written += _changes(rec, rr, "/events/dvl_state", lock["t"].to_numpy(float), lock["dvl_state"].to_numpy(), STATE_NAMES)
     rec.flush()
     rec.disconnect()
     return written

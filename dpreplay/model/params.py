@@ -8,9 +8,40 @@ import numpy as np
 
 
 @dataclass(frozen=True)
+class Thruster:
+    """One thruster of the vehicle file's ``[[thrusters.units]]``: where it sits and
+    along which body direction positive thrust pushes (SNAME body axes at CO)."""
+
+    name: str
+    position: tuple  # m (x forward, y starboard, z down)
+    direction: tuple  # of positive thrust; normalised when the matrix is built
+    tau_max: float = 0.0  # N; 0: the vehicle's thrusters.tau_max
+    plc: str = ""  # the PLC trace's name for its force; "" is thrust_<name>
+
+
+def units_from_arms(alpha_deg: float, l) -> tuple:
+    """Merlin's eight thrusters from the angle and lever arms of thesis 3.3.2: 1-4
+    vertical (positive down) at x = +l1 / -l3, y = +-l2; 5-8 horizontal at alpha to
+    the x axis, 0.10 m (l5) above CO, each placed at the foot of the perpendicular
+    from CO onto its line of action (the thesis gives arms, not positions; only the
+    line of action enters T). T built from these projects l5 (l5 cos alpha in K and
+    M), where the printed 3.31 writes l5 itself (docs/thesis-deviations.md)."""
+    l1, l2, l3, l4, l5, l6 = l
+    s, c = np.sin(np.radians(alpha_deg)), np.cos(np.radians(alpha_deg))
+    vert = [("1", (l1, l2)), ("2", (l1, -l2)), ("3", (-l3, -l2)), ("4", (-l3, l2))]
+    out = [Thruster(n, (x, y, 0.0), (0.0, 0.0, 1.0)) for n, (x, y) in vert]
+    for n, d, N in (("5", (s, -c), -l4), ("6", (s, c), l4), ("7", (s, -c), l6), ("8", (s, c), -l6)):
+        # the point N (d_y, -d_x) is perpendicular to d and gives the yaw moment N of row 6 of 3.31
+        out.append(Thruster(n, (N * d[1], -N * d[0], -l5), (d[0], d[1], 0.0)))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class ThrusterParams:
     alpha_deg: float = 45.0
     l: tuple = (0.73, 0.24, 0.73, 0.84, 0.10, 0.84)  # l1..l6, 3.3.2
+    units: tuple = field(default_factory=lambda: units_from_arms(45.0, (0.73, 0.24, 0.73, 0.84, 0.10, 0.84)))
+    matrix: tuple = ()  # a configuration matrix given as it is (6 rows), instead of the one the units make
     tau_max: float = 1900.0
     map: str = "sine"  # "sine" (eq. 3.29) or "table" (a fitted monotone table)
     map_a: float = 83.0

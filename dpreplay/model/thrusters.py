@@ -8,17 +8,35 @@ from dpreplay.model.params import ThrusterParams
 
 
 def configuration_matrix(tp: ThrusterParams) -> np.ndarray:
-    """T of eq. 3.31: columns are thrusters 1..8 (1-4 vertical, 5-8 horizontal)."""
-    l1, l2, l3, l4, l5, l6 = tp.l
-    s, c = np.sin(np.radians(tp.alpha_deg)), np.cos(np.radians(tp.alpha_deg))
-    return np.array([
-        [0, 0, 0, 0, s, s, s, s],
-        [0, 0, 0, 0, -c, c, -c, c],
-        [1, 1, 1, 1, 0, 0, 0, 0],
-        [l2, -l2, -l2, l2, -l5, l5, -l5, l5],
-        [-l1, -l1, l3, l3, -l5, -l5, -l5, -l5],
-        [0, 0, 0, 0, -l4, l4, l6, -l6],
-    ], dtype=float)
+    """T of eq. 3.31 (6 x r): column i is thruster i's force direction d and its
+    moment about CO, r x d (Fossen 2011, eq. 11.4), in the order of the vehicle
+    file's units; or the matrix the file gives as it is."""
+    if tp.matrix:
+        return np.array(tp.matrix, dtype=float)
+    cols = []
+    for u in tp.units:
+        d = np.asarray(u.direction, float)
+        d = d / np.linalg.norm(d)
+        cols.append(np.concatenate([d, np.cross(np.asarray(u.position, float), d)]))
+    return np.array(cols, dtype=float).T
+
+
+def thruster_names(tp: ThrusterParams) -> list[str]:
+    """The thrusters' names, in allocation order (Merlin: 1 .. 8, as the PLC numbers them)."""
+    return [u.name for u in tp.units]
+
+
+def limits(tp: ThrusterParams) -> np.ndarray:
+    """Each thruster's largest thrust (N): its own, else the vehicle's tau_max."""
+    return np.array([u.tau_max if u.tau_max > 0 else tp.tau_max for u in tp.units], dtype=float)
+
+
+def signal_names(tp: ThrusterParams, kind: str) -> list[str]:
+    """The columns of each thruster's force (``thrust``: its ``plc`` name), map output
+    (``freq``) or saturation flag (``sat``): <kind>_<name>."""
+    if kind == "thrust":
+        return [u.plc or f"thrust_{u.name}" for u in tp.units]
+    return [f"{kind}_{u.name}" for u in tp.units]
 
 
 def freq_from_thrust(F, tp: ThrusterParams):

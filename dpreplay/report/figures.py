@@ -65,8 +65,10 @@ def ne_plot(est, ctl, truth=None, radius: float = 0.2):
     ax.plot(est.E_hat.to_numpy()[s], est.N_hat.to_numpy()[s], lw=1, label="estimate")
     if truth is not None:
         ax.plot(truth.E.to_numpy()[s], truth.N.to_numpy()[s], lw=0.8, ls=":", label="truth")
-    if ctl is not None and (ctl["mode"] == 4).any():
-        dp = ctl[ctl["mode"] == 4]
+    from dpreplay.control.params import DP
+
+    if ctl is not None and (ctl["mode"] == DP).any():
+        dp = ctl[ctl["mode"] == DP]
         n0, e0 = float(dp.N_d.iloc[-1]), float(dp.E_d.iloc[-1])
         ax.plot([e0], [n0], "k+", ms=12, label="setpoint")
         a = np.linspace(0, 2 * np.pi, 200)
@@ -144,9 +146,10 @@ def timelines_plot(lock, ctl):
     return fig
 
 
-def forces_plot(ctl, logged=None, tau_max: float = 1900.0):
+def forces_plot(ctl, logged=None, tau_max: float | None = None):
     """Generalized force and moment (offline, and logged by the PLC where present),
-    each on its own scale, and the thruster commands with their limits."""
+    each on its own scale, and the thruster commands with their limit (the
+    largest, when the thrusters differ; none drawn when the Run does not say it)."""
     fig, axs = plt.subplots(3, 1, figsize=(9, 7.0), sharex=True)
     s = _thin(len(ctl))
     t = ctl.t.to_numpy()[s]
@@ -159,12 +162,14 @@ def forces_plot(ctl, logged=None, tau_max: float = 1900.0):
                         label=f"{c} logged")
         ax.set_ylabel(unit)
         _legend(ax)
-    for i in range(1, 9):
-        if f"thrust_{i}" in ctl:
-            axs[2].plot(t, ctl[f"thrust_{i}"].to_numpy()[s], lw=0.7, label=f"thruster {i}")
-    th = np.concatenate([np.abs(ctl[f"thrust_{i}"].to_numpy()) for i in range(1, 9) if f"thrust_{i}" in ctl] or [[0.0]])
+    thr = [c for c in ctl.columns if c.startswith("thrust_")]  # one per thruster of the vehicle, in its order
+    for c in thr:
+        axs[2].plot(t, ctl[c].to_numpy()[s], lw=0.7, label=f"thruster {c[len('thrust_'):]}")
+    th = np.concatenate([np.abs(ctl[c].to_numpy()) for c in thr] or [[0.0]])
     peak = float(np.nanmax(th)) if np.isfinite(th).any() else 0.0
-    if peak >= 0.5 * tau_max:  # near the limit: show it
+    if tau_max is None:
+        axs[2].set_ylim(-max(1.25 * peak, 1.0), max(1.25 * peak, 1.0))
+    elif peak >= 0.5 * tau_max:  # near the limit: show it
         for v in (tau_max, -tau_max):
             axs[2].axhline(v, color="r", lw=0.8, label=f"limit +-{tau_max:g} N" if v > 0 else None)
         axs[2].set_ylim(-1.08 * tau_max, 1.08 * tau_max)

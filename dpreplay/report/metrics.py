@@ -168,10 +168,11 @@ def run_metrics(run, windows: dict | None = None) -> dict:
             m["attitude_error_max_deg"] = float(np.nanmax(np.concatenate([ep, et])))
         sat = np.column_stack([ctl[c].to_numpy(bool) for c in ctl.columns if c.startswith("sat_")])
         m["saturation_share"] = float(np.mean(sat.any(axis=1)))
-        tau_max = run.meta.get("replay", {}).get("control", {}).get("tau_max")
+        about = run.meta.get("replay", {}).get("control", {})
         thr = [c for c in ctl.columns if c.startswith("thrust_")]
-        if tau_max and thr:
-            m["thrust_used_share"] = float(np.mean(np.abs(ctl[thr].to_numpy(float)))) / float(tau_max)
+        lim = about.get("thruster_limits") or ([about["tau_max"]] * len(thr) if about.get("tau_max") else None)
+        if lim and thr and len(lim) == len(thr):  # the mean share of its own limit a thruster gives
+            m["thrust_used_share"] = float(np.mean(np.abs(ctl[thr].to_numpy(float)) / np.asarray(lim, float)))
         m["allocation_residual_rms_N"] = float(np.sqrt(np.nanmean(_col(ctl, "res_X") ** 2 + _col(ctl, "res_Y") ** 2)))
     if lock is not None and nav is not None and "bottom_lock" in nav:
         bl = nav["bottom_lock"].to_numpy(float) > 0.5

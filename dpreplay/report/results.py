@@ -93,7 +93,9 @@ def _run_section(run, ev, compare=None, truth=None, anchor: str = "") -> list[st
         out.append(fig_tag(F.timelines_plot(run.streams["dvl_lock"], ctl), "DVL logic and control mode"))
     if ctl is not None:
         logged = run.streams.get("plc")
-        out.append(fig_tag(F.forces_plot(ctl, logged), "generalized force and moment (offline and, dotted, as the PLC "
+        about = run.meta.get("replay", {}).get("control", {})
+        lim = max(about.get("thruster_limits") or [about.get("tau_max") or 0.0]) or None
+        out.append(fig_tag(F.forces_plot(ctl, logged, lim), "generalized force and moment (offline and, dotted, as the PLC "
                            "logged them) and thruster commands with their limits"))
     if compare is not None:
         out.append(fig_tag(F.compare_plot(est, compare.streams["estimates"]), "the same log replayed with the compared parameter set"))

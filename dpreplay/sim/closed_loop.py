@@ -19,7 +19,6 @@ from dpreplay.model.dynamics import rk4_step
 #: and the commanded force are used
 EstimatorSetup = namedtuple("EstimatorSetup", ["hm", "ho", "vm", "vo", "lock", "wt_on", "tau_on"])
 #: thrust allocation and thruster map for ``allocate_step``
-AllocSetup = namedtuple("AllocSetup", ["Tp", "T", "tau_max", "map_kind", "map_a", "map_b", "tab_F", "tab_f"])
 
 # measurement columns (SI) of the in-loop sensors
 M_PSI, M_PHI, M_THETA, M_P, M_Q, M_R, M_DEPTH, M_UBT, M_VBT, M_UWT, M_VWT, M_ALT = range(12)

@@ -22,14 +22,14 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
     ``thrust_gain``: per thruster, the thrust it gives per commanded thrust."""
     from dpreplay.config import control_settings, replay_settings
     from dpreplay.sim.scenarios import TAU_NAMES, run_scenario
-    from dpreplay.sim.trials import PLC_SIGNALS, Trial, run_trial
+    from dpreplay.sim.trials import Trial, plc_signals, run_trial
 
     est, model = replay_settings(configs, sets, variant)
     if isinstance(sc, Trial):
         ctrl = control_settings(configs, sets, variant, base_overrides=sc.control)
         res = run_trial(sc, model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg, duration_s=duration_s,
                         spec_name=spec_name, est=est, ctrl=ctrl, plant=plant, thrust_gain=thrust_gain)
-        signals = PLC_SIGNALS
+        signals = plc_signals(model)
     else:  # flown by a pilot on the true state: the plant is the vehicle, thrust as commanded
         res = run_scenario(sc, plant or model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg,
                            duration_s=duration_s, spec_name=spec_name)
@@ -142,10 +142,10 @@ def trial_run(tr, folder: str, model, est, ctrl, seed: int = 0, name: str = "div
     """A closed-loop trial flown with ``ctrl``, written to ``folder`` (log, PLC trace,
     truth, rig) and ingested from those files: the Run a dive with a PLC trace gives."""
     from dpreplay.io.mcapio import load_run
-    from dpreplay.sim.trials import PLC_SIGNALS, run_trial
+    from dpreplay.sim.trials import plc_signals, run_trial
 
     res = run_trial(tr, model, seed=seed, est=est, ctrl=ctrl)
     stem = os.path.join(folder, name)
-    save_result(res, tr, f"{stem}.log", rate_hz=10.0, latitude_deg=58.5, spec_name="ikm1", signals=PLC_SIGNALS,
+    save_result(res, tr, f"{stem}.log", rate_hz=10.0, latitude_deg=58.5, spec_name="ikm1", signals=plc_signals(model),
                 run_out=f"{stem}.mcap", seed=seed)
     return load_run(f"{stem}.mcap")

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pandas as pd
 
-from dpreplay.control.allocation import pseudo_inverse
+from dpreplay.control.allocation import alloc_setup
 from dpreplay.control.controller import initial_memory
 from dpreplay.control.params import ControlConfig, default_control, mode_code, pack_control
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
@@ -19,18 +19,28 @@ from dpreplay.estimators.lock import lock_options
 from dpreplay.estimators.params import EstimatorConfig, horizontal_model, step_options, vertical_model
 from dpreplay.model.dynamics import pack
 from dpreplay.model.params import VehicleModel
-from dpreplay.model.thrusters import configuration_matrix
+from dpreplay.model.thrusters import signal_names
 from dpreplay.parsers.spec import builtin_spec
 from dpreplay.seawater import gravity, pressure_from_depth
 from dpreplay.sim.closed_loop import (M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA, M_UBT, M_UWT, M_VBT, M_VWT, N_MEAS,
-                                      AllocSetup, EstimatorSetup, closed_loop)
+                                      EstimatorSetup, closed_loop)
 from dpreplay.sim.plant import gauss_markov_current
 from dpreplay.sim.scenarios import SIM_DT, T0_UNIX, TAU_NAMES, SimResult, plc_trace
 from dpreplay.sim.sensors import DVL_BAD, SensorModel, dropout_mask, render_lines
 
 PILOT = ("u_s_d", "v_s_d", "D_dot_d", "phi_d", "theta_d", "psi_dot_d")
-PLC_SIGNALS = TAU_NAMES + tuple(f"thrust_{i}" for i in range(1, 9)) + tuple(f"freq_{i}" for i in range(1, 9)) + \
-    ("mode",) + PILOT + ("psi",)
+
+
+def plc_signals(model: VehicleModel | None = None) -> tuple:
+    """What a simulated PLC trace carries: tau, each thruster's force and frequency
+    (the vehicle's thruster names), the mode, the pilot inputs and the heading."""
+    from dpreplay.model.params import ThrusterParams
+
+    tp = model.thrusters if model is not None else ThrusterParams()
+    return TAU_NAMES + tuple(signal_names(tp, "thrust")) + tuple(signal_names(tp, "freq")) + ("mode",) + PILOT + ("psi",)
+
+
+PLC_SIGNALS = plc_signals()  # Merlin's
 
 
 @dataclass(frozen=True)
@@ -139,24 +149,15 @@ def run_trial(tr: Trial, model: VehicleModel, seed: int = 0, rate_hz: float = 10
     period = tr.waves[3]
     om = 2 * np.pi / period
     wave = np.array([tr.waves[0], tr.waves[1], tr.waves[2], om, om * om / 9.81])
-    gain = np.ones(8) if thrust_gain is None else np.asarray(thrust_gain, float)
+    gain = np.ones(len(model.thrusters.units)) if thrust_gain is None else np.asarray(thrust_gain, float)
     out = closed_loop(
         x0, sub, SIM_DT, cur, _tether(tr, ts, x0[5]) + _disturbance(tr, rng, ns, SIM_DT), wave, _pilot_arrays(tr, t), np.full(n, mode_code(tr.mode), np.int64),
         lost, noise, np.full(n, float(tr.seabed_depth)), np.array([sm.altitude_min, sm.altitude_max]), pack(plant), pack(model),
         pack_control(ctrl), initial_memory(ctrl), estimator_setup(est, model, spec_name),
         alloc_setup(model, ctrl), gain)
     X, NUD, MEAS, LOCK, XH, XV, STATE, TAU, U, FREQ, ACH, DIAG = out
-    return _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur[::sub], rng, latitude_deg, spec_name, _pilot_arrays(tr, t))
-
-
-def alloc_setup(model: VehicleModel, ctrl: ControlConfig) -> AllocSetup:
-    """Thrust allocation (3.31-3.33, the thrusters ``ctrl.available``) and the thruster map, for ``allocate_step``."""
-    T = configuration_matrix(model.thrusters)
-    Tp = pseudo_inverse(T, np.array(ctrl.available), np.array(ctrl.weights))
-    tp = model.thrusters
-    tab_F = np.array(tp.table_thrust if tp.map == "table" else (0.0, 1.0))
-    tab_f = np.array(tp.table_freq if tp.map == "table" else (0.0, 1.0))
-    return AllocSetup(Tp, T, float(tp.tau_max), 0 if tp.map == "sine" else 1, float(tp.map_a), float(tp.map_b), tab_F, tab_f)
+    return _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur[::sub], rng, latitude_deg, spec_name,
+                   _pilot_arrays(tr, t), model.thrusters)
 
 
 def estimator_setup(est: EstimatorConfig, model: VehicleModel, spec_name: str = "ikm1",
@@ -176,7 +177,7 @@ def estimator_setup(est: EstimatorConfig, model: VehicleModel, spec_name: str = 
                           lock_options(est.lock), bool(hp.use_water_track), float(hp.use_tau))
 
 
-def _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur, rng, latitude_deg, spec_name, raw) -> SimResult:
+def _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur, rng, latitude_deg, spec_name, raw, tp) -> SimResult:
     psi = X[:, 5]
     c, s = np.cos(psi), np.sin(psi)
     N_dot = np.gradient(X[:, 0], t)
@@ -207,8 +208,8 @@ def _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur, rng, latitude_de
     }
     lines = render_lines(builtin_spec(spec_name), fields, T0_UNIX + t)
     vals = {a: TAU[:, i] for i, a in enumerate(TAU_NAMES)}
-    vals.update({f"thrust_{i + 1}": U[:, i] for i in range(U.shape[1])})
-    vals.update({f"freq_{i + 1}": FREQ[:, i] for i in range(FREQ.shape[1])})
+    vals.update(dict(zip(signal_names(tp, "thrust"), U.T)))
+    vals.update(dict(zip(signal_names(tp, "freq"), FREQ.T)))
     vals["mode"] = DIAG[:, 0]
     vals.update({p: raw[:, i] for i, p in enumerate(PILOT)})
     vals["psi"] = MEAS[:, M_PSI]

@@ -18,7 +18,8 @@ from scipy.optimize import minimize
 from dpreplay.control.allocation import saturated
 from dpreplay.control.params import DP
 from dpreplay.sim.scenarios import plc_columns
-from dpreplay.sim.trials import PLC_SIGNALS, TRIALS, run_trial
+from dpreplay.model.thrusters import limits, signal_names
+from dpreplay.sim.trials import TRIALS, plc_signals, run_trial
 from dpreplay.tune import FitResult
 
 SCENARIOS = (("station_keeping_seabed", 120.0), ("heading_new", 90.0), ("forced_disturbance", 160.0))
@@ -49,9 +50,10 @@ def evaluate(ctrl, model, seed: int = 0, est=None) -> dict:
             pos.append(e[dp] if dp.any() else e)
         he = np.degrees(np.angle(np.exp(1j * (T.psi - T.psi_d).to_numpy())))
         head.append(he[T.t.to_numpy() > 10])
-        addr = plc_columns(PLC_SIGNALS)
-        thr = res.plc[[addr[s] for s in PLC_SIGNALS if s.startswith("thrust_")]].to_numpy() / 1000.0  # 6.4: x 1000
-        tau_max = float(model.thrusters.tau_max)
+        sig = plc_signals(model)
+        addr = plc_columns(sig)
+        thr = res.plc[[addr[s] for s in signal_names(model.thrusters, "thrust")]].to_numpy() / 1000.0  # 6.4: x 1000
+        tau_max = limits(model.thrusters)
         effort.append(np.mean(np.sum((thr / tau_max) ** 2, axis=1)))
         sat.append(np.mean(np.any(saturated(thr, tau_max), axis=1)))
         if name == "forced_disturbance":
@@ -79,7 +81,7 @@ def _cost(terms: dict) -> float:
             + WEIGHTS["recovery"] * (terms.get("disturbance_recovery_s", 0.0) / 30.0) ** 2)
 
 
-def loop_terms(out, tau_max: float) -> dict:
+def loop_terms(out, tau_max) -> dict:
     """The cost terms of one closed-loop run (``sim.closed_loop`` outputs) from its
     truth: horizontal distance from the setpoint in DP, heading error where the
     heading is held (after 10 s), effort and saturation of the thrusters."""
@@ -109,7 +111,7 @@ def fit_controller_on_dives(base, runs: list, model, est, seed: int = 0, maxfev:
     from dpreplay.whatif import Settings, fly, forcing
 
     dives = [(forcing(r, est, model), resolution_of(r)) for r in runs]
-    tau_max = float(model.thrusters.tau_max)
+    tau_max = limits(model.thrusters)
 
     def evaluate_dives(ctrl) -> dict:
         per = [loop_terms(fly(f, Settings(est, ctrl, model), seed, 0, res), tau_max) for f, res in dives]
