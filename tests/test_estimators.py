@@ -639,6 +639,10 @@ pqr = rng.normal(0, 0.01, (n, 3))
 out["ext"] = plant_disturbance(XH, XV, inputs.phi.to_numpy(), inputs.theta.to_numpy(), inputs.psi.to_numpy(), pqr,
                                rng.normal(0, 0.01, (n, 3)), rng.normal(0, 50, (n, 6)), horizontal_model(model, "corrected"),
                                vertical_model(model, "corrected"), pack(model))
+from dpreplay.model.thrusters import freq_from_thrust
+_, rex = replay_settings(sets=['vehicle.name="rexrov2"'])
+out["map_table"] = freq_from_thrust(np.linspace(-1600.0, 1600.0, 41), rex.thrusters)
+out["map_sine"] = freq_from_thrust(np.linspace(-2000.0, 2000.0, 41), model.thrusters)
 np.savez(sys.argv[1], **out)
 """
     res = {}

@@ -56,6 +56,22 @@ def test_configuration_matrix_from_the_thrusters_positions_is_3_31_with_l5_proje
     assert np.array_equal(configuration_matrix(printed), PRINTED_T)  # a matrix given as it is
 
 
+def test_the_thruster_map_kernel_against_its_formulas():
+    """One compiled map for the allocation and the tables: eq. 3.29 for the sine map,
+    odd linear interpolation for a table (RexROV 2: F = k w|w|, so f grows as sqrt F),
+    clipped at the vehicle's limit."""
+    from dpreplay.config import replay_settings
+
+    _, rex = replay_settings(sets=['vehicle.name="rexrov2"'])
+    F = np.linspace(-1700.0, 1700.0, 69)
+    k = 0.026546960744430276
+    f = freq_from_thrust(F, rex.thrusters)
+    Fc = np.clip(F, -1540, 1540)
+    assert np.allclose(f, np.sign(Fc) * np.sqrt(np.abs(Fc) / k) / (2 * np.pi), atol=0.08)  # the table's chords
+    _, merlin = replay_settings()
+    assert np.allclose(freq_from_thrust(F, merlin.thrusters), 83.0 * np.sin(0.0007909 * F))
+
+
 def test_the_second_vehicle_file_gives_its_published_allocation_matrix():
     """The six-thruster RexROV 2 file: T from its thrusters' poses equals the TAM the
     UUV Simulator package publishes (rexrov2_control/config/TAM.yaml, ROS axes),

@@ -68,14 +68,12 @@ def alloc_setup(model, ctrl) -> AllocSetup:
     """Thrust allocation (3.31-3.34) of the vehicle's thrusters with the control
     config's availability and weights, and its thruster map, for ``allocate_step``
     (replay, the closed-loop simulation and whatif alike)."""
-    from dpreplay.model.thrusters import configuration_matrix, limits
+    from dpreplay.model.thrusters import configuration_matrix, limits, map_args
 
     tp = model.thrusters
     T = configuration_matrix(tp)
     Tp = pseudo_inverse(T, *mask_and_weights(ctrl.available, ctrl.weights, T.shape[1]))
-    tab_F = np.array(tp.table_thrust if tp.map == "table" else (0.0, 1.0))
-    tab_f = np.array(tp.table_freq if tp.map == "table" else (0.0, 1.0))
-    return AllocSetup(Tp, T, limits(tp), 0 if tp.map == "sine" else 1, float(tp.map_a), float(tp.map_b), tab_F, tab_f)
+    return AllocSetup(Tp, T, limits(tp), *map_args(tp))
 
 
 def allocate(tau: np.ndarray, T: np.ndarray, tau_max, available=None, weights=None) -> Allocation:

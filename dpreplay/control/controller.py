@@ -21,6 +21,7 @@ from dpreplay.control.reference import velocity_reference_step
 from dpreplay.control.params import AUTO_ATTITUDE_DEPTH, AUTO_DEPTH, AUTO_HEADING, DP, SLICES
 from dpreplay.model.dynamics import _M, damping, restoring
 from dpreplay.model.kinematics import heading_error
+from dpreplay.model.thrusters import map_freq
 
 KP_ETA, KI_ETA, KD_ETA = SLICES["Kp_eta"][0], SLICES["Ki_eta"][0], SLICES["Kd_eta"][0]
 KP_NU, KI_NU = SLICES["Kp_nu"][0], SLICES["Ki_nu"][0]
@@ -213,10 +214,7 @@ def allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, u, 
     scale = 1.0 / ratio if ratio > 1.0 else 1.0  # eq. 3.36
     for i in range(r):
         u[i] *= scale
-        if map_kind == 0:
-            freq[i] = map_a * np.sin(map_b * u[i])  # eq. 3.37
-        else:
-            freq[i] = np.sign(u[i]) * np.interp(abs(u[i]), tab_F, tab_f)
+        freq[i] = map_freq(u[i], map_kind, map_a, map_b, tab_F, tab_f)  # eq. 3.37
     for k in range(6):
         s = 0.0
         for i in range(r):

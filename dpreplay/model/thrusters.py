@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from dpreplay.model.params import ThrusterParams
+
+SINE, TABLE = 0, 1  # map kinds as the compiled kernels take them
 
 
 def configuration_matrix(tp: ThrusterParams) -> np.ndarray:
@@ -39,13 +42,35 @@ def signal_names(tp: ThrusterParams, kind: str) -> list[str]:
     return [f"{kind}_{u.name}" for u in tp.units]
 
 
+@njit(cache=True, inline="always")
+def map_freq(F, kind, a, b, tab_F, tab_f):
+    """The thruster map of one command: frequency (Hz) for a thrust F (N), odd in F;
+    eq. 3.29 (``kind`` SINE) or the monotone table (TABLE). The allocation's kernel
+    and ``freq_from_thrust`` both call it."""
+    if kind == SINE:
+        return a * np.sin(b * F)  # eq. 3.29
+    return np.sign(F) * np.interp(abs(F), tab_F, tab_f)
+
+
+@njit(cache=True)
+def _map_freq_array(F, kind, a, b, tab_F, tab_f):
+    out = np.empty(F.shape[0])
+    for i in range(F.shape[0]):
+        out[i] = map_freq(F[i], kind, a, b, tab_F, tab_f)
+    return out
+
+
+def map_args(tp: ThrusterParams) -> tuple:
+    """(kind, a, b, table thrust, table frequency) of the vehicle's map, as ``map_freq`` takes them."""
+    table = tp.map == "table"
+    return (TABLE if table else SINE, float(tp.map_a), float(tp.map_b),
+            np.array(tp.table_thrust if table else (0.0, 1.0), float), np.array(tp.table_freq if table else (0.0, 1.0), float))
+
+
 def freq_from_thrust(F, tp: ThrusterParams):
-    """Frequency (Hz) for a thrust (N), odd in F: eq. 3.29 or the fitted table."""
+    """Frequency (Hz) for a thrust (N), clipped to the vehicle's tau_max (``map_freq``)."""
     F = np.clip(np.asarray(F, float), -tp.tau_max, tp.tau_max)
-    if tp.map == "table":
-        a = np.interp(np.abs(F), tp.table_thrust, tp.table_freq)
-        return np.sign(F) * a
-    return tp.map_a * np.sin(tp.map_b * F)  # eq. 3.29
+    return _map_freq_array(F.ravel(), *map_args(tp)).reshape(F.shape)
 
 
 def thrust_from_freq(f, tp: ThrusterParams):
