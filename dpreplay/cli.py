@@ -15,6 +15,7 @@ import numpy as np
 from dpreplay import __version__
 from dpreplay.bounds import Bound
 from dpreplay.errors import DpreplayError
+from dpreplay.text import figure as _fmt
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
@@ -635,9 +636,9 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
 
     The truth (position, velocity, current, forces) goes to LOG.truth.csv.
     """
-    from dpreplay.sim.scenarios import SCENARIOS as OPEN
-    from dpreplay.sim.trials import TRIALS
+    from dpreplay.sim.io import all_scenarios
 
+    SCENARIOS = all_scenarios()
     if fleet:
         if not output:
             raise click.UsageError("give -o DIR, the folder the fleet's dives go to")
@@ -649,14 +650,13 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
         from dpreplay.sim.io import FLEET_SCENARIOS, PlantDrift
 
         drift = PlantDrift(damping=damping_drift, **_thruster_loss(thruster_loss))
-        if scenario is not None and scenario not in {**OPEN, **TRIALS}:
+        if scenario is not None and scenario not in SCENARIOS:
             raise click.UsageError(f"unknown scenario '{scenario}' (see --list)")
         path = write_fleet(fleet, output, seed=seed, duration_s=duration or (None if scenario else 60.0), broken=not no_broken,
                            scenarios=(scenario,) if scenario else FLEET_SCENARIOS,
                            vehicles=tuple(f"rov-{chr(97 + i)}" for i in range(vehicles)), drift=drift)
         click.echo(_dumps({"manifest": path, "dives": fleet}) if as_json else f"wrote {fleet} dives and {path}")
         return
-    SCENARIOS = {**OPEN, **TRIALS}
     if list_ or scenario is None:
         for s in SCENARIOS.values():
             click.echo(f"{s.name:30s} {s.test}: {s.description}")
@@ -845,13 +845,6 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
         click.echo("dpreplay: the dive's own settings do not reproduce the dive: plant or forcing is off, "
                    "the candidate's figures are not to be trusted (see the report)", err=True)
         sys.exit(1)
-
-
-def _fmt(x, spec: str, scale: float = 1.0) -> str:
-    """A figure for the terminal; n/a for a value the diagnostics could not give (None, NaN)."""
-    if x is None or not np.isfinite(x):
-        return "n/a"
-    return format(scale * x, spec)
 
 
 def _print_diagnostics(d: dict) -> None:
@@ -1089,53 +1082,10 @@ def _read_csv(path):
 
 
 def _print_fit(res) -> None:
-    s = res.summary
-    if res.target == "damping":
-        for k, f in s["fits"].items():
-            if isinstance(f, dict) and "d_q" in f:
-                extra = f", R^2 {f['r2']:.4f}, RMSE {f['rmse_N']:.1f} N" if "r2" in f else ""
-                click.echo(f"  {k:24s} d = {f['d_q']:.1f} +- {f['d_q_std']:.1f}{extra}")
-        for ax, g in s.get("thrust_gain", {}).items():
-            if g.get("identifiable"):
-                click.echo(f"  {ax} thrust gain k = {g['k']:.3f} +- {g['k_std']:.3f} (1 = the thruster map is right)")
-        if s.get("per_run"):
-            click.echo("  per Run (its own fit; damping scale = fitted quadratic damping per the vehicle file's; "
-                       "z among the Runs, median and MAD):")
-            for p in s["per_run"]:
-                z = "n/a" if p["z"] is None else f"{p['z']:+.1f}"
-                click.echo(f"    Run {p['run'] + 1}: scale {_fmt(p['damping_scale'], '.3f')} +- "
-                           f"{_fmt(p['damping_scale_std'], '.3f')}, robust z {z}"
-                           + ("  DISAGREES" if p["disagrees"] else ""))
-    elif res.target == "thruster":
-        fit = s["fits"].get("positive") or s["fits"]["negative"]
-        click.echo(f"  fitted F = {fit['k']:.4f} (|f| - {fit['f0']:.2f})^2: RMSE {s['fitted_map']['rmse_N']:.1f} N, "
-                   f"max {s['fitted_map']['max_abs_error_N']:.1f} N on {s['points']} points")
-        click.echo(f"  thesis sine map (3.29):  RMSE {s['sine_map']['rmse_N']:.1f} N, max {s['sine_map']['max_abs_error_N']:.1f} N")
-    elif res.target == "ekf":
-        for f in ("horizontal", "vertical"):
-            for k, p in s[f]["params"].items():
-                if p.get("bound_only"):
-                    click.echo(f"  {f:10s} {k:16s} {p['value']:.3g} (flat: the data say only that it is this small or smaller)")
-                    continue
-                sd = f"x/ {10 ** p['log10_std']:.2f}" if p["log10_std"] is not None and p["log10_std"] < 3 else "flat"
-                click.echo(f"  {f:10s} {k:16s} {p['value']:.3g} ({sd}){'' if p['identifiable'] else '  NOT IDENTIFIABLE'}")
-        for k in s["nis_before"]:
-            b, a = s["nis_before"][k], s["nis_after"].get(k, {})
-            click.echo(f"  NIS {k:12s} mean/dof {b['nis_mean'] / b['dof']:.2f} -> {a.get('nis_mean', float('nan')) / b['dof']:.2f}, "
-                       f"outside 95%: {100 * b['nis_outside_share']:.1f}% -> {100 * a.get('nis_outside_share', float('nan')):.1f}%")
-        if "holdout" in s:
-            h = s["holdout"]
-            click.echo(f"  held-out Runs: NLL/update {h['nll_per_update_before']:.3f} -> {h['nll_per_update_after']:.3f}")
-    elif res.target == "controller":
-        b, a = s["before"], s["after"]
-        click.echo(f"  Lambda {s['lambda_before']} -> {s['lambda_after']}")
-        if "source" in s:
-            click.echo(f"  flown on {s['source']}, {s['dives']} dive(s)")
-        for k in ("position_rms_m", "heading_rms_deg", "disturbance_recovery_s", "effort", "saturation_share", "cost"):
-            if k in b:
-                click.echo(f"  {k:24s} {b[k]:.4g} -> {a[k]:.4g}")
-    for w in res.warnings:
-        click.echo(f"  warning: {w}")
+    from dpreplay.tune import fit_lines
+
+    for line in fit_lines(res):
+        click.echo(line)
 
 
 @main.command(context_settings=CONTEXT)
@@ -1278,42 +1228,24 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
     import pandas as pd
 
     from dpreplay.config import control_settings, replay_settings
-    from dpreplay.control.capability import capability as cap
     from dpreplay.io.files import atomic_output
     from dpreplay.io.mcapio import load_run
-    from dpreplay.replay import replay as do_replay
-    from dpreplay.report.results import results_html, summary
+    from dpreplay.report.results import ResultsJob
 
     plan = _plan(plan_file)
     if test_id and plan.find(test_id) is None:
         raise click.UsageError(f"--test {test_id}: not in the plan ({', '.join(t.id for t in plan.tests)})")
-    cfg, model = replay_settings()
-    ctrl = control_settings()
+    compare = ((os.path.basename(compare_cfg), *replay_settings([compare_cfg]), control_settings([compare_cfg]))
+               if compare_cfg else None)
+    job = ResultsJob([lambda p=p: _load(p, load_run, raw=False) for p in runs], [os.path.basename(p) for p in runs],
+                     plan, test_id, (*replay_settings(), control_settings()), compare,
+                     [pd.read_csv(t) for t in truths] if truths else None)
     show = sys.stderr.isatty() and json_out != "-"
-    names = [os.path.basename(p) for p in runs]
-
-    def loaded_run(p):
-        r = _load(p, load_run, raw=False)
-        return r if "estimates" in r.streams else do_replay(r, cfg, model, control=ctrl)
-    c2 = replay_settings([compare_cfg]) if compare_cfg else None
-    done = {}  # the stages, in order; each a step of the bar
-    stages = [(f"loading and replaying {n}", lambda p=p: done.setdefault("loaded", []).append(loaded_run(p)))
-              for n, p in zip(names, runs)]
-    if c2:
-        stages += [(f"replaying {n} with {os.path.basename(compare_cfg)}",
-                    lambda i=i: done.setdefault("compares", []).append(
-                        do_replay(done["loaded"][i], *c2, control=control_settings([compare_cfg]))))
-                   for i, n in enumerate(names)]
-    stages += [("judging against the plan", lambda: done.update(summ=summary(done["loaded"], names, plan, test_id))),
-               ("DP capability", lambda: done.update(cap={"all thrusters": cap(model, 180)})),
-               ("figures and page", lambda: done.update(html=results_html(
-                   done["loaded"], names, plan, done["summ"], done["cap"], done.get("compares"),
-                   [pd.read_csv(t) for t in truths] if truths else None)))]
-    with click.progressbar(stages, label="report", file=sys.stderr, hidden=not show,
+    with click.progressbar(job.stages, label="report", file=sys.stderr, hidden=not show,
                            item_show_func=lambda st: st[0] if st else "") as bar:
         for _label, step in bar:
             step()
-    summ, html = done["summ"], done["html"]
+    summ, html = job.summary, job.html
     with atomic_output(output) as fh:
         fh.write(html.encode())
     if json_out:

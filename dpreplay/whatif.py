@@ -264,7 +264,9 @@ def counterfactual_run(dive: Run, f: Forcing, out, s: Settings, meta: dict) -> R
     from dpreplay.signals import Invalid
     from dpreplay.sim.closed_loop import M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA, M_UBT, M_UWT, M_VBT, M_VWT
 
-    X, NUD, MEAS, LOCK, XH, XV, STATE, TAU, U, FREQ, ACH, DIAG = out
+    from dpreplay.model.thrusters import signal_names
+
+    MEAS, LOCK, TAU, U, FREQ, DIAG = out.MEAS, out.LOCK, out.TAU, out.U, out.FREQ, out.DIAG
     nav = pd.DataFrame({"t": f.t, "psi": MEAS[:, M_PSI], "theta": MEAS[:, M_THETA], "phi": MEAS[:, M_PHI],
                         "p": MEAS[:, M_P], "q": MEAS[:, M_P + 1], "r": MEAS[:, M_P + 2], "depth": MEAS[:, M_DEPTH],
                         "u_bt": MEAS[:, M_UBT], "v_bt": MEAS[:, M_VBT], "u_wt": MEAS[:, M_UWT], "v_wt": MEAS[:, M_VWT],
@@ -272,8 +274,8 @@ def counterfactual_run(dive: Run, f: Forcing, out, s: Settings, meta: dict) -> R
     nav_flags = pd.DataFrame({c: np.where(np.isnan(nav[c].to_numpy()), int(Invalid.NOT_MEASURED), 0).astype(np.int8)
                               for c in ("u_bt", "v_bt", "altitude")})
     plc = {"t": f.t, **{f"tau_{d}": TAU[:, i] for i, d in enumerate("XYZKMN")}}
-    plc.update({f"thrust_{i + 1}": U[:, i] for i in range(U.shape[1])})
-    plc.update({f"freq_{i + 1}": FREQ[:, i] for i in range(U.shape[1])})
+    plc.update(dict(zip(signal_names(s.model.thrusters, "thrust"), U.T)))
+    plc.update(dict(zip(signal_names(s.model.thrusters, "freq"), FREQ.T)))
     plc["mode"] = DIAG[:, 0].astype(np.int64)
     plc.update({c: f.raw[:, i] for i, c in enumerate(PILOT)})
     res = dive.meta.get("stream_meta", {}).get(dive.primary or "", {}).get("resolution") or {}

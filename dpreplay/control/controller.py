@@ -20,7 +20,7 @@ from numba import njit
 from dpreplay.control.reference import velocity_reference_step
 from dpreplay.control.params import AUTO_ATTITUDE_DEPTH, AUTO_DEPTH, AUTO_HEADING, DP, SLICES
 from dpreplay.model.dynamics import _M, damping, restoring
-from dpreplay.model.kinematics import heading_error
+from dpreplay.model.kinematics import heading_error, to_level, to_ned
 from dpreplay.model.thrusters import map_freq
 
 KP_ETA, KI_ETA, KD_ETA = SLICES["Kp_eta"][0], SLICES["Ki_eta"][0], SLICES["Kd_eta"][0]
@@ -252,14 +252,13 @@ def controller_inputs(xh, xv, phi, theta, psi, pqr, eta, eta_dot, nu, nu_c):
     c, s = np.cos(psi), np.sin(psi)
     cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
     eta[0], eta[1], eta[2], eta[3], eta[4], eta[5] = xh[0], xh[2], xv[0], phi, theta, psi
-    eta_dot[0] = c * xh[1] - s * xh[3]  # 6.1
-    eta_dot[1] = s * xh[1] + c * xh[3]
+    eta_dot[0], eta_dot[1] = to_ned(c, s, xh[1], xh[3])  # 6.1
     eta_dot[2] = xv[1]
     tt = st / ct
     eta_dot[3] = pqr[0] + sf * tt * pqr[1] + cf * tt * pqr[2]  # T_Theta (5.1)
     eta_dot[4] = cf * pqr[1] - sf * pqr[2]
     eta_dot[5] = (sf * pqr[1] + cf * pqr[2]) / ct
-    uc, vc = c * xh[4] + s * xh[5], -s * xh[4] + c * xh[5]
+    uc, vc = to_level(c, s, xh[4], xh[5])
     for i, (a, b, d) in enumerate(((xh[1], xh[3], xv[1]), (uc, vc, 0.0))):
         out = nu if i == 0 else nu_c
         out[0] = ct * a - st * d  # (R_y(theta) R_x(phi))^T [level frame]

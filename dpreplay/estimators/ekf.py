@@ -47,7 +47,7 @@ from numba import njit
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
 from dpreplay.estimators.kalman import KERNEL, innovation_stats, joseph_update, propagate_P
 from dpreplay.model.dynamics import damping_axis, damping_axis_slope
-from dpreplay.model.kinematics import wrap_pi
+from dpreplay.model.kinematics import to_level, to_ned, wrap_pi
 
 NX_H, NZ_H, NX_V, NZ_V = HORIZONTAL.nx, HORIZONTAL.nz, VERTICAL.nx, VERTICAL.nz
 NG = 2  # measurement groups per filter
@@ -197,16 +197,15 @@ def f_horizontal(x, psi, r, tau_x, tau_y, m, out):
     """x_dot = f(x) + B u of 6.1.1 (the variant is in the model m, ``params.HModel``)."""
     c, s = np.cos(psi), np.sin(psi)
     u, v, Nc, Ec, bX, bY = x[1], x[3], x[4], x[5], x[6], x[7]
-    uc, vc = c * Nc + s * Ec, -s * Nc + c * Ec  # R_z^T [N_c, E_c]
+    uc, vc = to_level(c, s, Nc, Ec)
     if m.relative > 0.0:  # corrected: damping on relative velocity (3.12)
         dX = damping_axis(u - uc, m.X_u, m.X_uu, m.X_uu_neg)
         dY = damping_axis(v - vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
     else:  # as printed in 6.3
         dX = damping_axis(u, m.X_u, m.X_uu, m.X_uu_neg) - damping_axis(uc, m.X_u, m.X_uu, m.X_uu_neg)
         dY = damping_axis(v, m.Y_v, m.Y_vv, m.Y_vv_neg) - damping_axis(vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
-    out[0] = c * u - s * v  # 6.1
+    out[0], out[2] = to_ned(c, s, u, v)  # 6.1
     out[1] = (-dX + bX) / m.m_u + tau_x / m.m_in + m.coupling * r * v  # 6.3
-    out[2] = s * u + c * v
     out[3] = (-dY + bY) / m.m_v + tau_y / m.m_in - m.coupling * r * u
     for i in range(4, 8):
         out[i] = 0.0
@@ -217,7 +216,7 @@ def jac_horizontal(x, psi, r, m, F):
     """df/dx of ``f_horizontal`` (the continuous Jacobian; Phi = I + h F, eq. 5.6)."""
     c, s = np.cos(psi), np.sin(psi)
     u, v, Nc, Ec = x[1], x[3], x[4], x[5]
-    uc, vc = c * Nc + s * Ec, -s * Nc + c * Ec
+    uc, vc = to_level(c, s, Nc, Ec)
     for i in range(8):
         for j in range(8):
             F[i, j] = 0.0
@@ -252,8 +251,7 @@ def f_coast(x, psi, tau_c, out):
     c, s = np.cos(psi), np.sin(psi)
     for i in range(8):
         out[i] = 0.0
-    out[0] = c * x[1] - s * x[3]
-    out[2] = s * x[1] + c * x[3]
+    out[0], out[2] = to_ned(c, s, x[1], x[3])
     out[1] = -x[1] / tau_c
     out[3] = -x[3] / tau_c
 
@@ -562,7 +560,7 @@ def equilibrium_bias(x, psi, tau_x, tau_y, m):
     with r = 0): what a velocity reset leaves behind, so the model carries the
     measured velocity instead of a stale force."""
     c, s = np.cos(psi), np.sin(psi)
-    uc, vc = c * x[4] + s * x[5], -s * x[4] + c * x[5]
+    uc, vc = to_level(c, s, x[4], x[5])
     if m.relative > 0.0:
         dX = damping_axis(x[1] - uc, m.X_u, m.X_uu, m.X_uu_neg)
         dY = damping_axis(x[3] - vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
@@ -636,8 +634,9 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
         if h > o.gap_s:
             c, s = np.cos(rec.psi_prev), np.sin(rec.psi_prev)
             dist = o.coast_tau_s * (1.0 - np.exp(-h / o.coast_tau_s))  # a Gauss-Markov velocity's travel
-            x[0] += (c * x[1] - s * x[3]) * dist
-            x[2] += (s * x[1] + c * x[3]) * dist
+            dN, dE = to_ned(c, s, x[1], x[3])
+            x[0] += dN * dist
+            x[2] += dE * dist
             _restart(x, P, o, h)
             P[0, 0] += o.coast_q_pos * h
             P[2, 2] += o.coast_q_pos * h
@@ -674,8 +673,9 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
         c, s = np.cos(psi), np.sin(psi)
         du = row.innov[0] if zok[0] else 0.0
         dv = row.innov[1] if zok[1] else 0.0
-        rec.debt[0] += (c * du - s * dv) * h_bt
-        rec.debt[1] += (s * du + c * dv) * h_bt
+        dN, dE = to_ned(c, s, du, dv)
+        rec.debt[0] += dN * h_bt
+        rec.debt[1] += dE * h_bt
         rec.rej_n += 1
         rec.rej_mean[0] += (du - rec.rej_mean[0]) / rec.rej_n
         rec.rej_mean[1] += (dv - rec.rej_mean[1]) / rec.rej_n

@@ -52,6 +52,19 @@ def R_z(psi: float) -> np.ndarray:
     return out
 
 
+@njit(cache=True, inline="always")
+def to_ned(c: float, s: float, a: float, b: float) -> tuple:
+    """R_z(psi) [a, b] with c, s = cos psi, sin psi: body-seabed to NED (eq. 3.9, 6.1).
+    The one horizontal rotation of the compiled kernels (filters, controller, closed loop)."""
+    return c * a - s * b, s * a + c * b
+
+
+@njit(cache=True, inline="always")
+def to_level(c: float, s: float, n: float, e: float) -> tuple:
+    """R_z(psi)^T [n, e]: NED to the body-seabed frame."""
+    return c * n + s * e, -s * n + c * e
+
+
 @njit(cache=True)
 def wrap_pi(a: float) -> float:
     """Angle in (-pi, pi]."""

@@ -127,3 +127,43 @@ def results_html(runs, names, plan, summ: dict, capability=None, compares=None, 
         body.append("<h2 id=\"capability\">DP capability</h2>" + fig_tag(F.capability_polar(capability),
                     "largest current the thrusters can hold against (app. E)"))
     return page(f"dpreplay results: {plan.title}", body)
+
+
+class ResultsJob:
+    """The results report as stages, each (label, step) so a progress bar can show
+    them: every Run obtained (``sources``: Runs, or callables that load one) and
+    replayed with ``settings`` (cfg, model, ctrl) if it was not; every Run replayed
+    again with ``compare`` ((label, cfg, model, ctrl)) when given; the verdicts
+    against the plan; the DP capability; the figures and the page. ``run()`` does
+    them all; afterwards ``summary`` and ``html`` hold the answer."""
+
+    def __init__(self, sources: list, names: list, plan, test_id, settings: tuple, compare: tuple | None = None,
+                 truths: list | None = None):
+        from dpreplay.control.capability import capability
+        from dpreplay.replay import replay
+
+        cfg, model, ctrl = settings
+        self.runs, self.compares, self.summary, self.html = [], [], None, None
+
+        def get(src):
+            r = src() if callable(src) else src
+            self.runs.append(r if "estimates" in r.streams else replay(r, cfg, model, control=ctrl))
+
+        def again(i):
+            self.compares.append(replay(self.runs[i], compare[1], compare[2], control=compare[3]))
+
+        def judge():
+            self.summary = summary(self.runs, names, plan, test_id)
+
+        def page_():
+            cap = {"all thrusters": capability(model, 180)}
+            self.html = results_html(self.runs, names, plan, self.summary, cap, self.compares or None, truths)
+        self.stages = [(f"loading and replaying {n}", lambda s=s: get(s)) for n, s in zip(names, sources)]
+        if compare:
+            self.stages += [(f"replaying {n} with {compare[0]}", lambda i=i: again(i)) for i, n in enumerate(names)]
+        self.stages += [("judging against the plan", judge), ("DP capability and figures", page_)]
+
+    def run(self) -> tuple[dict, str]:
+        for _, step in self.stages:
+            step()
+        return self.summary, self.html

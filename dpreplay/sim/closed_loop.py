@@ -13,12 +13,16 @@ from dpreplay.control.controller import N_DIAG, allocate_step, controller_inputs
 from dpreplay.estimators.ekf import NX_H, NX_V, horizontal_step, new_memory, new_state_h, new_state_v, vertical_step
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED, dvl_step, lock_memory
 from dpreplay.model.dynamics import rk4_step
+from dpreplay.model.kinematics import to_level
 
 #: the estimators flown in the loop: models and options of both filters (``params``; the options
 #: as ``ekf.options_record``), the DVL logic's limits (``lock.LockOptions``), whether water track
 #: and the commanded force are used
+#: what a closed-loop run gives, per plant step (X: plant state [eta, nu], NUD: nu_dot, LOCK: bottom lock)
+#: and per DP cycle (MEAS: sensor readings, XH, XV: the filters' states, STATE: DVL logic, TAU, U, FREQ, ACH:
+#: the command, thrust, frequency and achieved force, DIAG: mode and setpoints, ``controller.N_DIAG``)
+LoopOutput = namedtuple("LoopOutput", ["X", "NUD", "MEAS", "LOCK", "XH", "XV", "STATE", "TAU", "U", "FREQ", "ACH", "DIAG"])
 EstimatorSetup = namedtuple("EstimatorSetup", ["hm", "ho", "vm", "vo", "lock", "wt_on", "tau_on"])
-#: thrust allocation and thruster map for ``allocate_step``
 
 # measurement columns (SI) of the in-loop sensors
 M_PSI, M_PHI, M_THETA, M_P, M_Q, M_R, M_DEPTH, M_UBT, M_VBT, M_UWT, M_VWT, M_ALT = range(12)
@@ -77,7 +81,7 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
         # body velocity -> NED (first two rows of R_b^n) -> body-seabed frame
         Nd = c * ct * x[6] + (-s * cf + c * st * sf) * x[7] + (s * sf + c * cf * st) * x[8]
         Ed = s * ct * x[6] + (c * cf + sf * st * s) * x[7] + (-c * sf + st * s * cf) * x[8]
-        us, vs = c * Nd + s * Ed, -s * Nd + c * Ed
+        us, vs = to_level(c, s, Nd, Ed)
         cur = current[k * sub]
         ucs, vcs = c * cur[0] + s * cur[1], -s * cur[0] + c * cur[1]
         alt = seabed[k] - x[2]
@@ -139,4 +143,4 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
             f[4] += wave[2] * att * np.cos(ph)
             x = rk4_step(x, current[kk], f, p_plant, dt_sim)
         NUD[k] = (x[6:] - X[k, 6:]) / h
-    return X, NUD, MEAS, LOCK, XH, XV, STATE, TAU, U, FREQ, ACH, DIAG
+    return LoopOutput(X, NUD, MEAS, LOCK, XH, XV, STATE, TAU, U, FREQ, ACH, DIAG)

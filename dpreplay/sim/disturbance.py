@@ -20,6 +20,7 @@ from numba import njit
 
 from dpreplay.estimators.ekf import f_horizontal, f_vertical
 from dpreplay.model.dynamics import hydro_force, mass
+from dpreplay.model.kinematics import to_level
 
 
 @njit(cache=True)
@@ -39,7 +40,7 @@ def plant_disturbance(XH, XV, phi, theta, psi, pqr, pqr_dot, tau, hm, vm, p):
         eta[0], eta[1], eta[2], eta[3], eta[4], eta[5] = XH[k, 0], XH[k, 2], XV[k, 0], phi[k], theta[k], psi[k]
         nu[0], nu[1], nu[2] = XH[k, 1], XH[k, 3], XV[k, 1]  # body-seabed ~ body at small roll and pitch
         nu[3], nu[4], nu[5] = pqr[k, 0], pqr[k, 1], pqr[k, 2]
-        nu_c[0], nu_c[1] = c * XH[k, 4] + s * XH[k, 5], -s * XH[k, 4] + c * XH[k, 5]  # R_z^T [N_c, E_c]
+        nu_c[0], nu_c[1] = to_level(c, s, XH[k, 4], XH[k, 5])  # R_z^T [N_c, E_c]
         F = hydro_force(eta, nu, nu_c, p)
         out[k, 0] = mass(p, 0, 0) * xd[1] - tau[k, 0] - F[0]
         out[k, 1] = mass(p, 1, 1) * xd[3] - tau[k, 1] - F[1]

@@ -93,6 +93,15 @@ class PlantDrift:
         return g
 
 
+def all_scenarios() -> dict:
+    """Every scenario ``simulate`` knows by name: the open-loop ones (flown on the
+    true state) and the ch. 8 trials (closed loop)."""
+    from dpreplay.sim.scenarios import SCENARIOS
+    from dpreplay.sim.trials import TRIALS
+
+    return {**SCENARIOS, **TRIALS}
+
+
 def write_fleet(n: int, outdir: str, *, seed: int, duration_s: float | None = 60.0, broken: bool = True,
                 start_date: str = "2026-01-05", scenarios=FLEET_SCENARIOS, vehicles=("rov-a", "rov-b"),
                 drift: PlantDrift = PlantDrift(), prefix: str = "dive") -> str:
@@ -105,10 +114,8 @@ def write_fleet(n: int, outdir: str, *, seed: int, duration_s: float | None = 60
 
     from dpreplay.config import _toml_value, replay_settings
     from dpreplay.model.thrusters import configuration_matrix
-    from dpreplay.sim.scenarios import SCENARIOS
-    from dpreplay.sim.trials import TRIALS
 
-    every = {**SCENARIOS, **TRIALS}
+    every = all_scenarios()
     _, model = replay_settings()
     lines = ["# a simulated fleet (dpreplay simulate --fleet): one [[dive]] per dive folder", ""]
     day0 = pd.Timestamp(start_date)

@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit
 
 from dpreplay.model.dynamics import nu_dot, rk4_step
-from dpreplay.model.kinematics import wrap_pi
+from dpreplay.model.kinematics import to_level, wrap_pi
 from dpreplay.model.params import VehicleModel
 
 
@@ -38,7 +38,8 @@ def _pilot(x, ref, integ, kp, kd, ki, lim, dt):
     """tau (6) from the true state x = [eta, nu] and ref = [N, E, D, psi]."""
     c, s = np.cos(x[5]), np.sin(x[5])
     eN, eE = ref[0] - x[0], ref[1] - x[1]
-    e = np.array([c * eN + s * eE, -s * eN + c * eE, ref[2] - x[2], wrap_pi(ref[3] - x[5])])
+    eu, ev = to_level(c, s, eN, eE)
+    e = np.array([eu, ev, ref[2] - x[2], wrap_pi(ref[3] - x[5])])
     vel = np.array([x[6], x[7], x[8], x[11]])
     tau = np.zeros(6)
     axis = (0, 1, 2, 5)

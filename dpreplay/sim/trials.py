@@ -155,9 +155,8 @@ def run_trial(tr: Trial, model: VehicleModel, seed: int = 0, rate_hz: float = 10
         lost, noise, np.full(n, float(tr.seabed_depth)), np.array([sm.altitude_min, sm.altitude_max]), pack(plant), pack(model),
         pack_control(ctrl), initial_memory(ctrl), estimator_setup(est, model, spec_name),
         alloc_setup(model, ctrl), gain)
-    X, NUD, MEAS, LOCK, XH, XV, STATE, TAU, U, FREQ, ACH, DIAG = out
-    return _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur[::sub], rng, latitude_deg, spec_name,
-                   _pilot_arrays(tr, t), model.thrusters)
+    return _result(tr, t, out.X, out.NUD, out.MEAS, out.LOCK, out.TAU, out.U, out.FREQ, out.DIAG, cur[::sub], rng,
+                   latitude_deg, spec_name, _pilot_arrays(tr, t), model.thrusters)
 
 
 def estimator_setup(est: EstimatorConfig, model: VehicleModel, spec_name: str = "ikm1",

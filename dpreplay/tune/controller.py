@@ -87,7 +87,7 @@ def loop_terms(out, tau_max) -> dict:
     heading is held (after 10 s), effort and saturation of the thrusters."""
     from dpreplay.control.params import DP, HOLDS_HEADING
 
-    X, U, DIAG = out[0], out[8], out[11]
+    X, U, DIAG = out.X, out.U, out.DIAG
     mode = DIAG[:, 0].astype(int)
     dp = mode == DP
     e = np.hypot(X[:, 0] - DIAG[:, 1], X[:, 1] - DIAG[:, 2])
