@@ -204,7 +204,7 @@ def forcing(run: Run, est, plant) -> Forcing:
     win = int(round(MOMENT_LOW_PASS_S / h))
     pqr_dot = np.column_stack([low_pass(rate_of(tg, pqr[:, i]), win) for i in range(3)])
     ext = plant_disturbance(XH, XV, ang["phi"], ang["theta"], ang["psi"], pqr, pqr_dot, tau,
-                            horizontal_model(plant, est.variant), vertical_model(plant, est.variant), pack(plant))
+                            horizontal_model(plant, est.variant), vertical_model(plant, est.variant, est.vertical.phi_bias), pack(plant))
     for i in (3, 4, 5):
         ext[:, i] = low_pass(ext[:, i], win)
     ext = np.nan_to_num(ext)

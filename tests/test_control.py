@@ -60,6 +60,37 @@ def test_weights_shift_effort_between_thrusters(T):
     assert np.allclose(a1.achieved, tau) and abs(a1.tau_u[0, 4]) < abs(a0.tau_u[0, 4])
 
 
+def test_the_compiled_allocation_step_equals_the_array_allocation():
+    """replay and the closed loop run ``allocate_step`` (compiled, one cycle); the
+    tests and capability use ``allocate`` (numpy, many at once): the same forces,
+    scale, achieved force and saturation, feasible or not, on both vehicles, with a
+    failed thruster and with per-thruster limits."""
+    from dataclasses import replace
+
+    from dpreplay.control.allocation import alloc_setup, saturated
+    from dpreplay.control.controller import allocate_step
+    from dpreplay.model.thrusters import freq_from_thrust
+
+    rng = np.random.default_rng(11)
+    for sets in ([], ['vehicle.name="rexrov2"']):
+        _, model = replay_settings(sets=sets)
+        r = len(model.thrusters.units)
+        units = tuple(replace(u, tau_max=900.0 + 100.0 * i) for i, u in enumerate(model.thrusters.units))
+        for m, ctrl in ((model, ControlConfig()), (model, ControlConfig(available=(False,) + (True,) * (r - 1))),
+                        (replace(model, thrusters=replace(model.thrusters, units=units)), ControlConfig())):
+            al = alloc_setup(m, ctrl)
+            tau = rng.normal(0, 1500, (40, 6)) * np.array([1, 1, 1, 0.1, 0.1, 0.5])
+            ref = allocate(tau, al.T, al.tau_max, np.array(ctrl.available or [True] * r, bool))
+            for k in range(len(tau)):
+                u, f, ach = np.zeros(r), np.zeros(r), np.zeros(6)
+                scale = allocate_step(tau[k], *al, u, f, ach)
+                assert np.allclose(u, ref.tau_u[k], atol=1e-9) and scale == pytest.approx(ref.scale[k])
+                assert np.allclose(ach, ref.achieved[k], atol=1e-9)
+                assert (saturated(u, al.tau_max) == ref.saturated[k]).all()
+                assert np.allclose(f, freq_from_thrust(u, m.thrusters), atol=1e-12)
+            assert (ref.scale < 1).any() and (ref.scale == 1).any()  # both cases were met
+
+
 @pytest.mark.parametrize("zeta", [1.0, 0.7])
 def test_reference_model_step_matches_the_analytic_second_order_response(zeta):
     h, w = 0.001, 0.5

@@ -326,6 +326,27 @@ def test_vertical_filter_tracks_a_constant_descent(merlin):
     assert out.x[0, 0] == pytest.approx(z[0, 0], abs=1e-3)  # the first depth initialises the state
 
 
+def test_the_printed_vertical_phi_cannot_estimate_the_bias(merlin):
+    """A constant descent at 0.25 m/s with no tau_Z is held by a bias b_Z against the
+    damping (Z_ww 0.25^2 = 158 N). With Phi(2,4) = h/m the filter finds it; with the
+    0 that 6.1.3 prints there (phi_bias false) the bias gets no gain and stays at its
+    start value, and the damping pulls the estimated depth rate short of the true one."""
+    n = 3000
+    t = np.arange(n) * 0.1
+    rng = np.random.default_rng(5)
+    D = 5 + 0.25 * t
+    z = np.column_stack([D + rng.normal(0, 0.01, n), np.zeros(n)])
+    zok = np.column_stack([np.ones(n, bool), np.zeros(n, bool)])
+    cfg = EstimatorConfig()
+    runs = {pb: vertical_filter(t, np.where(zok, z, 0), zok, np.zeros(n), vertical_model(merlin, "corrected", pb),
+                                _opts(VERTICAL, cfg), False)[0] for pb in (True, False)}
+    drag = merlin.D_q[2] * 0.25 ** 2
+    assert runs[True].x[-1, 3] == pytest.approx(drag, rel=0.2)
+    assert runs[False].x[:, 3].max() == runs[False].x[:, 3].min() == 0.0
+    assert runs[True].x[-1, 1] == pytest.approx(0.25, abs=0.005)
+    assert runs[False].x[-1, 1] < 0.24  # 0.22 here: the unmodelled drag is taken out of the rate
+
+
 # ------------------------------------------------------------------ gates
 def _station_keeping_log(seed, wt_noise, wt_bias=0.0, n=6000):
     """A vehicle wandering slowly about a point (10 Hz), heading constant; bottom

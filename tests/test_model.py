@@ -20,7 +20,7 @@ def merlin():
 def test_shipped_toml_holds_the_thesis_numbers(merlin):
     # 3.4 "System Inertia Matrix (including added mass)"
     assert np.allclose(np.diag(merlin.M)[:3], 3320.0)
-    assert merlin.M[3, 5] == merlin.M[5, 3] == -120.0 and merlin.M[4, 5] == 7.0
+    assert round(merlin.M[3, 5]) == round(merlin.M[5, 3]) == -120 and round(merlin.M[4, 5]) == 7  # app. B's to 3 decimals
     assert (merlin.M[3, 3], merlin.M[4, 4], merlin.M[5, 5]) == (1970.0, 3215.0, 3037.0)
     # app. C: C.1, C.2, C.3; rotations (X + Y) / 20 (3.23), printed 192 in 3.4
     assert merlin.D_q[0] == 1321.0 and merlin.D_q_neg[0] == 1221.0 and merlin.D_q[1] == 2525.0
@@ -54,6 +54,21 @@ def test_configuration_matrix_from_the_thrusters_positions_is_3_31_with_l5_proje
     assert np.allclose(configuration_matrix(ThrusterParams()), T, atol=1e-6)  # the arms of 3.3.2 give the same
     printed = replace(merlin.thrusters, matrix=tuple(map(tuple, PRINTED_T)))
     assert np.array_equal(configuration_matrix(printed), PRINTED_T)  # a matrix given as it is
+
+
+def test_the_products_of_inertia_keep_app_b_principal_moments(merlin):
+    """The vehicle file's products of inertia (app. B's, turned to SNAME as 3.4 turns
+    x-z and y-z) with app. B's moments about the CG give app. B's principal moments
+    (1806.195, 2900.234, 3065.331 kg m^2); flipping the sign of one product alone
+    does not (2900.286, 3065.286)."""
+    I = np.array([[1819.601608273, merlin.M[3, 4], merlin.M[3, 5]],
+                  [merlin.M[3, 4], 3064.990196615, merlin.M[4, 5]],
+                  [merlin.M[3, 5], merlin.M[4, 5], 2887.168166629]])
+    assert np.allclose(np.sort(np.linalg.eigvalsh(I)), [1806.195, 2900.234, 3065.331], atol=2e-3)
+    J = I.copy()
+    J[0, 1] = J[1, 0] = -I[0, 1]
+    assert not np.allclose(np.sort(np.linalg.eigvalsh(J)), [1806.195, 2900.234, 3065.331], atol=2e-2)
+    assert merlin.M[3, 5] == pytest.approx(-120.37) and merlin.M[4, 5] == pytest.approx(7.208)  # 3.4's -120, 7
 
 
 def test_the_thruster_map_kernel_against_its_formulas():

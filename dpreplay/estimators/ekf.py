@@ -296,7 +296,7 @@ def jac_vertical(x, m, F):
             F[i, j] = 0.0
     F[0, 1] = 1.0
     F[1, 1] = -damping_axis_slope(x[1], m.Z_w, m.Z_ww, m.Z_ww_neg) / m.m_w
-    F[1, 3] = 1.0 / m.m_w
+    F[1, 3] = m.phi_bias / m.m_w  # 6.1.3 prints 0 here (phi_bias 0)
     F[2, 1] = -1.0
 
 

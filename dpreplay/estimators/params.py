@@ -73,6 +73,9 @@ class VerticalParams:
     use_tau: bool = True
     q_bias_no_tau: float = 1e6  # N^2/s on b_Z when the Run has no tau_Z
     discretization: str = "taylor"
+    # Phi(2,4) = h / m: the bias drives the depth rate; false flies the printed 6.1.3 matrix, whose 0 there
+    # leaves b_Z unobservable (it keeps its start value)
+    phi_bias: bool = True
 
 
 @dataclass(frozen=True)
@@ -130,7 +133,7 @@ def default_config(variant: str) -> EstimatorConfig:
 HModel = namedtuple("HModel", ["m_u", "m_v", "m_in", "X_u", "X_uu", "X_uu_neg", "Y_v", "Y_vv", "Y_vv_neg",
                                "relative", "coupling"])
 #: the vertical model of 6.1.3
-VModel = namedtuple("VModel", ["m_w", "m_in", "Z_w", "Z_ww", "Z_ww_neg"])
+VModel = namedtuple("VModel", ["m_w", "m_in", "Z_w", "Z_ww", "Z_ww_neg", "phi_bias"])
 #: what a filter step needs besides the model (one per filter, built by ``step_options``)
 StepOptions = namedtuple("StepOptions", [
     "q", "r", "P0", "gate2", "readmit_s", "groups", "resets", "h_max", "gap_s", "taylor",
@@ -146,10 +149,12 @@ def horizontal_model(model: VehicleModel, variant: str) -> HModel:
                   model.D_l[1], model.D_q[1], model.D_q_neg[1], 1.0, 1.0)
 
 
-def vertical_model(model: VehicleModel, variant: str) -> VModel:
+def vertical_model(model: VehicleModel, variant: str, phi_bias: bool = True) -> VModel:
+    """``phi_bias`` False: Phi(2,4) = 0 as 6.1.3 prints it (``VerticalParams.phi_bias``)."""
+    pb = 1.0 if phi_bias else 0.0
     if variant == "as-flown":  # 6.1.3
-        return VModel(1.1 * model.m, model.m, 0.0, model.D_q[2], model.D_q[2])
-    return VModel(model.M[2, 2], model.M[2, 2], model.D_l[2], model.D_q[2], model.D_q_neg[2])
+        return VModel(1.1 * model.m, model.m, 0.0, model.D_q[2], model.D_q[2], pb)
+    return VModel(model.M[2, 2], model.M[2, 2], model.D_l[2], model.D_q[2], model.D_q_neg[2], pb)
 
 
 def _f(x) -> float:

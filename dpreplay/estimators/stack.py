@@ -18,6 +18,7 @@ from dpreplay.estimators.ekf import (EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES
 from dpreplay.estimators.kalman import rts_smooth
 from dpreplay.estimators.lock import SUITABLE, DEAD_RECKONING, dvl_logic, transitions
 from dpreplay.estimators.params import EstimatorConfig, horizontal_model, step_options, vertical_model
+from dpreplay.model.kinematics import body_to_level_log
 from dpreplay.model.params import VehicleModel
 from dpreplay.signals import Invalid
 
@@ -94,7 +95,10 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     zok = np.column_stack([lock, lock, np.isfinite(zh[:, 2]) & hp.use_water_track, np.isfinite(zh[:, 3]) & hp.use_water_track])
     zh = np.where(zok, zh, 0.0)
     has_tau_h = hp.use_tau and bool(np.isfinite(col("tau_X")).any() and np.isfinite(col("tau_Y")).any())
-    tau_xy = np.column_stack([held(col("tau_X")), held(col("tau_Y"))]) if has_tau_h else np.zeros((n, 2))
+    tau = np.column_stack([held(col(c)) for c in ("tau_X", "tau_Y", "tau_Z")])
+    if cfg.variant != "as-flown":  # corrected: the commanded body force in the level frame of 6.3 and 6.1.3
+        tau = body_to_level_log(held(cc("phi")), held(cc("theta")), tau)
+    tau_xy = tau[:, :2].copy() if has_tau_h else np.zeros((n, 2))
     h = FilterArgs("horizontal", t, cc("psi"), zh, zok, tau_xy, horizontal_model(model, cfg.variant),
                    step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution))
 
@@ -102,8 +106,8 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     zvok = np.isfinite(zv)
     zv = np.where(zvok, zv, 0.0)
     has_tau_v = vp.use_tau and bool(np.isfinite(col("tau_Z")).any())
-    tau_z = held(col("tau_Z")) if has_tau_v else np.zeros(n)
-    v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant),
+    tau_z = tau[:, 2].copy() if has_tau_v else np.zeros(n)
+    v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant, vp.phi_bias),
                    step_options(VERTICAL, vp, cfg, has_tau_v, resolution))
     return FilterInputs(h, v, state, t_uns, codes, findings)
 

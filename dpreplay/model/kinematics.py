@@ -65,6 +65,24 @@ def to_level(c: float, s: float, n: float, e: float) -> tuple:
     return c * n + s * e, -s * n + c * e
 
 
+@njit(cache=True, inline="always")
+def body_to_level(cf: float, sf: float, ct: float, st: float, X: float, Y: float, Z: float) -> tuple:
+    """R_y(theta) R_x(phi) [X, Y, Z] (eq. 3.2 without the yaw), c/s of phi and theta
+    given: a body-frame force in the level (body-seabed) frame the filters' 6.3 and
+    6.1.3 are written in."""
+    return ct * X + st * sf * Y + st * cf * Z, cf * Y - sf * Z, -st * X + ct * sf * Y + ct * cf * Z
+
+
+@njit(cache=True)
+def body_to_level_log(phi, theta, F):
+    """``body_to_level`` per sample: F (n, 3) body forces, phi, theta (n,) in rad."""
+    out = np.empty_like(F)
+    for k in range(F.shape[0]):
+        cf, sf, ct, st = np.cos(phi[k]), np.sin(phi[k]), np.cos(theta[k]), np.sin(theta[k])
+        out[k, 0], out[k, 1], out[k, 2] = body_to_level(cf, sf, ct, st, F[k, 0], F[k, 1], F[k, 2])
+    return out
+
+
 @njit(cache=True)
 def wrap_pi(a: float) -> float:
     """Angle in (-pi, pi]."""

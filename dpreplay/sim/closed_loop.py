@@ -13,16 +13,14 @@ from dpreplay.control.controller import N_DIAG, allocate_step, controller_inputs
 from dpreplay.estimators.ekf import NX_H, NX_V, horizontal_step, new_memory, new_state_h, new_state_v, vertical_step
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED, dvl_step, lock_memory
 from dpreplay.model.dynamics import rk4_step
-from dpreplay.model.kinematics import to_level
+from dpreplay.model.kinematics import body_to_level, to_level
 
-#: the estimators flown in the loop: models and options of both filters (``params``; the options
-#: as ``ekf.options_record``), the DVL logic's limits (``lock.LockOptions``), whether water track
-#: and the commanded force are used
 #: what a closed-loop run gives, per plant step (X: plant state [eta, nu], NUD: nu_dot, LOCK: bottom lock)
 #: and per DP cycle (MEAS: sensor readings, XH, XV: the filters' states, STATE: DVL logic, TAU, U, FREQ, ACH:
 #: the command, thrust, frequency and achieved force, DIAG: mode and setpoints, ``controller.N_DIAG``)
 LoopOutput = namedtuple("LoopOutput", ["X", "NUD", "MEAS", "LOCK", "XH", "XV", "STATE", "TAU", "U", "FREQ", "ACH", "DIAG"])
-EstimatorSetup = namedtuple("EstimatorSetup", ["hm", "ho", "vm", "vo", "lock", "wt_on", "tau_on"])
+#: and the commanded force is used, and turned from the body to the level frame (corrected)
+EstimatorSetup = namedtuple("EstimatorSetup", ["hm", "ho", "vm", "vo", "lock", "wt_on", "tau_on", "tau_level"])
 
 # measurement columns (SI) of the in-loop sensors
 M_PSI, M_PHI, M_THETA, M_P, M_Q, M_R, M_DEPTH, M_UBT, M_VBT, M_UWT, M_VWT, M_ALT = range(12)
@@ -124,6 +122,9 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
         TAU[k] = tau
         for i in range(6):
             tau_prev[i] = tau[i]
+        if est.tau_level:  # what the filters take: the body force in the level frame, as replay's prepare gives it
+            cf, sf, ct, st = np.cos(m[M_PHI]), np.sin(m[M_PHI]), np.cos(m[M_THETA]), np.sin(m[M_THETA])
+            tau_prev[0], tau_prev[1], tau_prev[2] = body_to_level(cf, sf, ct, st, tau[0], tau[1], tau[2])
         allocate_step(tau, al.Tp, al.T, al.tau_max, al.map_kind, al.map_a, al.map_b, al.tab_F, al.tab_f, u, freq, ach)
         U[k], FREQ[k], ACH[k] = u, freq, ach
         # the thrust the water really gives (thruster-map error), through T (3.32)

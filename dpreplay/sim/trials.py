@@ -172,8 +172,8 @@ def estimator_setup(est: EstimatorConfig, model: VehicleModel, spec_name: str = 
 
     return EstimatorSetup(horizontal_model(model, est.variant),
                           options_record(step_options(HORIZONTAL, hp, est, hp.use_tau, res)),
-                          vertical_model(model, est.variant), options_record(step_options(VERTICAL, vp, est, vp.use_tau, res)),
-                          lock_options(est.lock), bool(hp.use_water_track), float(hp.use_tau))
+                          vertical_model(model, est.variant, vp.phi_bias), options_record(step_options(VERTICAL, vp, est, vp.use_tau, res)),
+                          lock_options(est.lock), bool(hp.use_water_track), float(hp.use_tau), est.variant != "as-flown")
 
 
 def _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur, rng, latitude_deg, spec_name, raw, tp) -> SimResult:
