@@ -5,7 +5,8 @@ how fast a stream may come before the reader falls behind.
     python3 benchmarks/bench_live.py [--seconds 60] [--speeds 1,4,16,64]
 
 A simulated station-keeping log (generated at run time) is served over loopback
-TCP at its 10 Hz pace times each speed; `live` records it and runs the estimators
+TCP at its 10 Hz pace times each speed, ``--seconds`` of wall time each (so a
+faster stream carries more samples); `live` records it and runs the estimators
 on the capture as it does at sea (every 5 s, on the whole capture; a row is handed
 on once it is a second old). The latency of a row is the wall time it was handed
 on minus its arrival time (the capture stamps each line on arrival, and the Run's
@@ -85,16 +86,19 @@ def main() -> None:
 
     est, model = replay_settings()
     with tempfile.TemporaryDirectory() as d:
-        data, rig_path = simulated(d, a.seconds)
+        speeds = [float(x) for x in a.speeds.split(",")]
+        data, rig_path = simulated(d, a.seconds * max(speeds))
+        lines = data.splitlines()
         rig = load_rig(rig_path)
         warm = os.path.join(d, "warm.log")
         with open(warm, "wb") as fh:
             fh.write(b"\n".join(data.splitlines()[:50]) + b"\n")
         LiveEstimates(warm, rig, est, model).update(final=True)  # compiled before the clock runs
         results = []
-        for speed in (float(s) for s in a.speeds.split(",")):
+        for speed in speeds:
+            part = b"\n".join(lines[:int(10 * speed * a.seconds)]) + b"\n"
             for viewer in (False, True) if speed == 1.0 else (False,):
-                results.append(one(data, rig, est, model, speed, viewer, d))
+                results.append(one(part, rig, est, model, speed, viewer, d))
                 r = results[-1]
                 print(f"{r['rate_hz']:6.0f} Hz, viewer {'on ' if viewer else 'off'}: latency median {r['median_s']:.2f} s, "
                       f"p99 {r['p99_s']:.2f} s while streaming ({r['rows']} rows of {r['lines']} lines); "
@@ -106,7 +110,7 @@ def main() -> None:
         base = time.perf_counter() - t0
         n = len(run.streams["togsnav"])
         print(f"baseline: one pass (ingest + estimators) on the {a.seconds:g} s recording: {base * 1000:.0f} ms "
-              f"({n} samples); live repeats it every 5 s on the capture so far")
+              f"({n} samples); live repeats it every 5 s (or 5x the pass time) on the capture so far")
 
 
 if __name__ == "__main__":

@@ -453,7 +453,23 @@ def _vehicle_file(name: str) -> tuple[dict, str]:
     return tomllib.loads(res.read_text()), f"<built-in {name}.toml>"
 
 
-UNIT_KEYS = {"name", "position", "direction", "tau_max", "plc"}
+UNIT_KEYS = {"name", "position", "direction", "tau_max", "plc", "map", "map_a", "map_b", "table_thrust", "table_freq"}
+
+
+def _check_map(p, where: str, prefix: str) -> None:
+    """A thruster map (the vehicle's or a unit's own): sine with a, b > 0, or a table
+    of increasing thrust and non-decreasing frequency."""
+    import numpy as np
+
+    if p.map not in ("sine", "table"):
+        raise ConfigError(f"must be one of sine, table, not {p.map!r}", where, f"{prefix}map")
+    if len(p.table_thrust) != len(p.table_freq) or (p.map == "table" and len(p.table_thrust) < 2):
+        raise ConfigError("table_thrust and table_freq must be lists of the same length (2 or more)", where,
+                          f"{prefix}table_thrust")
+    if p.map == "table" and (np.any(np.diff(p.table_thrust) <= 0) or np.any(np.diff(p.table_freq) < 0)):
+        raise ConfigError("must increase (N), with table_freq not decreasing (Hz)", where, f"{prefix}table_thrust")
+    if p.map == "sine" and not (p.map_a > 0 and p.map_b > 0):
+        raise ConfigError("a sine map needs map_a > 0 (Hz) and map_b > 0 (1/N)", where, f"{prefix}map_a")
 
 
 def thruster_units(units, where: str) -> tuple:
@@ -485,8 +501,20 @@ def thruster_units(units, where: str) -> tuple:
         lim = number(u.get("tau_max", 0.0), where, f"{key}.tau_max")
         if lim < 0:
             raise ConfigError("must be > 0 (or left out for the vehicle's thrusters.tau_max)", where, f"{key}.tau_max")
-        out.append(Thruster(name, tuple(map(float, r)), tuple(map(float, dvec)), float(lim),
-                            _typed(u.get("plc", ""), str, where, f"{key}.plc")))
+        own = {}
+        if "map" in u:  # its own map; the others use the vehicle's
+            own = {"map": _typed(u["map"], str, where, f"{key}.map"),
+                   "map_a": number(u.get("map_a", 0.0), where, f"{key}.map_a"),
+                   "map_b": number(u.get("map_b", 0.0), where, f"{key}.map_b"),
+                   "table_thrust": tuple(float(x) for x in numbers(u.get("table_thrust", []), where, f"{key}.table_thrust")),
+                   "table_freq": tuple(float(x) for x in numbers(u.get("table_freq", []), where, f"{key}.table_freq"))}
+        elif set(u) & {"map_a", "map_b", "table_thrust", "table_freq"}:
+            raise ConfigError("give map = \"sine\" or \"table\" with a thruster's own map numbers", where, f"{key}.map")
+        t = Thruster(name, tuple(map(float, r)), tuple(map(float, dvec)), float(lim),
+                     _typed(u.get("plc", ""), str, where, f"{key}.plc"), **own)
+        if own:
+            _check_map(t, where, f"{key}.")
+        out.append(t)
     names = [u.name for u in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -544,12 +572,7 @@ def vehicle_from_dict(d: dict, where: str):
             M = numbers(matrix, where, "thrusters.matrix", shape=(6, len(tp.units)))
             tp = replace(tp, matrix=tuple(tuple(float(x) for x in row) for row in M))
         kw["thrusters"] = tp
-        if tp.map not in ("sine", "table"):
-            raise ConfigError(f"must be one of sine, table, not {tp.map!r}", where, "thrusters.map")
-        if len(tp.table_thrust) != len(tp.table_freq) or (tp.map == "table" and len(tp.table_thrust) < 2):
-            raise ConfigError("table_thrust and table_freq must be lists of the same length (2 or more)", where, "thrusters.table_thrust")
-        if tp.map == "table" and (np.any(np.diff(tp.table_thrust) <= 0) or np.any(np.diff(tp.table_freq) < 0)):
-            raise ConfigError("must increase (N), with table_freq not decreasing (Hz)", where, "thrusters.table_thrust")
+        _check_map(tp, where, "thrusters.")
     outs = {}
     for name, o in table(d, "outfits", where).items():
         key = f"outfits.{name}"

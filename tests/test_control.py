@@ -69,13 +69,15 @@ def test_the_compiled_allocation_step_equals_the_array_allocation():
 
     from dpreplay.control.allocation import alloc_setup, saturated
     from dpreplay.control.controller import allocate_step
-    from dpreplay.model.thrusters import freq_from_thrust
+    from dpreplay.model.thrusters import freq_from_thrust, freq_per_thruster
 
     rng = np.random.default_rng(11)
     for sets in ([], ['vehicle.name="rexrov2"']):
         _, model = replay_settings(sets=sets)
         r = len(model.thrusters.units)
         units = tuple(replace(u, tau_max=900.0 + 100.0 * i) for i, u in enumerate(model.thrusters.units))
+        # the last thruster with a map of its own (a linear table: f = F / 20)
+        units = units[:-1] + (replace(units[-1], map="table", table_thrust=(0.0, 2000.0), table_freq=(0.0, 100.0)),)
         for m, ctrl in ((model, ControlConfig()), (model, ControlConfig(available=(False,) + (True,) * (r - 1))),
                         (replace(model, thrusters=replace(model.thrusters, units=units)), ControlConfig())):
             al = alloc_setup(m, ctrl)
@@ -87,7 +89,10 @@ def test_the_compiled_allocation_step_equals_the_array_allocation():
                 assert np.allclose(u, ref.tau_u[k], atol=1e-9) and scale == pytest.approx(ref.scale[k])
                 assert np.allclose(ach, ref.achieved[k], atol=1e-9)
                 assert (saturated(u, al.tau_max) == ref.saturated[k]).all()
-                assert np.allclose(f, freq_from_thrust(u, m.thrusters), atol=1e-12)
+                assert np.allclose(f, freq_per_thruster(u, m.thrusters), atol=1e-12)
+                assert np.allclose(f[:-1], freq_from_thrust(u[:-1], m.thrusters), atol=1e-12)
+                if m.thrusters.units[-1].map:
+                    assert f[-1] == pytest.approx(u[-1] / 20.0)
             assert (ref.scale < 1).any() and (ref.scale == 1).any()  # both cases were met
 
 

@@ -219,3 +219,31 @@ def test_nu_dot_zero_at_equilibrium(merlin):
     p = pack(merlin)
     tau = np.array([0, 0, merlin.B - merlin.W, 0, 0, 0])
     assert np.allclose(nu_dot(np.zeros(6), np.zeros(6), np.zeros(6), tau, p), 0.0)
+
+
+def test_a_thruster_may_have_its_own_map_and_limit(tmp_path):
+    """A vehicle file entry with its own map and limit: that thruster's frequency
+    follows its map and its thrust stops at its limit; the others keep the
+    vehicle's. A map without its kind, or a bad table, is a ConfigError naming the entry."""
+    from importlib import resources
+
+    from dpreplay.config import replay_settings
+    from dpreplay.errors import ConfigError
+    from dpreplay.model.thrusters import freq_per_thruster, limits
+
+    text = resources.files("dpreplay.data").joinpath("vehicles", "rexrov2.toml").read_text()
+    own = text.replace('name = "6"                # id 5', 'tau_max = 800.0\nmap = "sine"\nmap_a = 40.0\nmap_b = 0.001\n'
+                       'name = "6"                # id 5')
+    path = tmp_path / "v.toml"
+    path.write_text(own)
+    _, v = replay_settings(sets=[f'vehicle.name="{path}"'])
+    assert list(limits(v.thrusters)) == [1540.0] * 5 + [800.0]
+    f = freq_per_thruster(np.full(6, 1000.0), v.thrusters)
+    assert f[5] == pytest.approx(40.0 * np.sin(0.001 * 800.0))  # its own map, at its own limit
+    assert np.allclose(f[:5], f[0]) and f[0] == pytest.approx(np.sqrt(1000.0 / 0.026546960744430276) / (2 * np.pi),
+                                                               abs=0.1)
+    for bad, key in (('map_a = 40.0\nname = "6"', "units[5].map"), ('map = "table"\ntable_thrust = [0, 10]\n'
+                                                                     'table_freq = [5, 1]\nname = "6"', "units[5].table_thrust")):
+        path.write_text(text.replace('name = "6"', bad, 1))
+        with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")):
+            replay_settings(sets=[f'vehicle.name="{path}"'])

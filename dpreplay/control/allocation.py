@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 #: what ``controller.allocate_step`` takes: T^+, T, each thruster's limit and the thruster map
-AllocSetup = namedtuple("AllocSetup", ["Tp", "T", "tau_max", "map_kind", "map_a", "map_b", "tab_F", "tab_f"])
+AllocSetup = namedtuple("AllocSetup", ["Tp", "T", "tau_max", "map_kind", "map_a", "map_b", "tab_F", "tab_f", "tab_n"])
 
 
 @dataclass(frozen=True)

@@ -200,9 +200,10 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
 
 
 @njit(cache=True, inline="always")
-def allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, u, freq, achieved):
+def allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, tab_n, u, freq, achieved):
     """tau_u = T^+ tau (3.34), infinity-norm scaling (3.36) against each thruster's
-    limit ``tau_max[i]``, the thruster map (3.37). Returns the scale factor (1 when feasible)."""
+    limit ``tau_max[i]``, each thruster's map (3.37; ``thrusters.map_args``).
+    Returns the scale factor (1 when feasible)."""
     r = u.shape[0]
     ratio = 0.0  # the largest |u_i| / tau_max_i
     for i in range(r):
@@ -214,7 +215,8 @@ def allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, u, 
     scale = 1.0 / ratio if ratio > 1.0 else 1.0  # eq. 3.36
     for i in range(r):
         u[i] *= scale
-        freq[i] = map_freq(u[i], map_kind, map_a, map_b, tab_F, tab_f)  # eq. 3.37
+        n = tab_n[i]
+        freq[i] = map_freq(u[i], map_kind[i], map_a[i], map_b[i], tab_F[i, :n], tab_f[i, :n])  # eq. 3.37
     for k in range(6):
         s = 0.0
         for i in range(r):
@@ -225,7 +227,7 @@ def allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, u, 
 
 @njit(cache=True)
 def run_controller(t, eta, eta_dot, nu, nu_c, suitable, raw, mode_req, cp, p, Tp, T, tau_max, map_kind, map_a, map_b,
-                   tab_F, tab_f, cs0):
+                   tab_F, tab_f, tab_n, cs0):
     """The controller and allocation over a whole log (what the PLC would have computed)."""
     n = t.shape[0]
     r = T.shape[1]
@@ -241,7 +243,7 @@ def run_controller(t, eta, eta_dot, nu, nu_c, suitable, raw, mode_req, cp, p, Tp
             dt = 0.0
         controller_step(cs, cp, p, dt, eta[k], eta_dot[k], nu[k], nu_c[k], suitable[k], raw[k], mode_req[k], tau, DIAG[k])
         TAU[k] = tau
-        SCALE[k] = allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, U[k], FREQ[k], ACH[k])
+        SCALE[k] = allocate_step(tau, Tp, T, tau_max, map_kind, map_a, map_b, tab_F, tab_f, tab_n, U[k], FREQ[k], ACH[k])
     return TAU, U, FREQ, ACH, SCALE, DIAG
 
 

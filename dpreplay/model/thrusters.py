@@ -60,17 +60,44 @@ def _map_freq_array(F, kind, a, b, tab_F, tab_f):
     return out
 
 
+def _one_map(p) -> tuple:
+    """(kind, a, b, table thrust, table frequency) of a map holder (the vehicle's thrusters or a unit)."""
+    table = p.map == "table"
+    return (TABLE if table else SINE, float(p.map_a), float(p.map_b),
+            np.array(p.table_thrust if table else (0.0, 1.0), float), np.array(p.table_freq if table else (0.0, 1.0), float))
+
+
+def unit_map(tp: ThrusterParams, i: int) -> tuple:
+    """Thruster i's map: its own when its entry gives one, else the vehicle's."""
+    u = tp.units[i]
+    return _one_map(u if u.map else tp)
+
+
 def map_args(tp: ThrusterParams) -> tuple:
-    """(kind, a, b, table thrust, table frequency) of the vehicle's map, as ``map_freq`` takes them."""
-    table = tp.map == "table"
-    return (TABLE if table else SINE, float(tp.map_a), float(tp.map_b),
-            np.array(tp.table_thrust if table else (0.0, 1.0), float), np.array(tp.table_freq if table else (0.0, 1.0), float))
+    """Each thruster's map as ``allocate_step`` takes them: kinds, a, b (r,), the
+    tables padded to one width (r, m) and their lengths (r,)."""
+    maps = [unit_map(tp, i) for i in range(len(tp.units))]
+    m = max(len(x[3]) for x in maps)
+    tab_F, tab_f = np.zeros((len(maps), m)), np.zeros((len(maps), m))
+    for i, x in enumerate(maps):
+        tab_F[i, :len(x[3])], tab_f[i, :len(x[4])] = x[3], x[4]
+    return (np.array([x[0] for x in maps], np.int64), np.array([x[1] for x in maps]), np.array([x[2] for x in maps]),
+            tab_F, tab_f, np.array([len(x[3]) for x in maps], np.int64))
 
 
-def freq_from_thrust(F, tp: ThrusterParams):
-    """Frequency (Hz) for a thrust (N), clipped to the vehicle's tau_max (``map_freq``)."""
-    F = np.clip(np.asarray(F, float), -tp.tau_max, tp.tau_max)
-    return _map_freq_array(F.ravel(), *map_args(tp)).reshape(F.shape)
+def freq_from_thrust(F, tp: ThrusterParams, unit: int | None = None):
+    """Frequency (Hz) for a thrust (N) by the vehicle's map (or thruster ``unit``'s),
+    clipped to the vehicle's tau_max (or the unit's limit) (``map_freq``)."""
+    lim = tp.tau_max if unit is None else limits(tp)[unit]
+    F = np.clip(np.asarray(F, float), -lim, lim)
+    args = _one_map(tp) if unit is None else unit_map(tp, unit)
+    return _map_freq_array(F.ravel(), *args).reshape(F.shape)
+
+
+def freq_per_thruster(U, tp: ThrusterParams) -> np.ndarray:
+    """The frequencies of thrust commands U (..., r), each by its own thruster's map."""
+    U = np.asarray(U, float)
+    return np.stack([freq_from_thrust(U[..., i], tp, i) for i in range(U.shape[-1])], axis=-1)
 
 
 def thrust_from_freq(f, tp: ThrusterParams):

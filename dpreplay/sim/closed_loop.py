@@ -125,7 +125,8 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
         if est.tau_level:  # what the filters take: the body force in the level frame, as replay's prepare gives it
             cf, sf, ct, st = np.cos(m[M_PHI]), np.sin(m[M_PHI]), np.cos(m[M_THETA]), np.sin(m[M_THETA])
             tau_prev[0], tau_prev[1], tau_prev[2] = body_to_level(cf, sf, ct, st, tau[0], tau[1], tau[2])
-        allocate_step(tau, al.Tp, al.T, al.tau_max, al.map_kind, al.map_a, al.map_b, al.tab_F, al.tab_f, u, freq, ach)
+        allocate_step(tau, al.Tp, al.T, al.tau_max, al.map_kind, al.map_a, al.map_b, al.tab_F, al.tab_f, al.tab_n, u, freq,
+                      ach)
         U[k], FREQ[k], ACH[k] = u, freq, ach
         # the thrust the water really gives (thruster-map error), through T (3.32)
         for i in range(6):
