@@ -197,13 +197,20 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
 @click.option("--foxglove", "fox_port", type=click.IntRange(0, 65535), is_flag=False, flag_value=8765, default=None,
               help="Serve the samples live to Foxglove (WebSocket, port 8765 or the one given; 0 picks a free one) "
                    "with the Run file's channels and schemas.")
+@click.option("--rerun", "rerun_to", is_flag=False, flag_value="spawn", default=None, metavar="[URL]",
+              help="Show the samples and settled estimates in Rerun with the blueprint of `export --rerun`: a viewer "
+                   "is spawned, or the one at URL (rerun+http://HOST:PORT/proxy) is connected to.")
+@click.option("--rerun-serve", is_flag=True, help="Serve the Rerun web viewer and its gRPC stream (the URL is printed).")
 @click.option("--alarm-no-data", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), default=5.0, show_default=True,
               help="Alarm when no line has arrived for this long.")
 @click.option("--alarm-stale", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), default=10.0, show_default=True,
               help="Alarm when heading, depth or bottom track has had no valid sample for this long.")
+@click.option("--alarm-gated", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), default=5.0, show_default=True,
+              help="Alarm when a measurement group (bottom track, water track, depth, altitude) has been rejected by "
+                   "its gate for this long (judged on each pass of the estimators).")
 @click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
 def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, latitude, configs, sets, fox_port,
-         alarm_no_data, alarm_stale, as_json):
+         rerun_to, rerun_serve, alarm_no_data, alarm_stale, alarm_gated, as_json):
     """Record a TOGSNAV stream as it arrives and replay it when it ends.
 
     \b
@@ -219,8 +226,9 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     ingest RECORD.capture.log` gives the dive back. A status line (stderr) gives
     the last minute: lines accepted and rejected with reasons, bottom lock, and
     how long each signal has had no valid sample. Alarms (no data, a sensor
-    without valid samples, rejected lines) are printed when raised and cleared
-    and kept in the Run's events (stream "live"). When the source closes,
+    without valid samples, rejected lines; from the estimators: the DVL logic's
+    unsuitable, a measurement group gated out) are printed when raised and
+    cleared and kept in the Run's events (stream "live"). When the source closes,
     --duration passes or Ctrl-C is pressed, the capture is ingested and replayed
     into RECORD: the same Run `dpreplay ingest` + `replay` make of it.
 
@@ -234,10 +242,11 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     With --foxglove the samples go to Foxglove as they are parsed (/togsnav)
     and the estimates once settled, a second after their sample (/estimates,
     /innovations, /dvl_lock): the Run file's channels and schemas, one layout
-    for live and recording.
+    for live and recording. --rerun and --rerun-serve show the same in Rerun,
+    with the entities, time line and blueprint of `export --rerun`.
 
     Not yet (docs/live.md): a step-by-step estimator (each pass replays the
-    whole capture), Rerun live, PD0 streams.
+    whole capture), PD0 streams.
     """
     from dpreplay import live as lv
     from dpreplay.config import control_settings, load_rig, replay_settings, rig_with
@@ -284,10 +293,17 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
             click.echo(text, err=True)
             last["t"] = st.t_host
 
-    pub = None
+    pubs = []
     if fox_port is not None:
-        pub = lv.FoxglovePublisher(port=fox_port)
-        click.echo(f"Foxglove: open a connection to ws://127.0.0.1:{pub.port}", err=True)
+        pubs.append(lv.FoxglovePublisher(port=fox_port))
+        click.echo(f"Foxglove: open a connection to ws://127.0.0.1:{pubs[-1].port}", err=True)
+    if rerun_to:
+        pubs.append(lv.RerunPublisher("spawn") if rerun_to == "spawn" else lv.RerunPublisher("connect", rerun_to))
+    if rerun_serve:
+        pubs.append(lv.RerunPublisher("serve"))
+        click.echo(f"Rerun: open http://127.0.0.1:{lv.WEB_VIEWER_PORT} (the web viewer, on the stream {pubs[-1].url})",
+                   err=True)
+    pub = lv.Publishers(pubs) if pubs else None
     try:
         cap = lv.Capture(capture)
         try:
@@ -295,7 +311,7 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
                 sys.stderr.write(("\n" if tty else "") + f"dpreplay live: ALARM {ev[1]} {ev[2]}\n")
 
             done = lv.run_live(source, cap, rcfg, duration, show, stop=lambda: stop["now"], publisher=pub,
-                               alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale), on_alarm=alarm,
+                               alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale, gated_s=alarm_gated), on_alarm=alarm,
                                estimates=live_est)
         except (OSError, ConnectionError) as e:
             cap.close()

@@ -209,12 +209,41 @@ class Alarms:
     - ``no_valid_<signal>``: heading, depth or bottom track without a valid sample
       for ``stale_s`` while lines still arrive (a frozen or dead sensor, lost bottom);
     - ``rejections``: rejected lines (garbage, a device reset's chatter) among the
-      last ``window_s`` of lines."""
+      last ``window_s`` of lines;
+
+    and from the estimators' latest pass (``update_filters``):
+
+    - ``dvl_unsuitable``: the DVL logic (Figure 5.3) calls the DVL unsuitable;
+    - ``gated_<group>``: a measurement group (bottom track, water track, depth,
+      altitude) rejected by its chi-square gate for more than ``gated_s``."""
 
     no_data_s: float = 5.0
     stale_s: float = 10.0
+    gated_s: float = 5.0
     signals: tuple = ("psi", "depth", "u_bt")
     active: dict = field(default_factory=dict)  # kind -> t raised
+
+    def _changes(self, now: float, cond: dict) -> list[tuple[float, str, str]]:
+        events = []
+        for kind, (on, detail) in cond.items():
+            if on and kind not in self.active:
+                self.active[kind] = now
+                events.append((now, kind, f"raised: {detail}"))
+            elif not on and kind in self.active:
+                events.append((now, kind, f"cleared after {now - self.active.pop(kind):.1f} s"))
+        return events
+
+    def update_filters(self, now: float, latest: dict) -> list[tuple[float, str, str]]:
+        """Alarms from ``LiveEstimates.latest`` (nothing before its first pass)."""
+        from dpreplay.estimators.lock import STATE_NAMES, UNSUITABLE
+
+        if not latest:
+            return []
+        state = latest.get("dvl_state")
+        cond = {"dvl_unsuitable": (state == UNSUITABLE, f"DVL logic: {STATE_NAMES[state] if state is not None else '?'}")}
+        for g, s in latest.get("gated_s", {}).items():
+            cond[f"gated_{g}"] = (s > self.gated_s, f"{g}: rejected by its gate for {s:.1f} s")
+        return self._changes(now, cond)
 
     def update(self, st: Status, t_last_line: float | None) -> list[tuple[float, str, str]]:
         now = st.t_host
@@ -226,14 +255,7 @@ class Alarms:
                                        f"{sig}: no valid sample for {since or 0:.1f} s")
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(st.rejected_by_reason.items()))
         cond["rejections"] = (st.rejected > 0, f"{st.rejected} rejected lines in the last {st.window_s:.0f} s ({reasons})")
-        events = []
-        for kind, (on, detail) in cond.items():
-            if on and kind not in self.active:
-                self.active[kind] = now
-                events.append((now, kind, f"raised: {detail}"))
-            elif not on and kind in self.active:
-                events.append((now, kind, f"cleared after {now - self.active.pop(kind):.1f} s"))
-        return events
+        return self._changes(now, cond)
 
 
 def run_live(source, capture: Capture, rig=None, duration_s: float | None = None, on_status=None,
@@ -284,6 +306,10 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             next_status = mono + status_every_s
         if estimates is not None and estimates.due():
             _estimated(estimates.update(), publisher, on_estimates)
+            for ev in alarms.update_filters(time.time(), estimates.latest) if alarms is not None else []:
+                events.append(ev)
+                if on_alarm:
+                    on_alarm(ev)
         if (duration_s is not None and mono - t0 >= duration_s) or (stop and stop()):
             break
     capture.add_unterminated(lines.rest(), time.time())
@@ -428,6 +454,91 @@ class FoxglovePublisher:
         self.server.stop()
 
 
+WEB_VIEWER_PORT = 9090  # --rerun-serve: the web viewer's page
+
+
+class RerunPublisher:
+    """The live samples and settled estimates to Rerun, with the blueprint and the
+    entities of ``export --rerun`` (``export.rerun.log_tables``), on the time line
+    the recording's export has (seconds from the first sample), so a viewer set up
+    for the recording shows the live stream alike. ``how``: "spawn" a viewer,
+    "connect" to one at ``target`` (a rerun+http URL), "serve" a gRPC server and the
+    web viewer (``url`` is printed by the CLI), or "save" to the file ``target``."""
+
+    def __init__(self, how: str = "spawn", target: str | None = None):
+        import rerun as rr
+
+        from dpreplay.export.rerun import blueprint
+
+        self.rec = rr.RecordingStream("dpreplay-live")
+        self.url = None
+        bp = blueprint()
+        if how == "spawn":
+            self.rec.spawn(default_blueprint=bp)
+        elif how == "connect":
+            self.rec.connect_grpc(target, default_blueprint=bp)
+        elif how == "serve":
+            self.url = self.rec.serve_grpc(default_blueprint=bp)
+            rr.serve_web_viewer(web_port=WEB_VIEWER_PORT, connect_to=self.url, open_browser=False)
+        elif how == "save":
+            self.rec.save(target, default_blueprint=bp)
+        else:
+            raise ValueError(f"unknown Rerun sink {how!r}")
+        self._t0 = None
+        self._first = True
+        self._last: dict = {}
+        self._att = None  # (t_abs, phi, theta, psi) of the samples so far: the pose of an estimate
+
+    def publish(self, table, flags, start_utc: str | None, stream: str = "togsnav") -> int:
+        """Log the rows of a Run table (``t`` in s from ``start_utc``); returns the rows sent."""
+        import numpy as np
+        import pandas as pd
+
+        from dpreplay.export.rerun import log_tables
+
+        if not len(table) or not start_utc:
+            return 0
+        t_abs = pd.Timestamp(start_utc).value / 1e9 + table["t"].to_numpy(float)
+        if self._t0 is None:
+            self._t0 = float(t_abs[0])
+        rows = table.assign(t=t_abs - self._t0)
+        nav = None
+        if stream == "togsnav":
+            nav = rows
+            att = np.column_stack([t_abs] + [table[c].to_numpy(float) if c in table else np.zeros(len(table))
+                                             for c in ("phi", "theta", "psi")])
+            self._att = att if self._att is None else np.vstack([self._att, att])[-36000:]
+        elif stream == "estimates" and self._att is not None:  # each estimate's attitude: the sample's own
+            k = np.clip(np.searchsorted(self._att[:, 0], t_abs), 0, len(self._att) - 1)
+            nav = pd.DataFrame({"t": rows["t"].to_numpy(), "phi": self._att[k, 1], "theta": self._att[k, 2],
+                                "psi": self._att[k, 3]})
+        parts = {"togsnav": dict(nav=nav), "estimates": dict(pose=nav, est=rows), "dvl_lock": dict(lock=rows),
+                 "control": dict(ctl=rows)}.get(stream)
+        if parts is None:
+            return 0
+        log_tables(self.rec, whole=self._first, last=self._last, **parts)
+        self._first = False
+        return len(rows)
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+class Publishers:
+    """Several publishers (Foxglove, Rerun) fed the same tables."""
+
+    def __init__(self, pubs: list):
+        self.pubs = pubs
+
+    def publish(self, table, flags, start_utc, stream: str = "togsnav") -> int:
+        return max([p.publish(table, flags, start_utc, stream) for p in self.pubs] or [0])
+
+    def close(self) -> None:
+        for p in self.pubs:
+            p.close()
+
+
 SETTLE_S = 1.0  # estimates this much older than the newest sample are published: the checks' look-ahead has passed
 
 
@@ -473,12 +584,35 @@ class LiveEstimates:
         last = res.estimates.iloc[-1]
         self.latest = {"N": float(last["N_hat"]), "E": float(last["E_hat"]), "D": float(last["D_hat"]),
                        "dvl_state": int(res.dvl_lock["dvl_state"].iloc[-1]),
-                       "overall": res.diagnostics.get("overall", "n/a")}
+                       "overall": res.diagnostics.get("overall", "n/a"), "gated_s": gated_for(res.innovations)}
         if not new.any():
             return None
         self.published_t = float(t[new][-1])
         pick = lambda df: df[new].reset_index(drop=True)  # noqa: E731
         return run.meta.get("start_time_utc"), pick(res.estimates), pick(res.innovations), pick(res.dvl_lock)
+
+
+def gated_for(innovations) -> dict:
+    """Per measurement group, how long it has been rejected by its gate up to the
+    last sample (the trailing run of ``gate_<group>`` = rejected; 0 when the last
+    measurement was not rejected)."""
+    import numpy as np
+
+    from dpreplay.estimators.ekf import FLAG_NAMES
+
+    rej = FLAG_NAMES.index("rejected")
+    t = innovations["t"].to_numpy(float)
+    out = {}
+    for c in (c for c in innovations.columns if c.startswith("gate_")):
+        f = innovations[c].to_numpy()
+        seen = np.flatnonzero(f != FLAG_NAMES.index("none"))  # samples where the group was measured
+        if not len(seen) or f[seen[-1]] != rej:
+            out[c[5:]] = 0.0
+            continue
+        ok = seen[f[seen] != rej]
+        first = seen[np.searchsorted(seen, ok[-1], side="right")] if len(ok) else seen[0]
+        out[c[5:]] = float(t[seen[-1]] - t[first])
+    return out
 
 
 def parse_lines(lines: list[bytes], rig):

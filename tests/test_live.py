@@ -307,3 +307,68 @@ def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, t
         for c in ref.columns:
             a, b = live_df[c].to_numpy(float), ref[c].to_numpy(float)
             assert np.array_equal(a, b, equal_nan=True), c
+
+
+def test_live_to_rerun_gives_the_entities_of_the_recordings_export(capture, tmp_path):
+    """The samples and the settled estimates stream to Rerun (here a file sink; a
+    spawned, connected or served viewer gets the same stream) with the entities of
+    `export --rerun`: raw series, the pose, the estimates with their bands, the DVL
+    state and its changes as text; the recording verifies with `rerun rrd verify`."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    import rerun.chunk as rc
+
+    from dpreplay.config import replay_settings
+    from dpreplay.live import Capture, LiveEstimates, RerunPublisher, run_live, tcp_source
+
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    est, model = replay_settings()
+    port, th = _served((capture / "sk.log").read_bytes(), speed=30.0)
+    path, rrd = str(tmp_path / "r.capture.log"), str(tmp_path / "live.rrd")
+    pub = RerunPublisher("save", rrd)
+    done = run_live(tcp_source("127.0.0.1", port), Capture(path), rig, publisher=pub, status_every_s=0.2,
+                    estimates=LiveEstimates(path, rig, est, model, every_s=0.5))
+    th.join(5)
+    pub.close()
+    assert done["lines"] >= 590
+    ents = set(rc.RrdReader(rrd).store().schema().entity_paths())
+    for e in ("/world/vehicle", "/timeseries/heading/psi_deg", "/timeseries/velocity/raw_u_bt",
+              "/timeseries/position/N_hat", "/timeseries/position/N_hat_plus_2sigma", "/timeseries/state/dvl_state",
+              "/events/dvl_state"):
+        assert e in ents, e
+    exe = shutil.which("rerun", path=os.path.dirname(sys.executable)) or shutil.which("rerun")  # rerun-sdk's CLI
+    assert exe, "the rerun command of rerun-sdk is not installed"
+    v = subprocess.run([exe, "rrd", "verify", rrd], capture_output=True, text=True)
+    assert v.returncode == 0, v.stderr
+
+
+def test_filter_alarms_from_the_estimators_pass():
+    """The estimators' pass raises and clears the filter alarms: a group rejected by
+    its gate for longer than the limit (the trailing run of rejections, in seconds
+    of the log), and the DVL logic's unsuitable."""
+    import pandas as pd
+
+    from dpreplay.estimators.ekf import FLAG_NAMES
+    from dpreplay.estimators.lock import LOCKED, UNSUITABLE
+    from dpreplay.live import Alarms, gated_for
+
+    acc, rej, none = (FLAG_NAMES.index(k) for k in ("accepted", "rejected", "none"))
+    t = np.arange(100) * 0.1
+    bt = np.full(100, acc)
+    bt[40:] = rej
+    bt[90:] = none  # not measured at the end: the run of rejections still counts to the last measurement
+    depth = np.full(100, acc)
+    depth[95:] = rej
+    inn = pd.DataFrame({"t": t, "gate_bt": bt, "gate_depth": depth, "gate_wt": np.full(100, none)})
+    g = gated_for(inn)
+    assert g == pytest.approx({"bt": t[89] - t[40], "depth": t[99] - t[95], "wt": 0.0})
+    al = Alarms(gated_s=3.0)
+    ev = al.update_filters(100.0, {"dvl_state": UNSUITABLE, "gated_s": g})
+    assert sorted(k for _, k, _ in ev) == ["dvl_unsuitable", "gated_bt"]
+    assert all(d.startswith("raised") for _, _, d in ev)
+    ev = al.update_filters(104.0, {"dvl_state": LOCKED, "gated_s": {"bt": 0.0, "depth": 0.4, "wt": 0.0}})
+    assert sorted((k, d) for _, k, d in ev) == [("dvl_unsuitable", "cleared after 4.0 s"), ("gated_bt", "cleared after 4.0 s")]
+    assert al.update_filters(105.0, {}) == []

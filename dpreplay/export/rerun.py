@@ -31,13 +31,19 @@ def _series(rec, rr, path, t, values):
         rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=t[ok])], columns=rr.Scalars.columns(scalars=v[ok]))
 
 
-def _changes(rec, rr, path: str, t: np.ndarray, code: np.ndarray, names: tuple) -> list[str]:
+def _changes(rec, rr, path: str, t: np.ndarray, code: np.ndarray, names: tuple, last: dict | None = None) -> list[str]:
     """A text line at each change of a coded state, named from its table (the
     controller's modes, the DVL logic's states): 'dp', not 4."""
     code = np.asarray(code).astype(int)
     if not len(code):
         return []
     k = np.concatenate([[0], np.flatnonzero(np.diff(code)) + 1])
+    if last is not None:  # a batch of a live stream: its first row is a change only if it differs from the last one
+        if last.get(path) == code[0]:
+            k = k[1:]
+        last[path] = int(code[-1])
+        if not len(k):
+            return [path]
     text = [names[c] if 0 <= c < len(names) else str(c) for c in code[k]]
     rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=t[k])], columns=rr.TextLog.columns(text=text))
     return [path]
@@ -71,29 +77,47 @@ def write_rrd(run, path: str, application_id: str = "dpreplay") -> list[str]:
     rec = rr.RecordingStream(application_id)
     rec.save(path, default_blueprint=blueprint())
     nav = run.streams.get(run.primary)
-    est, ctl, lock = run.streams.get("estimates"), run.streams.get("control"), run.streams.get("dvl_lock")
+    written = log_tables(rec, nav, run.streams.get("estimates"), run.streams.get("control"), run.streams.get("dvl_lock"),
+                         whole=True, pose=nav)
+    rec.flush()
+    rec.disconnect()
+    return written
+
+
+def log_tables(rec, nav=None, est=None, ctl=None, lock=None, whole: bool = True, last: dict | None = None,
+               pose=None) -> list[str]:
+    """Log the rows of a Run's tables (each with ``t``, s on the recording's time
+    line) to the recording stream ``rec``: the vehicle's pose (attitude phi, theta,
+    psi from ``pose`` where its rows match the estimates', else level), the series of the blueprint,
+    mode and DVL-state changes as text. ``whole``: the tables are the whole dive
+    (the static track and seabed are drawn); ``live`` logs each batch of new rows
+    with ``whole=False`` and the same ``last`` dict (the last coded states, so a
+    change across batches is logged once). Returns the entity paths written."""
+    import rerun as rr
+
     written = []
-    rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
-    t = nav["t"].to_numpy(float)
-    if est is not None:
+    if whole:
+        rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+        rec.log("/world/vehicle", rr.Boxes3D(half_sizes=[BOX_HALF], colors=[[230, 160, 30]]), static=True)
+    if est is not None and len(est):
         te = est["t"].to_numpy(float)
         N, E, D = (est[c].to_numpy(float) for c in ("N_hat", "E_hat", "D_hat"))
-        phi = np.nan_to_num(nav["phi"].to_numpy(float)) if "phi" in nav else np.zeros(len(te))
-        theta = np.nan_to_num(nav["theta"].to_numpy(float)) if "theta" in nav else np.zeros(len(te))
-        psi = np.nan_to_num(nav["psi"].to_numpy(float)) if "psi" in nav else np.zeros(len(te))
-        n = min(len(te), len(phi))
-        rec.log("/world/vehicle", rr.Boxes3D(half_sizes=[BOX_HALF], colors=[[230, 160, 30]]), static=True)
-        rec.send_columns("/world/vehicle", indexes=[rr.TimeColumn("time", duration=te[:n])],
-                         columns=rr.Transform3D.columns(translation=np.column_stack([N, E, D])[:n],
-                                                        quaternion=quaternion_xyzw(phi[:n], theta[:n], psi[:n])))
-        step = max(1, len(te) // 2000)
-        track = np.column_stack([N, E, D])[::step]
-        rec.log("/world/track", rr.LineStrips3D([track[np.isfinite(track).all(axis=1)]], colors=[[40, 120, 220]]), static=True)
-        A = est["A_hat"].to_numpy(float)
-        seabed = np.column_stack([N, E, D + A])[::step]
-        ok = np.isfinite(seabed).all(axis=1)
-        rec.log("/world/seabed", rr.Points3D(seabed[ok], radii=0.05, colors=[[120, 90, 60]]), static=True)
-        written += ["/world/vehicle", "/world/track", "/world/seabed"]
+        same = pose is not None and len(pose) == len(est)
+        att = [np.nan_to_num(pose[c].to_numpy(float)) if same and c in pose else np.zeros(len(te))
+               for c in ("phi", "theta", "psi")]
+        rec.send_columns("/world/vehicle", indexes=[rr.TimeColumn("time", duration=te)],
+                         columns=rr.Transform3D.columns(translation=np.column_stack([N, E, D]),
+                                                        quaternion=quaternion_xyzw(*att)))
+        written.append("/world/vehicle")
+        if whole:
+            step = max(1, len(te) // 2000)
+            track = np.column_stack([N, E, D])[::step]
+            rec.log("/world/track", rr.LineStrips3D([track[np.isfinite(track).all(axis=1)]], colors=[[40, 120, 220]]),
+                    static=True)
+            seabed = np.column_stack([N, E, D + est["A_hat"].to_numpy(float)])[::step]
+            ok = np.isfinite(seabed).all(axis=1)
+            rec.log("/world/seabed", rr.Points3D(seabed[ok], radii=0.05, colors=[[120, 90, 60]]), static=True)
+            written += ["/world/track", "/world/seabed"]
         for c, grp in (("N_hat", "position"), ("E_hat", "position"), ("u_s_hat", "velocity"), ("v_s_hat", "velocity"),
                        ("D_hat", "depth"), ("A_hat", "depth")):
             x, sd = est[c].to_numpy(float), est[f"{c}_std"].to_numpy(float)
@@ -101,12 +125,16 @@ def write_rrd(run, path: str, application_id: str = "dpreplay") -> list[str]:
             _series(rec, rr, f"/timeseries/{grp}/{c}_plus_2sigma", te, x + 2 * sd)
             _series(rec, rr, f"/timeseries/{grp}/{c}_minus_2sigma", te, x - 2 * sd)
             written.append(f"/timeseries/{grp}/{c}")
-    for c, grp in (("u_bt", "velocity"), ("v_bt", "velocity"), ("depth", "depth"), ("altitude", "depth")):
-        if c in nav:
-            _series(rec, rr, f"/timeseries/{grp}/raw_{c}", t, nav[c].to_numpy(float))
-    if "psi" in nav:
-        _series(rec, rr, "/timeseries/heading/psi_deg", t, np.degrees(nav["psi"].to_numpy(float)))
-    if ctl is not None:
+    if nav is not None and len(nav):
+        t = nav["t"].to_numpy(float)
+        for c, grp in (("u_bt", "velocity"), ("v_bt", "velocity"), ("depth", "depth"), ("altitude", "depth")):
+            if c in nav:
+                _series(rec, rr, f"/timeseries/{grp}/raw_{c}", t, nav[c].to_numpy(float))
+                written.append(f"/timeseries/{grp}/raw_{c}")
+        if "psi" in nav:
+            _series(rec, rr, "/timeseries/heading/psi_deg", t, np.degrees(nav["psi"].to_numpy(float)))
+            written.append("/timeseries/heading/psi_deg")
+    if ctl is not None and len(ctl):
         tc = ctl["t"].to_numpy(float)
         sp = np.column_stack([ctl[c].to_numpy(float) for c in ("N_d", "E_d", "D_d")])
         from dpreplay.control.params import DP
@@ -123,13 +151,12 @@ def write_rrd(run, path: str, application_id: str = "dpreplay") -> list[str]:
         written.append("/timeseries/control/tau_X")
         from dpreplay.control.params import MODES
 
-        written += _changes(rec, rr, "/events/mode", tc, ctl["mode"].to_numpy(), MODES)
-    if lock is not None:
+        written += _changes(rec, rr, "/events/mode", tc, ctl["mode"].to_numpy(), MODES, last)
+    if lock is not None and len(lock):
         from dpreplay.estimators.lock import STATE_NAMES
 
         _series(rec, rr, "/timeseries/state/dvl_state", lock["t"].to_numpy(float), lock["dvl_state"].to_numpy(float))
         written.append("/timeseries/state/dvl_state")
-        written += _changes(rec, rr, "/events/dvl_state", lock["t"].to_numpy(float), lock["dvl_state"].to_numpy(), STATE_NAMES)
-    rec.flush()
-    rec.disconnect()
+        written += _changes(rec, rr, "/events/dvl_state", lock["t"].to_numpy(float), lock["dvl_state"].to_numpy(), STATE_NAMES,
+                            last)
     return written
