@@ -172,6 +172,9 @@ class Status:
 WATCHED = ("psi", "depth", "u_bt", "v_bt", "altitude")
 
 
+OWN_TIME_S = 3600.0  # stamps this far behind the host clock are the stream's own time, not arrival
+
+
 def status(tail: bytes, rig, now_unix: float, lines: int, window_s: float) -> Status:
     """The last ``window_s`` of the capture (``tail``: its bytes) through the ingest parser."""
     import numpy as np
@@ -193,10 +196,13 @@ def status(tail: bytes, rig, now_unix: float, lines: int, window_s: float) -> St
     if "bottom_lock" in df and len(df):
         st.bottom_lock_share = float(np.mean(df["bottom_lock"].to_numpy(bool)))
     if t is not None:
+        # the host clock, unless the lines carry stamps of another time (an old capture followed or played):
+        # then the stream's own newest sample (its silence on the host clock is the no_data alarm)
+        ref = now_unix if now_unix - t[-1] < OWN_TIME_S else t[-1]
         for c in WATCHED:
             if c in df:
                 ok = np.isfinite(df[c].to_numpy(float))
-                st.since_valid_s[c] = float(now_unix - t[ok][-1]) if ok.any() else window_s
+                st.since_valid_s[c] = float(ref - t[ok][-1]) if ok.any() else window_s
     return st
 
 

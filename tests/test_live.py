@@ -163,6 +163,9 @@ def test_status_names_the_silent_signals_and_the_rejections_of_the_last_minute(c
     assert s.since_valid_s["u_bt"] == pytest.approx(30.0, abs=0.2)
     assert "no valid" in s.line() and "u_bt 30 s" in s.line()
     assert status(b"", rig, 0.0, 0, 60.0).accepted == 0
+    # an old capture followed or played now: judged on its own time (its newest sample), not on the host clock
+    old = status(tail, rig, t_last + 86400.0 * 400, 401, 60.0)
+    assert old.since_valid_s["u_bt"] == pytest.approx(0.0, abs=0.2) and "no valid" not in old.line()
 
 
 @settings(max_examples=60, deadline=None)
