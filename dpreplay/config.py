@@ -453,7 +453,7 @@ def _vehicle_file(name: str) -> tuple[dict, str]:
     return tomllib.loads(res.read_text()), f"<built-in {name}.toml>"
 
 
-UNIT_KEYS = {"name", "position", "direction", "tau_max", "plc", "map", "map_a", "map_b", "table_thrust", "table_freq"}
+UNIT_KEYS = {"name", "position", "direction", "tau_max", "map", "map_a", "map_b", "table_thrust", "table_freq"}
 
 
 def _check_map(p, where: str, prefix: str) -> None:
@@ -474,9 +474,9 @@ def _check_map(p, where: str, prefix: str) -> None:
 
 def thruster_units(units, where: str) -> tuple:
     """The ``[[thrusters.units]]`` entries as ``Thruster``s: a name (unique; the
-    signals are thrust_<name>, freq_<name>), position (m) and direction of positive
-    thrust (any length but 0) in body axes at CO, its own limit (N, optional) and the
-    PLC trace's name of its force (optional)."""
+    signals are thrust_<name>, freq_<name>, and a rig file maps a PLC trace's
+    columns to them), position (m) and direction of positive thrust (any length but
+    0) in body axes at CO, and optionally its own limit (N) and thruster map."""
     import numpy as np
 
     from dpreplay.model.params import Thruster
@@ -510,8 +510,7 @@ def thruster_units(units, where: str) -> tuple:
                    "table_freq": tuple(float(x) for x in numbers(u.get("table_freq", []), where, f"{key}.table_freq"))}
         elif set(u) & {"map_a", "map_b", "table_thrust", "table_freq"}:
             raise ConfigError("give map = \"sine\" or \"table\" with a thruster's own map numbers", where, f"{key}.map")
-        t = Thruster(name, tuple(map(float, r)), tuple(map(float, dvec)), float(lim),
-                     _typed(u.get("plc", ""), str, where, f"{key}.plc"), **own)
+        t = Thruster(name, tuple(map(float, r)), tuple(map(float, dvec)), float(lim), **own)
         if own:
             _check_map(t, where, f"{key}.")
         out.append(t)

@@ -16,7 +16,6 @@ class Thruster:
     position: tuple  # m (x forward, y starboard, z down)
     direction: tuple  # of positive thrust; normalised when the matrix is built
     tau_max: float = 0.0  # N; 0: the vehicle's thrusters.tau_max
-    plc: str = ""  # the PLC trace's name for its force; "" is thrust_<name>
     map: str = ""  # its own thruster map ("sine" or "table", as the vehicle's); "": the vehicle's
     map_a: float = 0.0
     map_b: float = 0.0

@@ -35,10 +35,9 @@ def limits(tp: ThrusterParams) -> np.ndarray:
 
 
 def signal_names(tp: ThrusterParams, kind: str) -> list[str]:
-    """The columns of each thruster's force (``thrust``: its ``plc`` name), map output
-    (``freq``) or saturation flag (``sat``): <kind>_<name>."""
-    if kind == "thrust":
-        return [u.plc or f"thrust_{u.name}" for u in tp.units]
+    """The columns of each thruster's force (``thrust``), map output (``freq``) or
+    saturation flag (``sat``): <kind>_<name>, in replay's control stream and in a
+    PLC trace alike (a rig file maps the PLC's own column names to these)."""
     return [f"{kind}_{u.name}" for u in tp.units]
 
 
