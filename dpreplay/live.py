@@ -283,6 +283,13 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     t_last_line = None
     t0 = time.monotonic()
     next_status = t0 + status_every_s
+
+    def raised(ev):  # an alarm raised or cleared: kept, told, and shown in the viewers
+        events.append(ev)
+        if on_alarm:
+            on_alarm(ev)
+        if publisher is not None and hasattr(publisher, "alarm"):
+            publisher.alarm(ev)
     for chunk in source:
         now = time.time()
         written = capture.add(lines.feed(chunk) if chunk else [], now)
@@ -301,9 +308,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
                 if on_status:
                     on_status(st)
                 for ev in alarms.update(st, t_last_line) if alarms is not None else []:
-                    events.append(ev)
-                    if on_alarm:
-                        on_alarm(ev)
+                    raised(ev)
             if publisher is not None and fresh:
                 res = parse_lines(fresh, rig)
                 if res is not None:
@@ -313,9 +318,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
         if estimates is not None and estimates.due():
             _estimated(estimates.update(), publisher, on_estimates)
             for ev in alarms.update_filters(time.time(), estimates.latest) if alarms is not None else []:
-                events.append(ev)
-                if on_alarm:
-                    on_alarm(ev)
+                raised(ev)
         if (duration_s is not None and mono - t0 >= duration_s) or (stop and stop()):
             break
     capture.add_unterminated(lines.rest(), time.time())
@@ -456,6 +459,20 @@ class FoxglovePublisher:
             channel.log(rec[k].tobytes(), log_time=int(t_abs[k]))
         return len(rec)
 
+    def alarm(self, ev) -> None:
+        """An alarm event (t_unix, kind, detail) on ``/alarms`` with Foxglove's own Log
+        schema (a Log panel lists them): raised as a warning, cleared as info."""
+        from foxglove.channels import LogChannel
+        from foxglove.messages import Log, LogLevel, Timestamp
+
+        if not hasattr(self, "_alarms"):
+            self._alarms = LogChannel("/alarms")
+        t, kind, detail = ev
+        ns = int(round(t * 1e9))
+        level = LogLevel.Warning if detail.startswith("raised") else LogLevel.Info
+        self._alarms.log(Log(timestamp=Timestamp(ns // 10**9, ns % 10**9), level=level, message=f"{kind} {detail}",
+                             name="dpreplay live"), log_time=ns)
+
     def close(self) -> None:
         self.server.stop()
 
@@ -526,6 +543,17 @@ class RerunPublisher:
         self._first = False
         return len(rows)
 
+    def alarm(self, ev) -> None:
+        """An alarm event (t_unix, kind, detail) as a line of ``/events/alarms`` (the
+        blueprint's text-log view), on the time line of the samples."""
+        import rerun as rr
+
+        t, kind, detail = ev
+        rel = t - self._t0 if self._t0 is not None else 0.0
+        level = "WARN" if detail.startswith("raised") else "INFO"
+        self.rec.send_columns("/events/alarms", indexes=[rr.TimeColumn("time", duration=[rel])],
+                              columns=rr.TextLog.columns(text=[f"{kind} {detail}"], level=[level]))
+
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
@@ -539,6 +567,10 @@ class Publishers:
 
     def publish(self, table, flags, start_utc, stream: str = "togsnav") -> int:
         return max([p.publish(table, flags, start_utc, stream) for p in self.pubs] or [0])
+
+    def alarm(self, ev) -> None:
+        for p in self.pubs:
+            p.alarm(ev)
 
     def close(self) -> None:
         for p in self.pubs:

@@ -334,13 +334,14 @@ def test_live_to_rerun_gives_the_entities_of_the_recordings_export(capture, tmp_
     pub = RerunPublisher("save", rrd)
     done = run_live(tcp_source("127.0.0.1", port), Capture(path), rig, publisher=pub, status_every_s=0.2,
                     estimates=LiveEstimates(path, rig, est, model, every_s=0.5))
+    pub.alarm((time.time(), "no_data", "raised: no line for 5.0 s"))  # what run_live hands on when one is raised
     th.join(5)
     pub.close()
     assert done["lines"] >= 590
     ents = set(rc.RrdReader(rrd).store().schema().entity_paths())
     for e in ("/world/vehicle", "/timeseries/heading/psi_deg", "/timeseries/velocity/raw_u_bt",
               "/timeseries/position/N_hat", "/timeseries/position/N_hat_plus_2sigma", "/timeseries/state/dvl_state",
-              "/events/dvl_state"):
+              "/events/dvl_state", "/events/alarms"):
         assert e in ents, e
     exe = shutil.which("rerun", path=os.path.dirname(sys.executable)) or shutil.which("rerun")  # rerun-sdk's CLI
     assert exe, "the rerun command of rerun-sdk is not installed"
@@ -375,3 +376,38 @@ def test_filter_alarms_from_the_estimators_pass():
     ev = al.update_filters(104.0, {"dvl_state": LOCKED, "gated_s": {"bt": 0.0, "depth": 0.4, "wt": 0.0}})
     assert sorted((k, d) for _, k, d in ev) == [("dvl_unsuitable", "cleared after 4.0 s"), ("gated_bt", "cleared after 4.0 s")]
     assert al.update_filters(105.0, {}) == []
+
+
+def test_alarms_reach_foxglove_on_its_log_schema():
+    """An alarm raised live goes to Foxglove on /alarms with Foxglove's own Log
+    schema (its Log panel lists them); a subscribed client receives it."""
+    import asyncio
+    import json
+
+    import websockets
+    from dpreplay.live import FoxglovePublisher
+
+    pub = FoxglovePublisher(port=0)
+    try:
+        pub.alarm((time.time(), "no_data", "raised: no line for 5.0 s"))  # the channel exists from the first alarm on
+
+        async def client():
+            async with websockets.connect(f"ws://127.0.0.1:{pub.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+                chan = None
+                while chan is None:
+                    msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                    if msg.get("op") == "advertise":
+                        chan = next((c for c in msg["channels"] if c["topic"] == "/alarms"), None)
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": chan["id"]}]}))
+                await asyncio.sleep(0.5)
+                await asyncio.get_running_loop().run_in_executor(
+                    None, pub.alarm, (time.time(), "no_data", "cleared after 2.0 s"))
+                while True:
+                    m = await asyncio.wait_for(ws.recv(), 10)
+                    if isinstance(m, bytes) and m[0] == 1:
+                        return chan, m
+        chan, m = asyncio.run(client())
+    finally:
+        pub.close()
+    assert chan["schemaName"] == "foxglove.Log"
+    assert int.from_bytes(m[1:5], "little") == 3 and b"no_data cleared after 2.0 s" in m
