@@ -927,8 +927,8 @@ def capability(output, failed, directions, configs, sets, as_json):
     _, model = replay_settings(configs, sets)
     cases = {"all thrusters": cap(model, directions)}
     if failed:
+        from dpreplay.control.allocation import failed_out
         from dpreplay.control.params import ControlConfig
-        from dpreplay.whatif import failed_out
 
         avail = failed_out(ControlConfig(), model, failed)
         cases[f"thruster {', '.join(map(str, failed))} failed"] = cap(model, directions, avail)

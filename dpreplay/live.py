@@ -425,6 +425,7 @@ class FoxglovePublisher:
         self.port = self.server.port
         self._channels: dict = {}  # stream -> (channel, layout)
         self._t0_ns = None
+        self._alarms = None  # the /alarms channel, opened with the first alarm
 
     def publish(self, table, flags, start_utc: str | None, stream: str = "togsnav") -> int:
         """Log each row of a table (``t`` in s from ``start_utc``) on ``/<stream>``; returns the rows sent."""
@@ -465,7 +466,7 @@ class FoxglovePublisher:
         from foxglove.channels import LogChannel
         from foxglove.messages import Log, LogLevel, Timestamp
 
-        if not hasattr(self, "_alarms"):
+        if self._alarms is None:
             self._alarms = LogChannel("/alarms")
         t, kind, detail = ev
         ns = int(round(t * 1e9))

@@ -91,19 +91,6 @@ def _lists(v):
     return v
 
 
-def failed_out(ctrl, model, failed) -> list[bool]:
-    """The control config's availability with the ``failed`` thrusters (1-based, in
-    the vehicle's order) taken out; UsageError for a thruster the vehicle has not."""
-    from dpreplay.control.allocation import mask_and_weights
-
-    r = len(model.thrusters.units)
-    bad = [i for i in failed if not 1 <= i <= r]
-    if bad:
-        raise UsageError(f"--failed {bad[0]}: the vehicle has thrusters 1 to {r}")
-    avail, _ = mask_and_weights(ctrl.available, ctrl.weights, r)
-    return [bool(a) and (i + 1) not in failed for i, a in enumerate(avail)]
-
-
 def settings_from(base: dict, vehicle: dict, layers: dict, where: str, failed=()) -> Settings:
     """The dive's settings ``base`` with the vehicle as identified (``vehicle``:
     damping, thruster fragments) and the candidate ``layers`` on top; failed
@@ -114,6 +101,8 @@ def settings_from(base: dict, vehicle: dict, layers: dict, where: str, failed=()
     est = estimator_config(d, where)
     ctrl = control_config(d, where)
     _, model = replay_settings_from(d, where)
+    from dpreplay.control.allocation import failed_out
+
     ctrl = replace(ctrl, available=tuple(failed_out(ctrl, model, failed)))
     return Settings(est, ctrl, model, tuple(sorted(set(failed))))
 

@@ -25,7 +25,7 @@ from dpreplay.io.mcapio import load_run, save_run
 from dpreplay.parsers.clock import ClockLimits, check_stamps
 from dpreplay.parsers.plc import parse_plc
 from dpreplay.parsers.spec import builtin_spec
-from dpreplay.parsers.togsnav import TogsnavOptions, parse_togsnav
+from dpreplay.parsers.togsnav import parse_togsnav
 from dpreplay.signals import Invalid
 
 SCALE = int(os.environ.get("DPREPLAY_FUZZ_SCALE", "1"))

@@ -7,10 +7,8 @@ import os
 import numpy as np
 import pandas as pd
 import pytest
-from click.testing import CliRunner
 from filterpy.kalman import ExtendedKalmanFilter
 
-from dpreplay.cli import main
 from dpreplay.config import replay_settings
 from dpreplay.estimators.checks import check_signals, frozen, unit_alive, unstable, wild_points
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL

@@ -3,7 +3,6 @@ a golden JSON summary, HTML figures and escaping, Rerun read-back."""
 
 import json
 import os
-from dataclasses import replace
 
 import numpy as np
 import pandas as pd

@@ -50,6 +50,19 @@ def mask_and_weights(available, weights, r: int) -> tuple[np.ndarray, np.ndarray
     return out[0], out[1]
 
 
+def failed_out(ctrl, model, failed) -> list[bool]:
+    """The control config's availability with the ``failed`` thrusters (1-based, in
+    the vehicle's order) taken out; UsageError for a thruster the vehicle has not."""
+    from dpreplay.errors import UsageError
+
+    r = len(model.thrusters.units)
+    bad = [i for i in failed if not 1 <= i <= r]
+    if bad:
+        raise UsageError(f"--failed {bad[0]}: the vehicle has thrusters 1 to {r}")
+    avail, _ = mask_and_weights(ctrl.available, ctrl.weights, r)
+    return [bool(a) and (i + 1) not in failed for i, a in enumerate(avail)]
+
+
 def pseudo_inverse(T: np.ndarray, available=None, weights=None) -> np.ndarray:
     """Weighted Moore-Penrose inverse (r x 6) of T with unavailable columns zeroed."""
     r = T.shape[1]

@@ -3,7 +3,7 @@ into one float vector for the compiled controller step."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

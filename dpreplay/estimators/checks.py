@@ -7,7 +7,6 @@ WILD_POINT / FROZEN); unstable stretches are kept and marked UNSTABLE."""
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np

@@ -30,7 +30,7 @@ import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import (AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex,
+from mcap.records import (AttachmentIndex, Channel, ChunkIndex, DataEnd, Header, Metadata, MetadataIndex,
                           Schema, Statistics, SummaryOffset)
 
 MAGIC = b"\x89MCAP0\r\n"

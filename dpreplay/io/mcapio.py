@@ -19,11 +19,9 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 import re
 import struct
 import zlib
-from contextlib import contextmanager
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -313,7 +311,6 @@ def _load(path, r, raw, streams, columns, verify, on_damage, notes) -> Run:
         if top["format_version"] != FORMAT_VERSION:
             raise FormatError(f"{path}: Run format version {top['format_version']}; this dpreplay reads versions 1 and "
                               f"{FORMAT_VERSION} (upgrade dpreplay)")
-        base = int(top["log_time_base_ns"])
         meta = json.loads(top["json"])
         meta.pop("parser_totals", None)
         topics = r.topics()

@@ -385,7 +385,6 @@ def parse_togsnav(
     parts, lines_seen = _scan_blocks(data, specs, block_bytes)
     cat = lambda j: np.concatenate([p[j] for p in parts]) if parts else np.zeros(0)  # noqa: E731
     spec_i, starts, ends, dollar = cat(3).astype(np.int8), cat(4).astype(np.int64), cat(5).astype(np.int64), cat(6).astype(np.int64)
-    nval = max(len(s.value_fields) for s in specs)
     badf, ts_all, pk_all = cat(8).astype(np.int16), cat(9).astype(np.int64), cat(10).astype(np.int8)
     slow = np.flatnonzero(spec_i < 0)
     slow_acc, rej_pos, rej_reason, rej_detail, not_data = _slow_path(
