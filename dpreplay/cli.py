@@ -211,7 +211,7 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
 @click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
 def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, latitude, configs, sets, fox_port,
          rerun_to, rerun_serve, alarm_no_data, alarm_stale, alarm_gated, as_json):
-    """Record a TOGSNAV stream as it arrives and replay it when it ends.
+    """Record a TOGSNAV or PD0 stream as it arrives and replay it when it ends.
 
     \b
     One source:
@@ -245,8 +245,11 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     for live and recording. --rerun and --rerun-serve show the same in Rerun,
     with the entities, time line and blueprint of `export --rerun`.
 
+    A PD0 stream (told from text by its first valid ensemble) is recorded byte
+    for byte; ingest of the capture gives the same Run as of the instrument's file.
+
     Not yet (docs/live.md): a step-by-step estimator (each pass replays the
-    whole capture), PD0 streams.
+    whole capture).
     """
     from dpreplay import live as lv
     from dpreplay.config import control_settings, load_rig, replay_settings, rig_with
@@ -337,7 +340,7 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
                            "lines_accepted": s["lines_accepted"],
                            "lines_rejected": s["lines_rejected"], "rejected_by_reason": s["rejected_by_reason"]}))
     else:
-        click.echo(f"wrote {record} and {capture}: {done['lines']} lines in {done['seconds']:.1f} s")
+        click.echo(f"wrote {record} and {capture}: {done['lines']} {done['unit']} in {done['seconds']:.1f} s")
         _print_counts(s)
 
 

@@ -3,7 +3,10 @@ arrives, recorded crash-safe, watched, and turned into a Run when it ends.
 
 Bytes come from a serial port (pyserial), a TCP connection (a serial-to-Ethernet
 server, as ROV umbilicals use), UDP datagrams or a file another logger is still
-writing. They arrive in arbitrary pieces; ``Lines`` cuts them into lines. Every
+writing. They arrive in arbitrary pieces. A binary PD0 stream (told from text by
+its first checksum-valid ensemble, ``looks_binary``) goes to the capture byte for
+byte and through the incremental scanner of ``ingest`` (``Pd0Stream``). Of a text
+stream ``Lines`` cuts the lines: every
 complete line is appended to the capture as the logger would write it (``<unix
 seconds> <sentence>``, host time at arrival unless the line carries its own
 stamp), flushed at once and synced to disk at least once a second, so a kill -9
@@ -75,6 +78,18 @@ class Capture:
             os.fsync(self._fh.fileno())
             self._synced = now
         return out
+
+    def add_raw(self, data: bytes, records: int) -> None:
+        """Append bytes as they arrived (a binary PD0 stream: the capture is the
+        stream itself); ``records``: the complete ensembles among them so far."""
+        if data:
+            self._fh.write(data)
+            self.bytes += len(data)
+        self.lines += records
+        now = time.monotonic()
+        if now - self._synced >= SYNC_EVERY_S:
+            os.fsync(self._fh.fileno())
+            self._synced = now
 
     def add_unterminated(self, rest: bytes, t_unix: float) -> None:
         """The last piece of a stream that ended inside a line, written without a line end."""
@@ -160,12 +175,13 @@ class Status:
     rejected_by_reason: dict = field(default_factory=dict)
     bottom_lock_share: float | None = None
     since_valid_s: dict = field(default_factory=dict)  # signal -> seconds since its last valid sample (host clock)
+    unit: str = "lines"  # what the stream is counted in (PD0: records)
 
     def line(self) -> str:
         rej = ", ".join(f"{k} {v}" for k, v in sorted(self.rejected_by_reason.items())) or "none"
         bl = "n/a" if self.bottom_lock_share is None else f"{100 * self.bottom_lock_share:.0f}%"
         stale = [f"{k} {v:.0f} s" for k, v in sorted(self.since_valid_s.items()) if v > 2.0]
-        return (f"{self.lines} lines; last {self.window_s:.0f} s: {self.accepted} accepted, {self.rejected} rejected "
+        return (f"{self.lines} {self.unit}; last {self.window_s:.0f} s: {self.accepted} accepted, {self.rejected} rejected "
                 f"({rej}); bottom lock {bl}" + (f"; no valid {', '.join(stale)}" if stale else ""))
 
 
@@ -181,10 +197,24 @@ def status(tail: bytes, rig, now_unix: float, lines: int, window_s: float) -> St
 
     st = Status(now_unix, lines, window_s)
     res = parse_lines(tail.splitlines(), rig) if tail else None
-    if res is None:
-        return st
+    return judged(res, st) if res is not None else st
+
+
+def status_records(records: list, rig, now_unix: float, ensembles: int, window_s: float) -> Status:
+    """The last ``window_s`` of a PD0 stream (its records) through the ingest decoder."""
+    st = Status(now_unix, ensembles, window_s)
+    res = parse_records(records, rig)
+    return judged(res, st) if res is not None else st
+
+
+def judged(res, st: Status) -> Status:
+    """``st`` filled from a ParseResult of the last window (TOGSNAV lines or PD0 ensembles)."""
+    import numpy as np
+
+    now_unix, window_s = st.t_host, st.window_s
     s = res.stats
-    st.accepted = int(s.get("lines_accepted", 0))
+    st.unit = s.get("unit", "lines")
+    st.accepted = int(s.get(f"{st.unit}_accepted", 0))  # lines, or PD0 records
     st.rejected = int(sum(s.get("rejected_by_reason", {}).values()))
     st.rejected_by_reason = dict(s.get("rejected_by_reason", {}))
     df = res.table
@@ -290,10 +320,26 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             on_alarm(ev)
         if publisher is not None and hasattr(publisher, "alarm"):
             publisher.alarm(ev)
+    head, pd0 = b"", None  # the first bytes until the stream's kind is known; a Pd0Stream if it is binary
+    kind = None  # True: PD0 ensembles, False: text lines
     for chunk in source:
         now = time.time()
-        written = capture.add(lines.feed(chunk) if chunk else [], now)
-        if written:
+        if kind is None and chunk:
+            head += chunk
+            kind = looks_binary(head)
+            chunk = head if kind is not None else b""
+            if kind is not None:
+                head = b""
+            if kind:
+                pd0 = Pd0Stream()
+        if pd0 is not None:  # the capture is the stream itself; the records are its ensembles and rejects
+            written = pd0.feed(chunk) if chunk else []
+            capture.add_raw(chunk, sum(r[0] == "ok" for r in written))
+            arrived = any(r[0] == "ok" for r in written)
+        else:
+            written = capture.add(lines.feed(chunk) if chunk else [], now)
+            arrived = bool(written)
+        if arrived:
             t_last_line = now
         recent.extend((now, ln) for ln in written)
         if publisher is not None:
@@ -303,16 +349,19 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
         mono = time.monotonic()
         if rig is not None and mono >= next_status:
             if on_status or alarms is not None:
-                st = status(b"\n".join(r for _, r in recent) + b"\n" if recent else b"", rig, now, capture.lines,
-                            window_s)
+                if pd0 is not None:
+                    st = status_records([r for _, r in recent], rig, now, capture.lines, window_s)
+                else:
+                    st = status(b"\n".join(r for _, r in recent) + b"\n" if recent else b"", rig, now, capture.lines,
+                                window_s)
                 if on_status:
                     on_status(st)
                 for ev in alarms.update(st, t_last_line) if alarms is not None else []:
                     raised(ev)
             if publisher is not None and fresh:
-                res = parse_lines(fresh, rig)
+                res = parse_records(fresh, rig) if pd0 is not None else parse_lines(fresh, rig)
                 if res is not None:
-                    publisher.publish(res.table, res.flags, res.start_time_utc)
+                    publisher.publish(res.table, res.flags, res.start_time_utc, "pd0" if pd0 is not None else "togsnav")
                 fresh = []
             next_status = mono + status_every_s
         if estimates is not None and estimates.due():
@@ -321,11 +370,17 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
                 raised(ev)
         if (duration_s is not None and mono - t0 >= duration_s) or (stop and stop()):
             break
-    capture.add_unterminated(lines.rest(), time.time())
+    if pd0 is not None:
+        capture.add_raw(b"", sum(r[0] == "ok" for r in pd0.close()))
+    else:  # text, or too little to tell: lines
+        if head:
+            capture.add(lines.feed(head), time.time())
+        capture.add_unterminated(lines.rest(), time.time())
     capture.close()
     if estimates is not None:
         _estimated(estimates.update(final=True), publisher, on_estimates)
-    return {"lines": capture.lines, "bytes": capture.bytes, "seconds": time.monotonic() - t0, "events": events}
+    return {"lines": capture.lines, "unit": "records" if pd0 is not None else "lines", "bytes": capture.bytes,
+            "seconds": time.monotonic() - t0, "events": events}
 
 
 def _estimated(got, publisher, on_estimates) -> None:
@@ -652,6 +707,48 @@ def gated_for(innovations) -> dict:
         first = seen[np.searchsorted(seen, ok[-1], side="right")] if len(ok) else seen[0]
         out[c[5:]] = float(t[seen[-1]] - t[first])
     return out
+
+
+def looks_binary(head: bytes) -> bool | None:
+    """Whether a stream's first bytes are PD0 (True), text (False) or not yet
+    known (None: wait for more). PD0 once a checksum-valid ensemble is there;
+    text once three lines have come that are printable, or 8 KiB without an
+    ensemble."""
+    from dpreplay.parsers.pd0 import looks_like_pd0
+
+    if looks_like_pd0(head):
+        return True
+    lines = head.split(b"\n")[:-1]
+    printable = sum(32 <= c < 127 or c in (9, 13) for c in b"".join(lines)) if lines else 0
+    if (len(lines) >= 3 and printable >= 0.9 * max(1, sum(len(x) for x in lines))) or len(head) >= 8192:
+        return False
+    return None
+
+
+class Pd0Stream:
+    """A binary PD0 stream: the bytes go to the capture as they come; the
+    incremental scanner of ``ingest`` (``Pd0Scanner``) gives its records."""
+
+    def __init__(self):
+        from dpreplay.parsers.pd0 import Pd0Scanner
+
+        self.scanner = Pd0Scanner()
+
+    def feed(self, chunk: bytes) -> list:
+        return self.scanner.feed(chunk)
+
+    def close(self) -> list:
+        return self.scanner.close()
+
+
+def parse_records(records: list, rig):
+    """PD0 records (``Pd0Scanner``) through the ingest decoder: a ParseResult, or None without any."""
+    from dpreplay.parsers.pd0 import records_to_result
+
+    if not records:
+        return None
+    n = sum(len(r[2]) if r[0] == "ok" else r[2] for r in records)
+    return records_to_result(records, n, "<live>", rig.dvl_min_beams, rig.dvl_mounting_yaw_deg)
 
 
 def parse_lines(lines: list[bytes], rig):

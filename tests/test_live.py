@@ -411,3 +411,54 @@ def test_alarms_reach_foxglove_on_its_log_schema():
         pub.close()
     assert chan["schemaName"] == "foxglove.Log"
     assert int.from_bytes(m[1:5], "little") == 3 and b"no_data cleared after 2.0 s" in m
+
+
+def _served_raw(data: bytes, seed: int, pause_s: float = 0.002):
+    """A TCP server that sends ``data`` once in random pieces (1 to 700 bytes) and closes."""
+    import socket
+
+    rng = random.Random(seed)
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+
+    def run():
+        conn, _ = srv.accept()
+        i = 0
+        while i < len(data):
+            n = rng.randint(1, 700)
+            conn.sendall(data[i:i + n])
+            i += n
+            time.sleep(pause_s)
+        conn.close()
+        srv.close()
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return srv.getsockname()[1], th
+
+
+@pytest.mark.parametrize("name,pause_s,counted", [("RDI_withBT.000", 0.002, True),
+                                                   ("ADCP_data_Corrupted.000", 0.0, False)])  # one ensemble, at its end
+def test_live_pd0_over_tcp_in_pieces_records_the_stream_and_ingests_like_the_file(name, pause_s, counted, tmp_path):
+    """A binary PD0 stream (a real RDI file, one with damaged ensembles) over TCP in
+    random pieces: live tells it from text by its first ensemble, the capture is the
+    stream byte for byte, the status counts its records, and the Run equals ingest
+    of the file, with the same rejections and reasons."""
+    from conftest import DATA
+    from dpreplay.live import Capture, run_live, tcp_source
+
+    rig = load_rig(None)
+    data = open(os.path.join(DATA, "real-dvl", name), "rb").read()
+    port, th = _served_raw(data, seed=5, pause_s=pause_s)
+    path = str(tmp_path / "p.capture.log")
+    seen = []
+    done = run_live(tcp_source("127.0.0.1", port), Capture(path), rig, on_status=seen.append, status_every_s=0.5)
+    th.join(10)
+    assert open(path, "rb").read() == data
+    live_run, file_run = ingest_files([path], rig), ingest_files([os.path.join(DATA, "real-dvl", name)], rig)
+    a, b = summarize(live_run), summarize(file_run)
+    assert a["lines_accepted"] == b["lines_accepted"] == done["lines"] > 0
+    assert a["rejected_by_reason"] == b["rejected_by_reason"]
+    assert live_run.streams["pd0"].equals(file_run.streams["pd0"])
+    if counted:  # 1 MB over 6 s: the status counted the records of the last minute while it streamed
+        assert seen and seen[-1].unit == "records" and seen[-1].accepted > 100
