@@ -193,8 +193,6 @@ OWN_TIME_S = 3600.0  # stamps this far behind the host clock are the stream's ow
 
 def status(tail: bytes, rig, now_unix: float, lines: int, window_s: float) -> Status:
     """The last ``window_s`` of the capture (``tail``: its bytes) through the ingest parser."""
-    import numpy as np
-
     st = Status(now_unix, lines, window_s)
     res = parse_lines(tail.splitlines(), rig) if tail else None
     return judged(res, st) if res is not None else st
