@@ -189,6 +189,10 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
 @click.option("--record", required=True, type=click.Path(dir_okay=False),
               help="The Run to write when the stream ends (.mcap); the raw capture goes to RECORD.capture.log as it arrives.")
 @click.option("--duration", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), help="Stop after this many seconds.")
+@click.option("--plc", "plc_files", multiple=True, type=click.Path(dir_okay=False),
+              help="A PLC trace another logger writes beside the stream (needs --rig): read as it is at each pass of "
+                   "the estimators (tau for the filters, pilot inputs and modes for the controller) and ingested "
+                   "with the capture at the end.")
 @click.option("--rig", type=click.Path(exists=True, dir_okay=False), help="Rig TOML, as for ingest.")
 @click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), help="A built-in string format (default: found from the content).")
 @click.option("--latitude", type=LATITUDE, help="Site latitude in degrees.")
@@ -209,7 +213,7 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
               help="Alarm when a measurement group (bottom track, water track, depth, altitude) has been rejected by "
                    "its gate for this long (judged on each pass of the estimators).")
 @click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
-def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, latitude, configs, sets, fox_port,
+def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, rig, fmt, latitude, configs, sets, fox_port,
          rerun_to, rerun_serve, alarm_no_data, alarm_stale, alarm_gated, as_json):
     """Record a TOGSNAV or PD0 stream as it arrives and replay it when it ends.
 
@@ -261,6 +265,8 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     capture = record + ".capture.log"
     _not_an_input(capture, *([follow] if follow else []))
     rcfg = rig_with(load_rig(rig), latitude_deg=latitude, fmt=fmt)
+    if plc_files and rcfg.plc is None:
+        raise click.UsageError("--plc needs --rig with a [plc] mapping (the trace's columns to signal names), as ingest does")
     est, model = replay_settings(configs, sets)
     ctrl = control_settings(configs, sets)
     if tcp:
@@ -283,7 +289,7 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
 
     from dpreplay.estimators.lock import STATE_NAMES
 
-    live_est = lv.LiveEstimates(capture, rcfg, est, model)
+    live_est = lv.LiveEstimates(capture, rcfg, est, model, alongside=plc_files)
 
     def show(st):
         e = live_est.latest
@@ -330,7 +336,7 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, rig, fmt, l
     from dpreplay.io.mcapio import save_run
     from dpreplay.replay import replay as do_replay
 
-    run = ingest_files([capture], rcfg)
+    run = ingest_files([capture] + lv.present(plc_files), rcfg)
     out = lv.with_alarm_events(do_replay(run, est, model, control=ctrl), done["events"])
     save_run(out, record)
     s = summarize(out)

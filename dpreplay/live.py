@@ -643,8 +643,11 @@ class LiveEstimates:
     gives. Each pass costs a whole replay of the capture (about 0.6 s per hour of
     10 Hz data here): the step-by-step estimator is the next part of issue 13."""
 
-    def __init__(self, capture_path: str, rig, est, model, every_s: float = 5.0):
+    def __init__(self, capture_path: str, rig, est, model, every_s: float = 5.0, alongside: tuple = ()):
+        """``alongside``: files another logger is writing beside the stream (a PLC
+        trace), read as they are at each pass (a file not there yet is skipped)."""
         self.path, self.rig, self.est, self.model, self.every_s = capture_path, rig, est, model, every_s
+        self.alongside = tuple(alongside)
         self.next_at = time.monotonic() + every_s
         self.published_t = -float("inf")
         self.latest: dict = {}
@@ -660,7 +663,7 @@ class LiveEstimates:
 
         t0 = time.monotonic()
         try:
-            run = ingest_files([self.path], self.rig)
+            run = ingest_files([self.path] + present(self.alongside), self.rig)
         except Exception:  # noqa: BLE001 - nothing usable yet (no line accepted): try again later
             self.next_at = t0 + self.every_s
             return None
@@ -705,6 +708,11 @@ def gated_for(innovations) -> dict:
         first = seen[np.searchsorted(seen, ok[-1], side="right")] if len(ok) else seen[0]
         out[c[5:]] = float(t[seen[-1]] - t[first])
     return out
+
+
+def present(paths) -> list[str]:
+    """The files of ``paths`` that exist (and hold something) now."""
+    return [p for p in paths if os.path.isfile(p) and os.path.getsize(p) > 0]
 
 
 def looks_binary(head: bytes) -> bool | None:

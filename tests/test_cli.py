@@ -157,3 +157,10 @@ def test_an_empty_navigation_stream_is_passed_over_for_one_with_samples(tmp_path
     assert CliRunner().invoke(main, ["ingest", os.path.join(REAL_DVL, "RDI_withBT.000"), "-o", str(alone)]).exit_code == 0
     r = CliRunner().invoke(main, ["replay", str(alone), "-o", str(tmp_path / "c.mcap"), "--json"])
     assert both == json.loads(r.output)["diagnostics"]["bottom_track"]["updates"] > 500
+
+
+def test_live_plc_without_a_rig_mapping_is_a_usage_error(tmp_path):
+    """--plc needs the rig's [plc] mapping; said before anything is read (exit 2)."""
+    r = CliRunner().invoke(main, ["live", "--tcp", "127.0.0.1:9", "--record", str(tmp_path / "x.mcap"), "--plc",
+                                  str(tmp_path / "plc.csv")])
+    assert r.exit_code == 2 and "--plc needs --rig with a [plc] mapping" in r.output

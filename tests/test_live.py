@@ -462,3 +462,36 @@ def test_live_pd0_over_tcp_in_pieces_records_the_stream_and_ingests_like_the_fil
     assert live_run.streams["pd0"].equals(file_run.streams["pd0"])
     if counted:  # 1 MB over 6 s: the status counted the records of the last minute while it streamed
         assert seen and seen[-1].unit == "records" and seen[-1].accepted > 100
+
+
+def test_a_plc_trace_beside_the_stream_feeds_the_live_estimates_and_the_run(capture, tmp_path):
+    """The PLC trace another logger writes beside the stream (--plc) is read at each
+    pass: the settled estimates are those of replay of capture + trace (the filters
+    take its tau), not of the capture alone, and the recorded Run has its stream."""
+    import pandas as pd
+
+    from dpreplay.config import replay_settings
+    from dpreplay.estimators.stack import run_stack
+    from dpreplay.live import Capture, LiveEstimates, run_live, tcp_source
+    from dpreplay.replay import estimator_inputs, resolution_of
+
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    est, model = replay_settings()
+    plc = str(capture / "sk.plc.csv")
+    port, th = _served((capture / "sk.log").read_bytes(), speed=20.0)
+    path = str(tmp_path / "k.capture.log")
+    got = []
+    run_live(tcp_source("127.0.0.1", port), Capture(path), rig,
+             estimates=LiveEstimates(path, rig, est, model, every_s=0.5, alongside=(plc, str(tmp_path / "later.csv"))),
+             on_estimates=lambda start, e, i, lk: got.append(e))
+    th.join(5)
+    run = ingest_files([path, plc], rig)
+    assert "plc" in run.streams and len(run.streams["plc"])
+    with_plc = run_stack(estimator_inputs(run), est, model, False, resolution_of(run)).estimates
+    alone = ingest_files([path], rig)
+    without = run_stack(estimator_inputs(alone), est, model, False, resolution_of(alone)).estimates
+    live = pd.concat(got, ignore_index=True)
+    assert np.array_equal(live["t"].to_numpy(), with_plc["t"].to_numpy())
+    for c in ("N_hat", "b_X_hat", "D_hat"):
+        assert np.array_equal(live[c].to_numpy(float), with_plc[c].to_numpy(float), equal_nan=True), c
+    assert not np.allclose(with_plc["b_X_hat"].to_numpy(float), without["b_X_hat"].to_numpy(float))  # tau was used
