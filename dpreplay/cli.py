@@ -359,11 +359,12 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
 @click.option("--loop", is_flag=True, help="Start again from the top after the last line (until Ctrl-C).")
 @click.option("--clients", type=click.IntRange(1, 1_000_000), default=1, show_default=True, help="Connections to serve, one after the other.")
 def play(log, tcp, speed, rate, loop, clients):
-    """Serve a recorded capture over TCP the way the TOGSNAV would.
+    """Serve a recorded capture over TCP the way the TOGSNAV (or the DVL) would.
 
     The lines go out without their logger stamps, at the pace those stamps give
-    (divided by --speed), or at --rate for lines without stamps; the connection
-    closes after the last line. For tests, training and bench set-ups:
+    (divided by --speed), or at --rate for lines without stamps; a PD0 capture
+    goes out byte for byte, each ensemble at the pace of its own clock. The
+    connection closes after the end. For tests, training and bench set-ups:
 
     \b
       dpreplay play dive.log --tcp 127.0.0.1:4001 --speed 20 &

@@ -435,11 +435,38 @@ def paced(data: bytes, speed: float = 1.0, rate_hz: float = 10.0):
         yield delay, line + b"\r\n"
 
 
+def paced_pd0(data: bytes, speed: float = 1.0, rate_hz: float = 10.0):
+    """(delay before it, bytes) per record of a PD0 capture: each ensemble at the pace
+    of its own clock (the variable leader's time, divided by ``speed``; else one per
+    1 / rate_hz), bytes that are no ensemble (garbage, a damaged one) as they lie
+    between them, so a client gets the capture byte for byte."""
+    import math
+
+    from dpreplay.parsers.pd0 import decode_ensemble, scan
+
+    prev = None
+    for rec in scan(data):
+        if rec[0] != "ok":
+            yield 0.0, data[rec[1]:rec[1] + rec[2]]
+            continue
+        t = (decode_ensemble(rec[2]).get("variable") or {}).get("time", math.nan)
+        if prev is not None and math.isfinite(t) and 0 <= t - prev < 3600:
+            delay = (t - prev) / speed
+        else:
+            delay = 0.0 if prev is None else 1.0 / (rate_hz * speed)
+        prev = t if math.isfinite(t) else prev
+        yield delay, rec[2]
+
+
 def serve(data: bytes, host: str = "127.0.0.1", port: int = 0, speed: float = 1.0, rate_hz: float = 10.0,
           loop: bool = False, ready=None, clients: int = 1) -> None:
-    """Serve a capture over TCP the way a TOGSNAV would: one client at a time, the
-    lines at their pace; the connection is closed at the end (``loop``: again from
-    the start). ``ready(port)`` is called once listening."""
+    """Serve a capture over TCP the way a TOGSNAV (or, for a PD0 capture, the DVL)
+    would: one client at a time, the lines (ensembles) at their pace; the
+    connection is closed at the end (``loop``: again from the start). ``ready(port)``
+    is called once listening."""
+    from dpreplay.parsers.pd0 import looks_like_pd0
+
+    pace = paced_pd0 if looks_like_pd0(data) else paced
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as srv:
         srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         srv.bind((host, port))
@@ -451,7 +478,7 @@ def serve(data: bytes, host: str = "127.0.0.1", port: int = 0, speed: float = 1.
             with conn:
                 try:
                     while True:
-                        for delay, line in paced(data, speed, rate_hz):
+                        for delay, line in pace(data, speed, rate_hz):
                             if delay > 0:
                                 time.sleep(delay)
                             conn.sendall(line)

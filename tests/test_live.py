@@ -495,3 +495,21 @@ def test_a_plc_trace_beside_the_stream_feeds_the_live_estimates_and_the_run(capt
     for c in ("N_hat", "b_X_hat", "D_hat"):
         assert np.array_equal(live[c].to_numpy(float), with_plc[c].to_numpy(float), equal_nan=True), c
     assert not np.allclose(with_plc["b_X_hat"].to_numpy(float), without["b_X_hat"].to_numpy(float))  # tau was used
+
+
+def test_play_serves_a_pd0_capture_at_its_ensembles_pace_byte_for_byte():
+    """play of a PD0 capture: the ensembles at the pace of their own clock (NE051400:
+    about 3.5 s apart, here at 2000x), every byte of the file, damaged ones included."""
+    from conftest import DATA
+    from dpreplay.live import paced_pd0, tcp_source
+
+    for name in ("NE051400.PD0", "ADCP_data_Corrupted.000"):
+        data = open(os.path.join(DATA, "real-dvl", name), "rb").read()
+        assert b"".join(b for _, b in paced_pd0(data)) == data
+    data = open(os.path.join(DATA, "real-dvl", "NE051400.PD0"), "rb").read()
+    delays = [d for d, _ in paced_pd0(data, speed=1.0)]
+    assert 2.0 < float(np.median([d for d in delays if d > 0])) < 6.0  # the instrument's own ping interval
+    port, th = _served(data, speed=2000.0)
+    got = b"".join(tcp_source("127.0.0.1", port))
+    th.join(10)
+    assert got == data
