@@ -658,6 +658,7 @@ class Publishers:
             p.close()
 
 
+ALIGN_MIN_S = 10.0  # with a PLC trace alongside: nothing is settled before this much navigation has come
 SETTLE_S = 1.0  # estimates this much older than the newest sample are published: the checks' look-ahead has passed
 
 
@@ -695,8 +696,9 @@ class LiveEstimates:
             self.next_at = t0 + self.every_s
             return None
         inputs = estimator_inputs(run)
-        if len(inputs) < 2:
-            self.next_at = t0 + self.every_s
+        aligning = "plc" in run.streams and len(inputs) and inputs["t"].iloc[-1] - inputs["t"].iloc[0] < ALIGN_MIN_S
+        if len(inputs) < 2 or (aligning and not final):  # a PLC trace's clock is found by cross-correlation:
+            self.next_at = t0 + self.every_s  # not from the first seconds, whose lag the later ones would change
             return None
         res = run_stack(inputs, self.est, self.model, False, resolution_of(run))
         t = res.estimates["t"].to_numpy(float)
