@@ -248,12 +248,10 @@ def fly(f: Forcing, s: Settings, seed: int, draw: int, resolution: dict):
 def counterfactual_run(dive: Run, f: Forcing, out, s: Settings, meta: dict) -> Run:
     """The simulated TOGSNAV stream and PLC trace of one draw as a Run, replayed
     with the settings ``s`` like any dive."""
-    from dpreplay.control.stack import PILOT
     from dpreplay.replay import replay
     from dpreplay.signals import Invalid
     from dpreplay.sim.closed_loop import M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA, M_UBT, M_UWT, M_VBT, M_VWT
-
-    from dpreplay.model.thrusters import signal_names
+    from dpreplay.sim.trials import loop_plc
 
     MEAS, LOCK, TAU, U, FREQ, DIAG = out.MEAS, out.LOCK, out.TAU, out.U, out.FREQ, out.DIAG
     nav = pd.DataFrame({"t": f.t, "psi": MEAS[:, M_PSI], "theta": MEAS[:, M_THETA], "phi": MEAS[:, M_PHI],
@@ -262,11 +260,8 @@ def counterfactual_run(dive: Run, f: Forcing, out, s: Settings, meta: dict) -> R
                         "altitude": MEAS[:, M_ALT], "bottom_lock": LOCK.astype(bool)})
     nav_flags = pd.DataFrame({c: np.where(np.isnan(nav[c].to_numpy()), int(Invalid.NOT_MEASURED), 0).astype(np.int8)
                               for c in ("u_bt", "v_bt", "altitude")})
-    plc = {"t": f.t, **{f"tau_{d}": TAU[:, i] for i, d in enumerate("XYZKMN")}}
-    plc.update(dict(zip(signal_names(s.model.thrusters, "thrust"), U.T)))
-    plc.update(dict(zip(signal_names(s.model.thrusters, "freq"), FREQ.T)))
+    plc = {"t": f.t, **loop_plc(s.model.thrusters, TAU, U, FREQ, DIAG, f.raw)}
     plc["mode"] = DIAG[:, 0].astype(np.int64)
-    plc.update({c: f.raw[:, i] for i, c in enumerate(PILOT)})
     res = dive.meta.get("stream_meta", {}).get(dive.primary or "", {}).get("resolution") or {}
     keep = {k: dive.meta[k] for k in ("rig", "vehicle", "latitude_deg", "test", "start_time_utc") if k in dive.meta}
     run = empty_run({**keep, "stream_meta": {"togsnav": {"source": "whatif", "time_source": "simulation",

@@ -182,14 +182,39 @@ def test_lines_in_any_pieces_are_the_lines_of_the_whole(data, cuts):
     assert out == [p[:-1] if p.endswith(b"\r") else p for p in whole[:-1]] and rest == whole[-1]
 
 
-def test_foxglove_websocket_client_receives_samples_that_decode_with_the_advertised_schema(capture):
-    """A client speaking the Foxglove WebSocket protocol (the websockets package):
-    it sees /togsnav advertised with a ros1msg schema, subscribes, and every sample
-    it receives decodes, by that schema alone, to the parsed values."""
+def _foxglove_client(port: int, topic: str, sub_id: int, n: int, then):
+    """A Foxglove WebSocket protocol client (the websockets package): waits for
+    ``topic`` to be advertised, subscribes with ``sub_id``, runs ``then()`` (which
+    logs on the server) and returns (the channel's advertisement, the first ``n``
+    binary messages)."""
     import asyncio
     import json
 
     import websockets
+
+    async def client():
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+            chan = None
+            while chan is None:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                if msg.get("op") == "advertise":
+                    chan = next((c for c in msg["channels"] if c["topic"] == topic), None)
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": chan["id"]}]}))
+            await asyncio.sleep(0.5)
+            await asyncio.get_running_loop().run_in_executor(None, then)
+            got = []
+            while len(got) < n:
+                m = await asyncio.wait_for(ws.recv(), 10)
+                if isinstance(m, bytes) and m[0] == 1:
+                    got.append(m)
+            return chan, got
+    return asyncio.run(client())
+
+
+def test_foxglove_websocket_client_receives_samples_that_decode_with_the_advertised_schema(capture):
+    """A client speaking the Foxglove WebSocket protocol (the websockets package):
+    it sees /togsnav advertised with a ros1msg schema, subscribes, and every sample
+    it receives decodes, by that schema alone, to the parsed values."""
     from dpreplay.live import FoxglovePublisher, parse_lines
 
     rig = load_rig(str(capture / "sk.rig.toml"))
@@ -199,25 +224,8 @@ def test_foxglove_websocket_client_receives_samples_that_decode_with_the_adverti
     try:
         pub.publish(first.table, first.flags, first.start_time_utc)  # the channel exists from the first samples on
 
-        async def client():
-            async with websockets.connect(f"ws://127.0.0.1:{pub.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
-                chan = None
-                while chan is None:
-                    msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
-                    if msg.get("op") == "advertise":
-                        chan = next(c for c in msg["channels"] if c["topic"] == "/togsnav")
-                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": chan["id"]}]}))
-                await asyncio.sleep(0.5)
-                await asyncio.get_running_loop().run_in_executor(
-                    None, pub.publish, second.table, second.flags, second.start_time_utc)
-                got = []
-                while len(got) < len(second.table):
-                    m = await asyncio.wait_for(ws.recv(), 10)
-                    if isinstance(m, bytes) and m[0] == 1:
-                        got.append(m)
-                return chan, got
-
-        chan, got = asyncio.run(client())
+        chan, got = _foxglove_client(pub.port, "/togsnav", 7, len(second.table),
+                                     lambda: pub.publish(second.table, second.flags, second.start_time_utc))
     finally:
         pub.close()
     assert chan["encoding"] == "ros1" and chan["schemaEncoding"] == "ros1msg"
@@ -381,32 +389,14 @@ def test_filter_alarms_from_the_estimators_pass():
 def test_alarms_reach_foxglove_on_its_log_schema():
     """An alarm raised live goes to Foxglove on /alarms with Foxglove's own Log
     schema (its Log panel lists them); a subscribed client receives it."""
-    import asyncio
-    import json
-
-    import websockets
     from dpreplay.live import FoxglovePublisher
 
     pub = FoxglovePublisher(port=0)
     try:
         pub.alarm((time.time(), "no_data", "raised: no line for 5.0 s"))  # the channel exists from the first alarm on
 
-        async def client():
-            async with websockets.connect(f"ws://127.0.0.1:{pub.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
-                chan = None
-                while chan is None:
-                    msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
-                    if msg.get("op") == "advertise":
-                        chan = next((c for c in msg["channels"] if c["topic"] == "/alarms"), None)
-                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": chan["id"]}]}))
-                await asyncio.sleep(0.5)
-                await asyncio.get_running_loop().run_in_executor(
-                    None, pub.alarm, (time.time(), "no_data", "cleared after 2.0 s"))
-                while True:
-                    m = await asyncio.wait_for(ws.recv(), 10)
-                    if isinstance(m, bytes) and m[0] == 1:
-                        return chan, m
-        chan, m = asyncio.run(client())
+        chan, (m,) = _foxglove_client(pub.port, "/alarms", 3, 1,
+                                      lambda: pub.alarm((time.time(), "no_data", "cleared after 2.0 s")))
     finally:
         pub.close()
     assert chan["schemaName"] == "foxglove.Log"

@@ -14,6 +14,7 @@ import pandas as pd
 from dpreplay.control.allocation import alloc_setup
 from dpreplay.control.controller import initial_memory
 from dpreplay.control.params import ControlConfig, default_control, mode_code, pack_control
+from dpreplay.control.stack import PILOT
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
 from dpreplay.estimators.lock import lock_options
 from dpreplay.estimators.params import EstimatorConfig, horizontal_model, step_options, vertical_model
@@ -28,7 +29,6 @@ from dpreplay.sim.plant import gauss_markov_current
 from dpreplay.sim.scenarios import SIM_DT, T0_UNIX, TAU_NAMES, SimResult, plc_trace
 from dpreplay.sim.sensors import DVL_BAD, SensorModel, dropout_mask, render_lines
 
-PILOT = ("u_s_d", "v_s_d", "D_dot_d", "phi_d", "theta_d", "psi_dot_d")
 
 
 def plc_signals(model: VehicleModel | None = None) -> tuple:
@@ -176,6 +176,18 @@ def estimator_setup(est: EstimatorConfig, model: VehicleModel, spec_name: str = 
                           lock_options(est.lock), bool(hp.use_water_track), float(hp.use_tau), est.variant != "as-flown")
 
 
+def loop_plc(tp, TAU, U, FREQ, DIAG, raw) -> dict:
+    """What the PLC logs of a closed-loop run, by signal name: tau, each thruster's
+    force and frequency, the mode flown and the pilot inputs (a simulated trial and a
+    whatif draw alike)."""
+    vals = {a: TAU[:, i] for i, a in enumerate(TAU_NAMES)}
+    vals.update(dict(zip(signal_names(tp, "thrust"), U.T)))
+    vals.update(dict(zip(signal_names(tp, "freq"), FREQ.T)))
+    vals["mode"] = DIAG[:, 0]
+    vals.update({p: raw[:, i] for i, p in enumerate(PILOT)})
+    return vals
+
+
 def _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur, rng, latitude_deg, spec_name, raw, tp) -> SimResult:
     psi = X[:, 5]
     c, s = np.cos(psi), np.sin(psi)
@@ -206,10 +218,6 @@ def _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur, rng, latitude_de
         **{f"br{b}": np.where(lk, 100 * MEAS[:, M_ALT], 0.0) for b in range(1, 5)},
     }
     lines = render_lines(builtin_spec(spec_name), fields, T0_UNIX + t)
-    vals = {a: TAU[:, i] for i, a in enumerate(TAU_NAMES)}
-    vals.update(dict(zip(signal_names(tp, "thrust"), U.T)))
-    vals.update(dict(zip(signal_names(tp, "freq"), FREQ.T)))
-    vals["mode"] = DIAG[:, 0]
-    vals.update({p: raw[:, i] for i, p in enumerate(PILOT)})
+    vals = loop_plc(tp, TAU, U, FREQ, DIAG, raw)
     vals["psi"] = MEAS[:, M_PSI]
     return SimResult(tr, truth, lines, plc_trace(vals))
