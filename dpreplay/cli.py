@@ -1052,10 +1052,9 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
         res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed, max_evaluations, progress)
     if show and done:
         sys.stderr.write("\n")
-    header = f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}\n" + (
-        "converged: true" if res.converged else
-        "converged: false -- NOT A FIT TO USE AS IT IS; the best point found, kept for inspection:\n" +
-        "\n".join(f"  {w}" for w in res.summary.get("not_converged") or res.warnings or ["(no reason given)"]))
+    from dpreplay.tune import fragment_header
+
+    header = fragment_header(res, f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}")
     with atomic_output(output) as fh:
         fh.write(to_toml(res.fragment, header).encode())
     if report_path:

@@ -229,8 +229,9 @@ def _tune(target: str, run, cfg, ctrl, model, folder: str) -> dict:
         res = tune(target, [run], [], cfg, ctrl, model)
     except DpreplayError as e:
         return {f"fit.{target}.converged": False, f"fit.{target}.note": str(e)}
-    head = f"dpreplay batch --tune {target}\n" + ("converged: true" if res.converged else
-                                                  "converged: false -- not a fit to use as it is")
+    from dpreplay.tune import fragment_header
+
+    head = fragment_header(res, f"dpreplay batch --tune {target}")
     with atomic_output(os.path.join(folder, f"tune-{target}.toml")) as fh:
         fh.write(to_toml(res.fragment, head).encode())
     row = fit_row(target, res, model)

@@ -18,6 +18,16 @@ class FitResult:
     figures: dict = field(default_factory=dict)  # name -> data for the fit report
 
 
+def fragment_header(res, first: str) -> str:
+    """The comment a fit's fragment starts with: ``first`` (what made it), then
+    whether it converged and, if not, why."""
+    if res.converged:
+        return f"{first}\nconverged: true"
+    why = res.summary.get("not_converged") or res.warnings or ["(no reason given)"]
+    return (f"{first}\nconverged: false -- NOT A FIT TO USE AS IT IS; the best point found, kept for inspection:\n"
+            + "\n".join(f"  {w}" for w in why))
+
+
 def fit_lines(res) -> list[str]:
     """What a fit prints on the terminal, line by line (the CLI echoes them)."""
     out = []
