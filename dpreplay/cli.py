@@ -212,9 +212,11 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
 @click.option("--alarm-gated", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), default=5.0, show_default=True,
               help="Alarm when a measurement group (bottom track, water track, depth, altitude) has been rejected by "
                    "its gate for this long (judged on each pass of the estimators).")
+@click.option("--alarm-wild", type=click.IntRange(1, 1_000_000), default=5, show_default=True,
+              help="Alarm when a signal has had this many wild points (signal checks) in the last minute.")
 @click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
 def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, rig, fmt, latitude, configs, sets, fox_port,
-         rerun_to, rerun_serve, alarm_no_data, alarm_stale, alarm_gated, as_json):
+         rerun_to, rerun_serve, alarm_no_data, alarm_stale, alarm_gated, alarm_wild, as_json):
     """Record a TOGSNAV or PD0 stream as it arrives and replay it when it ends.
 
     \b
@@ -231,8 +233,8 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
     the last minute: lines accepted and rejected with reasons, bottom lock, and
     how long each signal has had no valid sample. Alarms (no data, a sensor
     without valid samples, rejected lines; from the estimators: the DVL logic's
-    unsuitable, a measurement group gated out) are printed when raised and
-    cleared and kept in the Run's events (stream "live"). When the source closes,
+    unsuitable, a measurement group gated out, a frozen signal, a wild one) are
+    printed when raised and cleared and kept in the Run's events (stream "live"). When the source closes,
     --duration passes or Ctrl-C is pressed, the capture is ingested and replayed
     into RECORD: the same Run `dpreplay ingest` + `replay` make of it.
 
@@ -241,19 +243,21 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
       dpreplay play dive.log --tcp 127.0.0.1:4001 --speed 10 &
       dpreplay live --tcp 127.0.0.1:4001 --record live.mcap --rig rig.toml
 
-    The estimators run on the capture every 5 s (longer when a pass takes
-    long): the status line shows the latest position, DVL state and verdict.
-    With --foxglove the samples go to Foxglove as they are parsed (/togsnav)
-    and the estimates once settled, a second after their sample (/estimates,
-    /innovations, /dvl_lock): the Run file's channels and schemas, one layout
-    for live and recording. --rerun and --rerun-serve show the same in Rerun,
-    with the entities, time line and blueprint of `export --rerun`.
+    Every 5 s (longer when a pass takes long) the estimators step on over the
+    samples the signal checks have settled, about a second after each sample:
+    every estimate is computed once and is, bit for bit, the one replay of the
+    recording gives (where that cannot hold, a note at the end says why). The
+    status line shows the latest position, DVL state, and per measurement group
+    its gate's rejected share and mean NIS per degree of freedom over the last
+    minute. With --plc the PLC clock's lag is fixed from the first 30 s of
+    navigation and kept in the recording. With --foxglove the samples go to
+    Foxglove as they are parsed (/togsnav) and the estimates once settled
+    (/estimates, /innovations, /dvl_lock): the Run file's channels and schemas,
+    one layout for live and recording. --rerun and --rerun-serve show the same
+    in Rerun, with the entities, time line and blueprint of `export --rerun`.
 
     A PD0 stream (told from text by its first valid ensemble) is recorded byte
     for byte; ingest of the capture gives the same Run as of the instrument's file.
-
-    Not yet (docs/live.md): a step-by-step estimator (each pass replays the
-    whole capture).
     """
     from dpreplay import live as lv
     from dpreplay.config import control_settings, load_rig, replay_settings, rig_with
@@ -293,8 +297,8 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
 
     def show(st):
         e = live_est.latest
-        text = st.line() + (f" | N {e['N']:.2f} E {e['E']:.2f} D {e['D']:.2f} m, DVL {STATE_NAMES[e['dvl_state']]}, "
-                            f"estimators {e['overall']}" if e else "")
+        text = st.line() + (f" | N {e['N']:.2f} E {e['E']:.2f} D {e['D']:.2f} m, DVL {STATE_NAMES[e['dvl_state']]}"
+                            + lv.sensor_text(e["sensors"]) if e else "")
         if tty:
             sys.stderr.write("\r" + text[:240].ljust(120))
             sys.stderr.flush()
@@ -320,7 +324,8 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
                 sys.stderr.write(("\n" if tty else "") + f"dpreplay live: ALARM {ev[1]} {ev[2]}\n")
 
             done = lv.run_live(source, cap, rcfg, duration, show, stop=lambda: stop["now"], publisher=pub,
-                               alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale, gated_s=alarm_gated), on_alarm=alarm,
+                               alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale, gated_s=alarm_gated,
+                                                wild_n=alarm_wild), on_alarm=alarm,
                                estimates=live_est)
         except (OSError, ConnectionError) as e:
             cap.close()
@@ -332,16 +337,19 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
             pub.close()
     if tty:
         sys.stderr.write("\n")
-    from dpreplay.ingest import ingest_files, summarize
+    from dpreplay.ingest import summarize
     from dpreplay.io.mcapio import save_run
     from dpreplay.replay import replay as do_replay
 
-    run = ingest_files([capture] + lv.present(plc_files), rcfg)
+    run = live_est.run()  # with the PLC lag the live estimates used
+    notes = live_est.closing_notes(run)
     out = lv.with_alarm_events(do_replay(run, est, model, control=ctrl), done["events"])
     save_run(out, record)
     s = summarize(out)
+    for n in notes:
+        click.echo(f"dpreplay live: note: {n}", err=True)
     if as_json:
-        click.echo(_dumps({"record": record, "capture": capture, **done,
+        click.echo(_dumps({"record": record, "capture": capture, **done, "notes": notes,
                            "events": [{"t_unix": t, "kind": k, "detail": d} for t, k, d in done["events"]],
                            "lines_accepted": s["lines_accepted"],
                            "lines_rejected": s["lines_rejected"], "rejected_by_reason": s["rejected_by_reason"]}))

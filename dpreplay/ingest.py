@@ -117,8 +117,10 @@ def _shift(df: pd.DataFrame, dt_ns: int) -> pd.DataFrame:
     return out
 
 
-def ingest_files(paths: list[str], rig: RigConfig, progress=None) -> Run:
-    """Parse ``paths`` (one dive) into a Run. ``progress(path)`` is called per file."""
+def ingest_files(paths: list[str], rig: RigConfig, progress=None, plc_offset_s: float | None = None) -> Run:
+    """Parse ``paths`` (one dive) into a Run. ``progress(path)`` is called per file;
+    ``plc_offset_s``: the PLC clock's lag, given (``live`` fixes it early) instead of
+    found by cross-correlation."""
     results: list[tuple[str, str, bytes, Detected, ParseResult]] = []
     plc_files = []
     opts = replace(rig.togsnav, latitude_deg=rig.latitude_deg)  # the rig's latitude is the one authority
@@ -169,7 +171,8 @@ def ingest_files(paths: list[str], rig: RigConfig, progress=None) -> Run:
                              "resolution": res.stats.get("resolution", {})}
 
     if "plc" in streams and rig.plc is not None:
-        stream_meta["plc"].update(_align_plc(streams, rig))
+        stream_meta["plc"].update(_align_plc(streams, rig) if plc_offset_s is None else
+                                  {"aligned_by": "given (live: fixed from its first seconds)", "offset_s": float(plc_offset_s)})
         lag_ns = round(stream_meta["plc"].get("offset_s", 0.0) * 1e6) * 1000  # the lag estimate, to the microsecond
         stream_meta["plc"]["offset_s"] = lag_ns / 1e9
         streams["plc"] = _shift(streams["plc"], lag_ns)

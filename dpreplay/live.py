@@ -249,11 +249,15 @@ class Alarms:
 
     - ``dvl_unsuitable``: the DVL logic (Figure 5.3) calls the DVL unsuitable;
     - ``gated_<group>``: a measurement group (bottom track, water track, depth,
-      altitude) rejected by its chi-square gate for more than ``gated_s``."""
+      altitude) rejected by its chi-square gate for more than ``gated_s``;
+    - ``frozen_<signal>``: the signal checks (thesis 2.4) find it frozen at the
+      last settled sample;
+    - ``wild_<signal>``: ``wild_n`` or more wild points in the last minute."""
 
     no_data_s: float = 5.0
     stale_s: float = 10.0
     gated_s: float = 5.0
+    wild_n: int = 5
     signals: tuple = ("psi", "depth", "u_bt")
     active: dict = field(default_factory=dict)  # kind -> t raised
 
@@ -277,6 +281,9 @@ class Alarms:
         cond = {"dvl_unsuitable": (state == UNSUITABLE, f"DVL logic: {STATE_NAMES[state] if state is not None else '?'}")}
         for g, s in latest.get("gated_s", {}).items():
             cond[f"gated_{g}"] = (s > self.gated_s, f"{g}: rejected by its gate for {s:.1f} s")
+        for sig, (frozen, wild) in latest.get("checks", {}).items():
+            cond[f"frozen_{sig}"] = (frozen, f"{sig}: frozen (the same value, its unit silent)")
+            cond[f"wild_{sig}"] = (wild >= self.wild_n, f"{sig}: {wild} wild points in the last {TAIL_S:.0f} s")
         return self._changes(now, cond)
 
     def update(self, st: Status, t_last_line: float | None) -> list[tuple[float, str, str]]:
@@ -658,18 +665,26 @@ class Publishers:
             p.close()
 
 
-ALIGN_MIN_S = 10.0  # with a PLC trace alongside: nothing is settled before this much navigation has come
-SETTLE_S = 1.0  # estimates this much older than the newest sample are published: the checks' look-ahead has passed
+ALIGN_MIN_S = 30.0  # with a PLC trace alongside: its clock's lag is fixed from this much navigation, then kept
+SETTLE_MARGIN_S = 0.05  # beyond the checks' look-ahead: rounding of the window edges
+TAIL_S = 60.0  # the status line's filter figures are over this much of the log
 
 
 class LiveEstimates:
-    """The estimators on the capture so far, every ``every_s`` (or five times as long
-    as the last pass took, whichever is longer): the Run ``ingest`` would make of the
-    capture, its estimates by ``run_stack``. Rows more than ``SETTLE_S`` older than
-    the newest sample are settled (the signal checks look 0.5 s ahead; a frozen
-    signal, 10 s) and handed on once: they are the rows replay of the recording
-    gives. Each pass costs a whole replay of the capture (about 0.6 s per hour of
-    10 Hz data here): the step-by-step estimator is the next part of issue 13."""
+    """The estimators of ``replay`` a stretch at a time, every ``every_s`` (or five
+    times as long as the last pass took): the capture so far is ingested and
+    prepared as ``ingest`` + ``replay`` would (checks and DVL logic on the whole,
+    cheap), and both filters step on from where they stopped
+    (``estimators.stack.StackStepper``) over the samples the checks have settled: those
+    more than ``look_ahead_s`` + ``SETTLE_MARGIN_S`` older than the newest. Each row is
+    computed once and handed on once, and it is the row replay of the recording gives,
+    bit for bit; if the capture's history changed under a pass (a clock repair in the
+    ingest) the stepper says where (``diverged``) and it is reported, not hidden.
+
+    What a live stream cannot know later is fixed at the start: whether the filters
+    get a force input (a PLC trace alongside whose mapping has tau), and the PLC
+    clock's lag, fixed from the first ``ALIGN_MIN_S`` of navigation and kept for the
+    recording (``plc_offset_s``); nothing is settled before."""
 
     def __init__(self, capture_path: str, rig, est, model, every_s: float = 5.0, alongside: tuple = ()):
         """``alongside``: files another logger is writing beside the stream (a PLC
@@ -677,43 +692,135 @@ class LiveEstimates:
         self.path, self.rig, self.est, self.model, self.every_s = capture_path, rig, est, model, every_s
         self.alongside = tuple(alongside)
         self.next_at = time.monotonic() + every_s
-        self.published_t = -float("inf")
         self.latest: dict = {}
+        self.stepper = None
+        self.plc_offset_s: float | None = None
+        from dpreplay.estimators.checks import look_ahead_s
+
+        self.settle_s = look_ahead_s(est.checks) + SETTLE_MARGIN_S
+        sigs = {m.signal for m in rig.plc.columns.values()} if (self.alongside and rig.plc is not None) else set()
+        self.has_tau = ({"tau_X", "tau_Y"} <= sigs, "tau_Z" in sigs)
+        self._tail = None  # the innovations of the last TAIL_S
 
     def due(self) -> bool:
         return time.monotonic() >= self.next_at
 
+    def run(self):
+        """The Run of the capture (and what is alongside) as it is now, with the PLC lag once fixed."""
+        from dpreplay.ingest import ingest_files
+
+        return ingest_files([self.path] + present(self.alongside), self.rig, plc_offset_s=self.plc_offset_s)
+
     def update(self, final: bool = False):
         """(start_utc, settled estimates, their innovations, DVL states) since the last call, or None."""
-        from dpreplay.estimators.stack import run_stack
-        from dpreplay.ingest import ingest_files
+        import numpy as np
+        import pandas as pd
+
+        from dpreplay.estimators.stack import StackStepper
         from dpreplay.replay import estimator_inputs, resolution_of
 
         t0 = time.monotonic()
         try:
-            run = ingest_files([self.path] + present(self.alongside), self.rig)
+            run = self.run()
         except Exception:  # noqa: BLE001 - nothing usable yet (no line accepted): try again later
             self.next_at = t0 + self.every_s
             return None
         inputs = estimator_inputs(run)
-        aligning = "plc" in run.streams and len(inputs) and inputs["t"].iloc[-1] - inputs["t"].iloc[0] < ALIGN_MIN_S
-        if len(inputs) < 2 or (aligning and not final):  # a PLC trace's clock is found by cross-correlation:
-            self.next_at = t0 + self.every_s  # not from the first seconds, whose lag the later ones would change
+        tt = np.maximum.accumulate(inputs["t"].to_numpy(float)) if len(inputs) else np.zeros(0)
+        aligning = "plc" in run.streams and self.plc_offset_s is None and len(tt) and tt[-1] - tt[0] < ALIGN_MIN_S
+        if len(inputs) < 2 or (aligning and not final):  # the PLC clock's lag is found by cross-correlation:
+            self.next_at = t0 + self.every_s  # not from the first seconds
             return None
-        res = run_stack(inputs, self.est, self.model, False, resolution_of(run))
-        t = res.estimates["t"].to_numpy(float)
-        upto = t[-1] if final else t[-1] - SETTLE_S
-        new = (t > self.published_t) & (t <= upto)
+        if "plc" in run.streams and self.plc_offset_s is None:
+            self.plc_offset_s = float(run.meta["stream_meta"]["plc"].get("offset_s", 0.0))
+        if self.stepper is None:
+            self.stepper = StackStepper(self.est, self.model, resolution_of(run), self.has_tau)
+        got = self.stepper.advance(inputs, tt[-1] if final else tt[-1] - self.settle_s)
         self.next_at = time.monotonic() + max(self.every_s, 5.0 * (time.monotonic() - t0))
-        last = res.estimates.iloc[-1]
-        self.latest = {"N": float(last["N_hat"]), "E": float(last["E_hat"]), "D": float(last["D_hat"]),
-                       "dvl_state": int(res.dvl_lock["dvl_state"].iloc[-1]),
-                       "overall": res.diagnostics.get("overall", "n/a"), "gated_s": gated_for(res.innovations)}
-        if not new.any():
+        if got is None:
             return None
-        self.published_t = float(t[new][-1])
-        pick = lambda df: df[new].reset_index(drop=True)  # noqa: E731
-        return run.meta.get("start_time_utc"), pick(res.estimates), pick(res.innovations), pick(res.dvl_lock)
+        est, inn, lock = got
+        self._tail = tail(inn if self._tail is None else pd.concat([self._tail, inn], ignore_index=True), TAIL_S)
+        last = est.iloc[-1]
+        self.latest = {"N": float(last["N_hat"]), "E": float(last["E_hat"]), "D": float(last["D_hat"]),
+                       "dvl_state": int(lock["dvl_state"].iloc[-1]), "gated_s": gated_for(self._tail),
+                       "sensors": sensor_lines(self._tail), "diverged": self.stepper.diverged,
+                       "checks": check_lines(tt[:self.stepper.k], self.stepper.codes.iloc[:self.stepper.k])}
+        return run.meta.get("start_time_utc"), est, inn, lock
+
+
+    def closing_notes(self, run) -> list[str]:
+        """Where the live estimates may not be replay's of the recording ``run`` (the
+        Run ``run()`` gives at the end), each said in a line; none when they are."""
+        import numpy as np
+
+        from dpreplay.ingest import ingest_files
+        from dpreplay.replay import estimator_inputs
+
+        notes = []
+        if self.stepper is not None and self.stepper.diverged is not None:
+            t, what = self.stepper.diverged
+            at = f" at t={t:.2f} s" if t == t else ""
+            notes.append(f"the capture's {what} changed under the live pass{at} (the ingest rewrote its history): "
+                         "live estimates from there differ from replay of the recording")
+        inp = estimator_inputs(run)
+        col = lambda c: inp[c].to_numpy(float) if c in inp else np.zeros(0)  # noqa: E731
+        seen = (bool(np.isfinite(col("tau_X")).any() and np.isfinite(col("tau_Y")).any()), bool(np.isfinite(col("tau_Z")).any()))
+        if self.stepper is not None and seen != self.has_tau:
+            notes.append(f"the live filters were set up {'with' if self.has_tau[0] else 'without'} a force input and the "
+                         f"recording has {'one' if seen[0] else 'none'}: its replay differs from the live estimates")
+        if self.plc_offset_s is not None and "plc" in run.streams:
+            whole = ingest_files([self.path] + present(self.alongside), self.rig).meta["stream_meta"]["plc"]
+            if abs(whole.get("offset_s", 0.0) - self.plc_offset_s) > 1e-6:
+                notes.append(f"the PLC clock's lag was fixed at {self.plc_offset_s:.3f} s from the first "
+                             f"{ALIGN_MIN_S:.0f} s (kept in the recording); the whole trace gives "
+                             f"{whole['offset_s']:.3f} s ({whole.get('aligned_by', '')}): `dpreplay ingest` of the "
+                             "capture and trace uses that")
+        return notes
+
+
+def tail(df, seconds: float):
+    """The rows of the last ``seconds`` of a table."""
+    t = df["t"].to_numpy(float)
+    return df[t >= t[-1] - seconds].reset_index(drop=True) if len(t) else df
+
+
+def sensor_lines(innovations) -> dict:
+    """Per measurement group over the innovations given (the last minute): the share
+    its gate rejected and its mean NIS per degree of freedom (None with too few)."""
+    from dpreplay.estimators import diagnostics as dg
+    from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
+
+    out = {}
+    for decl in (HORIZONTAL, VERTICAL):
+        for grp in decl.groups:
+            flags = innovations[f"gate_{grp.nis_name}"].to_numpy()
+            s = dg.measurement_summary(innovations["t"].to_numpy(float), {}, innovations[f"nis_{grp.nis_name}"].to_numpy(float),
+                                       len(grp.measurements), flags)
+            if s["updates"] or s["gate_rejected"]:
+                out[grp.nis_name] = (s["gate_rejected_share"], s.get("nis_mean_per_dof"))
+    return out
+
+
+def check_lines(t, codes) -> dict:
+    """Per checked signal at the last settled sample: whether it is frozen, and its
+    wild points over the last ``TAIL_S``."""
+    from dpreplay.signals import Invalid
+
+    if not len(t):
+        return {}
+    recent = t >= t[-1] - TAIL_S
+    return {c: (bool(codes[c].iloc[-1] == Invalid.FROZEN), int((codes[c].to_numpy()[recent] == Invalid.WILD_POINT).sum()))
+            for c in codes.columns}
+
+
+def sensor_text(sensors: dict) -> str:
+    """The status line's part of ``sensor_lines``: ``; bt 0% rejected, NIS 1.0 ...``."""
+    parts = []
+    for name, (share, nis) in sensors.items():
+        rej = "n/a" if share is None else f"{100 * share:.0f}%"
+        parts.append(f"{name} {rej} rejected, NIS {'n/a' if nis is None else f'{nis:.2f}'}")
+    return ("; " + ", ".join(parts)) if parts else ""
 
 
 def gated_for(innovations) -> dict:

@@ -8,6 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dpreplay.config import replay_settings
 from dpreplay.estimators.checks import check_signals, frozen, unit_alive, unstable, wild_points
@@ -515,8 +517,8 @@ def test_wild_points_frozen_and_unstable_are_found():
     assert not wild_points(t * 40, x, 1.0, 5, 8.0, 0.15).any()
     y = rng.normal(0, 0.01, n)
     y[1000:1200] = y[1000]
-    fz = frozen(t, y, 10.0)
-    assert fz[1001:1200].all() and not fz[1000] and fz.sum() == 199
+    fz = frozen(t, y, 10.0)  # frozen from the moment the run has lasted 10 s
+    assert fz[1100:1200].all() and not fz[:1100].any() and fz.sum() == 100
     valid = np.ones(n, bool)
     valid[2000:2100:7] = False  # toggling every 0.7 s
     us = unstable(t, valid, 10.0, 6)
@@ -534,7 +536,36 @@ def test_a_still_vehicle_is_not_a_frozen_sensor():
     assert not frozen(t, df.psi.to_numpy(), 10.0, unit_alive(df, "psi")).any()
     df.loc[1000:1300, "acc_x"] = df.acc_x[1000]  # the unit hangs for 30 s
     fz = frozen(t, df.psi.to_numpy(), 10.0, unit_alive(df, "psi"))
-    assert fz[1001:1301].all() and fz.sum() == 300
+    assert fz[1100:1301].all() and fz.sum() == 201
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.integers(0, 2**32 - 1), st.floats(-5.0, 45.0))
+def test_the_checks_on_a_prefix_give_the_wholes_verdicts_a_look_ahead_before_its_end(seed, cut_after_s):
+    """What live knows at time T (the checks on the samples up to T) is what replay
+    of the whole log says for every sample up to T - look_ahead_s: wild points
+    (the noise level changing, so the MAD matters), a frozen heading cut while it
+    is frozen, on jittered stamps with repeats."""
+    from dpreplay.estimators.checks import CheckParams, look_ahead_s
+
+    rng = np.random.default_rng(seed)
+    n = 1800
+    t = np.cumsum(rng.choice([0.0, 0.1, 0.1, 0.1, 0.13, 0.07], n))
+    psi = np.mod(1.0 + np.cumsum(rng.normal(0, 2e-3, n)), 2 * np.pi).round(4)
+    sigma = np.where((t // 20) % 2 == 0, 0.01, 0.1)  # the depth noise changes every 20 s
+    depth = 20 + rng.normal(0, 1, n) * sigma
+    wild = rng.choice(n, 40, replace=False)
+    depth[wild] += rng.choice([-1, 1], 40) * rng.uniform(0.3, 1.5, 40)
+    a = int(rng.integers(100, 1300))
+    psi[a:a + int(rng.integers(50, 400))] = psi[a]  # a frozen heading (its unit stopped too: no accelerometers)
+    df = pd.DataFrame({"t": t, "psi": psi, "depth": depth})
+    whole, codes, _ = check_signals(df, ["psi", "depth"])
+    k = int(np.searchsorted(t, t[a] + cut_after_s, side="right"))
+    part, _, _ = check_signals(df.iloc[:k], ["psi", "depth"])
+    final = t[:k] < t[k - 1] - look_ahead_s(CheckParams()) - 0.05
+    for c in ("psi", "depth"):
+        assert np.array_equal(part[c].to_numpy()[final], whole[c].to_numpy()[:k][final], equal_nan=True), c
+    assert 0 < codes["depth"].to_numpy()[wild].astype(bool).sum()  # some wild depths are found
 
 
 def test_check_signals_removes_wild_points_and_reports_them():
@@ -640,7 +671,8 @@ rng = np.random.default_rng(4)
 est, model = replay_settings()
 n = 300
 t = np.arange(n) * 0.1
-out = {"median": running_median(t, rng.normal(0, 1, n), 0.5, 5)}
+out = {"median": running_median(t, rng.normal(0, 1, n), 0.5, 0.5, 5),
+       "mad": running_median(t, np.abs(rng.normal(0, 1, n)), 5.0, 0.5, 5)}
 walk = lambda s: np.cumsum(rng.normal(0, s, n))
 estimates = pd.DataFrame({"t": t, "N_hat": walk(0.01), "u_s_hat": walk(0.002), "E_hat": walk(0.01), "v_s_hat": walk(0.002),
                           "N_c_hat": 0.1 + walk(1e-4), "E_c_hat": walk(1e-4), "b_X_hat": walk(1.0), "b_Y_hat": walk(1.0),
@@ -677,3 +709,70 @@ np.savez(sys.argv[1], **out)
         assert np.array_equal(np.isnan(a), np.isnan(b)), k
         ok = ~np.isnan(a)
         assert np.allclose(a[ok], b[ok], rtol=1e-9, atol=1e-9), (k, np.abs(a[ok] - b[ok]).max())
+
+
+def _stepped(inputs, stepper, cuts, settle_s):
+    """The stepper's rows when the log arrives up to each cut (the settled part stepped), then to its end."""
+    t = inputs["t"].to_numpy(float)
+    got = []
+    for c in list(cuts) + [None]:
+        k = len(t) if c is None else int(np.searchsorted(t, c, side="right"))
+        r = stepper.advance(inputs.iloc[:k], t[k - 1] if c is None else t[k - 1] - settle_s)
+        if r is not None:
+            got.append(r)
+    return [pd.concat([g[j] for g in got], ignore_index=True) for j in range(3)]
+
+
+def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_path_factory):
+    """The filters stepped a stretch at a time from their carried memory (live), with
+    the log cut anywhere, give the rows of one run over the whole log, to the last
+    bit: on the tour with its DVL outage, force from the PLC trace, and a frozen
+    heading and wild depths put into it (the checks must remove them the same)."""
+    from conftest import simulated
+
+    from dpreplay.estimators.checks import CheckParams, look_ahead_s
+    from dpreplay.estimators.stack import StackStepper, run_stack
+    from dpreplay.replay import estimator_inputs, resolution_of
+
+    run, _, _ = simulated(tmp_path_factory, "tour", seed=2)
+    inputs = estimator_inputs(run)
+    inputs = inputs[inputs["t"] < 400].copy()
+    n = len(inputs)
+    for c in ("psi", "phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r"):
+        if c in inputs:
+            inputs.loc[1500:1800, c] = inputs[c].iloc[1500]  # the AHRS hangs for 30 s
+    wild = np.random.default_rng(5).choice(n, 6, replace=False)
+    inputs.loc[inputs.index[wild], "depth"] += 4.0
+    est, model = replay_settings()
+    ref = run_stack(inputs, est, model, False, resolution_of(run))
+    assert set(ref.findings["kind"]) >= {"frozen", "wild_point"}
+    cuts = np.sort(np.random.default_rng(6).uniform(0, inputs["t"].iloc[-1], 25))
+    stepper = StackStepper(est, model, resolution_of(run), (True, True))
+    live = _stepped(inputs, stepper, cuts, look_ahead_s(CheckParams()) + 0.05)
+    for got, want in zip(live, (ref.estimates, ref.innovations, ref.dvl_lock)):
+        assert list(got.columns) == list(want.columns) and len(got) == len(want) == n
+        for c in want.columns:
+            assert np.array_equal(got[c].to_numpy(float), want[c].to_numpy(float), equal_nan=True), c
+    assert stepper.diverged is None
+
+
+def test_the_stepper_says_where_the_history_under_it_changed(tmp_path_factory):
+    """A pass whose earlier samples are not what the filters stepped over (here: a
+    depth changed 10 s before the settled end) is named with its time and input."""
+    from conftest import simulated
+
+    from dpreplay.estimators.stack import StackStepper
+
+    run, _, _ = simulated(tmp_path_factory, "tour", seed=2)
+    from dpreplay.replay import estimator_inputs
+
+    inputs = estimator_inputs(run).iloc[:1200].copy()
+    est, model = replay_settings()
+    stepper = StackStepper(est, model, None, (True, True))
+    stepper.advance(inputs.iloc[:1000], inputs["t"].iloc[900])
+    assert stepper.diverged is None
+    stepper.advance(inputs.iloc[:1100], inputs["t"].iloc[1000])
+    assert stepper.diverged is None
+    inputs.loc[inputs.index[800], "depth"] += 0.01
+    stepper.advance(inputs, inputs["t"].iloc[1100])
+    assert stepper.diverged == (float(inputs["t"].iloc[800]), "vertical.z")

@@ -282,16 +282,37 @@ def test_alarms_are_raised_and_cleared_at_the_right_times_and_nothing_is_lost(ca
     assert len(live_ev) == len(done["events"]) and live_ev.t.between(0, 200).all()
 
 
+def _hard(capture) -> bytes:
+    """The dirty capture with its AHRS hung for 25 s (heading, attitude, rates and
+    accelerations repeat) and three wild depths: the checks that look ahead."""
+    lines = (capture / "dirty.log").read_bytes().split(b"\n")
+    data = [k for k, ln in enumerate(lines) if b"$IKM1," in ln and ln.count(b",") == 20]
+    hang = data[250]
+    frozen = lines[hang].split(b",")
+    for k in data[250:500]:
+        parts = lines[k].split(b",")
+        for f in (1, 2, 3, 15, 16, 17, 18, 19, 20):
+            parts[f] = frozen[f]
+        lines[k] = b",".join(parts)
+    for k in (data[100], data[520], data[530]):
+        parts = lines[k].split(b",")
+        parts[6] = b"%08.3f" % (float(parts[6]) + 5.0)
+        lines[k] = b",".join(parts)
+    return b"\n".join(lines)
+
+
 def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, tmp_path):
-    """The estimators run on the capture every 0.5 s while a 60 s log streams in at
-    20x; every settled row they hand on (estimates, innovations, DVL state) is,
-    to the last bit, the row replay of the recording gives; together they cover
-    every sample once."""
+    """The estimators step on every 0.5 s while a 60 s log is written at 20x (and
+    followed) with garbage, a device reset, a hung AHRS and wild depths (the
+    checks that look ahead: each is removed, live and in replay alike); every row
+    they hand on (estimates, innovations, DVL state) is, to the last bit, the row
+    replay of the recording gives; together they cover every sample once, and the
+    live run has nothing to confess (no closing note)."""
     import pandas as pd
 
     from dpreplay.config import replay_settings
     from dpreplay.estimators.stack import run_stack
-    from dpreplay.live import Capture, LiveEstimates, parse_lines, run_live, tcp_source
+    from dpreplay.live import Alarms, Capture, LiveEstimates, follow_source, parse_lines, run_live
     from dpreplay.replay import estimator_inputs, resolution_of
 
     rig = load_rig(str(capture / "sk.rig.toml"))
@@ -300,24 +321,33 @@ def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, t
     warm = tmp_path / "warm.log"  # the filters loaded before the clock matters
     warm.write_bytes(b"\n".join((capture / "sk.log").read_bytes().splitlines()[:50]) + b"\n")
     LiveEstimates(str(warm), rig, est, model).update(final=True)
-    port, th = _served((capture / "dirty.log").read_bytes(), speed=20.0)
+    logged = str(tmp_path / "logger.log")  # followed as a logger writes it: the log's own clock, so the
+    th = _written(_hard(capture), logged, speed=20.0)  # AHRS hangs for 25 s of it (at 20x, 1.25 s of host time)
     path = str(tmp_path / "e.capture.log")
     got = []
-    done = run_live(tcp_source("127.0.0.1", port), Capture(path), rig,
-                    estimates=LiveEstimates(path, rig, est, model, every_s=0.5),
+    live_est = LiveEstimates(path, rig, est, model, every_s=0.5)
+    done = run_live(follow_source(logged, idle_end_s=1.0), Capture(path), rig, estimates=live_est, alarms=Alarms(),
                     on_estimates=lambda start, e, i, lk: got.append((e, i, lk)))
     th.join(5)
     assert done["lines"] > 600 and len(got) >= 3  # several passes while it streamed, and the last one
-    run = ingest_files([path], rig)
+    run = live_est.run()  # the recording's Run
     final = run_stack(estimator_inputs(run), est, model, False, resolution_of(run))
-    live_est = pd.concat([g[0] for g in got], ignore_index=True)
+    assert {"frozen", "wild_point"} <= set(final.findings["kind"])
+    assert (final.findings["signal"] == "depth").sum() == 3
+    live_est_df = pd.concat([g[0] for g in got], ignore_index=True)
     live_inn = pd.concat([g[1] for g in got], ignore_index=True)
     live_lock = pd.concat([g[2] for g in got], ignore_index=True)
-    assert np.array_equal(live_est["t"].to_numpy(), final.estimates["t"].to_numpy())  # every sample, once
-    for live_df, ref in ((live_est, final.estimates), (live_inn, final.innovations), (live_lock, final.dvl_lock)):
+    assert np.array_equal(live_est_df["t"].to_numpy(), final.estimates["t"].to_numpy())  # every sample, once
+    for live_df, ref in ((live_est_df, final.estimates), (live_inn, final.innovations), (live_lock, final.dvl_lock)):
         for c in ref.columns:
             a, b = live_df[c].to_numpy(float), ref[c].to_numpy(float)
             assert np.array_equal(a, b, equal_nan=True), c
+    assert live_est.closing_notes(run) == []
+    hung = [d for _, k, d in done["events"] if k == "frozen_psi"]  # the checks' verdict, alarmed while it lasted
+    assert len(hung) == 2 and hung[0].startswith("raised") and hung[1].startswith("cleared")
+    assert not any(k.startswith("wild_") for _, k, _ in done["events"])  # three wild depths: fewer than 5 a minute
+    share, nis = live_est.latest["sensors"]["bt"]
+    assert share is not None and 0 <= share < 0.2 and nis is not None
 
 
 def test_live_to_rerun_gives_the_entities_of_the_recordings_export(capture, tmp_path):
@@ -384,6 +414,10 @@ def test_filter_alarms_from_the_estimators_pass():
     ev = al.update_filters(104.0, {"dvl_state": LOCKED, "gated_s": {"bt": 0.0, "depth": 0.4, "wt": 0.0}})
     assert sorted((k, d) for _, k, d in ev) == [("dvl_unsuitable", "cleared after 4.0 s"), ("gated_bt", "cleared after 4.0 s")]
     assert al.update_filters(105.0, {}) == []
+    ev = al.update_filters(106.0, {"checks": {"psi": (True, 0), "depth": (False, 5), "u_bt": (False, 4)}})
+    assert sorted(k for _, k, _ in ev) == ["frozen_psi", "wild_depth"]
+    ev = al.update_filters(108.0, {"checks": {"psi": (False, 0), "depth": (False, 1)}})
+    assert sorted((k, d) for _, k, d in ev) == [("frozen_psi", "cleared after 2.0 s"), ("wild_depth", "cleared after 2.0 s")]
 
 
 def test_alarms_reach_foxglove_on_its_log_schema():
@@ -454,37 +488,62 @@ def test_live_pd0_over_tcp_in_pieces_records_the_stream_and_ingests_like_the_fil
         assert seen and seen[-1].unit == "records" and seen[-1].accepted > 100
 
 
+def _written(src: bytes, path, speed: float, pieces: int = 60):
+    """A logger writing ``src`` (stamped lines) to ``path`` at ``speed`` times its stamps' pace."""
+    lines = src.splitlines(keepends=True)
+    step = max(1, len(lines) // pieces)
+    span = float(lines[-1].split(b" ", 1)[0]) - float(lines[0].split(b" ", 1)[0])
+
+    def write():
+        with open(path, "ab", buffering=0) as fh:
+            for k in range(0, len(lines), step):
+                fh.write(b"".join(lines[k:k + step]))
+                time.sleep(span / speed / pieces)
+
+    open(path, "wb").close()
+    th = threading.Thread(target=write, daemon=True)
+    th.start()
+    return th
+
+
 def test_a_plc_trace_beside_the_stream_feeds_the_live_estimates_and_the_run(capture, tmp_path):
-    """The PLC trace another logger writes beside the stream (--plc) is read at each
-    pass: the settled estimates are those of replay of capture + trace (the filters
-    take its tau), not of the capture alone, and the recorded Run has its stream."""
+    """A capture another logger writes (followed, its own stamps: the log's clock)
+    with the PLC trace beside it (--plc): the trace is read at each pass, its
+    clock's lag fixed from the first 30 s of navigation and kept; the settled
+    estimates are, bit for bit, those of replay of the recording (capture + trace
+    at that lag: the filters take its tau), not of the capture alone."""
     import pandas as pd
 
     from dpreplay.config import replay_settings
     from dpreplay.estimators.stack import run_stack
-    from dpreplay.live import Capture, LiveEstimates, run_live, tcp_source
+    from dpreplay.ingest import ingest_files
+    from dpreplay.live import ALIGN_MIN_S, Capture, LiveEstimates, follow_source, run_live
     from dpreplay.replay import estimator_inputs, resolution_of
 
     rig = load_rig(str(capture / "sk.rig.toml"))
     est, model = replay_settings()
     plc = str(capture / "sk.plc.csv")
-    port, th = _served((capture / "sk.log").read_bytes(), speed=20.0)
+    logged = str(tmp_path / "logger.log")
+    th = _written((capture / "sk.log").read_bytes(), logged, speed=20.0)
     path = str(tmp_path / "k.capture.log")
     got = []
-    run_live(tcp_source("127.0.0.1", port), Capture(path), rig,
-             estimates=LiveEstimates(path, rig, est, model, every_s=0.5, alongside=(plc, str(tmp_path / "later.csv"))),
+    live_est = LiveEstimates(path, rig, est, model, every_s=0.5, alongside=(plc, str(tmp_path / "later.csv")))
+    run_live(follow_source(logged, idle_end_s=1.0), Capture(path), rig, estimates=live_est,
              on_estimates=lambda start, e, i, lk: got.append(e))
     th.join(5)
-    run = ingest_files([path, plc], rig)
+    run = live_est.run()
     assert "plc" in run.streams and len(run.streams["plc"])
+    assert run.meta["stream_meta"]["plc"]["aligned_by"].startswith("given")
+    assert len(got) >= 3 and got[0]["t"].iloc[-1] >= ALIGN_MIN_S - 1.1  # nothing settled before the lag was fixed
     with_plc = run_stack(estimator_inputs(run), est, model, False, resolution_of(run)).estimates
     alone = ingest_files([path], rig)
     without = run_stack(estimator_inputs(alone), est, model, False, resolution_of(alone)).estimates
     live = pd.concat(got, ignore_index=True)
     assert np.array_equal(live["t"].to_numpy(), with_plc["t"].to_numpy())
-    for c in ("N_hat", "b_X_hat", "D_hat"):
+    for c in with_plc.columns:
         assert np.array_equal(live[c].to_numpy(float), with_plc[c].to_numpy(float), equal_nan=True), c
     assert not np.allclose(with_plc["b_X_hat"].to_numpy(float), without["b_X_hat"].to_numpy(float))  # tau was used
+    assert live_est.closing_notes(run) == []  # the whole trace gives the same lag
 
 
 def test_play_serves_a_pd0_capture_at_its_ensembles_pace_byte_for_byte():

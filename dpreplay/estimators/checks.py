@@ -3,7 +3,11 @@ signals and unstable (stuttering) signals.
 
 Each check returns a boolean mask; ``check_signals`` applies them to a table and
 says what it found. Wild points and frozen stretches are removed (NaN, reason
-WILD_POINT / FROZEN); unstable stretches are kept and marked UNSTABLE."""
+WILD_POINT / FROZEN); unstable stretches are kept and marked UNSTABLE.
+
+What reaches the filters is causal up to ``look_ahead_s`` (one wild-point
+window): a sample's verdict never changes once the samples of the next second
+are in, so ``live`` and ``replay`` give the filters the same values."""
 
 from __future__ import annotations
 
@@ -24,7 +28,7 @@ class CheckParams:
     wild_min_samples: int = 5  # fewer samples in a window (slow logs): no wild-point test there
     wild_k: float = 8.0  # a wild point is further than k robust sigmas from the median...
     wild_floor: float = 0.0  # ...and further than this absolute margin (per-signal override below)
-    frozen_s: float = 10.0  # identical values for this long are a frozen signal
+    frozen_s: float = 10.0  # identical values for this long are a frozen signal (from then on)
     stutter_window_s: float = 10.0
     stutter_toggles: int = 6  # valid/invalid changes within the window that make a signal unstable
 
@@ -41,9 +45,9 @@ SENSOR_UNITS = (("psi", "phi", "theta", "p", "q", "r", "acc_x", "acc_y", "acc_z"
 
 
 @njit(cache=True, nogil=True)
-def running_median(t: np.ndarray, x: np.ndarray, half_s: float, min_count: int) -> np.ndarray:
-    """Centred running median over |t_j - t_i| <= half_s of the finite values (NaN
-    with fewer than min_count). The window is kept sorted and updated by
+def running_median(t: np.ndarray, x: np.ndarray, back_s: float, ahead_s: float, min_count: int) -> np.ndarray:
+    """Running median over t_i - back_s <= t_j <= t_i + ahead_s of the finite values
+    (NaN with fewer than min_count). The window is kept sorted and updated by
     insertions and removals as it slides (time stamps must not decrease)."""
     n = x.shape[0]
     out = np.full(n, np.nan)
@@ -52,10 +56,10 @@ def running_median(t: np.ndarray, x: np.ndarray, half_s: float, min_count: int) 
     lo = 0
     hi = 0  # the window holds samples lo .. hi - 1
     for i in range(n):
-        while hi < n and t[hi] <= t[i] + half_s:
+        while hi < n and t[hi] <= t[i] + ahead_s:
             m = _insert(buf, m, x[hi])
             hi += 1
-        while lo < hi and t[lo] < t[i] - half_s:
+        while lo < hi and t[lo] < t[i] - back_s:
             m = _remove(buf, m, x[lo])
             lo += 1
         if m >= min_count:
@@ -67,10 +71,9 @@ def running_median(t: np.ndarray, x: np.ndarray, half_s: float, min_count: int) 
 def _insert(buf, m, v):
     if v != v:  # NaN stays out
         return m
-    k = m
-    while k > 0 and buf[k - 1] > v:
-        buf[k] = buf[k - 1]
-        k -= 1
+    k = np.searchsorted(buf[:m], v)
+    for a in range(m, k, -1):
+        buf[a] = buf[a - 1]
     buf[k] = v
     return m + 1
 
@@ -79,46 +82,24 @@ def _insert(buf, m, v):
 def _remove(buf, m, v):
     if v != v:
         return m
-    k = 0
-    while k < m and buf[k] != v:
-        k += 1
+    k = np.searchsorted(buf[:m], v)
     for a in range(k, m - 1):
         buf[a] = buf[a + 1]
     return m - 1
 
 
-@njit(cache=True, nogil=True)
-def block_median(t: np.ndarray, x: np.ndarray, block_s: float) -> np.ndarray:
-    """Median of the finite values per block of ``block_s`` seconds, spread back over
-    the block (NaN for a block without one)."""
-    n = x.shape[0]
-    out = np.full(n, np.nan)
-    buf = np.empty(n)
-    a = 0
-    while a < n:
-        b = a
-        lim = t[a] + block_s
-        while b < n and t[b] < lim:
-            b += 1
-        m = 0
-        for i in range(a, b):
-            if x[i] == x[i]:
-                buf[m] = x[i]
-                m += 1
-        if m > 0:
-            v = np.sort(buf[:m])
-            med = v[m // 2] if m % 2 else 0.5 * (v[m // 2 - 1] + v[m // 2])
-            for i in range(a, b):
-                out[i] = med
-        a = b
-    return out
+MAD_WINDOWS = 50  # the robust spread is the median absolute deviation over this many windows before a sample
 
 
 def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int, k: float, floor: float,
                 angle: bool = False) -> np.ndarray:
-    """|x - running median| > max(k * 1.4826 * MAD, floor) over a window of
+    """|x - running median| > max(k * 1.4826 * MAD, floor) over a centred window of
     ``window_s`` seconds, the MAD (median absolute deviation from the running
-    median) taken per block of 50 windows. Where a window holds fewer than
+    median) taken over the ``MAD_WINDOWS`` windows before the sample and its own
+    half window after, without the samples that repeat their predecessor (else a
+    hung sensor's minute of zeros would call every later sample wild). The verdict on a sample needs the samples up to
+    ``window_s`` after it and none later (``look_ahead_s``): a live run knows it a
+    second after the sample, as the DP system would. Where a window holds fewer than
     ``min_samples`` samples (a log slower than the test can judge) nothing is wild."""
     v = np.asarray(x, float)
     if angle:
@@ -126,11 +107,20 @@ def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int,
         v = v.copy()
         v[ok] = np.unwrap(v[ok])
     tt = np.maximum.accumulate(np.asarray(t, float)) if len(t) else np.asarray(t, float)
-    med = running_median(tt, v, 0.5 * window_s, min_samples)
+    half = 0.5 * window_s
+    med = running_median(tt, v, half, half, min_samples)
     dev = np.abs(v - med)
-    mad = block_median(tt, dev, 50 * window_s) if len(tt) else np.zeros(0)
+    spread = dev.copy()  # a value repeating its predecessor (a hung sensor, a still one at its print step)
+    spread[1:][v[1:] == v[:-1]] = np.nan  # says nothing of the noise: it stays out of the MAD
+    mad = running_median(tt, spread, MAD_WINDOWS * window_s, half, min_samples)
     thr = np.maximum(k * 1.4826 * np.nan_to_num(mad, nan=0.0), floor)
     return np.isfinite(dev) & (dev > thr)
+
+
+def look_ahead_s(params: CheckParams) -> float:
+    """How far past a sample the checks that remove values look (the wild-point
+    median's half window, and the half window of the last deviation in its MAD)."""
+    return float(params.wild_window_s)
 
 
 def changes(x: np.ndarray) -> np.ndarray:
@@ -144,8 +134,11 @@ def changes(x: np.ndarray) -> np.ndarray:
 
 def frozen(t: np.ndarray, x: np.ndarray, frozen_s: float, alive: np.ndarray | None = None,
            lookback_s: float = 60.0) -> np.ndarray:
-    """Runs of identical finite values lasting at least ``frozen_s`` (first sample
-    kept) in which the sensor shows no sign of life beyond this signal's resolution.
+    """The samples of a run of identical finite values from the moment it has lasted
+    ``frozen_s`` (as the DP system knows it: the run's first ``frozen_s`` seconds
+    went to the filters before anyone could tell), while the sensor shows no sign
+    of life beyond this signal's resolution. The verdict on a sample needs no later
+    sample.
 
     ``alive[i]``: another output of the same unit changed at sample i; a run during
     which the unit stayed alive is a still vehicle, not a hung sensor. Without
@@ -163,13 +156,14 @@ def frozen(t: np.ndarray, x: np.ndarray, frozen_s: float, alive: np.ndarray | No
     stop = np.flatnonzero(np.diff(np.concatenate([[0], same.astype(np.int8), [0]])) == -1)
     ch = changes(x) if alive is None else None
     for a, b in zip(start, stop):  # samples a+1 .. b repeat sample a
-        if t[b] - t[a] < frozen_s:
+        late = np.flatnonzero(t[a + 1:b + 1] - t[a] >= frozen_s)  # known frozen once it has lasted frozen_s
+        if not len(late):
             continue
         if alive is None:
             lo = np.searchsorted(t, t[a] - lookback_s)
             if a - lo < 3 or ch[lo + 1:a + 1].mean() <= 0.5:
                 continue
-        out[a + 1:b + 1] = True
+        out[a + 1 + late[0]:b + 1] = True
     return out
 
 

@@ -13,8 +13,9 @@ import pandas as pd
 from dpreplay.estimators import diagnostics as dg
 from dpreplay.estimators.checks import check_signals
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
-from dpreplay.estimators.ekf import (EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES, horizontal_filter, options_record,
-                                     vertical_filter)
+from dpreplay.estimators.ekf import (EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES, NX_H, NX_V, NZ_H, NZ_V,
+                                     horizontal_filter, horizontal_run, new_memory, new_state_h, new_state_v,
+                                     options_record, outputs, vertical_filter, vertical_run)
 from dpreplay.estimators.kalman import rts_smooth
 from dpreplay.estimators.lock import SUITABLE, DEAD_RECKONING, dvl_logic, transitions
 from dpreplay.estimators.params import EstimatorConfig, horizontal_model, step_options, vertical_model
@@ -77,10 +78,13 @@ def held(x: np.ndarray) -> np.ndarray:
     return pd.Series(np.asarray(x, float)).ffill().fillna(0.0).to_numpy()
 
 
-def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None) -> FilterInputs:
+def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
+            has_tau: tuple[bool, bool] | None = None) -> FilterInputs:
     """Signal checks, DVL logic and the filter arguments. ``df``: t and the ``INPUTS``
     columns present (missing ones are treated as never measured); ``resolution``:
-    the print step of each signal in its source (quantisation is added to R)."""
+    the print step of each signal in its source (quantisation is added to R);
+    ``has_tau``: whether the (horizontal, vertical) filter gets a force input
+    (default: where the table has a finite one; ``live`` says so before it comes)."""
     n = len(df)
     t = df["t"].to_numpy(float)
     col = lambda c: df[c].to_numpy(float) if c in df.columns else np.full(n, np.nan)  # noqa: E731
@@ -94,7 +98,9 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     zh = np.column_stack([cc(c) for c in H_MEAS])
     zok = np.column_stack([lock, lock, np.isfinite(zh[:, 2]) & hp.use_water_track, np.isfinite(zh[:, 3]) & hp.use_water_track])
     zh = np.where(zok, zh, 0.0)
-    has_tau_h = hp.use_tau and bool(np.isfinite(col("tau_X")).any() and np.isfinite(col("tau_Y")).any())
+    seen = (bool(np.isfinite(col("tau_X")).any() and np.isfinite(col("tau_Y")).any()), bool(np.isfinite(col("tau_Z")).any()))
+    has_tau = seen if has_tau is None else has_tau
+    has_tau_h = hp.use_tau and has_tau[0]
     tau = np.column_stack([held(col(c)) for c in ("tau_X", "tau_Y", "tau_Z")])
     if cfg.variant != "as-flown":  # corrected: the commanded body force in the level frame of 6.3 and 6.1.3
         tau = body_to_level_log(held(cc("phi")), held(cc("theta")), tau)
@@ -105,7 +111,7 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     zv = np.column_stack([cc("depth"), cc("altitude")])
     zvok = np.isfinite(zv)
     zv = np.where(zvok, zv, 0.0)
-    has_tau_v = vp.use_tau and bool(np.isfinite(col("tau_Z")).any())
+    has_tau_v = vp.use_tau and has_tau[1]
     tau_z = tau[:, 2].copy() if has_tau_v else np.zeros(n)
     v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant, vp.phi_bias),
                    step_options(VERTICAL, vp, cfg, has_tau_v, resolution))
@@ -156,22 +162,8 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
             # correlations the filter's soft reset cuts (the filter itself must not jump)
             sh, _ = run_filter(fi.horizontal._replace(opts=fi.horizontal.opts._replace(reset_after_s=np.inf)), True)
 
-    est = {"t": t}
-    for names, o in ((H_STATES, oh), (V_STATES, ov)):
-        for i, nm in enumerate(names):
-            est[nm] = o.x[:, i]
-            est[f"{nm}_std"] = np.sqrt(np.maximum(o.Pd[:, i], 0.0))
-    inn = {"t": t}
-    for decl, o in ((HORIZONTAL, oh), (VERTICAL, ov)):
-        for i, nm in enumerate(decl.meas_names):
-            inn[f"nu_{nm}"] = o.innov[:, i]
-            inn[f"S_{nm}"] = o.S[:, i]
-        for g, grp in enumerate(decl.groups):
-            inn[f"nis_{grp.nis_name}"] = o.nis[:, g]
-            inn[f"gate_{grp.nis_name}"] = o.flag[:, g].astype(np.int8)
     state = fi.state
-    lock_df = pd.DataFrame({"t": t, "dvl_state": state.astype(np.int64),
-                            "dvl_suitable": np.isin(state, SUITABLE), "dead_reckoning": state == DEAD_RECKONING})
+    est, inn, lock_df = estimate_table(t, oh, ov), innovation_table(t, oh, ov), lock_table(t, state)
     checks_df = pd.DataFrame({"t": t, **{f"check_{c}": fi.codes[c].to_numpy(np.int64) for c in fi.codes.columns}})
 
     smoothed = None
@@ -207,8 +199,126 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
     events += [(r.t_start, "checks", r.kind, f"{r.signal}: {r.samples} samples until t={r.t_end:.2f}")
                for r in fi.findings.itertuples()]
     events += _filter_events(t, oh, HORIZONTAL, "horizontal") + _filter_events(t, ov, VERTICAL, "vertical")
-    return StackResult(pd.DataFrame(est, copy=False), pd.DataFrame(inn, copy=False), lock_df, checks_df, fi.findings,
-                       smoothed, diag, events)
+    return StackResult(est, inn, lock_df, checks_df, fi.findings, smoothed, diag, events)
+
+
+def estimate_table(t: np.ndarray, oh, ov) -> pd.DataFrame:
+    """The estimates table: each state and its standard deviation, per sample."""
+    est = {"t": t}
+    for names, o in ((H_STATES, oh), (V_STATES, ov)):
+        for i, nm in enumerate(names):
+            est[nm] = o.x[:, i]
+            est[f"{nm}_std"] = np.sqrt(np.maximum(o.Pd[:, i], 0.0))
+    return pd.DataFrame(est, copy=False)
+
+
+def innovation_table(t: np.ndarray, oh, ov) -> pd.DataFrame:
+    """Innovations, their variances, each group's NIS and gate outcome, per sample."""
+    inn = {"t": t}
+    for decl, o in ((HORIZONTAL, oh), (VERTICAL, ov)):
+        for i, nm in enumerate(decl.meas_names):
+            inn[f"nu_{nm}"] = o.innov[:, i]
+            inn[f"S_{nm}"] = o.S[:, i]
+        for g, grp in enumerate(decl.groups):
+            inn[f"nis_{grp.nis_name}"] = o.nis[:, g]
+            inn[f"gate_{grp.nis_name}"] = o.flag[:, g].astype(np.int8)
+    return pd.DataFrame(inn, copy=False)
+
+
+def lock_table(t: np.ndarray, state: np.ndarray) -> pd.DataFrame:
+    return pd.DataFrame({"t": t, "dvl_state": state.astype(np.int64), "dvl_suitable": np.isin(state, SUITABLE),
+                         "dead_reckoning": state == DEAD_RECKONING})
+
+
+def first_change(a: np.ndarray, old: np.ndarray, n: int) -> int | None:
+    """The first of the first ``n`` rows where ``a`` and ``old`` differ in any bit (None: none)."""
+    x = np.ascontiguousarray(a[:n]).reshape(n, -1).view(np.uint8)
+    y = np.ascontiguousarray(old[:n]).reshape(n, -1).view(np.uint8)
+    d = np.flatnonzero((x != y).any(axis=1))
+    return int(d[0]) if len(d) else None
+
+
+#: what a filter carries from one stretch to the next
+_Carry = namedtuple("_Carry", ["mem", "x", "P", "ws", "row", "o"])
+_STEPPED = ("t", "psi", "z", "zok", "u")  # the stepped inputs whose history must not change
+
+
+class StackStepper:
+    """``run_stack``'s filters a stretch at a time, for ``live``. Each ``advance``
+    prepares the inputs so far as ``run_stack`` does (checks, DVL logic: cheap and
+    whole) and steps both filters from where they stopped to ``upto_t`` through the
+    log loops' own compiled step functions (``horizontal_run``, ``vertical_run``),
+    their memory carried: a pass costs the new samples, not the log.
+
+    The rows are those ``run_stack`` gives on the whole log, bit for bit, as long as
+    the stepped samples' inputs stay as they were: with the checks final
+    ``look_ahead_s`` after a sample, they do unless the ingest itself rewrites its
+    history (a clock repair that moves earlier stamps). Each pass compares them and
+    the first change is kept in ``diverged`` (time, input), never hidden.
+    ``has_tau``: fixed for the run, as a live stream cannot know it later."""
+
+    def __init__(self, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
+                 has_tau: tuple[bool, bool] = (False, False)):
+        self.cfg, self.model, self.resolution, self.has_tau = cfg, model, resolution, tuple(has_tau)
+        self.k = 0  # samples stepped
+        self.carry: dict = {}
+        self.seen: dict = {}  # the stepped inputs as they were (name -> prefix), to check against
+        self.diverged: tuple[float, str] | None = None
+        self.codes: pd.DataFrame | None = None  # the checks' codes of the last pass (every sample so far)
+
+    def advance(self, df: pd.DataFrame, upto_t: float):
+        """(estimates, innovations, DVL states) of the samples after the last call up
+        to ``upto_t`` (tables as ``run_stack``'s), or None when there are none."""
+        fi = prepare(df, self.cfg, self.model, self.resolution, self.has_tau)
+        self.codes = fi.codes
+        t = fi.horizontal.t
+        k1 = int(np.searchsorted(np.maximum.accumulate(t), upto_t, side="right")) if len(t) else 0
+        k1 = max(k1, self.k)
+        self._check(fi)
+        if k1 == self.k:
+            return None
+        k0, self.k = self.k, k1
+        oh = self._step(fi.horizontal, k0, k1)
+        ov = self._step(fi.vertical, k0, k1)
+        tt = t[k0:k1]
+        return estimate_table(tt, oh, ov), innovation_table(tt, oh, ov), lock_table(tt, fi.state[k0:k1])
+
+    def _check(self, fi: FilterInputs) -> None:
+        """Whether the stepped samples' inputs are as they were (keeps the first change)."""
+        now = {"dvl_state": fi.state}
+        for args in (fi.horizontal, fi.vertical):
+            now.update({f"{args.decl}.{f}": getattr(args, f) for f in _STEPPED if getattr(args, f) is not None})
+            rec = options_record(args.opts)  # field by field: a copy need not keep an aligned record's padding
+            now[f"{args.decl}.options"] = np.frombuffer(b"".join(rec[f].tobytes() for f in rec.dtype.names), np.uint8)[None]
+        for name, a in now.items():
+            old = self.seen.get(name)
+            n = 1 if name.endswith("options") else self.k
+            if self.diverged is None and old is not None and n:
+                i = first_change(a, old, n)
+                if i is not None:
+                    self.diverged = (float("nan") if name.endswith("options") else float(fi.horizontal.t[i]), name)
+            self.seen[name] = np.array(a, copy=True)
+
+    def _step(self, args: FilterArgs, k0: int, k1: int):
+        """Samples k0 .. k1 - 1 of one filter, from its carried state."""
+        horizontal = args.decl == "horizontal"
+        c = self.carry.get(args.decl)
+        if c is None:
+            o = options_record(args.opts)
+            x, P, ws, row = (new_state_h if horizontal else new_state_v)(o[0]["P0"])
+            c = self.carry[args.decl] = _Carry(new_memory(), x, P, ws, row, o)
+        lo = max(k0 - 1, 0)  # a stretch starts one sample early: the force of the sample before acts
+        sl = slice(lo, k1)
+        if horizontal:
+            out = outputs(k1 - lo, NX_H, NZ_H, False)
+            horizontal_run(c.mem, c.x, c.P, c.ws, c.row, args.model, c.o, args.t[sl], args.psi[sl], args.z[sl],
+                           args.zok[sl], args.u[sl], out, k0 - lo, k1 - lo, False)
+        else:
+            out = outputs(k1 - lo, NX_V, NZ_V, False)
+            vertical_run(c.mem, c.x, c.P, c.ws, c.row, args.model, c.o, args.t[sl], args.z[sl], args.zok[sl],
+                         args.u[sl], out, k0 - lo, k1 - lo, False)
+        return out._replace(**{f: getattr(out, f)[k0 - lo:] for f in ("x", "Pd", "innov", "S", "nis", "flag", "ll",
+                                                                          "event")})
 
 
 GATE_CODES = dict(enumerate(FLAG_NAMES))
