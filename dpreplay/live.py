@@ -668,6 +668,7 @@ class Publishers:
 ALIGN_MIN_S = 30.0  # with a PLC trace alongside: its clock's lag is fixed from this much navigation, then kept
 SETTLE_MARGIN_S = 0.05  # beyond the checks' look-ahead: rounding of the window edges
 TAIL_S = 60.0  # the status line's filter figures are over this much of the log
+PLC_WAIT_S = 10.0  # rows wait for a PLC trace alongside to pass them, unless it falls this far behind
 
 
 class LiveEstimates:
@@ -684,7 +685,9 @@ class LiveEstimates:
     What a live stream cannot know later is fixed at the start: whether the filters
     get a force input (a PLC trace alongside whose mapping has tau), and the PLC
     clock's lag, fixed from the first ``ALIGN_MIN_S`` of navigation and kept for the
-    recording (``plc_offset_s``); nothing is settled before."""
+    recording (``plc_offset_s``); nothing is settled before. A row holds the PLC's
+    last values before it, so rows also wait for the trace to pass them (up to
+    ``PLC_WAIT_S``: a trace that stops does not stop the estimates, and says so)."""
 
     def __init__(self, capture_path: str, rig, est, model, every_s: float = 5.0, alongside: tuple = ()):
         """``alongside``: files another logger is writing beside the stream (a PLC
@@ -701,6 +704,7 @@ class LiveEstimates:
         sigs = {m.signal for m in rig.plc.columns.values()} if (self.alongside and rig.plc is not None) else set()
         self.has_tau = ({"tau_X", "tau_Y"} <= sigs, "tau_Z" in sigs)
         self._tail = None  # the innovations of the last TAIL_S
+        self.plc_behind_s = 0.0  # the furthest a PLC trace alongside fell behind when rows did not wait for it
 
     def due(self) -> bool:
         return time.monotonic() >= self.next_at
@@ -735,7 +739,14 @@ class LiveEstimates:
             self.plc_offset_s = float(run.meta["stream_meta"]["plc"].get("offset_s", 0.0))
         if self.stepper is None:
             self.stepper = StackStepper(self.est, self.model, resolution_of(run), self.has_tau)
-        got = self.stepper.advance(inputs, tt[-1] if final else tt[-1] - self.settle_s)
+        upto = tt[-1] if final else tt[-1] - self.settle_s
+        if "plc" in run.streams and len(run.streams["plc"]) and not final:  # a row holds the PLC's last values
+            behind = upto - float(run.streams["plc"]["t"].max())  # before it: wait until they are in
+            if behind > PLC_WAIT_S:
+                self.plc_behind_s = max(self.plc_behind_s, behind)
+            elif behind > 0:
+                upto -= behind
+        got = self.stepper.advance(inputs, upto)
         self.next_at = time.monotonic() + max(self.every_s, 5.0 * (time.monotonic() - t0))
         if got is None:
             return None
@@ -769,6 +780,9 @@ class LiveEstimates:
         if self.stepper is not None and seen != self.has_tau:
             notes.append(f"the live filters were set up {'with' if self.has_tau[0] else 'without'} a force input and the "
                          f"recording has {'one' if seen[0] else 'none'}: its replay differs from the live estimates")
+        if self.plc_behind_s > 0:
+            notes.append(f"the PLC trace fell {self.plc_behind_s:.1f} s behind the navigation (more than "
+                         f"{PLC_WAIT_S:.0f} s): rows settled without its latest samples may differ from replay")
         if self.plc_offset_s is not None and "plc" in run.streams:
             whole = ingest_files([self.path] + present(self.alongside), self.rig).meta["stream_meta"]["plc"]
             if abs(whole.get("offset_s", 0.0) - self.plc_offset_s) > 1e-6:

@@ -488,16 +488,28 @@ def test_live_pd0_over_tcp_in_pieces_records_the_stream_and_ingests_like_the_fil
         assert seen and seen[-1].unit == "records" and seen[-1].accepted > 100
 
 
-def _written(src: bytes, path, speed: float, pieces: int = 60):
-    """A logger writing ``src`` (stamped lines) to ``path`` at ``speed`` times its stamps' pace."""
+def _written(src: bytes, path, speed: float, pieces: int = 60, beside=None):
+    """A logger writing ``src`` (stamped lines) to ``path`` at ``speed`` times its
+    stamps' pace; ``beside``: (trace, its path, head lines, pieces behind): a PLC
+    logger writing its trace in the same steps, that many pieces late."""
     lines = src.splitlines(keepends=True)
-    step = max(1, len(lines) // pieces)
+    step = -(-len(lines) // pieces)
     span = float(lines[-1].split(b" ", 1)[0]) - float(lines[0].split(b" ", 1)[0])
+    other = []
+    if beside is not None:
+        trace, tpath, head, late = beside
+        rows = trace.splitlines(keepends=True)
+        other = [rows[head:][k * step:(k + 1) * step] for k in range(pieces)]
+        with open(tpath, "wb") as fh:
+            fh.write(b"".join(rows[:head]))
 
     def write():
         with open(path, "ab", buffering=0) as fh:
-            for k in range(0, len(lines), step):
-                fh.write(b"".join(lines[k:k + step]))
+            for k in range(pieces + (beside[3] if beside else 0)):
+                fh.write(b"".join(lines[k * step:(k + 1) * step]))
+                if beside is not None and 0 <= k - beside[3] < pieces:
+                    with open(beside[1], "ab") as tf:
+                        tf.write(b"".join(other[k - beside[3]]))
                 time.sleep(span / speed / pieces)
 
     open(path, "wb").close()
@@ -508,8 +520,9 @@ def _written(src: bytes, path, speed: float, pieces: int = 60):
 
 def test_a_plc_trace_beside_the_stream_feeds_the_live_estimates_and_the_run(capture, tmp_path):
     """A capture another logger writes (followed, its own stamps: the log's clock)
-    with the PLC trace beside it (--plc): the trace is read at each pass, its
-    clock's lag fixed from the first 30 s of navigation and kept; the settled
+    at 10x with the PLC trace another logger writes beside it, 3 s late (--plc): the
+    trace is read at each pass, its clock's lag fixed from the first 30 s of
+    navigation and kept, and rows wait for the trace to pass them; the settled
     estimates are, bit for bit, those of replay of the recording (capture + trace
     at that lag: the filters take its tau), not of the capture alone."""
     import pandas as pd
@@ -522,9 +535,10 @@ def test_a_plc_trace_beside_the_stream_feeds_the_live_estimates_and_the_run(capt
 
     rig = load_rig(str(capture / "sk.rig.toml"))
     est, model = replay_settings()
-    plc = str(capture / "sk.plc.csv")
+    plc = str(tmp_path / "plc-logger.csv")
     logged = str(tmp_path / "logger.log")
-    th = _written((capture / "sk.log").read_bytes(), logged, speed=20.0)
+    th = _written((capture / "sk.log").read_bytes(), logged, speed=10.0,
+                  beside=((capture / "sk.plc.csv").read_bytes(), plc, 2, 3))
     path = str(tmp_path / "k.capture.log")
     got = []
     live_est = LiveEstimates(path, rig, est, model, every_s=0.5, alongside=(plc, str(tmp_path / "later.csv")))
