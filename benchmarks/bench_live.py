@@ -1,20 +1,24 @@
 """`dpreplay live`: per-sample latency from the bytes' arrival to the estimate
-handed on (median and p99), with and without the Foxglove server attached, and
-how fast a stream may come before the reader falls behind.
+handed on (median and p99), with and without the Foxglove server attached, how
+fast a stream may come before the reader falls behind, and what a pass of the
+estimators costs deep into a long dive.
 
-    python3 benchmarks/bench_live.py [--seconds 60] [--speeds 1,4,16,64]
+    python3 benchmarks/bench_live.py [--seconds 60] [--speeds 1,4,16,64] [--hours 1,4,12]
 
 A simulated station-keeping log (generated at run time) is served over loopback
 TCP at its 10 Hz pace times each speed, ``--seconds`` of wall time each (so a
-faster stream carries more samples); `live` records it and runs the estimators
-on the capture as it does at sea (every 5 s, on the whole capture; a row is handed
-on once it is a second old). The latency of a row is the wall time it was handed
-on minus its arrival time (the capture stamps each line on arrival, and the Run's
-time is that stamp). "Falls behind": the reader's last line arrives later than the
-server sent it by more than a second (lines queue in the socket).
+faster stream carries more samples); `live` records it and steps the estimators
+on as it does at sea (a pass every second; a row is handed on once the checks
+have settled it, a second after its sample). The latency of a row is the wall
+time it was handed on minus its arrival time (the capture stamps each line on
+arrival, and the Run's time is that stamp). "Falls behind": the reader's last
+line arrives later than the server sent it by more than a second.
 
-The baseline, in the same process, is the same pass of the estimators run once on
-the finished recording (what `replay` does): the live cost is that pass repeated.
+Pass cost: a capture of ``--hours`` of 10 Hz data (a simulated one-hour tour,
+repeated with shifted stamps), 5 s more of it, and one pass of ``LiveEstimates``
+over them (the new text read on, the checks, the filters stepped over the new
+samples), against the baseline in the same process: ingest and ``run_stack`` of
+the whole capture, which is what a pass cost before the filters were stepped.
 """
 
 from __future__ import annotations
@@ -77,12 +81,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--speeds", default="1,4,16,64")
+    ap.add_argument("--hours", default="1,4,12", help="dive lengths for the pass cost (empty: skip)")
     a = ap.parse_args()
     from dpreplay.config import load_rig, replay_settings
-    from dpreplay.estimators.stack import run_stack
-    from dpreplay.ingest import ingest_files
     from dpreplay.live import LiveEstimates
-    from dpreplay.replay import estimator_inputs, resolution_of
 
     est, model = replay_settings()
     with tempfile.TemporaryDirectory() as d:
@@ -103,14 +105,53 @@ def main() -> None:
                 print(f"{r['rate_hz']:6.0f} Hz, viewer {'on ' if viewer else 'off'}: latency median {r['median_s']:.2f} s, "
                       f"p99 {r['p99_s']:.2f} s while streaming ({r['rows']} rows of {r['lines']} lines); "
                       f"reader done {r['lag_s']:+.2f} s after the server")
-        cap = os.path.join(d, "live-1-0.capture.log")
-        t0 = time.perf_counter()
-        run = ingest_files([cap], rig)
-        run_stack(estimator_inputs(run), est, model, False, resolution_of(run))
-        base = time.perf_counter() - t0
-        n = len(run.streams["togsnav"])
-        print(f"baseline: one pass (ingest + estimators) on the {a.seconds:g} s recording: {base * 1000:.0f} ms "
-              f"({n} samples); live repeats it every 5 s (or 5x the pass time) on the capture so far")
+        for hours in [float(h) for h in a.hours.split(",") if h]:
+            r = pass_cost(d, hours, est, model)
+            print(f"pass at {hours:g} h of 10 Hz data ({r['samples']} samples), 5 s new: {r['pass_s'] * 1000:.0f} ms; "
+                  f"baseline (ingest + run_stack of the whole capture) {r['whole_s'] * 1000:.0f} ms: "
+                  f"{r['whole_s'] / r['pass_s']:.1f}x")
+
+
+def pass_cost(folder: str, hours: float, est, model) -> dict:
+    """One pass of ``LiveEstimates`` with 5 s new after ``hours`` of data, and the whole-capture baseline."""
+    from dpreplay.config import load_rig
+    from dpreplay.estimators.stack import run_stack
+    from dpreplay.ingest import ingest_files
+    from dpreplay.live import LiveEstimates
+    from dpreplay.replay import estimator_inputs, resolution_of
+
+    tour = os.path.join(folder, "tour.log")
+    if not os.path.exists(tour):
+        subprocess.run([sys.executable, "-m", "dpreplay", "simulate", "tour", "-o", tour, "--duration", "3600", "--seed",
+                        "2"], check=True, capture_output=True)
+    rig = load_rig(os.path.join(folder, "tour.rig.toml"))
+    one_hour = open(tour, "rb").read().splitlines(keepends=True)
+    lines = []
+    for k in range(int(np.ceil(hours))):
+        for ln in one_hour:
+            stamp, rest = ln.split(b" ", 1)
+            lines.append(b"%.3f %s" % (float(stamp) + 3600.0 * k, rest))
+    lines = lines[:int(hours * 36000)]
+    cap = os.path.join(folder, f"pass-{hours:g}.capture.log")
+    with open(cap, "wb") as fh:
+        fh.write(b"".join(lines[:-100]))
+    warm = ingest_files([tour], rig)  # the whole-log kernels compiled before the clock runs
+    run_stack(estimator_inputs(warm).iloc[:600], est, model, False, resolution_of(warm))
+    live = LiveEstimates(cap, rig, est, model)
+    live.update()  # the capture so far: the first pass
+    with open(cap, "ab") as fh:
+        fh.write(b"".join(lines[-100:-50]))
+    live.update()  # warm: the text read on, the filters stepped (compiled already)
+    with open(cap, "ab") as fh:
+        fh.write(b"".join(lines[-50:]))
+    t0 = time.perf_counter()
+    live.update()
+    dt = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run = ingest_files([cap], rig)
+    run_stack(estimator_inputs(run), est, model, False, resolution_of(run))
+    whole = time.perf_counter() - t0
+    return {"samples": len(lines), "pass_s": dt, "whole_s": whole}
 
 
 if __name__ == "__main__":

@@ -243,7 +243,7 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
       dpreplay play dive.log --tcp 127.0.0.1:4001 --speed 10 &
       dpreplay live --tcp 127.0.0.1:4001 --record live.mcap --rig rig.toml
 
-    Every 5 s (longer when a pass takes long) the estimators step on over the
+    Every second (longer when a pass takes long) the estimators step on over the
     samples the signal checks have settled, about a second after each sample:
     every estimate is computed once and is, bit for bit, the one replay of the
     recording gives (where that cannot hold, a note at the end says why). The

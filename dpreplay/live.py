@@ -672,15 +672,17 @@ PLC_WAIT_S = 10.0  # rows wait for a PLC trace alongside to pass them, unless it
 
 
 class LiveEstimates:
-    """The estimators of ``replay`` a stretch at a time, every ``every_s`` (or five
-    times as long as the last pass took): the capture so far is ingested and
-    prepared as ``ingest`` + ``replay`` would (checks and DVL logic on the whole,
-    cheap), and both filters step on from where they stopped
-    (``estimators.stack.StackStepper``) over the samples the checks have settled: those
-    more than ``look_ahead_s`` + ``SETTLE_MARGIN_S`` older than the newest. Each row is
-    computed once and handed on once, and it is the row replay of the recording gives,
-    bit for bit; if the capture's history changed under a pass (a clock repair in the
-    ingest) the stepper says where (``diverged``) and it is reported, not hidden.
+    """The estimators of ``replay`` a stretch at a time, every ``every_s`` (1 s; or five
+    times as long as the last pass took). A pass reads the capture's new text
+    (``TextTail``; the whole capture for PD0 and at the end), prepares the inputs
+    as ``replay`` would (checks and DVL logic on the whole: cheap), and steps both
+    filters on from where they stopped (``estimators.stack.StackStepper``) over the
+    samples the checks have settled: those more than ``look_ahead_s`` +
+    ``SETTLE_MARGIN_S`` older than the newest. Each row is computed once and handed
+    on once, and it is the row replay of the recording gives, bit for bit; if the
+    capture's history changed under a pass (the whole capture's ingest repairing
+    what the pieces did not) the stepper says where (``diverged``) and
+    ``closing_notes`` reports it, never hidden.
 
     What a live stream cannot know later is fixed at the start: whether the filters
     get a force input (a PLC trace alongside whose mapping has tau), and the PLC
@@ -689,7 +691,7 @@ class LiveEstimates:
     last values before it, so rows also wait for the trace to pass them (up to
     ``PLC_WAIT_S``: a trace that stops does not stop the estimates, and says so)."""
 
-    def __init__(self, capture_path: str, rig, est, model, every_s: float = 5.0, alongside: tuple = ()):
+    def __init__(self, capture_path: str, rig, est, model, every_s: float = 1.0, alongside: tuple = ()):
         """``alongside``: files another logger is writing beside the stream (a PLC
         trace), read as they are at each pass (a file not there yet is skipped)."""
         self.path, self.rig, self.est, self.model, self.every_s = capture_path, rig, est, model, every_s
@@ -704,6 +706,7 @@ class LiveEstimates:
         sigs = {m.signal for m in rig.plc.columns.values()} if (self.alongside and rig.plc is not None) else set()
         self.has_tau = ({"tau_X", "tau_Y"} <= sigs, "tau_Z" in sigs)
         self._tail = None  # the innovations of the last TAIL_S
+        self._tail_ingest = None  # a TextTail once the capture is known to suit one (False: it does not)
         self.plc_behind_s = 0.0  # the furthest a PLC trace alongside fell behind when rows did not wait for it
 
     def due(self) -> bool:
@@ -715,6 +718,32 @@ class LiveEstimates:
 
         return ingest_files([self.path] + present(self.alongside), self.rig, plc_offset_s=self.plc_offset_s)
 
+    def _pass_run(self, final: bool):
+        """The Run a pass works on: the capture's text read on from where the last
+        pass stopped (``TextTail``; with the PLC trace at its fixed lag), else
+        (the end, a PD0 or several-sentence capture, a lag not fixed yet) ``run()``.
+        The last pass is ``run()`` itself, so the stepper's check of the stepped
+        samples compares the pieces read along the way with the whole capture."""
+        from dpreplay.ingest import ingest_files
+
+        aligning = bool(self.alongside) and self.plc_offset_s is None
+        if final or aligning or self._tail_ingest is False:
+            return self.run()
+        if self._tail_ingest is None:
+            self._tail_ingest = TextTail.for_capture(self.path, self.rig) or False
+            if self._tail_ingest is False:
+                return self.run()
+        try:
+            run = self._tail_ingest.run()
+        except ValueError:  # lines without stamps after all: their times need the whole capture
+            self._tail_ingest = False
+            return self.run()
+        plc = present(self.alongside)
+        if plc and run is not None:
+            side = ingest_files(plc, self.rig, plc_offset_s=self.plc_offset_s)
+            run = run.with_stream("plc", side.streams["plc"]) if "plc" in side.streams else run
+        return run
+
     def update(self, final: bool = False):
         """(start_utc, settled estimates, their innovations, DVL states) since the last call, or None."""
         import numpy as np
@@ -725,7 +754,9 @@ class LiveEstimates:
 
         t0 = time.monotonic()
         try:
-            run = self.run()
+            run = self._pass_run(final)
+            if run is None:
+                raise ValueError("no sample yet")
         except Exception:  # noqa: BLE001 - nothing usable yet (no line accepted): try again later
             self.next_at = t0 + self.every_s
             return None
@@ -791,6 +822,72 @@ class LiveEstimates:
                              f"{whole['offset_s']:.3f} s ({whole.get('aligned_by', '')}): `dpreplay ingest` of the "
                              "capture and trace uses that")
         return notes
+
+
+class TextTail:
+    """A TOGSNAV capture that grows, ingested a piece at a time: each ``run()``
+    parses only the complete lines written since the last, with the sentence
+    format found at the start, and puts them on the capture's time base (integer
+    nanoseconds from its first stamp), so a pass does not parse the whole dive
+    again. The pieces are what ingest of the whole capture gives as long as it
+    repairs no stamp (a clock step, an outlier stamp: judged on the whole);
+    ``LiveEstimates`` checks that at the end. ``for_capture`` gives None for a
+    capture it cannot follow so: PD0, several sentence types, lines without
+    stamps, a pressure tare taken from the first samples."""
+
+    def __init__(self, path: str, rig, specs):
+        self.path, self.rig, self.specs = path, rig, specs
+        self.offset = 0
+        self.t0_ns: int | None = None
+        self.parts: list = []
+        self.meta: dict = {}
+
+    @staticmethod
+    def for_capture(path: str, rig):
+        from dpreplay.ingest import detect
+
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+        det = detect(path, head, rig)
+        if det.kind != "togsnav" or len(det.specs) != 1 or rig.togsnav.pressure_tare_auto:
+            return None
+        return TextTail(path, rig, det.specs)
+
+    def run(self):
+        """The Run of the capture's complete lines so far (None before the first sample)."""
+        from dataclasses import replace
+
+        import pandas as pd
+
+        from dpreplay.parsers.base import nanoseconds, seconds
+        from dpreplay.parsers.togsnav import parse_togsnav
+        from dpreplay.run import Run
+
+        with open(self.path, "rb") as fh:
+            fh.seek(self.offset)
+            data = fh.read()
+        end = data.rfind(b"\n") + 1
+        if end:
+            self.offset += end
+            res = parse_togsnav(data[:end], self.specs, os.path.basename(self.path),
+                                replace(self.rig.togsnav, latitude_deg=self.rig.latitude_deg))
+            if len(res.table):
+                if res.time_source != "timestamp":
+                    raise ValueError("lines without stamps: the whole capture is needed for their time")
+                start = pd.Timestamp(res.start_time_utc).value
+                if self.t0_ns is None:
+                    self.t0_ns = start
+                    self.meta = {"start_time_utc": res.start_time_utc,
+                                 "stream_meta": {"togsnav": {"resolution": res.stats.get("resolution", {})}}}
+                table = res.table.drop(columns=[c for c in ("line", "offset") if c in res.table.columns])
+                table["t"] = seconds(start - self.t0_ns + nanoseconds(table["t"].to_numpy()))
+                self.parts.append(table)
+        if not self.parts:
+            return None
+        if len(self.parts) > 1:
+            self.parts = [pd.concat(self.parts, ignore_index=True)]
+        nav = self.parts[0]
+        return Run({"togsnav": nav}, {"togsnav": pd.DataFrame(index=nav.index)}, pd.DataFrame(), (), dict(self.meta))
 
 
 def tail(df, seconds: float):

@@ -211,6 +211,39 @@ def _foxglove_client(port: int, topic: str, sub_id: int, n: int, then):
     return asyncio.run(client())
 
 
+@settings(max_examples=15, deadline=None, derandomize=True)
+@given(st.lists(st.integers(1, 60000), min_size=1, max_size=12))
+def test_a_capture_read_on_piece_by_piece_is_what_ingest_of_the_whole_gives(capture, cuts):
+    """The text a live pass reads on from where the last stopped (``TextTail``: the
+    complete lines since, on the capture's nanosecond time base), cut at any bytes,
+    is the navigation stream ingest of the whole capture gives: every row, time
+    and value, garbage and boot chatter in between."""
+    import tempfile
+
+    from dpreplay.live import TextTail
+
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    data = (capture / "dirty.log").read_bytes()
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "c.capture.log")
+        ends = sorted({min(c, len(data)) for c in cuts}) + [len(data)]
+        with open(path, "wb") as fh:
+            fh.write(data[:ends[0]])
+        tail = None
+        for a, b in zip(ends, ends[1:] + [None]):
+            tail = tail or TextTail.for_capture(path, rig)
+            got = tail.run()
+            if b is not None:
+                with open(path, "ab") as fh:
+                    fh.write(data[a:b])
+        whole = ingest_files([path], rig)
+    want = whole.streams["togsnav"]
+    nav = got.streams["togsnav"]
+    assert got.meta["start_time_utc"] == whole.meta["start_time_utc"] and list(nav.columns) == list(want.columns)
+    for c in want.columns:
+        assert np.array_equal(nav[c].to_numpy(), want[c].to_numpy()), c
+
+
 def test_foxglove_websocket_client_receives_samples_that_decode_with_the_advertised_schema(capture):
     """A client speaking the Foxglove WebSocket protocol (the websockets package):
     it sees /togsnav advertised with a ros1msg schema, subscribes, and every sample

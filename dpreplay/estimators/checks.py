@@ -34,8 +34,10 @@ class CheckParams:
 
 
 # margins below which a jump is never wild (about the sensors' resolution times a few)
+# (accelerations: 0.5 m/s^2, about what the thrusters give the vehicle; they print 1e-5)
 WILD_FLOOR = {"psi": np.radians(2.0), "phi": np.radians(2.0), "theta": np.radians(2.0), "depth": 0.3,
-              "u_bt": 0.15, "v_bt": 0.15, "u_wt": 0.3, "v_wt": 0.3, "altitude": 1.0, "r": 0.2}
+              "u_bt": 0.15, "v_bt": 0.15, "u_wt": 0.3, "v_wt": 0.3, "altitude": 1.0, "r": 0.2,
+              "acc_x": 0.5, "acc_y": 0.5, "acc_z": 0.5}
 # signals checked for freezing, and the unit each belongs to: a run of identical
 # values is frozen only when the unit's other outputs stopped changing too (a
 # gripped vehicle prints the same 0.01 deg heading for minutes while its
@@ -64,6 +66,28 @@ def running_median(t: np.ndarray, x: np.ndarray, back_s: float, ahead_s: float, 
             lo += 1
         if m >= min_count:
             out[i] = buf[m // 2] if m % 2 else 0.5 * (buf[m // 2 - 1] + buf[m // 2])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def medians_at(t: np.ndarray, x: np.ndarray, idx: np.ndarray, back_s: float, ahead_s: float,
+               min_count: int) -> np.ndarray:
+    """``running_median`` at the samples ``idx`` only (the same windows and values),
+    each window sorted on its own: cheaper when few samples need it."""
+    out = np.full(idx.shape[0], np.nan)
+    buf = np.empty(x.shape[0])
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        lo = np.searchsorted(t, t[i] - back_s, side="left")
+        hi = np.searchsorted(t, t[i] + ahead_s, side="right")
+        m = 0
+        for a in range(lo, hi):
+            if x[a] == x[a]:
+                buf[m] = x[a]
+                m += 1
+        if m >= min_count:
+            v = np.sort(buf[:m])
+            out[j] = v[m // 2] if m % 2 else 0.5 * (v[m // 2 - 1] + v[m // 2])
     return out
 
 
@@ -112,9 +136,15 @@ def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int,
     dev = np.abs(v - med)
     spread = dev.copy()  # a value repeating its predecessor (a hung sensor, a still one at its print step)
     spread[1:][v[1:] == v[:-1]] = np.nan  # says nothing of the noise: it stays out of the MAD
-    mad = running_median(tt, spread, MAD_WINDOWS * window_s, half, min_samples)
-    thr = np.maximum(k * 1.4826 * np.nan_to_num(mad, nan=0.0), floor)
-    return np.isfinite(dev) & (dev > thr)
+    cand = np.flatnonzero(np.isfinite(dev) & (dev > floor))  # only these can be wild: the MAD is needed there
+    back = MAD_WINDOWS * window_s
+    if len(cand) > 0.05 * len(v):
+        mad = running_median(tt, spread, back, half, min_samples)[cand]
+    else:
+        mad = medians_at(tt, spread, cand, back, half, min_samples)
+    out = np.zeros(len(v), bool)
+    out[cand] = dev[cand] > np.maximum(k * 1.4826 * np.nan_to_num(mad, nan=0.0), floor)
+    return out
 
 
 def look_ahead_s(params: CheckParams) -> float:

@@ -248,7 +248,7 @@ class StackStepper:
     prepares the inputs so far as ``run_stack`` does (checks, DVL logic: cheap and
     whole) and steps both filters from where they stopped to ``upto_t`` through the
     log loops' own compiled step functions (``horizontal_run``, ``vertical_run``),
-    their memory carried: a pass costs the new samples, not the log.
+    their memory carried: the filters' cost is the new samples, not the log.
 
     The rows are those ``run_stack`` gives on the whole log, bit for bit, as long as
     the stepped samples' inputs stay as they were: with the checks final
