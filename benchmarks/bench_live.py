@@ -36,10 +36,18 @@ import pandas as pd
 
 
 def simulated(folder: str, seconds: float) -> tuple[bytes, str]:
+    """``seconds`` of a simulated 10 Hz log: 10 min simulated, repeated with shifted stamps as needed."""
     log = os.path.join(folder, "sk.log")
+    base = min(seconds, 600.0)
     subprocess.run([sys.executable, "-m", "dpreplay", "simulate", "station_keeping_seabed", "-o", log, "--duration",
-                    str(seconds), "--seed", "2"], check=True, capture_output=True)
-    return open(log, "rb").read(), os.path.join(folder, "sk.rig.toml")
+                    str(base), "--seed", "2"], check=True, capture_output=True)
+    first = open(log, "rb").read().splitlines(keepends=True)
+    lines = []
+    for k in range(int(np.ceil(seconds / base))):
+        for ln in first:
+            stamp, rest = ln.split(b" ", 1)
+            lines.append(b"%.3f %s" % (float(stamp) + base * k, rest))
+    return b"".join(lines), os.path.join(folder, "sk.rig.toml")
 
 
 def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str) -> dict:
@@ -71,7 +79,9 @@ def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str) -
     lat = np.concatenate([w - (s + t) for w, s, t in handed]) if handed else np.array([np.nan])
     streaming = [w - (s + t) for w, s, t in handed[:-1]]  # rows handed on while the stream lasted
     lat_stream = np.concatenate(streaming) if streaming else np.array([np.nan])
+    served_s = sent.get("t1", time.time()) - sent["t0"]
     return {"speed": speed, "rate_hz": 10.0 * speed, "viewer": viewer, "lines": done["lines"],
+            "served_hz": done["lines"] / served_s if served_s > 0 else float("nan"),
             "median_s": float(np.median(lat_stream)), "p99_s": float(np.percentile(lat_stream, 99)),
             "rows": int(sum(len(t) for _, _, t in handed)), "lag_s": float(done["seconds"] + t0 - sent.get("t1", t0)),
             "all_median_s": float(np.median(lat))}
@@ -79,8 +89,8 @@ def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str) -
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--speeds", default="1,4,16,64")
+    ap.add_argument("--seconds", type=float, default=40.0)
+    ap.add_argument("--speeds", default="1,4,16,64,256,1024", help="times the log's 10 Hz (each with Foxglove off and on)")
     ap.add_argument("--hours", default="1,4,12", help="dive lengths for the pass cost (empty: skip)")
     a = ap.parse_args()
     from dpreplay.config import load_rig, replay_settings
@@ -99,12 +109,17 @@ def main() -> None:
         results = []
         for speed in speeds:
             part = b"\n".join(lines[:int(10 * speed * a.seconds)]) + b"\n"
-            for viewer in (False, True) if speed == 1.0 else (False,):
+            for viewer in (False, True):
                 results.append(one(part, rig, est, model, speed, viewer, d))
                 r = results[-1]
-                print(f"{r['rate_hz']:6.0f} Hz, viewer {'on ' if viewer else 'off'}: latency median {r['median_s']:.2f} s, "
-                      f"p99 {r['p99_s']:.2f} s while streaming ({r['rows']} rows of {r['lines']} lines); "
-                      f"reader done {r['lag_s']:+.2f} s after the server")
+                print(f"{r['rate_hz']:6.0f} Hz (served at {r['served_hz']:.0f} Hz), viewer {'on ' if viewer else 'off'}: "
+                      f"latency median {r['median_s']:.2f} s, p99 {r['p99_s']:.2f} s while streaming ({r['rows']} rows of "
+                      f"{r['lines']} lines); reader done {r['lag_s']:+.2f} s after the server", flush=True)
+        for viewer in (False, True):
+            kept = [r["served_hz"] for r in results if r["viewer"] == viewer and r["lag_s"] <= 1.0]
+            fell = [r["served_hz"] for r in results if r["viewer"] == viewer and r["lag_s"] > 1.0]
+            print(f"viewer {'on ' if viewer else 'off'}: kept up to {max(kept) if kept else float('nan'):.0f} Hz served"
+                  + (f"; fell behind at {min(fell):.0f} Hz" if fell else "; fell behind at no rate tried"))
         for hours in [float(h) for h in a.hours.split(",") if h]:
             r = pass_cost(d, hours, est, model)
             print(f"pass at {hours:g} h of 10 Hz data ({r['samples']} samples), 5 s new: {r['pass_s'] * 1000:.0f} ms; "

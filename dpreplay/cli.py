@@ -125,13 +125,18 @@ def main():
     """
 
 
+FORMAT_SPEC = click.option("--format-spec", "format_spec", type=click.Path(exists=True, dir_okay=False),
+                           help="File with a TOGSNAV custom-string spec, e.g. $X,%hea:f06.2%,...")
+NOMINAL_RATE = click.option("--rate", type=RATE, help="Nominal output rate in Hz for lines without timestamps [10].")
+
+
 @main.command(context_settings=CONTEXT)
 @click.argument("raw", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Run file to write (.mcap).")
 @click.option("--rig", type=click.Path(exists=True, dir_okay=False), help="Rig TOML: site latitude, string format, units, PLC mapping.")
-@click.option("--format-spec", "format_spec", type=click.Path(exists=True, dir_okay=False), help="File with a TOGSNAV custom-string spec, e.g. $X,%hea:f06.2%,...")
+@FORMAT_SPEC
 @click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), help="A built-in string format (default: found from the content).")
-@click.option("--rate", type=RATE, help="Nominal output rate in Hz for lines without timestamps [10].")
+@NOMINAL_RATE
 @click.option("--latitude", type=LATITUDE, help="Site latitude in degrees for the UNESCO pressure-to-depth formula.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
@@ -194,7 +199,9 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
                    "the estimators (tau for the filters, pilot inputs and modes for the controller) and ingested "
                    "with the capture at the end.")
 @click.option("--rig", type=click.Path(exists=True, dir_okay=False), help="Rig TOML, as for ingest.")
+@FORMAT_SPEC
 @click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), help="A built-in string format (default: found from the content).")
+@NOMINAL_RATE
 @click.option("--latitude", type=LATITUDE, help="Site latitude in degrees.")
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Config for the replay of the recording.")
 @click.option("--set", "sets", multiple=True, help="Override a config value of the replay.")
@@ -215,7 +222,8 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
 @click.option("--alarm-wild", type=click.IntRange(1, 1_000_000), default=5, show_default=True,
               help="Alarm when a signal has had this many wild points (signal checks) in the last minute.")
 @click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
-def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, rig, fmt, latitude, configs, sets, fox_port,
+def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, rig, format_spec, fmt, rate, latitude,
+         configs, sets, fox_port,
          rerun_to, rerun_serve, alarm_no_data, alarm_stale, alarm_gated, alarm_wild, as_json):
     """Record a TOGSNAV or PD0 stream as it arrives and replay it when it ends.
 
@@ -268,7 +276,7 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
     _not_an_input(record, *([follow] if follow else []), *configs)
     capture = record + ".capture.log"
     _not_an_input(capture, *([follow] if follow else []))
-    rcfg = rig_with(load_rig(rig), latitude_deg=latitude, fmt=fmt)
+    rcfg = rig_with(load_rig(rig), rate_hz=rate, latitude_deg=latitude, fmt=fmt, format_spec=format_spec)
     if plc_files and rcfg.plc is None:
         raise click.UsageError("--plc needs --rig with a [plc] mapping (the trace's columns to signal names), as ingest does")
     est, model = replay_settings(configs, sets)

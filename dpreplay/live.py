@@ -1,20 +1,22 @@
-"""``dpreplay live`` (first part) and ``dpreplay play``: a navigation stream as it
-arrives, recorded crash-safe, watched, and turned into a Run when it ends.
+"""``dpreplay live`` and ``dpreplay play``: a navigation stream as it arrives,
+recorded crash-safe, watched, estimated step by step, and turned into a Run when
+it ends.
 
 Bytes come from a serial port (pyserial), a TCP connection (a serial-to-Ethernet
 server, as ROV umbilicals use), UDP datagrams or a file another logger is still
 writing. They arrive in arbitrary pieces. A binary PD0 stream (told from text by
 its first checksum-valid ensemble, ``looks_binary``) goes to the capture byte for
 byte and through the incremental scanner of ``ingest`` (``Pd0Stream``). Of a text
-stream ``Lines`` cuts the lines: every
-complete line is appended to the capture as the logger would write it (``<unix
-seconds> <sentence>``, host time at arrival unless the line carries its own
-stamp), flushed at once and synced to disk at least once a second, so a kill -9
-loses at most the last second. When the stream ends the capture is ingested and
-replayed: the recorded Run is ``dpreplay ingest`` + ``replay`` of the capture,
-with the same rejections and reasons. While it runs, ``status`` parses the last
-minute of the capture with the ingest parser (accepted and rejected lines, bottom
-lock, the time since each signal's last valid sample)."""
+stream ``Lines`` cuts the lines: every complete line is appended to the capture
+as the logger would write it (``<unix seconds> <sentence>``, host time at arrival
+unless the line carries its own stamp; ``host_clock``: it never goes back),
+flushed at once and synced to disk at least once a second, so a kill -9 loses at
+most the last second. While it runs, ``status`` parses the last minute of the
+capture with the ingest parser (accepted and rejected lines, bottom lock, the
+time since each signal's last valid sample) and ``LiveEstimates`` steps the
+estimators of ``replay`` on over the settled samples. When the stream ends the
+capture is ingested and replayed: the recorded Run is ``dpreplay ingest`` +
+``replay`` of the capture, with the same rejections and reasons."""
 
 from __future__ import annotations
 
@@ -299,6 +301,13 @@ class Alarms:
         return self._changes(now, cond)
 
 
+def host_clock():
+    """Unix seconds that never go back: the wall clock at the start, then the
+    monotonic clock (a clock set back by NTP mid-dive would stamp lines backwards)."""
+    base = time.time() - time.monotonic()
+    return lambda: base + time.monotonic()
+
+
 def run_live(source, capture: Capture, rig=None, duration_s: float | None = None, on_status=None,
              status_every_s: float = 1.0, window_s: float = 60.0, stop=None, publisher=None, alarms=None,
              on_alarm=None, estimates: LiveEstimates | None = None, on_estimates=None) -> dict:
@@ -318,6 +327,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     t_last_line = None
     t0 = time.monotonic()
     next_status = t0 + status_every_s
+    clock = host_clock()
 
     def raised(ev):  # an alarm raised or cleared: kept, told, and shown in the viewers
         events.append(ev)
@@ -328,7 +338,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     head, pd0 = b"", None  # the first bytes until the stream's kind is known; a Pd0Stream if it is binary
     kind = None  # True: PD0 ensembles, False: text lines
     for chunk in source:
-        now = time.time()
+        now = clock()
         if kind is None and chunk:
             head += chunk
             kind = looks_binary(head)
@@ -371,7 +381,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             next_status = mono + status_every_s
         if estimates is not None and estimates.due():
             _estimated(estimates.update(), publisher, on_estimates)
-            for ev in alarms.update_filters(time.time(), estimates.latest) if alarms is not None else []:
+            for ev in alarms.update_filters(clock(), estimates.latest) if alarms is not None else []:
                 raised(ev)
         if (duration_s is not None and mono - t0 >= duration_s) or (stop and stop()):
             break
@@ -379,8 +389,8 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
         capture.add_raw(b"", sum(r[0] == "ok" for r in pd0.close()))
     else:  # text, or too little to tell: lines
         if head:
-            capture.add(lines.feed(head), time.time())
-        capture.add_unterminated(lines.rest(), time.time())
+            capture.add(lines.feed(head), clock())
+        capture.add_unterminated(lines.rest(), clock())
     capture.close()
     if estimates is not None:
         _estimated(estimates.update(final=True), publisher, on_estimates)
@@ -730,8 +740,8 @@ class LiveEstimates:
         if final or aligning or self._tail_ingest is False:
             return self.run()
         if self._tail_ingest is None:
-            self._tail_ingest = TextTail.for_capture(self.path, self.rig) or False
-            if self._tail_ingest is False:
+            self._tail_ingest = CaptureTail.for_capture(self.path, self.rig)
+            if not self._tail_ingest:  # read whole: for good (False), or until its first bytes tell (None)
                 return self.run()
         try:
             run = self._tail_ingest.run()
@@ -763,7 +773,7 @@ class LiveEstimates:
         inputs = estimator_inputs(run)
         tt = np.maximum.accumulate(inputs["t"].to_numpy(float)) if len(inputs) else np.zeros(0)
         aligning = "plc" in run.streams and self.plc_offset_s is None and len(tt) and tt[-1] - tt[0] < ALIGN_MIN_S
-        if len(inputs) < 2 or (aligning and not final):  # the PLC clock's lag is found by cross-correlation:
+        if not len(inputs) or (aligning and not final):  # the PLC clock's lag is found by cross-correlation:
             self.next_at = t0 + self.every_s  # not from the first seconds
             return None
         if "plc" in run.streams and self.plc_offset_s is None:
@@ -789,7 +799,6 @@ class LiveEstimates:
                        "sensors": sensor_lines(self._tail), "diverged": self.stepper.diverged,
                        "checks": check_lines(tt[:self.stepper.k], self.stepper.codes.iloc[:self.stepper.k])}
         return run.meta.get("start_time_utc"), est, inn, lock
-
 
     def closing_notes(self, run) -> list[str]:
         """Where the live estimates may not be replay's of the recording ``run`` (the
@@ -824,19 +833,21 @@ class LiveEstimates:
         return notes
 
 
-class TextTail:
-    """A TOGSNAV capture that grows, ingested a piece at a time: each ``run()``
-    parses only the complete lines written since the last, with the sentence
-    format found at the start, and puts them on the capture's time base (integer
-    nanoseconds from its first stamp), so a pass does not parse the whole dive
-    again. The pieces are what ingest of the whole capture gives as long as it
-    repairs no stamp (a clock step, an outlier stamp: judged on the whole);
-    ``LiveEstimates`` checks that at the end. ``for_capture`` gives None for a
-    capture it cannot follow so: PD0, several sentence types, lines without
-    stamps, a pressure tare taken from the first samples."""
+class CaptureTail:
+    """A capture that grows, ingested a piece at a time: each ``run()`` parses only
+    what was written since the last (``_parse``: complete lines, or the ensembles
+    the incremental PD0 scanner is sure of) and puts it on the capture's time base
+    (integer nanoseconds from its first sample), so a pass does not parse the whole
+    dive again. The pieces are what ingest of the whole capture gives as long as
+    that makes no decision on the whole (a stamp repaired against its neighbours, a
+    PD0 time interpolated across a damaged ensemble); ``LiveEstimates`` checks that
+    at the end. ``for_capture`` picks the reader (a capture with several sentence
+    types or a pressure tare taken from its first samples is read whole)."""
 
-    def __init__(self, path: str, rig, specs):
-        self.path, self.rig, self.specs = path, rig, specs
+    stream = ""
+
+    def __init__(self, path: str, rig):
+        self.path, self.rig = path, rig
         self.offset = 0
         self.t0_ns: int | None = None
         self.parts: list = []
@@ -844,50 +855,101 @@ class TextTail:
 
     @staticmethod
     def for_capture(path: str, rig):
+        """The reader of the capture: a ``Pd0Tail`` or ``TextTail``; False for one to
+        read whole; None while its first bytes cannot tell (``looks_binary``)."""
         from dpreplay.ingest import detect
 
         with open(path, "rb") as fh:
             head = fh.read(1 << 16)
+        kind = looks_binary(head)
+        if kind is None:
+            return None
+        if kind:
+            return Pd0Tail(path, rig)
         det = detect(path, head, rig)
         if det.kind != "togsnav" or len(det.specs) != 1 or rig.togsnav.pressure_tare_auto:
-            return None
+            return False
         return TextTail(path, rig, det.specs)
 
-    def run(self):
-        """The Run of the capture's complete lines so far (None before the first sample)."""
-        from dataclasses import replace
+    def _parse(self, data: bytes):
+        """(ParseResult or None, bytes used) of the new bytes."""
+        raise NotImplementedError
 
+    def run(self):
+        """The Run of the capture so far (None before the first sample)."""
         import pandas as pd
 
         from dpreplay.parsers.base import nanoseconds, seconds
-        from dpreplay.parsers.togsnav import parse_togsnav
         from dpreplay.run import Run
 
         with open(self.path, "rb") as fh:
             fh.seek(self.offset)
             data = fh.read()
-        end = data.rfind(b"\n") + 1
-        if end:
-            self.offset += end
-            res = parse_togsnav(data[:end], self.specs, os.path.basename(self.path),
-                                replace(self.rig.togsnav, latitude_deg=self.rig.latitude_deg))
-            if len(res.table):
-                if res.time_source != "timestamp":
-                    raise ValueError("lines without stamps: the whole capture is needed for their time")
-                start = pd.Timestamp(res.start_time_utc).value
-                if self.t0_ns is None:
-                    self.t0_ns = start
-                    self.meta = {"start_time_utc": res.start_time_utc,
-                                 "stream_meta": {"togsnav": {"resolution": res.stats.get("resolution", {})}}}
-                table = res.table.drop(columns=[c for c in ("line", "offset") if c in res.table.columns])
-                table["t"] = seconds(start - self.t0_ns + nanoseconds(table["t"].to_numpy()))
-                self.parts.append(table)
+        res, used = self._parse(data)
+        self.offset += used
+        if res is not None and len(res.table):
+            if res.time_source != "timestamp":
+                raise ValueError("samples without their time: the whole capture is needed for it")
+            start = pd.Timestamp(res.start_time_utc).value
+            if self.t0_ns is None:
+                self.t0_ns = start
+                self.meta = {"start_time_utc": res.start_time_utc,
+                             "stream_meta": {self.stream: {"resolution": res.stats.get("resolution", {})}}}
+            table = res.table.drop(columns=[c for c in ("line", "offset") if c in res.table.columns])
+            table["t"] = seconds(start - self.t0_ns + nanoseconds(table["t"].to_numpy()))
+            self.parts.append(table)
         if not self.parts:
             return None
         if len(self.parts) > 1:
             self.parts = [pd.concat(self.parts, ignore_index=True)]
         nav = self.parts[0]
-        return Run({"togsnav": nav}, {"togsnav": pd.DataFrame(index=nav.index)}, pd.DataFrame(), (), dict(self.meta))
+        return Run({self.stream: nav}, {self.stream: pd.DataFrame(index=nav.index)}, pd.DataFrame(), (), dict(self.meta))
+
+
+class TextTail(CaptureTail):
+    """A TOGSNAV capture read on a line at a time, with the sentence format found at its start."""
+
+    stream = "togsnav"
+
+    def __init__(self, path: str, rig, specs):
+        super().__init__(path, rig)
+        self.specs = specs
+
+    def _parse(self, data: bytes):
+        from dataclasses import replace
+
+        from dpreplay.parsers.togsnav import parse_togsnav
+
+        end = data.rfind(b"\n") + 1
+        if not end:
+            return None, 0
+        return parse_togsnav(data[:end], self.specs, os.path.basename(self.path),
+                             replace(self.rig.togsnav, latitude_deg=self.rig.latitude_deg)), end
+
+
+class Pd0Tail(CaptureTail):
+    """A PD0 capture read on an ensemble at a time (the incremental scanner of
+    ``ingest``), the last fixed leader carried to ensembles that lack one."""
+
+    stream = "pd0"
+
+    def __init__(self, path: str, rig):
+        from dpreplay.parsers.pd0 import Pd0Scanner
+
+        super().__init__(path, rig)
+        self.scanner = Pd0Scanner()
+        self.fixed: dict = {}
+
+    def _parse(self, data: bytes):
+        from dpreplay.parsers.pd0 import records_to_result
+
+        recs = self.scanner.feed(data)
+        if not recs:
+            return None, len(data)
+        res = records_to_result(recs, len(data), os.path.basename(self.path), self.rig.dvl_min_beams,
+                                self.rig.dvl_mounting_yaw_deg, fixed=self.fixed)
+        self.fixed = res.stats.get("fixed_leader_last") or self.fixed
+        return res, len(data)
 
 
 def tail(df, seconds: float):

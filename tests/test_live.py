@@ -113,6 +113,18 @@ def test_live_from_a_serial_port_in_random_pieces(capture):
     assert _sentences(cap) == _sentences(data)
 
 
+def test_the_host_clock_stamps_never_go_back_when_the_wall_clock_is_set_back(monkeypatch):
+    """Lines are stamped on the wall clock of the start plus the monotonic clock:
+    NTP setting the wall clock back an hour mid-dive does not stamp lines backwards."""
+    import dpreplay.live as lv
+
+    clock = lv.host_clock()
+    a = clock()
+    monkeypatch.setattr(lv.time, "time", lambda: a - 3600.0)
+    b = clock()
+    assert a <= b < a + 1.0
+
+
 def test_kill_9_mid_stream_loses_at_most_the_last_second(capture, tmp_path):
     """live --follow of a file a 'logger' writes at 50 lines/s; kill -9 after 3 s: every
     line written more than a second before the kill is in the capture, which ingests."""
@@ -211,37 +223,43 @@ def _foxglove_client(port: int, topic: str, sub_id: int, n: int, then):
     return asyncio.run(client())
 
 
-@settings(max_examples=15, deadline=None, derandomize=True)
-@given(st.lists(st.integers(1, 60000), min_size=1, max_size=12))
-def test_a_capture_read_on_piece_by_piece_is_what_ingest_of_the_whole_gives(capture, cuts):
-    """The text a live pass reads on from where the last stopped (``TextTail``: the
-    complete lines since, on the capture's nanosecond time base), cut at any bytes,
-    is the navigation stream ingest of the whole capture gives: every row, time
-    and value, garbage and boot chatter in between."""
+@pytest.mark.parametrize("name", ["dirty.log", "RDI_withBT.000", "LB180210_3_corrupted.PD0"])
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(st.lists(st.floats(0.0, 1.0), min_size=1, max_size=12))
+def test_a_capture_read_on_piece_by_piece_is_what_ingest_of_the_whole_gives(capture, name, cuts):
+    """What a live pass reads on from where the last stopped (``CaptureTail``: the
+    complete lines, or the ensembles the PD0 scanner is sure of, on the capture's
+    nanosecond time base), cut at any bytes, is the navigation stream ingest of
+    the whole capture gives: every row, time and value, with garbage and boot
+    chatter (text) or damaged ensembles (a real RDI file) in between."""
     import tempfile
 
-    from dpreplay.live import TextTail
+    from conftest import DATA
 
-    rig = load_rig(str(capture / "sk.rig.toml"))
-    data = (capture / "dirty.log").read_bytes()
+    from dpreplay.live import CaptureTail
+
+    if name == "dirty.log":
+        rig, data = load_rig(str(capture / "sk.rig.toml")), (capture / name).read_bytes()
+    else:
+        rig, data = load_rig(None), open(os.path.join(DATA, "real-dvl", name), "rb").read()
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "c.capture.log")
-        ends = sorted({min(c, len(data)) for c in cuts}) + [len(data)]
+        ends = sorted({max(1, int(c * len(data))) for c in cuts}) + [len(data)]
         with open(path, "wb") as fh:
             fh.write(data[:ends[0]])
         tail = None
         for a, b in zip(ends, ends[1:] + [None]):
-            tail = tail or TextTail.for_capture(path, rig)
-            got = tail.run()
+            tail = tail or CaptureTail.for_capture(path, rig)
+            got = tail.run() if tail else None
             if b is not None:
                 with open(path, "ab") as fh:
                     fh.write(data[a:b])
         whole = ingest_files([path], rig)
-    want = whole.streams["togsnav"]
-    nav = got.streams["togsnav"]
+    want = whole.streams[whole.primary]
+    nav = got.streams[whole.primary]
     assert got.meta["start_time_utc"] == whole.meta["start_time_utc"] and list(nav.columns) == list(want.columns)
     for c in want.columns:
-        assert np.array_equal(nav[c].to_numpy(), want[c].to_numpy()), c
+        assert np.array_equal(nav[c].to_numpy(), want[c].to_numpy(), equal_nan=nav[c].dtype.kind == "f"), c
 
 
 def test_foxglove_websocket_client_receives_samples_that_decode_with_the_advertised_schema(capture):
@@ -500,17 +518,35 @@ def test_live_pd0_over_tcp_in_pieces_records_the_stream_and_ingests_like_the_fil
     """A binary PD0 stream (a real RDI file, one with damaged ensembles) over TCP in
     random pieces: live tells it from text by its first ensemble, the capture is the
     stream byte for byte, the status counts its records, and the Run equals ingest
-    of the file, with the same rejections and reasons."""
+    of the file, with the same rejections and reasons. The estimates stepped on
+    while it streamed (the ensembles read on a piece at a time) are, bit for bit,
+    replay's of the recording."""
+    import pandas as pd
+
     from conftest import DATA
-    from dpreplay.live import Capture, run_live, tcp_source
+    from dpreplay.config import replay_settings
+    from dpreplay.estimators.stack import run_stack
+    from dpreplay.live import Capture, LiveEstimates, run_live, tcp_source
+    from dpreplay.replay import estimator_inputs, resolution_of
 
     rig = load_rig(None)
+    est, model = replay_settings()
     data = open(os.path.join(DATA, "real-dvl", name), "rb").read()
+    warm = tmp_path / "warm.pd0"  # the kernels loaded (or compiled, on a fresh clone) before the clock matters
+    warm.write_bytes(data[:20000])
+    LiveEstimates(str(warm), rig, est, model).update(final=True)
     port, th = _served_raw(data, seed=5, pause_s=pause_s)
     path = str(tmp_path / "p.capture.log")
-    seen = []
-    done = run_live(tcp_source("127.0.0.1", port), Capture(path), rig, on_status=seen.append, status_every_s=0.5)
+    seen, got = [], []
+    live_est = LiveEstimates(path, rig, est, model, every_s=0.3)
+    done = run_live(tcp_source("127.0.0.1", port), Capture(path), rig, on_status=seen.append, status_every_s=0.5,
+                    estimates=live_est, on_estimates=lambda start, e, i, lk: got.append(e))
     th.join(10)
+    final = run_stack(estimator_inputs(live_est.run()), est, model, False, resolution_of(live_est.run())).estimates
+    live = pd.concat(got, ignore_index=True)
+    assert len(live) == len(final) and live_est.closing_notes(live_est.run()) == []
+    for c in final.columns:
+        assert np.array_equal(live[c].to_numpy(float), final[c].to_numpy(float), equal_nan=True), c
     assert open(path, "rb").read() == data
     live_run, file_run = ingest_files([path], rig), ingest_files([os.path.join(DATA, "real-dvl", name)], rig)
     a, b = summarize(live_run), summarize(file_run)

@@ -395,10 +395,14 @@ def parse_pd0(data: bytes, source: str = "<bytes>", min_beams: int = 0, mounting
     return records_to_result(scan(data), len(data), source, min_beams, mounting_yaw_deg)
 
 
-def records_to_result(records, n_bytes: int, source: str, min_beams: int = 0, mounting_yaw_deg: float = 0.0) -> ParseResult:
+def records_to_result(records, n_bytes: int, source: str, min_beams: int = 0, mounting_yaw_deg: float = 0.0,
+                      fixed: dict | None = None) -> ParseResult:
+    """The Run table of scanned records; ``fixed``: the fixed leader in force before
+    the first (the records of a stream read on in pieces); the last one in force
+    after them is ``stats["fixed_leader_last"]``."""
     rows, rej_pos, rej_reason, rej_detail = [], [], [], []
     bytes_ok = waves_bytes = n_waves = 0
-    last_fixed: dict = {}
+    last_fixed: dict = dict(fixed or {})
     fixed_per_row = []
     for item in records:
         if item[0] == "ok":
@@ -521,6 +525,7 @@ def records_to_result(records, n_bytes: int, source: str, min_beams: int = 0, mo
         "coordinate_handling": {c: _HANDLING[c] for c in by_coords},
         "three_beam_solutions": int(np.sum(used == 3)),
         "fixed_leader": fixed_per_row[0] if fixed_per_row else None,
+        "fixed_leader_last": last_fixed or None,
         "bottom_lock_share": float(table["bottom_lock"].mean()) if n else 0.0,
         "mounting_yaw_deg": mounting_yaw_deg,
         # the instrument's least significant digits: mm/s, dm transducer depth, cm ranges, 0.01 deg
