@@ -988,12 +988,11 @@ def check_lines(t, codes) -> dict:
 
 
 def sensor_text(sensors: dict) -> str:
-    """The status line's part of ``sensor_lines``: ``; bt 0% rejected, NIS 1.0 ...``."""
-    parts = []
-    for name, (share, nis) in sensors.items():
-        rej = "n/a" if share is None else f"{100 * share:.0f}%"
-        parts.append(f"{name} {rej} rejected, NIS {'n/a' if nis is None else f'{nis:.2f}'}")
-    return ("; " + ", ".join(parts)) if parts else ""
+    """The status line's part of ``sensor_lines``: ``; gate rejected / NIS: bt 0%/1.02, ...``."""
+    pct = lambda x: "n/a" if x is None else f"{100 * x:.0f}%"  # noqa: E731
+    num = lambda x: "n/a" if x is None else f"{x:.2f}"  # noqa: E731
+    parts = [f"{name} {pct(share)}/{num(nis)}" for name, (share, nis) in sensors.items()]
+    return ("; gate rejected / NIS: " + ", ".join(parts)) if parts else ""
 
 
 def gated_for(innovations) -> dict:
