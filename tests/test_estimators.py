@@ -662,7 +662,7 @@ import pandas as pd
 from dpreplay.config import control_settings, replay_settings
 from dpreplay.control.reference import velocity_reference
 from dpreplay.control.stack import run_control
-from dpreplay.estimators.checks import running_median
+from dpreplay.estimators.checks import medians_at, running_median
 from dpreplay.estimators.params import horizontal_model, vertical_model
 from dpreplay.model.dynamics import pack
 from dpreplay.sim.disturbance import plant_disturbance
@@ -672,7 +672,8 @@ est, model = replay_settings()
 n = 300
 t = np.arange(n) * 0.1
 out = {"median": running_median(t, rng.normal(0, 1, n), 0.5, 0.5, 5),
-       "mad": running_median(t, np.abs(rng.normal(0, 1, n)), 5.0, 0.5, 5)}
+       "mad": running_median(t, np.abs(rng.normal(0, 1, n)), 5.0, 0.5, 5),
+       "mad_at": medians_at(t, np.abs(rng.normal(0, 1, n)), np.arange(0, n, 7), 5.0, 0.5, 5)}
 walk = lambda s: np.cumsum(rng.normal(0, s, n))
 estimates = pd.DataFrame({"t": t, "N_hat": walk(0.01), "u_s_hat": walk(0.002), "E_hat": walk(0.01), "v_s_hat": walk(0.002),
                           "N_c_hat": 0.1 + walk(1e-4), "E_c_hat": walk(1e-4), "b_X_hat": walk(1.0), "b_Y_hat": walk(1.0),
