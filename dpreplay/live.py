@@ -787,7 +787,7 @@ class LiveEstimates:
                 self.plc_behind_s = max(self.plc_behind_s, behind)
             elif behind > 0:
                 upto -= behind
-        got = self.stepper.advance(inputs, upto)
+        got = self.stepper.advance(inputs, upto, whole=final)  # the last pass checks all, as replay does
         self.next_at = time.monotonic() + max(self.every_s, 5.0 * (time.monotonic() - t0))
         if got is None:
             return None

@@ -724,11 +724,14 @@ def _stepped(inputs, stepper, cuts, settle_s):
     return [pd.concat([g[j] for g in got], ignore_index=True) for j in range(3)]
 
 
-def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_path_factory):
-    """The filters stepped a stretch at a time from their carried memory (live), with
-    the log cut anywhere, give the rows of one run over the whole log, to the last
-    bit: on the tour with its DVL outage, force from the PLC trace, and a frozen
-    heading and wild depths put into it (the checks must remove them the same)."""
+@pytest.mark.parametrize("unit", [True, False])
+def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_path_factory, unit):
+    """The filters stepped a stretch at a time from their carried memory (live), the
+    checks judged over windows that reach back as far as they look, with the log
+    cut anywhere, give the rows of one run over the whole log, to the last bit: on
+    the tour with its DVL outage, force from the PLC trace, and a frozen heading
+    (with its unit, or alone: judged on the minute before its run) and wild depths
+    put into it, and a stamp that goes back 30 s."""
     from conftest import simulated
 
     from dpreplay.estimators.checks import CheckParams, look_ahead_s
@@ -744,6 +747,13 @@ def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_p
             inputs.loc[1500:1800, c] = inputs[c].iloc[1500]  # the AHRS hangs for 30 s
     wild = np.random.default_rng(5).choice(n, 6, replace=False)
     inputs.loc[inputs.index[wild], "depth"] += 4.0
+    noisy = (inputs["t"] > 250) & (inputs["t"] < 330)  # a noisy depth: its MAD, not the floor, makes it wild
+    inputs.loc[noisy, "depth"] += np.random.default_rng(7).normal(0, 0.08, int(noisy.sum()))
+    inputs.loc[inputs.index[[2800, 2950, 3100]], "depth"] += 1.0
+    inputs.loc[inputs.index[2500], "t"] -= 30.0  # a stamp from a clock that went back
+    if not unit:
+        inputs = inputs.drop(columns=[c for c in ("phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r")
+                                      if c in inputs])
     est, model = replay_settings()
     ref = run_stack(inputs, est, model, False, resolution_of(run))
     assert set(ref.findings["kind"]) >= {"frozen", "wild_point"}
@@ -754,12 +764,15 @@ def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_p
         assert list(got.columns) == list(want.columns) and len(got) == len(want) == n
         for c in want.columns:
             assert np.array_equal(got[c].to_numpy(float), want[c].to_numpy(float), equal_nan=True), c
+    for c in stepper.codes.columns:  # the verdicts themselves (a removed frozen heading and a held one step alike)
+        assert np.array_equal(stepper.codes[c].to_numpy(), ref.checks[f"check_{c}"].to_numpy()), c
     assert stepper.diverged is None
 
 
 def test_the_stepper_says_where_the_history_under_it_changed(tmp_path_factory):
-    """A pass whose earlier samples are not what the filters stepped over (here: a
-    depth changed 10 s before the settled end) is named with its time and input."""
+    """The last pass, which checks the whole log again as replay does, names the
+    first sample whose input is not what the filters stepped over (here: a depth
+    changed 10 s before the settled end) with its time and input."""
     from conftest import simulated
 
     from dpreplay.estimators.stack import StackStepper
@@ -775,5 +788,7 @@ def test_the_stepper_says_where_the_history_under_it_changed(tmp_path_factory):
     stepper.advance(inputs.iloc[:1100], inputs["t"].iloc[1000])
     assert stepper.diverged is None
     inputs.loc[inputs.index[800], "depth"] += 0.01
-    stepper.advance(inputs, inputs["t"].iloc[1100])
+    stepper.advance(inputs, inputs["t"].iloc[1100])  # a pass keeps the verdicts it had: it does not look back
+    assert stepper.diverged is None
+    stepper.advance(inputs, inputs["t"].iloc[1150], whole=True)  # the last pass checks everything again
     assert stepper.diverged == (float(inputs["t"].iloc[800]), "vertical.z")

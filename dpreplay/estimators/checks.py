@@ -115,8 +115,16 @@ def _remove(buf, m, v):
 MAD_WINDOWS = 50  # the robust spread is the median absolute deviation over this many windows before a sample
 
 
+def unwrap_finite(x: np.ndarray) -> np.ndarray:
+    """An angle's finite values unwrapped (NaN kept where they are)."""
+    v = np.array(x, float)
+    ok = np.isfinite(v)
+    v[ok] = np.unwrap(v[ok])
+    return v
+
+
 def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int, k: float, floor: float,
-                angle: bool = False) -> np.ndarray:
+                angle: bool = False, unwrapped: np.ndarray | None = None) -> np.ndarray:
     """|x - running median| > max(k * 1.4826 * MAD, floor) over a centred window of
     ``window_s`` seconds, the MAD (median absolute deviation from the running
     median) taken over the ``MAD_WINDOWS`` windows before the sample and its own
@@ -124,12 +132,11 @@ def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int,
     hung sensor's minute of zeros would call every later sample wild). The verdict on a sample needs the samples up to
     ``window_s`` after it and none later (``look_ahead_s``): a live run knows it a
     second after the sample, as the DP system would. Where a window holds fewer than
-    ``min_samples`` samples (a log slower than the test can judge) nothing is wild."""
+    ``min_samples`` samples (a log slower than the test can judge) nothing is wild.
+    ``unwrapped``: an angle already unwrapped over a longer log (``x`` a window of it)."""
     v = np.asarray(x, float)
     if angle:
-        ok = np.isfinite(v)
-        v = v.copy()
-        v[ok] = np.unwrap(v[ok])
+        v = unwrap_finite(v) if unwrapped is None else np.asarray(unwrapped, float)
     tt = np.maximum.accumulate(np.asarray(t, float)) if len(t) else np.asarray(t, float)
     half = 0.5 * window_s
     med = running_median(tt, v, half, half, min_samples)
@@ -197,17 +204,23 @@ def frozen(t: np.ndarray, x: np.ndarray, frozen_s: float, alive: np.ndarray | No
     return out
 
 
-def unit_alive(df: pd.DataFrame, name: str) -> np.ndarray | None:
-    """Where another output of ``name``'s sensor unit changed (None: no companion)."""
+def companions(df: pd.DataFrame, name: str) -> list:
+    """The other outputs of ``name``'s sensor unit that ``df`` has."""
     for unit in SENSOR_UNITS:
         if name in unit:
-            comp = [c for c in unit if c != name and c in df.columns]
-            if comp:
-                alive = np.zeros(len(df), bool)
-                for c in comp:
-                    alive |= changes(df[c].to_numpy(float))
-                return alive
-    return None
+            return [c for c in unit if c != name and c in df.columns]
+    return []
+
+
+def unit_alive(df: pd.DataFrame, name: str) -> np.ndarray | None:
+    """Where another output of ``name``'s sensor unit changed (None: no companion)."""
+    comp = companions(df, name)
+    if not comp:
+        return None
+    alive = np.zeros(len(df), bool)
+    for c in comp:
+        alive |= changes(df[c].to_numpy(float))
+    return alive
 
 
 def unstable(t: np.ndarray, valid: np.ndarray, window_s: float, toggles: int) -> np.ndarray:
@@ -236,34 +249,61 @@ def _runs(t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float, int]]:
     return [(float(t[i]), float(t[j]), int(j - i + 1)) for i, j in zip(a, b)]
 
 
-def check_signal(t: np.ndarray, df: pd.DataFrame, name: str, params: CheckParams):
-    """One signal's checks: (cleaned values, codes, findings rows)."""
+def check_signal(t: np.ndarray, df: pd.DataFrame, name: str, params: CheckParams, unwrapped=None):
+    """One signal's checks: (cleaned values, codes, findings rows). ``t``: the time
+    stamps, never decreasing (``check_signals`` takes their running maximum)."""
     x = df[name].to_numpy(float)
     code = np.zeros(len(x), np.int8)
     w = wild_points(t, x, params.wild_window_s, params.wild_min_samples, params.wild_k,
-                    WILD_FLOOR.get(name, params.wild_floor), name in ANGLES)
+                    WILD_FLOOR.get(name, params.wild_floor), name in ANGLES, unwrapped)
     fz = frozen(t, x, params.frozen_s, unit_alive(df, name)) if name in FROZEN_SIGNALS else np.zeros(len(x), bool)
     us = unstable(t, np.isfinite(x), params.stutter_window_s, params.stutter_toggles)
     code[us] = Invalid.UNSTABLE
     code[fz] = Invalid.FROZEN
     code[w] = Invalid.WILD_POINT
+    raw = df["t"].to_numpy(float)
     rows = [(name, kind, a, b, c) for kind, mask in (("wild_point", w), ("frozen", fz), ("unstable", us))
-            for a, b, c in _runs(t, mask)]
+            for a, b, c in _runs(raw, mask)]
     return np.where(w | fz, np.nan, x), code, rows
 
 
-def check_signals(df: pd.DataFrame, signals, params: CheckParams = CheckParams()):
+def check_signals(df: pd.DataFrame, signals, params: CheckParams = CheckParams(), unwrapped: dict | None = None):
     """Apply the checks (signals side by side: the compiled parts release the GIL).
-    Returns (cleaned table, codes table int8, findings table)."""
+    Returns (cleaned table, codes table int8, findings table). ``unwrapped``: angles
+    already unwrapped over a longer log, when ``df`` is a window of it."""
     from concurrent.futures import ThreadPoolExecutor
 
     t = df["t"].to_numpy(float)
+    tt = np.maximum.accumulate(t) if len(t) else t  # a stamp that went back: the windows keep to the latest
     names = [n for n in signals if n in df.columns]
+    un = unwrapped or {}
     with ThreadPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(lambda n: check_signal(t, df, n, params), names))
+        results = list(pool.map(lambda n: check_signal(tt, df, n, params, un.get(n)), names))
     cleaned = {n: r[0] for n, r in zip(names, results)}
     codes = pd.DataFrame({n: r[1] for n, r in zip(names, results)}, index=df.index)
     rows = [row for r in results for row in r[2]]
     clean = df.assign(**cleaned)
     findings = pd.DataFrame(rows, columns=["signal", "kind", "t_start", "t_end", "samples"])
     return clean, codes, findings
+
+
+def run_start(x: np.ndarray, k: int) -> int:
+    """The first sample of the run of identical finite values that holds sample ``k``."""
+    same = np.isfinite(x[1:k + 1]) & (x[1:k + 1] == x[:k])
+    breaks = np.flatnonzero(~same)
+    return int(breaks[-1]) + 1 if len(breaks) else 0
+
+
+def reach(tt: np.ndarray, df: pd.DataFrame, names, k: int, params: CheckParams, lookback_s: float = 60.0) -> int:
+    """The first sample a window must start at for the checks on it to judge sample
+    ``k`` and later as they judge them on the whole log (``tt``: its running-maximum
+    stamps): the wild-point MAD's window and the medians of its deviations, the
+    unstable windows, and for a signal frozen without companions, the minute before
+    the run that holds sample ``k``."""
+    back = max(2.0 * (MAD_WINDOWS + 1) * params.wild_window_s, 2.0 * params.stutter_window_s, 2.0 * params.frozen_s)
+    w0 = int(np.searchsorted(tt, tt[k] - back)) - 1
+    for name in names:
+        if name in FROZEN_SIGNALS and not companions(df, name):
+            a = run_start(df[name].to_numpy(float), k)
+            w0 = min(w0, int(np.searchsorted(tt, tt[a] - lookback_s)) - 1)
+    return max(w0, 0)

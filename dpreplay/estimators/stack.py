@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from dpreplay.estimators import diagnostics as dg
-from dpreplay.estimators.checks import check_signals
+from dpreplay.estimators.checks import ANGLES, check_signals, look_ahead_s, reach, unwrap_finite
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
 from dpreplay.estimators.ekf import (EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES, NX_H, NX_V, NZ_H, NZ_V,
                                      horizontal_filter, horizontal_run, new_memory, new_state_h, new_state_v,
@@ -79,16 +79,17 @@ def held(x: np.ndarray) -> np.ndarray:
 
 
 def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
-            has_tau: tuple[bool, bool] | None = None) -> FilterInputs:
+            has_tau: tuple[bool, bool] | None = None, checked: tuple | None = None) -> FilterInputs:
     """Signal checks, DVL logic and the filter arguments. ``df``: t and the ``INPUTS``
     columns present (missing ones are treated as never measured); ``resolution``:
     the print step of each signal in its source (quantisation is added to R);
     ``has_tau``: whether the (horizontal, vertical) filter gets a force input
-    (default: where the table has a finite one; ``live`` says so before it comes)."""
+    (default: where the table has a finite one; ``live`` says so before it comes);
+    ``checked``: the checks' (cleaned values, codes, findings) when known already."""
     n = len(df)
     t = df["t"].to_numpy(float)
     col = lambda c: df[c].to_numpy(float) if c in df.columns else np.full(n, np.nan)  # noqa: E731
-    clean, codes, findings = check_signals(df, [c for c in CHECKED if c in df.columns], cfg.checks)
+    clean, codes, findings = checked or check_signals(df, [c for c in CHECKED if c in df.columns], cfg.checks)
     cc = lambda c: clean[c].to_numpy(float) if c in clean.columns else np.full(n, np.nan)  # noqa: E731
     lock = (col("bottom_lock") > 0.5) & np.isfinite(cc("u_bt")) & np.isfinite(cc("v_bt"))
     lp = cfg.lock
@@ -250,12 +251,15 @@ class StackStepper:
     log loops' own compiled step functions (``horizontal_run``, ``vertical_run``),
     their memory carried: the filters' cost is the new samples, not the log.
 
-    The rows are those ``run_stack`` gives on the whole log, bit for bit, as long as
-    the stepped samples' inputs stay as they were: with the checks final
-    ``look_ahead_s`` after a sample, they do unless the ingest itself rewrites its
-    history (a clock repair that moves earlier stamps). Each pass compares them and
-    the first change is kept in ``diverged`` (time, input), never hidden.
-    ``has_tau``: fixed for the run, as a live stream cannot know it later."""
+    The checks keep the verdicts that were final at the last pass (``look_ahead_s``
+    after a sample) and judge the rest over a window reaching back as far as they
+    look (``checks.reach``). The rows are those ``run_stack`` gives on the whole
+    log, bit for bit, as long as the stepped samples' inputs stay as they were:
+    they do unless the ingest itself rewrites its history (a clock repair that
+    moves earlier stamps). Each pass compares them, and a ``whole`` pass (the last)
+    checks every sample again as ``run_stack`` does: the first change is kept in
+    ``diverged`` (time, input), never hidden. ``has_tau``: fixed for the run, as a
+    live stream cannot know it later."""
 
     def __init__(self, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
                  has_tau: tuple[bool, bool] = (False, False)):
@@ -265,14 +269,24 @@ class StackStepper:
         self.seen: dict = {}  # the stepped inputs as they were (name -> prefix), to check against
         self.diverged: tuple[float, str] | None = None
         self.codes: pd.DataFrame | None = None  # the checks' codes of the last pass (every sample so far)
+        self._clean: dict = {}  # the checks' cleaned values of the last pass
+        self._final = 0  # samples whose verdicts were final at the last pass
 
-    def advance(self, df: pd.DataFrame, upto_t: float):
+    def advance(self, df: pd.DataFrame, upto_t: float, whole: bool = False):
         """(estimates, innovations, DVL states) of the samples after the last call up
-        to ``upto_t`` (tables as ``run_stack``'s), or None when there are none."""
-        fi = prepare(df, self.cfg, self.model, self.resolution, self.has_tau)
-        self.codes = fi.codes
+        to ``upto_t`` (tables as ``run_stack``'s), or None when there are none.
+        ``whole``: check every sample again, as ``run_stack`` does (the last pass)."""
+        names = [c for c in CHECKED if c in df.columns]
+        checked = None if whole else self._checks(df, names)
+        if checked is None:
+            checked = check_signals(df, names, self.cfg.checks)
+        fi = prepare(df, self.cfg, self.model, self.resolution, self.has_tau, checked)
         t = fi.horizontal.t
-        k1 = int(np.searchsorted(np.maximum.accumulate(t), upto_t, side="right")) if len(t) else 0
+        tt = np.maximum.accumulate(t) if len(t) else t
+        self._clean = {c: checked[0][c].to_numpy(float) for c in names}
+        self.codes = checked[1]
+        self._final = int(np.searchsorted(tt, tt[-1] - look_ahead_s(self.cfg.checks) - 0.05)) if len(t) else 0
+        k1 = int(np.searchsorted(tt, upto_t, side="right")) if len(t) else 0
         k1 = max(k1, self.k)
         self._check(fi)
         if k1 == self.k:
@@ -282,6 +296,26 @@ class StackStepper:
         ov = self._step(fi.vertical, k0, k1)
         tt = t[k0:k1]
         return estimate_table(tt, oh, ov), innovation_table(tt, oh, ov), lock_table(tt, fi.state[k0:k1])
+
+    def _checks(self, df: pd.DataFrame, names: list):
+        """The signal checks of ``df``: the verdicts that were final at the last pass
+        kept, the rest found over a window reaching back as far as the checks look
+        (``checks.reach``), angles unwrapped over the whole log as ``run_stack``
+        unwraps them. None (check everything) when there is little to keep."""
+        k = self._final
+        if self.codes is None or k < 1 or names != list(self.codes.columns):
+            return None
+        tt = np.maximum.accumulate(df["t"].to_numpy(float))
+        w0 = reach(tt, df, names, k, self.cfg.checks)
+        if w0 < 1:
+            return None
+        unwrapped = {c: unwrap_finite(df[c].to_numpy(float)) for c in names if c in ANGLES}
+        part, codes, findings = check_signals(df.iloc[w0:].assign(t=tt[w0:]), names, self.cfg.checks,
+                                              {c: u[w0:] for c, u in unwrapped.items()})
+        clean = df.assign(**{c: np.concatenate([self._clean[c][:k], part[c].to_numpy(float)[k - w0:]]) for c in names})
+        codes = pd.DataFrame({c: np.concatenate([self.codes[c].to_numpy()[:k], codes[c].to_numpy()[k - w0:]])
+                              for c in names}, index=df.index)
+        return clean, codes, findings
 
     def _check(self, fi: FilterInputs) -> None:
         """Whether the stepped samples' inputs are as they were (keeps the first change)."""
