@@ -15,8 +15,8 @@ arrival, and the Run's time is that stamp). "Falls behind": the reader's last
 line arrives later than the server sent it by more than a second.
 
 Pass cost: a capture of ``--hours`` of 10 Hz data (a simulated one-hour tour,
-repeated with shifted stamps), 5 s more of it, and one pass of ``LiveEstimates``
-over them (the new text read on, the checks, the filters stepped over the new
+repeated with shifted stamps), 5 s more of it, and a pass of ``LiveEstimates``
+(the median of five such) (the new text read on, the checks, the filters stepped over the new
 samples), against the baseline in the same process: ingest and ``run_stack`` of
 the whole capture, which is what a pass cost before the filters were stepped.
 """
@@ -148,20 +148,21 @@ def pass_cost(folder: str, hours: float, est, model) -> dict:
             lines.append(b"%.3f %s" % (float(stamp) + 3600.0 * k, rest))
     lines = lines[:int(hours * 36000)]
     cap = os.path.join(folder, f"pass-{hours:g}.capture.log")
+    reps = 5
     with open(cap, "wb") as fh:
-        fh.write(b"".join(lines[:-100]))
+        fh.write(b"".join(lines[:-50 * (reps + 1)]))
     warm = ingest_files([tour], rig)  # the whole-log kernels compiled before the clock runs
     run_stack(estimator_inputs(warm).iloc[:600], est, model, False, resolution_of(warm))
     live = LiveEstimates(cap, rig, est, model)
     live.update()  # the capture so far: the first pass
-    with open(cap, "ab") as fh:
-        fh.write(b"".join(lines[-100:-50]))
-    live.update()  # warm: the text read on, the filters stepped (compiled already)
-    with open(cap, "ab") as fh:
-        fh.write(b"".join(lines[-50:]))
-    t0 = time.perf_counter()
-    live.update()
-    dt = time.perf_counter() - t0
+    times = []
+    for k in range(reps + 1, 0, -1):  # then passes of 5 s new each; the first warms (compiled already)
+        with open(cap, "ab") as fh:
+            fh.write(b"".join(lines[len(lines) - 50 * k:len(lines) - 50 * (k - 1)]))
+        t0 = time.perf_counter()
+        live.update()
+        times.append(time.perf_counter() - t0)
+    dt = float(np.median(times[1:]))
     t0 = time.perf_counter()
     run = ingest_files([cap], rig)
     run_stack(estimator_inputs(run), est, model, False, resolution_of(run))

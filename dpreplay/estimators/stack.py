@@ -235,6 +235,8 @@ def first_change(a: np.ndarray, old: np.ndarray, n: int) -> int | None:
     """The first of the first ``n`` rows where ``a`` and ``old`` differ in any bit (None: none)."""
     x = np.ascontiguousarray(a[:n]).reshape(n, -1).view(np.uint8)
     y = np.ascontiguousarray(old[:n]).reshape(n, -1).view(np.uint8)
+    if x.tobytes() == y.tobytes():  # the common case, at memory speed
+        return None
     d = np.flatnonzero((x != y).any(axis=1))
     return int(d[0]) if len(d) else None
 
