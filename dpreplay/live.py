@@ -6,7 +6,7 @@ Bytes come from a serial port (pyserial), a TCP connection (a serial-to-Ethernet
 server, as ROV umbilicals use), UDP datagrams or a file another logger is still
 writing. They arrive in arbitrary pieces. A binary PD0 stream (told from text by
 its first checksum-valid ensemble, ``looks_binary``) goes to the capture byte for
-byte and through the incremental scanner of ``ingest`` (``Pd0Stream``). Of a text
+byte and through the incremental scanner of ``ingest`` (``Pd0Scanner``). Of a text
 stream ``Lines`` cuts the lines: every complete line is appended to the capture
 as the logger would write it (``<unix seconds> <sentence>``, host time at arrival
 unless the line carries its own stamp; ``host_clock``: it never goes back),
@@ -75,10 +75,7 @@ class Capture:
         self._fh.write(data)
         self.lines += len(lines)
         self.bytes += len(data)
-        now = time.monotonic()
-        if now - self._synced >= SYNC_EVERY_S:
-            os.fsync(self._fh.fileno())
-            self._synced = now
+        self._sync_if_due()
         return out
 
     def add_raw(self, data: bytes, records: int) -> None:
@@ -88,6 +85,9 @@ class Capture:
             self._fh.write(data)
             self.bytes += len(data)
         self.lines += records
+        self._sync_if_due()
+
+    def _sync_if_due(self) -> None:
         now = time.monotonic()
         if now - self._synced >= SYNC_EVERY_S:
             os.fsync(self._fh.fileno())
@@ -335,7 +335,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             on_alarm(ev)
         if publisher is not None and hasattr(publisher, "alarm"):
             publisher.alarm(ev)
-    head, pd0 = b"", None  # the first bytes until the stream's kind is known; a Pd0Stream if it is binary
+    head, pd0 = b"", None  # the first bytes until the stream's kind is known; a Pd0Scanner if it is binary
     kind = None  # True: PD0 ensembles, False: text lines
     for chunk in source:
         now = clock()
@@ -346,7 +346,9 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             if kind is not None:
                 head = b""
             if kind:
-                pd0 = Pd0Stream()
+                from dpreplay.parsers.pd0 import Pd0Scanner
+
+                pd0 = Pd0Scanner()
         if pd0 is not None:  # the capture is the stream itself; the records are its ensembles and rejects
             written = pd0.feed(chunk) if chunk else []
             capture.add_raw(chunk, sum(r[0] == "ok" for r in written))
@@ -428,6 +430,15 @@ def with_alarm_events(run, events):
 
 # ------------------------------------------------------------------ play
 
+def _delay(t: float | None, prev: float | None, speed: float, rate_hz: float) -> float:
+    """The wait before a record stamped ``t`` after one stamped ``prev``: their
+    interval divided by ``speed``, else (no stamp, a jump back or of an hour or
+    more) one nominal period; nothing before the first."""
+    if t is not None and prev is not None and 0 <= t - prev < 3600:
+        return (t - prev) / speed
+    return 0.0 if prev is None else 1.0 / (rate_hz * speed)
+
+
 def paced(data: bytes, speed: float = 1.0, rate_hz: float = 10.0):
     """(delay before it, sentence) per line of a capture: logger stamps removed and
     kept as the pace (divided by ``speed``), else one line per 1 / rate_hz."""
@@ -444,10 +455,7 @@ def paced(data: bytes, speed: float = 1.0, rate_hz: float = 10.0):
             line = raw[m.end():]
         else:
             t, line = None, raw
-        if t is not None and prev is not None and 0 <= t - prev < 3600:
-            delay = (t - prev) / speed
-        else:
-            delay = 0.0 if prev is None else 1.0 / (rate_hz * speed)
+        delay = _delay(t, prev, speed, rate_hz)
         prev = t if t is not None else (prev or 0.0)
         yield delay, line + b"\r\n"
 
@@ -467,10 +475,7 @@ def paced_pd0(data: bytes, speed: float = 1.0, rate_hz: float = 10.0):
             yield 0.0, data[rec[1]:rec[1] + rec[2]]
             continue
         t = (decode_ensemble(rec[2]).get("variable") or {}).get("time", math.nan)
-        if prev is not None and math.isfinite(t) and 0 <= t - prev < 3600:
-            delay = (t - prev) / speed
-        else:
-            delay = 0.0 if prev is None else 1.0 / (rate_hz * speed)
+        delay = _delay(t if math.isfinite(t) else None, prev, speed, rate_hz)
         prev = t if math.isfinite(t) else prev
         yield delay, rec[2]
 
@@ -676,7 +681,6 @@ class Publishers:
 
 
 ALIGN_MIN_S = 30.0  # with a PLC trace alongside: its clock's lag is fixed from this much navigation, then kept
-SETTLE_MARGIN_S = 0.05  # beyond the checks' look-ahead: rounding of the window edges
 TAIL_S = 60.0  # the status line's filter figures are over this much of the log
 PLC_WAIT_S = 10.0  # rows wait for a PLC trace alongside to pass them, unless it falls this far behind
 
@@ -687,8 +691,8 @@ class LiveEstimates:
     (``TextTail``; the whole capture for PD0 and at the end), prepares the inputs
     as ``replay`` would (checks and DVL logic on the whole: cheap), and steps both
     filters on from where they stopped (``estimators.stack.StackStepper``) over the
-    samples the checks have settled: those more than ``look_ahead_s`` +
-    ``SETTLE_MARGIN_S`` older than the newest. Each row is computed once and handed
+    samples the checks have settled: those more than ``checks.settle_s`` older
+    than the newest. Each row is computed once and handed
     on once, and it is the row replay of the recording gives, bit for bit; if the
     capture's history changed under a pass (the whole capture's ingest repairing
     what the pieces did not) the stepper says where (``diverged``) and
@@ -710,9 +714,9 @@ class LiveEstimates:
         self.latest: dict = {}
         self.stepper = None
         self.plc_offset_s: float | None = None
-        from dpreplay.estimators.checks import look_ahead_s
+        from dpreplay.estimators.checks import settle_s
 
-        self.settle_s = look_ahead_s(est.checks) + SETTLE_MARGIN_S
+        self.settle_s = settle_s(est.checks)
         sigs = {m.signal for m in rig.plc.columns.values()} if (self.alongside and rig.plc is not None) else set()
         self.has_tau = ({"tau_X", "tau_Y"} <= sigs, "tau_Z" in sigs)
         self._tail = None  # the innovations of the last TAIL_S
@@ -803,8 +807,7 @@ class LiveEstimates:
     def closing_notes(self, run) -> list[str]:
         """Where the live estimates may not be replay's of the recording ``run`` (the
         Run ``run()`` gives at the end), each said in a line; none when they are."""
-        import numpy as np
-
+        from dpreplay.estimators.stack import force_seen
         from dpreplay.ingest import ingest_files
         from dpreplay.replay import estimator_inputs
 
@@ -814,9 +817,7 @@ class LiveEstimates:
             at = f" at t={t:.2f} s" if t == t else ""
             notes.append(f"the capture's {what} changed under the live pass{at} (the ingest rewrote its history): "
                          "live estimates from there differ from replay of the recording")
-        inp = estimator_inputs(run)
-        col = lambda c: inp[c].to_numpy(float) if c in inp else np.zeros(0)  # noqa: E731
-        seen = (bool(np.isfinite(col("tau_X")).any() and np.isfinite(col("tau_Y")).any()), bool(np.isfinite(col("tau_Z")).any()))
+        seen = force_seen(estimator_inputs(run))
         if self.stepper is not None and seen != self.has_tau:
             notes.append(f"the live filters were set up {'with' if self.has_tau[0] else 'without'} a force input and the "
                          f"recording has {'one' if seen[0] else 'none'}: its replay differs from the live estimates")
@@ -1037,22 +1038,6 @@ def looks_binary(head: bytes) -> bool | None:
     if (len(lines) >= 3 and printable >= 0.9 * max(1, sum(len(x) for x in lines))) or len(head) >= 8192:
         return False
     return None
-
-
-class Pd0Stream:
-    """A binary PD0 stream: the bytes go to the capture as they come; the
-    incremental scanner of ``ingest`` (``Pd0Scanner``) gives its records."""
-
-    def __init__(self):
-        from dpreplay.parsers.pd0 import Pd0Scanner
-
-        self.scanner = Pd0Scanner()
-
-    def feed(self, chunk: bytes) -> list:
-        return self.scanner.feed(chunk)
-
-    def close(self) -> list:
-        return self.scanner.close()
 
 
 def parse_records(records: list, rig):

@@ -160,6 +160,14 @@ def look_ahead_s(params: CheckParams) -> float:
     return float(params.wild_window_s)
 
 
+SETTLE_MARGIN_S = 0.05  # beyond the look-ahead: the rounding of the window edges
+
+
+def settle_s(params: CheckParams) -> float:
+    """How much older than the newest sample a sample must be for its verdict to be final."""
+    return look_ahead_s(params) + SETTLE_MARGIN_S
+
+
 def changes(x: np.ndarray) -> np.ndarray:
     """changed[i]: sample i holds another finite value than sample i - 1."""
     x = np.asarray(x, float)

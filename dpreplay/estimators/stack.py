@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from dpreplay.estimators import diagnostics as dg
-from dpreplay.estimators.checks import ANGLES, check_signals, look_ahead_s, reach, unwrap_finite
+from dpreplay.estimators.checks import ANGLES, check_signals, reach, settle_s, unwrap_finite
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
 from dpreplay.estimators.ekf import (EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES, NX_H, NX_V, NZ_H, NZ_V,
                                      horizontal_filter, horizontal_run, new_memory, new_state_h, new_state_v,
@@ -99,8 +99,7 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     zh = np.column_stack([cc(c) for c in H_MEAS])
     zok = np.column_stack([lock, lock, np.isfinite(zh[:, 2]) & hp.use_water_track, np.isfinite(zh[:, 3]) & hp.use_water_track])
     zh = np.where(zok, zh, 0.0)
-    seen = (bool(np.isfinite(col("tau_X")).any() and np.isfinite(col("tau_Y")).any()), bool(np.isfinite(col("tau_Z")).any()))
-    has_tau = seen if has_tau is None else has_tau
+    has_tau = force_seen(df) if has_tau is None else has_tau
     has_tau_h = hp.use_tau and has_tau[0]
     tau = np.column_stack([held(col(c)) for c in ("tau_X", "tau_Y", "tau_Z")])
     if cfg.variant != "as-flown":  # corrected: the commanded body force in the level frame of 6.3 and 6.1.3
@@ -117,6 +116,12 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant, vp.phi_bias),
                    step_options(VERTICAL, vp, cfg, has_tau_v, resolution))
     return FilterInputs(h, v, state, t_uns, codes, findings)
+
+
+def force_seen(df: pd.DataFrame) -> tuple[bool, bool]:
+    """Whether the table gives the (horizontal, vertical) filter a force input: a finite tau."""
+    fin = lambda c: c in df.columns and bool(np.isfinite(df[c].to_numpy(float)).any())  # noqa: E731
+    return fin("tau_X") and fin("tau_Y"), fin("tau_Z")
 
 
 def run_filter(args: FilterArgs, store: bool = False):
@@ -279,15 +284,15 @@ class StackStepper:
         to ``upto_t`` (tables as ``run_stack``'s), or None when there are none.
         ``whole``: check every sample again, as ``run_stack`` does (the last pass)."""
         names = [c for c in CHECKED if c in df.columns]
-        checked = None if whole else self._checks(df, names)
+        t = df["t"].to_numpy(float)
+        tt = np.maximum.accumulate(t) if len(t) else t
+        checked = None if whole else self._checks(df, names, tt)
         if checked is None:
             checked = check_signals(df, names, self.cfg.checks)
         fi = prepare(df, self.cfg, self.model, self.resolution, self.has_tau, checked)
-        t = fi.horizontal.t
-        tt = np.maximum.accumulate(t) if len(t) else t
         self._clean = {c: checked[0][c].to_numpy(float) for c in names}
         self.codes = checked[1]
-        self._final = int(np.searchsorted(tt, tt[-1] - look_ahead_s(self.cfg.checks) - 0.05)) if len(t) else 0
+        self._final = int(np.searchsorted(tt, tt[-1] - settle_s(self.cfg.checks))) if len(t) else 0
         k1 = int(np.searchsorted(tt, upto_t, side="right")) if len(t) else 0
         k1 = max(k1, self.k)
         self._check(fi)
@@ -299,15 +304,15 @@ class StackStepper:
         tt = t[k0:k1]
         return estimate_table(tt, oh, ov), innovation_table(tt, oh, ov), lock_table(tt, fi.state[k0:k1])
 
-    def _checks(self, df: pd.DataFrame, names: list):
+    def _checks(self, df: pd.DataFrame, names: list, tt: np.ndarray):
         """The signal checks of ``df``: the verdicts that were final at the last pass
         kept, the rest found over a window reaching back as far as the checks look
         (``checks.reach``), angles unwrapped over the whole log as ``run_stack``
-        unwraps them. None (check everything) when there is little to keep."""
+        unwraps them (``tt``: the running-maximum stamps). None (check everything)
+        when there is little to keep."""
         k = self._final
         if self.codes is None or k < 1 or names != list(self.codes.columns):
             return None
-        tt = np.maximum.accumulate(df["t"].to_numpy(float))
         w0 = reach(tt, df, names, k, self.cfg.checks)
         if w0 < 1:
             return None
