@@ -444,6 +444,9 @@ def info(run, as_json):
         if "bottom_lock" in st:
             bl = st["bottom_lock"]
             click.echo(f"  bottom lock {100 * bl['share']:.1f}% of samples, {bl['dropouts']} dropouts, longest {bl['longest_dropout_s']:.1f} s")
+        if st.get("dvl_ping_s"):
+            click.echo(f"  DVL ping interval {st['dvl_ping_s']:.2f} s (median between new ensembles; the lock limits "
+                       "are never shorter than a few of it)")
         sig = ", ".join(f"{k} {100 * v['valid_share']:.0f}%" for k, v in st["signals"].items())
         click.echo(f"  signals (valid share): {sig}")
 
@@ -794,6 +797,7 @@ def replay(run, output, configs, sets, variant, smooth, control_mode, no_control
                            "control": out.meta["replay"].get("control")}))
         return
     click.echo(f"wrote {output} ({cfg.variant}{', smoothed' if smooth else ''})")
+    click.echo("  " + model_line(d))
     _print_diagnostics(d)
     c = out.meta["replay"].get("control")
     if c:
@@ -887,6 +891,18 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
         click.echo("dpreplay: the dive's own settings do not reproduce the dive: plant or forcing is off, "
                    "the candidate's figures are not to be trusted (see the report)", err=True)
         sys.exit(1)
+
+
+def model_line(d: dict) -> str:
+    """What ran: the horizontal process model and why, the DVL's ping interval and the lock limits."""
+    m = d.get("horizontal_model", "kinetic")
+    why = {"kinetic": "6.3 with the commanded force from the Run", "kinematic": "no commanded force in the Run: "
+           "velocity over ground a Gauss-Markov process"}[m]
+    ping = d.get("dvl_ping_s")
+    lim = d.get("lock_limits_s") or {}
+    tail = (f"; DVL ping {ping:.2f} s, lock after {lim.get('uptime_s', 0):g} s, dropout {lim.get('max_dropout_s', 0):g} s"
+            if ping else "; no DVL ping found")
+    return f"model        {m} ({why}; --set estimators.horizontal.model=kinetic|kinematic){tail}"
 
 
 def _print_diagnostics(d: dict) -> None:

@@ -93,6 +93,8 @@ RULES: dict[str, Bound] = {
     "estimators.horizontal.coast_after_s": Bound(lo=0.0, inf=True, unit="s; inf: never coast"),
     "estimators.horizontal.coast_tau_s": Bound(lo=0.0, lo_open=True, unit="s"),
     "estimators.horizontal.coast_sigma_v": Bound(lo=0.0, unit="m/s"),
+    "estimators.horizontal.kinematic_q_current": Bound(lo=0.0, unit="(m/s)^2/s"),
+    "estimators.horizontal.kinematic_q_v": Bound(lo=0.0, unit="(m/s)^2/s"),
     "estimators.lock.uptime_s": Bound(lo=0.0, unit="s"),
     "estimators.lock.max_dropout_s": Bound(lo=0.0, lo_open=True, unit="s"),
     "estimators.lock.stutter_window_s": Bound(lo=0.0, lo_open=True, unit="s"),
@@ -421,7 +423,7 @@ def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict |
 
 
 def estimator_config(d: dict, where: str, variant: str | None = None):
-    from dpreplay.estimators.params import DISCRETIZATIONS, VARIANTS, default_config
+    from dpreplay.estimators.params import DISCRETIZATIONS, MODELS, VARIANTS, default_config
 
     est = table(d, "estimators", where)
     v = variant or est.get("variant", "corrected")
@@ -433,7 +435,8 @@ def estimator_config(d: dict, where: str, variant: str | None = None):
     kw = {}
     for s in subs & set(est):
         part = getattr(cfg, s)
-        kw[s] = _from_dataclass(type(part), est[s], where, f"estimators.{s}.", part, {"discretization": DISCRETIZATIONS})
+        kw[s] = _from_dataclass(type(part), est[s], where, f"estimators.{s}.", part,
+                                {"discretization": DISCRETIZATIONS, "model": MODELS})
     for k in ("h_max", "gap_s"):
         if k in est:
             kw[k] = number(est[k], where, f"estimators.{k}")

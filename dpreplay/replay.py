@@ -122,6 +122,7 @@ def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = F
         "vehicle": model.name,
         "outfits": list(model.outfits),
         "tau_from_run": used_tau,
+        "horizontal_model": res.diagnostics.get("horizontal_model"),
         "diagnostics": res.diagnostics,
         **({"control": {"config": asdict(control), **ctrl_stats}} if control is not None else {}),
     })

@@ -118,7 +118,28 @@ def stream_stats(df: pd.DataFrame, time_source: str | None = None) -> dict:
     }
     if "bottom_lock" in df and len(df):
         st["bottom_lock"] = lock_stats(t, df["bottom_lock"].to_numpy(dtype=bool))
+    dvl = [c for c in DVL_SIGNALS if c in df.columns]
+    if dvl and len(df):
+        ping = ping_interval(t, df[dvl].to_numpy(float))
+        st["dvl_ping_s"] = ping if np.isfinite(ping) else None
     return st
+
+
+DVL_SIGNALS = ("u_bt", "v_bt", "u_wt", "v_wt", "altitude")  # what one DVL ensemble gives (its ping)
+
+
+def ping_interval(t: np.ndarray, values: np.ndarray) -> float:
+    """The DVL's ping interval (s) from the data: the median time between the samples
+    that carry a DVL reading (any of ``values``' columns finite); NaN with fewer
+    than two. A string that repeats the last ensemble between pings counts each
+    repeat: the interval is then never longer than the DVL's, so the limits built
+    on it are never longer than they should be."""
+    t = np.asarray(t, float)
+    v = np.asarray(values, float).reshape(len(t), -1)
+    tp = t[np.isfinite(v).any(axis=1)]
+    d = np.diff(tp)
+    d = d[d > 0]
+    return float(np.median(d)) if len(d) else float("nan")
 
 
 def lock_stats(t: np.ndarray, lock: np.ndarray) -> dict:

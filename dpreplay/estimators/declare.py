@@ -156,8 +156,9 @@ HORIZONTAL = FilterDecl(
     measurements=(("u_bt", "m/s"), ("v_bt", "m/s"), ("u_wt", "m/s"), ("v_wt", "m/s")),
     groups=(
         # bottom track is the reference the filter must never do worse than: a wide gate against
-        # outliers, and a change that persists for a second is a real one (a tether pull)
-        Group("bottom_track", ("u_bt", "v_bt"), ("u_s", "v_s"), 10.0, 1.0, "bt", ("N", "E"), ("b_X", "b_Y")),
+        # outliers, and a change that persists for a quarter of a second (and two pings) is a real one
+        # (a tether pull, a grip): the accuracy table of docs/estimators.md
+        Group("bottom_track", ("u_bt", "v_bt"), ("u_s", "v_s"), 10.0, 0.25, "bt", ("N", "E"), ("b_X", "b_Y")),
         Group("water_track", ("u_wt", "v_wt"), ("N_c", "E_c"), 5.0, 60.0, "wt"),
     ),
     inputs=("psi", "tau_X", "tau_Y"),

@@ -111,19 +111,26 @@ def longest_run_s(t: np.ndarray, mask: np.ndarray) -> float:
     return float(max(t[j] - t[i] for i, j in zip(a, b)))
 
 
-def _time_share(t: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
+def _time_share(t: np.ndarray, mask: np.ndarray, hole_s: float = np.inf, holes: bool = False) -> tuple[float, float]:
+    """Seconds (and share of the span) in which ``mask`` held: each sample's state
+    lasts until the next sample, but never more than ``hole_s``; the rest of a
+    longer interval is a hole in the log, counted where ``holes`` says."""
     if len(t) < 2:
         return 0.0, 0.0
     dt = np.diff(t, append=t[-1])
+    own = np.minimum(dt, hole_s)
     total = float(t[-1] - t[0])
-    s = float(dt[mask].sum())
+    s = float(own[mask].sum()) + (float((dt - own).sum()) if holes else 0.0)
     return s, (s / total if total > 0 else 0.0)
 
 
-def lock_summary(t: np.ndarray, state: np.ndarray) -> dict:
-    dr_s, dr = _time_share(t, state == DEAD_RECKONING)
-    un_s, un = _time_share(t, state == UNSUITABLE)
-    ok_s, ok = _time_share(t, (state == LOCKED) | (state == DEAD_RECKONING))
+def lock_summary(t: np.ndarray, state: np.ndarray, hole_s: float = np.inf) -> dict:
+    """Time in each DVL state; beyond ``hole_s`` (the dropout limit that ran) an
+    interval without a sample is a hole in the log: unsuitable time, whatever
+    the state before it."""
+    dr_s, dr = _time_share(t, state == DEAD_RECKONING, hole_s)
+    un_s, un = _time_share(t, state == UNSUITABLE, hole_s, holes=True)
+    ok_s, ok = _time_share(t, (state == LOCKED) | (state == DEAD_RECKONING), hole_s)
     known = len(t) > 1 and t[-1] > t[0]
     return {
         "suitable_s": ok_s, "suitable_share": ok if known else None,

@@ -97,7 +97,7 @@ def _options_dtype(nx, nz):
     return np.dtype([("q", f, (nx,)), ("r", f, (nz,)), ("P0", f, (nx,)), ("gate2", f, (NG,)), ("readmit_s", f, (NG,)),
                      ("groups", "i8", (NG, 2)), ("resets", u, (NG, nx)), ("h_max", f), ("gap_s", f), ("taylor", "?"),
                      ("reset_after_s", f), ("coast_after_s", f), ("coast_tau_s", f), ("coast_q_v", f),
-                     ("coast_q_pos", f), ("wt_current_only", "?"), ("vel_group", "i8"), ("cur_group", "i8"),
+                     ("coast_q_pos", f), ("kinematic", "?"), ("wt_current_only", "?"), ("vel_group", "i8"), ("cur_group", "i8"),
                      ("decorrelate", u, (NG, nx)), ("releases", u, (NG, nx)), ("kept", u, (nx,))], align=True)
 
 
@@ -592,7 +592,11 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
     r = dpsi / h  # psi_dot over the interval (eq. 3.9): one heading rate for replay, simulation and live
     for j in range(nsub):
         psi = psi0 + (j + 0.5) / nsub * dpsi
-        if coast:
+        if o.kinematic and not coast:  # no force input: 6.1 and a random-walk velocity over ground (q_v in q)
+            jac_coast(psi, np.inf, ws.F)
+            f_coast(x, psi, np.inf, ws.xd)
+            _euler_substep(x, P, ws.F, hs, o.q, o.taylor, ws, store)
+        elif coast:
             jac_coast(psi, o.coast_tau_s, ws.F)
             f_coast(x, psi, o.coast_tau_s, ws.xd)
             for i in range(nx):
@@ -666,9 +670,14 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
     force = bt_valid and ((not rec.seen[bt]) or t - rec.t_bt_seen > o.reset_after_s)
     soft = force and rec.seen[bt]
     h_bt = t - rec.t_bt_seen if rec.t_bt_seen > -np.inf else 0.0
+    u_prior, v_prior = x[1], x[3]
     fb, ll1 = _update_group(x, P, z, zok, o, bt, ws, rec, t, row, force, store)
     if bt_valid:
         rec.t_bt_seen = t
+    if fb == READMITTED and rec.rej_n > 0:  # the re-admitted sample's own interval is owed too (3.9)
+        dN, dE = to_ned(np.cos(psi), np.sin(psi), x[1] - u_prior, x[3] - v_prior)
+        rec.debt[0] += dN * h_bt
+        rec.debt[1] += dE * h_bt
     if fb == REJECTED:  # what the rejected velocity would have added to the position (3.9)
         c, s = np.cos(psi), np.sin(psi)
         du = row.innov[0] if zok[0] else 0.0
@@ -693,7 +702,7 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
         rec.rej_mean[1] = 0.0
     if fb == ACCEPTED or fb == READMITTED or fb == RESET:
         rec.t_vel = t
-        if fb != ACCEPTED:
+        if fb != ACCEPTED and not o.kinematic:
             equilibrium_bias(x, psi, tau_x, tau_y, m)
         if soft:
             ev |= EV_SOFT_RESET

@@ -59,6 +59,14 @@ class HorizontalParams:
     coast_tau_s: float = 60.0  # its correlation time
     coast_sigma_v: float = 0.3  # m/s, its standard deviation (the vehicle's speed envelope near the seabed)
     discretization: str = "taylor"
+    # the process model: "kinetic" (6.3 with the force input and the bias states), "kinematic" (6.1 with
+    # the velocity over ground a random walk, no bias; after an outage the coasting Gauss-Markov process
+    # above), "auto": kinetic when the Run has tau
+    kinematic_q_v: float = 1e-3  # (m/s)^2/s: the random walk's density, 3 cm/s in a second
+    model: str = "auto"
+    # the current's density in the kinematic model, where nothing but water track moves it: a tidal
+    # current changes by about 0.06 m/s in an hour (the kinetic model's 1e-5 lets its damping pull it)
+    kinematic_q_current: float = 1e-6
 
 
 @dataclass(frozen=True)
@@ -84,6 +92,22 @@ class LockParams:
     max_dropout_s: float = 3.0
     stutter_window_s: float = 30.0
     stutter_max_drops: int = 4
+
+
+def relative_lock(lp: LockParams, ping_s: float) -> LockParams:
+    """The lock limits never shorter than a few of the instrument's own ping
+    intervals: a dropout or a reset is judged in pings missed, not seconds alone
+    (a DVL at 4 s a ping cannot be silent for less than 4 s)."""
+    if not (ping_s > 0 and np.isfinite(ping_s)):
+        return lp
+    return LockParams(uptime_s=max(lp.uptime_s, PINGS_UPTIME * ping_s),
+                      max_dropout_s=max(lp.max_dropout_s, PINGS_DROPOUT * ping_s),
+                      stutter_window_s=max(lp.stutter_window_s, PINGS_STUTTER * ping_s),
+                      stutter_max_drops=lp.stutter_max_drops)
+
+
+PINGS_UPTIME, PINGS_DROPOUT, PINGS_STUTTER = 3, 3, 10  # a lock, a dropout, a stutter window: in pings at least
+READMIT_PINGS = 1.5  # a gated group is re-admitted at the second rejected ping at the earliest
 
 
 @dataclass(frozen=True)
@@ -114,7 +138,7 @@ AS_FLOWN = EstimatorConfig(
         P0=_named(HORIZONTAL, "P0", (0.0, 0.01, 0.0, 0.01, 0.0, 0.0, 1e6, 1e6)),
         gate_sigma={g.name: 0.0 for g in HORIZONTAL.groups}, use_tau=False, use_water_track=False,
         water_track_current_only=False, reset_after_s=np.inf, coast_after_s=np.inf, discretization="euler",
-        q_bias_no_tau=0.0),
+        q_bias_no_tau=0.0, model="kinetic"),
     vertical=VerticalParams(q=_named(VERTICAL, "q", _discrete_to_density((0.001, 1e-6, 0.001, 1.5))),
                             r=_named(VERTICAL, "r", (0.01, 1.5)), P0=_named(VERTICAL, "P0", (0.01, 0.01, 100.0, 1e6)),
                             gate_sigma={g.name: 0.0 for g in VERTICAL.groups}, use_tau=False, discretization="euler",
@@ -137,7 +161,7 @@ VModel = namedtuple("VModel", ["m_w", "m_in", "Z_w", "Z_ww", "Z_ww_neg", "phi_bi
 #: what a filter step needs besides the model (one per filter, built by ``step_options``)
 StepOptions = namedtuple("StepOptions", [
     "q", "r", "P0", "gate2", "readmit_s", "groups", "resets", "h_max", "gap_s", "taylor",
-    "reset_after_s", "coast_after_s", "coast_tau_s", "coast_q_v", "coast_q_pos", "wt_current_only",
+    "reset_after_s", "coast_after_s", "coast_tau_s", "coast_q_v", "coast_q_pos", "kinematic", "wt_current_only",
     "vel_group", "cur_group", "decorrelate", "releases", "kept"])
 
 
@@ -161,18 +185,42 @@ def _f(x) -> float:
     return float(x) if x is not None else np.inf
 
 
-def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution: dict | None = None) -> StepOptions:
+MODELS = ("auto", "kinetic", "kinematic")
+
+
+def process_model(p, has_tau: bool) -> str:
+    """The horizontal process model that runs: ``p.model``, or for "auto" the kinetic
+    model of 6.3 when the filter gets its force input, else the kinematic one."""
+    model = getattr(p, "model", "kinetic")
+    if model == "auto":
+        return "kinetic" if has_tau else "kinematic"
+    return model
+
+
+def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution: dict | None = None,
+                 ping_s: float = 0.0) -> StepOptions:
     """The packed options of one filter from its params (names -> arrays by the
     declaration). ``has_tau``: the Run gives the filter its force input;
     ``resolution``: the print step of each measurement in its source, whose
-    quantisation noise (step^2 / 12) is added to R."""
+    quantisation noise (step^2 / 12) is added to R; ``ping_s``: the DVL's ping
+    interval, below a few of which no reset limit falls (``lock.relative_limits``)."""
     horizontal = decl is HORIZONTAL
     reset_after = getattr(p, "reset_after_s", np.inf)
     if horizontal and reset_after < 0:
-        reset_after = cfg.lock.max_dropout_s
-    q = dict(p.q)
+        reset_after = relative_lock(cfg.lock, ping_s).max_dropout_s
+    q, P0 = dict(p.q), dict(p.P0)
     coast_after = _f(getattr(p, "coast_after_s", np.inf))
-    if not has_tau:
+    tau_c = getattr(p, "coast_tau_s", 60.0)
+    sig = getattr(p, "coast_sigma_v", 0.0)
+    kinematic = horizontal and process_model(p, has_tau) == "kinematic"
+    if kinematic:  # 6.1 with a Gauss-Markov velocity (Fossen 2011, 8.2): no force, no bias
+        for s in decl.state_names:
+            if s.startswith("b_"):
+                q[s], P0[s] = 0.0, 0.0
+        q["u_s"] = q["v_s"] = float(p.kinematic_q_v)
+        q["N_c"] = q["E_c"] = float(p.kinematic_q_current)
+        coast_after = min(coast_after, reset_after)  # no model carries the velocity through an outage
+    elif not has_tau:
         for s in decl.state_names:
             if s.startswith("b_"):
                 q[s] = max(q[s], p.q_bias_no_tau)
@@ -181,18 +229,17 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
     for k, step in (resolution or {}).items():
         if k in r and step and np.isfinite(step):
             r[k] = r[k] + step * step / 12.0
-    tau_c = getattr(p, "coast_tau_s", 60.0)
-    sig = getattr(p, "coast_sigma_v", 0.0)
     names = [g.name for g in decl.groups]
     return StepOptions(
-        q=decl.pack(q, "q"), r=decl.pack(r, "r"), P0=decl.pack(p.P0, "P0"),
+        q=decl.pack(q, "q"), r=decl.pack(r, "r"), P0=decl.pack(P0, "P0"),
         gate2=decl.gate_thresholds(p.gate_sigma),
-        readmit_s=np.array([_f(p.readmit_s[g]) for g in names]),
+        readmit_s=np.array([max(_f(p.readmit_s[g]), READMIT_PINGS * ping_s if ping_s > 0 else 0.0) for g in names]),
         groups=decl.group_rows(), resets=decl.reset_mask(),
         h_max=float(cfg.h_max), gap_s=_f(cfg.gap_s), taylor=p.discretization == "taylor",
         reset_after_s=_f(reset_after), coast_after_s=coast_after,
         coast_tau_s=float(tau_c), coast_q_v=2.0 * sig * sig / tau_c,  # Gauss-Markov: sigma^2 = q tau / 2
         coast_q_pos=2.0 * sig * sig * tau_c,  # its integral: a random walk of density 2 sigma^2 tau
+        kinematic=kinematic,
         wt_current_only=bool(getattr(p, "water_track_current_only", False)),
         vel_group=names.index("bottom_track") if "bottom_track" in names else -1,
         cur_group=names.index("water_track") if "water_track" in names else -1,

@@ -18,9 +18,11 @@ from dpreplay.estimators.ekf import (EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES
                                      options_record, outputs, vertical_filter, vertical_run)
 from dpreplay.estimators.kalman import rts_smooth
 from dpreplay.estimators.lock import SUITABLE, DEAD_RECKONING, dvl_logic, transitions
-from dpreplay.estimators.params import EstimatorConfig, horizontal_model, step_options, vertical_model
+from dpreplay.estimators.params import (EstimatorConfig, LockParams, horizontal_model, process_model, relative_lock,
+                                        step_options, vertical_model)
 from dpreplay.model.kinematics import body_to_level_log
 from dpreplay.model.params import VehicleModel
+from dpreplay.run import DVL_SIGNALS, ping_interval
 from dpreplay.signals import Invalid
 
 H_STATES = HORIZONTAL.columns()
@@ -57,6 +59,8 @@ class FilterInputs:
     t_unsuitable: np.ndarray  # instants the DVL logic became unsuitable between samples
     codes: pd.DataFrame
     findings: pd.DataFrame
+    ping_s: float = float("nan")  # the DVL's ping interval found in the data (``lock.ping_interval``)
+    lock: LockParams | None = None  # the lock limits that ran (``params.relative_lock``)
 
 
 def heading_rate(t: np.ndarray, psi: np.ndarray) -> np.ndarray:
@@ -92,12 +96,16 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     clean, codes, findings = checked or check_signals(df, [c for c in CHECKED if c in df.columns], cfg.checks)
     cc = lambda c: clean[c].to_numpy(float) if c in clean.columns else np.full(n, np.nan)  # noqa: E731
     lock = (col("bottom_lock") > 0.5) & np.isfinite(cc("u_bt")) & np.isfinite(cc("v_bt"))
-    lp = cfg.lock
+    ping = ping_interval(t, np.column_stack([col(c) for c in DVL_SIGNALS]))
+    lp = relative_lock(cfg.lock, ping)
     state, t_uns = dvl_logic(t, lock, lp.uptime_s, lp.max_dropout_s, lp.stutter_window_s, lp.stutter_max_drops)
 
     hp, vp = cfg.horizontal, cfg.vertical
     zh = np.column_stack([cc(c) for c in H_MEAS])
     zok = np.column_stack([lock, lock, np.isfinite(zh[:, 2]) & hp.use_water_track, np.isfinite(zh[:, 3]) & hp.use_water_track])
+    psi = cc("psi")
+    if np.isfinite(psi).any():  # frozen (or wild) heading: a velocity cannot be put on the chart, none is used (6.1)
+        zok &= np.isfinite(psi)[:, None]
     zh = np.where(zok, zh, 0.0)
     has_tau = force_seen(df) if has_tau is None else has_tau
     has_tau_h = hp.use_tau and has_tau[0]
@@ -106,7 +114,7 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
         tau = body_to_level_log(held(cc("phi")), held(cc("theta")), tau)
     tau_xy = tau[:, :2].copy() if has_tau_h else np.zeros((n, 2))
     h = FilterArgs("horizontal", t, cc("psi"), zh, zok, tau_xy, horizontal_model(model, cfg.variant),
-                   step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution))
+                   step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution, ping))
 
     zv = np.column_stack([cc("depth"), cc("altitude")])
     zvok = np.isfinite(zv)
@@ -114,8 +122,8 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     has_tau_v = vp.use_tau and has_tau[1]
     tau_z = tau[:, 2].copy() if has_tau_v else np.zeros(n)
     v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant, vp.phi_bias),
-                   step_options(VERTICAL, vp, cfg, has_tau_v, resolution))
-    return FilterInputs(h, v, state, t_uns, codes, findings)
+                   step_options(VERTICAL, vp, cfg, has_tau_v, resolution, ping))
+    return FilterInputs(h, v, state, t_uns, codes, findings, ping, lp)
 
 
 def force_seen(df: pd.DataFrame) -> tuple[bool, bool]:
@@ -192,7 +200,11 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
                 gate_sigma=float(getattr(cfg, decl.name).gate_sigma[grp.name]))
     finite = bool(np.isfinite(oh.x).all() and np.isfinite(ov.x).all())
     diag = {**sensors,
-            "dvl": dg.lock_summary(t, state),
+            "dvl": dg.lock_summary(t, state, fi.lock.max_dropout_s),
+            "dvl_ping_s": fi.ping_s if np.isfinite(fi.ping_s) else None,
+            "lock_limits_s": {"uptime_s": fi.lock.uptime_s, "max_dropout_s": fi.lock.max_dropout_s,
+                              "stutter_window_s": fi.lock.stutter_window_s},
+            "horizontal_model": "kinematic" if fi.horizontal.opts.kinematic else "kinetic",
             "finite": finite,
             "skipped_updates": int(mh[0]["n_skipped"] + mv[0]["n_skipped"]),
             "gap_restarts": int(mh[0]["n_gaps"]),

@@ -1,0 +1,174 @@
+"""The estimator against the simplest baselines (issue 24), on simulated dives whose
+sensors are noisier and drop out more than the filter assumes, without a PLC
+trace (the kinematic model): plain dead reckoning from bottom track and a 6-state
+linear KF written with filterpy (``benchmarks/accuracy.py``).
+
+The cells the corrected filter does not yet win are strict xfails with the figure
+it loses by: each turns into a failure the day it is won, so the table in the
+README and docs/estimators.md must then be re-measured."""
+
+import os
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import REAL_DVL
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+import accuracy as A  # noqa: E402
+
+SEED = 3
+_LOGS = {}
+
+
+def log_of(kind):
+    if kind not in _LOGS:
+        _LOGS[kind] = A.simulate_log(kind, seed=SEED)
+    return _LOGS[kind]
+
+
+def bars(kind, dog):
+    c = A.cell(log_of(kind), dog, SEED, plc=False)
+    best = min(c["dead reckoning"]["pos_rmse"], c["reference KF"]["pos_rmse"])
+    return c, best
+
+
+WON = [("station_keeping", "10 Hz"), ("station_keeping", "1 Hz"), ("tour", "1 Hz"), ("tour", "heading +2 deg"),
+       ("tour", "DVL 1 per 5 s"), ("north_crossing", "10 Hz"), ("north_crossing", "heading +2 deg"),
+       ("forced_disturbance", "1 Hz"), ("forced_disturbance", "heading +2 deg"),
+       ("forced_disturbance", "DVL 1 per 5 s")]
+LOST = {  # (kind, dog): what the corrected filter loses on (bench_accuracy.py --seed 3, no PLC trace)
+    ("station_keeping", "hole 20 s"): "position",
+    ("station_keeping", "WT 3x noise"): "position and current",
+    ("station_keeping", "heading +2 deg"): "position",
+    ("station_keeping", "DVL 1 per 5 s"): "position",
+    ("tour", "10 Hz"): "position: 0.185 m against the reference KF's 0.090",
+    ("tour", "hole 20 s"): "position",
+    ("tour", "WT 3x noise"): "position and current",
+    ("north_crossing", "1 Hz"): "position: 0.228 m against dead reckoning's 0.148 (the Euler step lags a 1 s velocity)",
+    ("north_crossing", "hole 20 s"): "position against dead reckoning, which holds the crossing's speed exactly",
+    ("north_crossing", "WT 3x noise"): "current (and position)",
+    ("north_crossing", "DVL 1 per 5 s"): "position",
+    ("forced_disturbance", "10 Hz"): "position: 0.050 m against dead reckoning's 0.039",
+    ("forced_disturbance", "hole 20 s"): "position",
+    ("forced_disturbance", "WT 3x noise"): "current (and position)",
+}
+
+
+@pytest.mark.parametrize("kind,dog", WON)
+def test_corrected_is_no_worse_than_dead_reckoning_or_the_reference_kf(kind, dog):
+    c, best = bars(kind, dog)
+    assert c["corrected"]["model"] == "kinematic"
+    assert c["corrected"]["pos_rmse"] <= best + 0.01
+    assert c["corrected"]["cur_rmse"] <= 1.2 * c["reference KF"]["cur_rmse"]
+    assert np.isfinite(c["corrected"]["nees_above"])
+
+
+@pytest.mark.parametrize("kind,dog", list(LOST))
+def test_the_cells_still_lost_are_lost_by_what_the_table_says(kind, dog):
+    c, best = bars(kind, dog)
+    won = c["corrected"]["pos_rmse"] <= best + 0.01 and c["corrected"]["cur_rmse"] <= 1.2 * c["reference KF"]["cur_rmse"]
+    if not won:
+        pytest.xfail(LOST[(kind, dog)])
+    pytest.fail(f"{kind} / {dog} is won now ({c['corrected']['pos_rmse']:.3f} m against {best:.3f}): re-measure the "
+                "table and move the cell to WON")
+
+
+def test_the_force_input_chooses_the_model_and_a_setting_overrides_it():
+    from dataclasses import replace
+
+    from dpreplay.estimators.params import EstimatorConfig
+    from dpreplay.estimators.stack import prepare
+
+    lg = log_of("station_keeping")
+    cfg = EstimatorConfig()
+    model = A.vehicle()
+    with_tau = prepare(lg.inputs, cfg, model, lg.resolution)
+    without = prepare(A.degrade(lg, "no PLC trace").inputs, cfg, model, lg.resolution)
+    assert not with_tau.horizontal.opts.kinematic and without.horizontal.opts.kinematic
+    forced = prepare(lg.inputs, replace(cfg, horizontal=replace(cfg.horizontal, model="kinematic")), model)
+    assert forced.horizontal.opts.kinematic
+    # the kinematic model has no bias: the bias states stay zero with zero variance
+    res = A.dpreplay_estimates(A.degrade(lg, "no PLC trace"))
+    assert (res.estimates[["b_X_hat", "b_Y_hat", "b_X_hat_std", "b_Y_hat_std"]].to_numpy() == 0).all()
+    assert res.diagnostics["horizontal_model"] == "kinematic"
+
+
+@pytest.mark.xfail(strict=True, reason="issue 24 open: after a 20 s hole the coasting random walk (2 sigma^2 tau) "
+                   "gives sigma 24.5 m for an error of centimetres")
+def test_after_a_hole_sigma_grows_as_the_velocity_error_integrates_not_to_kilometres():
+    """A 20 s hole on a vehicle in station keeping: the position sigma after it is of
+    the size of the error the hole can make (the Gauss-Markov velocity integrated),
+    not tens of metres, and the error stays within 3 sigma."""
+    lg = A.degrade(log_of("station_keeping"), "hole 20 s", SEED, plc=False)
+    est = A.dpreplay_estimates(lg).estimates
+    t = est["t"].to_numpy()
+    k = int(np.argmax(np.diff(t) > 10)) + 1  # the first sample after the hole
+    sig = float(np.hypot(est["N_hat_std"][k], est["E_hat_std"][k]))
+    err = float(np.hypot(est["N_hat"][k] - lg.truth["N"][k], est["E_hat"][k] - lg.truth["E"][k]))
+    assert 0.05 < sig < 10.0
+    assert err < 3 * sig
+
+
+def test_lock_limits_are_never_shorter_than_a_few_pings():
+    from dpreplay.estimators.params import LockParams, relative_lock
+    from dpreplay.run import ping_interval
+
+    t = np.arange(0, 200, 0.1)
+    v = np.where(np.isclose(np.mod(t + 1e-6, 5.0), 0, atol=0.02), 0.1, np.nan)
+    assert ping_interval(t, v[:, None]) == pytest.approx(5.0)
+    # dropouts do not lengthen it; a string repeating the last ensemble is taken at its own rate (never longer)
+    assert ping_interval(t, np.where(t % 17 < 3, np.nan, v)[:, None]) == pytest.approx(5.0)
+    assert ping_interval(t, pd.Series(v).ffill().to_numpy()[:, None]) == pytest.approx(0.1)
+    lp = relative_lock(LockParams(), 5.0)
+    assert lp.max_dropout_s == 15.0 and lp.uptime_s == 15.0 and lp.stutter_window_s == 50.0
+    assert relative_lock(LockParams(), 0.1) == LockParams()  # a fast DVL keeps the configured seconds
+
+
+def test_a_hole_in_the_log_is_unsuitable_time():
+    from dpreplay.estimators.diagnostics import lock_summary
+    from dpreplay.estimators.lock import LOCKED
+
+    t = np.concatenate([np.arange(0, 100, 0.1), np.arange(720, 800, 0.1)])
+    d = lock_summary(t, np.full(len(t), LOCKED), 3.0)
+    assert d["unsuitable_s"] == pytest.approx((720 - 99.9) - 3.0, abs=0.01)  # the hole beyond the dropout limit
+    assert d["suitable_share"] == pytest.approx(1 - d["unsuitable_share"], abs=1e-9)
+
+
+def test_a_frozen_heading_is_not_used_to_put_a_velocity_on_the_chart():
+    """A heading hung at one value for a minute: once the checks call it frozen the
+    bottom track is not integrated with it (the position only coasts), and the
+    checks' verdict is what the filter saw."""
+    from dpreplay.estimators.params import EstimatorConfig
+
+    lg = A.degrade(log_of("tour"), "10 Hz", SEED, plc=False)
+    df = lg.inputs.copy()
+    hung = (df["t"] >= 150) & (df["t"] < 210)
+    for c in ("psi", "phi", "theta", "p", "q", "r", "acc_x", "acc_y", "acc_z"):  # the AHRS hangs
+        df.loc[hung, c] = df.loc[hung, c].iloc[0]
+    res = A.dpreplay_estimates(A.Log(lg.name, df, lg.truth, lg.resolution), cfg=EstimatorConfig())
+    frozen = res.checks["check_psi"].to_numpy() != 0
+    assert frozen[hung.to_numpy()].mean() > 0.7
+    gate = res.innovations["gate_bt"].to_numpy()
+    assert (gate[frozen] == 0).all()  # no bottom-track update while the heading is frozen
+
+
+def test_no_update_on_a_slow_real_dvl_skips_its_gate():
+    """NE051400.PD0 pings every ~3.5 s: no bottom-track update is a forced soft reset
+    (116 of 163 were before), and the lock is approved most of the time."""
+    from dpreplay.estimators.ekf import RESET
+    from dpreplay.estimators.params import EstimatorConfig
+    from dpreplay.estimators.stack import run_stack
+    from dpreplay.ingest import ingest_files
+    from dpreplay.config import RigConfig
+    from dpreplay.replay import estimator_inputs, resolution_of
+
+    run = ingest_files([os.path.join(REAL_DVL, "NE051400.PD0")], RigConfig())
+    res = run_stack(estimator_inputs(run), EstimatorConfig(), A.vehicle(), resolution=resolution_of(run))
+    d = res.diagnostics
+    assert d["dvl_ping_s"] == pytest.approx(3.5, abs=0.5)
+    assert d["horizontal_model"] == "kinematic"
+    assert (res.innovations["gate_bt"].to_numpy() == RESET).sum() == 1  # the first, which starts the velocity
+    assert d["bottom_track"]["updates"] > 150
