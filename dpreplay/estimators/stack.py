@@ -96,7 +96,7 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     clean, codes, findings = checked or check_signals(df, [c for c in CHECKED if c in df.columns], cfg.checks)
     cc = lambda c: clean[c].to_numpy(float) if c in clean.columns else np.full(n, np.nan)  # noqa: E731
     lock = (col("bottom_lock") > 0.5) & np.isfinite(cc("u_bt")) & np.isfinite(cc("v_bt"))
-    ping = ping_interval(t, np.column_stack([col(c) for c in DVL_SIGNALS]))
+    ping = round(ping_interval(t, np.column_stack([col(c) for c in DVL_SIGNALS])), 1)  # 0.1 s: stable as a log grows
     lp = relative_lock(cfg.lock, ping)
     state, t_uns = dvl_logic(t, lock, lp.uptime_s, lp.max_dropout_s, lp.stutter_window_s, lp.stutter_max_drops)
 
