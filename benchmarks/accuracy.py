@@ -21,6 +21,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pandas as pd
 
+from dpreplay.run import DVL_REPORT
+
 #: the sensors of the simulated logs: not the filter's defaults
 LOG_SENSORS = dict(bt_mm_s=5.0, wt_mm_s=60.0, dropout_per_s=0.03, dropout_mean_s=1.5, heading_deg=0.05)
 
@@ -96,9 +98,6 @@ def vehicle():
     return replay_settings()[1]
 
 
-DVL_COLS = ("u_bt", "v_bt", "u_wt", "v_wt", "altitude")
-
-
 def degrade(log: Log, dog: str, seed: int = 0, plc: bool | None = None) -> Log:
     """The log as the degradation ``dog`` (one of ``DOGS``) leaves it; ``plc``: keep
     the PLC trace's force input (default: every degradation but 'no PLC trace')."""
@@ -120,10 +119,9 @@ def degrade(log: Log, dog: str, seed: int = 0, plc: bool | None = None) -> Log:
         df["psi"] = np.mod(df["psi"] + np.radians(2.0), 2 * np.pi)
     elif dog == "DVL 1 per 5 s":
         ping = np.isclose(np.mod(t + 1e-6, 5.0), 0.0, atol=0.02)
-        for c in DVL_COLS:
+        for c in DVL_REPORT:  # between pings the DVL says nothing
             if c in df.columns:
                 df.loc[~ping, c] = np.nan
-        df.loc[~ping, "bottom_lock"] = 0.0
     if not (has_plc(dog) if plc is None else plc):
         df = df.drop(columns=[c for c in df.columns if c.startswith("tau_")] + ["mode"], errors="ignore")
     return Log(log.name, df[keep].reset_index(drop=True), tr[keep].reset_index(drop=True), log.resolution)

@@ -445,8 +445,8 @@ def info(run, as_json):
             bl = st["bottom_lock"]
             click.echo(f"  bottom lock {100 * bl['share']:.1f}% of samples, {bl['dropouts']} dropouts, longest {bl['longest_dropout_s']:.1f} s")
         if st.get("dvl_ping_s"):
-            click.echo(f"  DVL ping interval {st['dvl_ping_s']:.2f} s (median between new ensembles; the lock limits "
-                       "are never shorter than a few of it)")
+            click.echo(f"  DVL ping interval {st['dvl_ping_s']:.2f} s (median over the first readings; the lock "
+                       "limits are never shorter than a few of it)")
         sig = ", ".join(f"{k} {100 * v['valid_share']:.0f}%" for k, v in st["signals"].items())
         click.echo(f"  signals (valid share): {sig}")
 
@@ -897,7 +897,7 @@ def model_line(d: dict) -> str:
     """What ran: the horizontal process model and why, the DVL's ping interval and the lock limits."""
     m = d.get("horizontal_model", "kinetic")
     why = {"kinetic": "6.3 with the commanded force from the Run", "kinematic": "no commanded force in the Run: "
-           "velocity over ground a Gauss-Markov process"}[m]
+           "velocity over ground a random walk, no bias"}[m]
     ping = d.get("dvl_ping_s")
     lim = d.get("lock_limits_s") or {}
     tail = (f"; DVL ping {ping:.2f} s, lock after {lim.get('uptime_s', 0):g} s, dropout {lim.get('max_dropout_s', 0):g} s"

@@ -39,21 +39,21 @@ WON = [("station_keeping", "10 Hz"), ("station_keeping", "1 Hz"), ("tour", "1 Hz
        ("tour", "DVL 1 per 5 s"), ("north_crossing", "10 Hz"), ("north_crossing", "heading +2 deg"),
        ("forced_disturbance", "1 Hz"), ("forced_disturbance", "heading +2 deg"),
        ("forced_disturbance", "DVL 1 per 5 s")]
-LOST = {  # (kind, dog): what the corrected filter loses on (bench_accuracy.py --seed 3, no PLC trace)
-    ("station_keeping", "hole 20 s"): "position",
-    ("station_keeping", "WT 3x noise"): "position and current",
-    ("station_keeping", "heading +2 deg"): "position",
-    ("station_keeping", "DVL 1 per 5 s"): "position",
-    ("tour", "10 Hz"): "position: 0.185 m against the reference KF's 0.090",
-    ("tour", "hole 20 s"): "position",
-    ("tour", "WT 3x noise"): "position and current",
-    ("north_crossing", "1 Hz"): "position: 0.228 m against dead reckoning's 0.148 (the Euler step lags a 1 s velocity)",
-    ("north_crossing", "hole 20 s"): "position against dead reckoning, which holds the crossing's speed exactly",
-    ("north_crossing", "WT 3x noise"): "current (and position)",
-    ("north_crossing", "DVL 1 per 5 s"): "position",
-    ("forced_disturbance", "10 Hz"): "position: 0.050 m against dead reckoning's 0.039",
-    ("forced_disturbance", "hole 20 s"): "position",
-    ("forced_disturbance", "WT 3x noise"): "current (and position)",
+LOST = {  # (kind, dog): what the corrected filter loses by (bench_accuracy.py --seed 3, no PLC trace)
+    ("station_keeping", "hole 20 s"): "position 0.269 m against 0.176",
+    ("station_keeping", "WT 3x noise"): "position 1.249 m against 0.551; current 0.047 m/s against the reference KF's 0.017",
+    ("station_keeping", "heading +2 deg"): "position 0.225 m against 0.197",
+    ("station_keeping", "DVL 1 per 5 s"): "position 1.201 m against 0.720",
+    ("tour", "10 Hz"): "position 0.185 m against 0.090",
+    ("tour", "hole 20 s"): "position 1.549 m against 1.421",
+    ("tour", "WT 3x noise"): "position 0.642 m against 0.237; current 0.042 m/s against the reference KF's 0.018",
+    ("north_crossing", "1 Hz"): "position 0.228 m against 0.148",
+    ("north_crossing", "hole 20 s"): "position 0.273 m against 0.057",
+    ("north_crossing", "WT 3x noise"): "position 0.473 m against 0.050; current 0.035 m/s against the reference KF's 0.021",
+    ("north_crossing", "DVL 1 per 5 s"): "position 0.329 m against 0.249",
+    ("forced_disturbance", "10 Hz"): "position 0.050 m against 0.039",
+    ("forced_disturbance", "hole 20 s"): "position 0.193 m against 0.039",
+    ("forced_disturbance", "WT 3x noise"): "position 0.134 m against 0.039",
 }
 
 

@@ -62,8 +62,8 @@ class HorizontalParams:
     # the process model: "kinetic" (6.3 with the force input and the bias states), "kinematic" (6.1 with
     # the velocity over ground a random walk, no bias; after an outage the coasting Gauss-Markov process
     # above), "auto": kinetic when the Run has tau
-    kinematic_q_v: float = 1e-3  # (m/s)^2/s: the random walk's density, 3 cm/s in a second
     model: str = "auto"
+    kinematic_q_v: float = 1e-3  # (m/s)^2/s: the random walk's density, 3 cm/s in a second
     # the current's density in the kinematic model, where nothing but water track moves it: a tidal
     # current changes by about 0.06 m/s in an hour (the kinetic model's 1e-5 lets its damping pull it)
     kinematic_q_current: float = 1e-6
@@ -203,7 +203,7 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
     declaration). ``has_tau``: the Run gives the filter its force input;
     ``resolution``: the print step of each measurement in its source, whose
     quantisation noise (step^2 / 12) is added to R; ``ping_s``: the DVL's ping
-    interval, below a few of which no reset limit falls (``lock.relative_limits``)."""
+    interval, below a few of which no reset or re-admission limit falls (``relative_lock``)."""
     horizontal = decl is HORIZONTAL
     reset_after = getattr(p, "reset_after_s", np.inf)
     if horizontal and reset_after < 0:
@@ -213,7 +213,7 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
     tau_c = getattr(p, "coast_tau_s", 60.0)
     sig = getattr(p, "coast_sigma_v", 0.0)
     kinematic = horizontal and process_model(p, has_tau) == "kinematic"
-    if kinematic:  # 6.1 with a Gauss-Markov velocity (Fossen 2011, 8.2): no force, no bias
+    if kinematic:  # 6.1 with a random-walk velocity: no force, no bias
         for s in decl.state_names:
             if s.startswith("b_"):
                 q[s], P0[s] = 0.0, 0.0

@@ -18,11 +18,11 @@ from dpreplay.estimators.ekf import (EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES
                                      options_record, outputs, vertical_filter, vertical_run)
 from dpreplay.estimators.kalman import rts_smooth
 from dpreplay.estimators.lock import SUITABLE, DEAD_RECKONING, dvl_logic, transitions
-from dpreplay.estimators.params import (EstimatorConfig, LockParams, horizontal_model, process_model, relative_lock,
-                                        step_options, vertical_model)
+from dpreplay.estimators.params import (EstimatorConfig, LockParams, horizontal_model, relative_lock, step_options,
+                                        vertical_model)
 from dpreplay.model.kinematics import body_to_level_log
 from dpreplay.model.params import VehicleModel
-from dpreplay.run import DVL_SIGNALS, ping_interval
+from dpreplay.run import DVL_REPORT, PING_READINGS, dvl_readings, ping_interval
 from dpreplay.signals import Invalid
 
 H_STATES = HORIZONTAL.columns()
@@ -59,8 +59,9 @@ class FilterInputs:
     t_unsuitable: np.ndarray  # instants the DVL logic became unsuitable between samples
     codes: pd.DataFrame
     findings: pd.DataFrame
-    ping_s: float = float("nan")  # the DVL's ping interval found in the data (``lock.ping_interval``)
+    ping_s: float = float("nan")  # the DVL's ping interval found in the data (``run.ping_interval``)
     lock: LockParams | None = None  # the lock limits that ran (``params.relative_lock``)
+    ping_final: bool = True  # the ping interval cannot change as the log grows (its readings have all come)
 
 
 def heading_rate(t: np.ndarray, psi: np.ndarray) -> np.ndarray:
@@ -96,7 +97,8 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     clean, codes, findings = checked or check_signals(df, [c for c in CHECKED if c in df.columns], cfg.checks)
     cc = lambda c: clean[c].to_numpy(float) if c in clean.columns else np.full(n, np.nan)  # noqa: E731
     lock = (col("bottom_lock") > 0.5) & np.isfinite(cc("u_bt")) & np.isfinite(cc("v_bt"))
-    ping = round(ping_interval(t, np.column_stack([col(c) for c in DVL_SIGNALS])), 1)  # 0.1 s: stable as a log grows
+    dvl = np.column_stack([col(c) for c in DVL_REPORT])
+    ping = ping_interval(t, dvl)
     lp = relative_lock(cfg.lock, ping)
     state, t_uns = dvl_logic(t, lock, lp.uptime_s, lp.max_dropout_s, lp.stutter_window_s, lp.stutter_max_drops)
 
@@ -123,7 +125,8 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     tau_z = tau[:, 2].copy() if has_tau_v else np.zeros(n)
     v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant, vp.phi_bias),
                    step_options(VERTICAL, vp, cfg, has_tau_v, resolution, ping))
-    return FilterInputs(h, v, state, t_uns, codes, findings, ping, lp)
+    return FilterInputs(h, v, state, t_uns, codes, findings, ping, lp,
+                        int(dvl_readings(dvl).sum()) > PING_READINGS)
 
 
 def force_seen(df: pd.DataFrame) -> tuple[bool, bool]:
@@ -258,6 +261,8 @@ def first_change(a: np.ndarray, old: np.ndarray, n: int) -> int | None:
     return int(d[0]) if len(d) else None
 
 
+PING_WAIT_S = 120.0  # live rows wait this long at most for the readings that fix the ping interval
+
 #: what a filter carries from one stretch to the next
 _Carry = namedtuple("_Carry", ["mem", "x", "P", "ws", "row", "o"])
 _STEPPED = ("t", "psi", "z", "zok", "u")  # the stepped inputs whose history must not change
@@ -278,7 +283,9 @@ class StackStepper:
     moves earlier stamps). Each pass compares them, and a ``whole`` pass (the last)
     checks every sample again as ``run_stack`` does: the first change is kept in
     ``diverged`` (time, input), never hidden. ``has_tau``: fixed for the run, as a
-    live stream cannot know it later."""
+    live stream cannot know it later. No row is stepped before the DVL's ping
+    interval is known (its first ``run.PING_READINGS`` readings, ``PING_WAIT_S`` at
+    most), since the lock limits follow it."""
 
     def __init__(self, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
                  has_tau: tuple[bool, bool] = (False, False)):
@@ -306,6 +313,8 @@ class StackStepper:
         self.codes = checked[1]
         self._final = int(np.searchsorted(tt, tt[-1] - settle_s(self.cfg.checks))) if len(t) else 0
         k1 = int(np.searchsorted(tt, upto_t, side="right")) if len(t) else 0
+        if not (whole or fi.ping_final) and len(t) and tt[-1] - tt[0] < PING_WAIT_S:
+            k1 = self.k  # the lock limits wait for the DVL's ping interval (``run.PING_READINGS``)
         k1 = max(k1, self.k)
         self._check(fi)
         if k1 == self.k:
