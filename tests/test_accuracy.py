@@ -172,3 +172,24 @@ def test_no_update_on_a_slow_real_dvl_skips_its_gate():
     assert d["horizontal_model"] == "kinematic"
     assert (res.innovations["gate_bt"].to_numpy() == RESET).sum() == 1  # the first, which starts the velocity
     assert d["bottom_track"]["updates"] > 150
+
+
+def test_replay_says_which_model_ran_and_the_ping_and_a_set_overrides_it(tmp_path):
+    from click.testing import CliRunner
+
+    from dpreplay.cli import main
+    from dpreplay.io.mcapio import load_run
+
+    run = tmp_path / "r.mcap"
+    assert CliRunner().invoke(main, ["ingest", os.path.join(REAL_DVL, "RDI_withBT.000"), "-o", str(run)]).exit_code == 0
+    info = CliRunner().invoke(main, ["info", str(run)])
+    assert "DVL ping interval 1.50 s" in info.output
+    r = CliRunner().invoke(main, ["replay", str(run), "-o", str(tmp_path / "a.mcap")])
+    assert r.exit_code == 0 and "model        kinematic" in r.output and "DVL ping 1.50 s" in r.output
+    assert load_run(str(tmp_path / "a.mcap")).meta["replay"]["horizontal_model"] == "kinematic"
+    r = CliRunner().invoke(main, ["replay", str(run), "-o", str(tmp_path / "b.mcap"), "--set",
+                                  'estimators.horizontal.model="kinetic"'])
+    assert r.exit_code == 0 and "model        kinetic" in r.output
+    r = CliRunner().invoke(main, ["replay", str(run), "-o", str(tmp_path / "c.mcap"), "--set",
+                                  'estimators.horizontal.model="dynamic"'])
+    assert r.exit_code == 2 and "estimators.horizontal.model" in r.output
