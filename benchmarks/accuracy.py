@@ -273,3 +273,24 @@ def cell(log: Log, dog: str, seed: int = 0, plc: bool | None = None) -> dict:
         x, pd_ = reference_kf(lg.inputs, smooth)
         out[name] = score(x[:, :2], tr, body(x[:, 2:4], psi), x[:, 4:6], np.sqrt(pd_[:, :2]))
     return out
+
+
+def ensemble_scores(kind: str, dog: str, seeds) -> dict:
+    """Pooled over the seeds' logs, without the PLC trace: position and velocity RMSE
+    of the filter (pf, vf) and the smoother (ps, vs), and the share of position
+    NEES above its 95 % bound (one realisation cannot judge the smoother or sigma
+    where the position is unobservable: the error is one random-walk draw)."""
+    acc = {k: [] for k in ("pf", "ps", "vf", "vs", "nees")}
+    for s in seeds:
+        d = degrade(simulate_log(kind, seed=s), dog, s, plc=False)
+        r = dpreplay_estimates(d, smooth=True)
+        e, sm, tr = r.estimates, r.smoothed, d.truth
+        N, E = tr["N"] - tr["N"].iloc[0], tr["E"] - tr["E"].iloc[0]
+        acc["pf"].append(np.hypot(e["N_hat"] - N, e["E_hat"] - E))
+        acc["ps"].append(np.hypot(sm["N_hat_smooth"] - N, sm["E_hat_smooth"] - E))
+        acc["vf"].append(np.hypot(e["u_s_hat"] - tr["u_s"], e["v_s_hat"] - tr["v_s"]))
+        acc["vs"].append(np.hypot(sm["u_s_hat_smooth"] - tr["u_s"], sm["v_s_hat_smooth"] - tr["v_s"]))
+        acc["nees"].append((((e["N_hat"] - N) / e["N_hat_std"]) ** 2 + ((e["E_hat"] - E) / e["E_hat_std"]) ** 2)[1:])
+    out = {k: float(np.sqrt(np.mean(np.concatenate(x) ** 2))) for k, x in acc.items() if k != "nees"}
+    out["nees_above"] = float(np.mean(np.concatenate(acc["nees"]) > chi2_95(2)))
+    return out

@@ -7,6 +7,7 @@ The cells the corrected filter does not yet win are strict xfails with the figur
 it loses by: each turns into a failure the day it is won, so the table in the
 README and docs/estimators.md must then be re-measured."""
 
+import functools
 import os
 import sys
 
@@ -29,51 +30,114 @@ def log_of(kind):
     return _LOGS[kind]
 
 
-def bars(kind, dog):
-    c = A.cell(log_of(kind), dog, SEED, plc=False)
+def bars(kind, dog, plc=False):
+    c = A.cell(log_of(kind), dog, SEED, plc=plc)
     best = min(c["dead reckoning"]["pos_rmse"], c["reference KF"]["pos_rmse"])
     return c, best
 
 
-WON = [("station_keeping", "10 Hz"), ("station_keeping", "1 Hz"), ("tour", "1 Hz"), ("tour", "heading +2 deg"),
-       ("tour", "DVL 1 per 5 s"), ("north_crossing", "10 Hz"), ("north_crossing", "heading +2 deg"),
-       ("forced_disturbance", "1 Hz"), ("forced_disturbance", "heading +2 deg"),
-       ("forced_disturbance", "DVL 1 per 5 s")]
-LOST = {  # (kind, dog): what the corrected filter loses by (bench_accuracy.py --seed 3, no PLC trace)
-    ("station_keeping", "hole 20 s"): "position 0.269 m against 0.176",
-    ("station_keeping", "WT 3x noise"): "position 1.249 m against 0.551; current 0.047 m/s against the reference KF's 0.017",
-    ("station_keeping", "heading +2 deg"): "position 0.225 m against 0.197",
-    ("station_keeping", "DVL 1 per 5 s"): "position 1.201 m against 0.720",
-    ("tour", "10 Hz"): "position 0.185 m against 0.090",
-    ("tour", "hole 20 s"): "position 1.549 m against 1.421",
-    ("tour", "WT 3x noise"): "position 0.642 m against 0.237; current 0.042 m/s against the reference KF's 0.018",
-    ("north_crossing", "1 Hz"): "position 0.228 m against 0.148",
-    ("north_crossing", "hole 20 s"): "position 0.273 m against 0.057",
-    ("north_crossing", "WT 3x noise"): "position 0.473 m against 0.050; current 0.035 m/s against the reference KF's 0.021",
-    ("north_crossing", "DVL 1 per 5 s"): "position 0.329 m against 0.249",
-    ("forced_disturbance", "10 Hz"): "position 0.050 m against 0.039",
-    ("forced_disturbance", "hole 20 s"): "position 0.193 m against 0.039",
-    ("forced_disturbance", "WT 3x noise"): "position 0.134 m against 0.039",
+DOGS = [d for d in A.DOGS if d not in ("hole 600 s", "no PLC trace")]
+KINDS = ("station_keeping", "tour", "north_crossing", "forced_disturbance")
+LOST = {  # (PLC trace, kind, dog): what the corrected filter loses by (bench_accuracy.py --seed 3)
+    # on a straight line at constant speed dead reckoning holds the last bottom track through every
+    # dropout; the filter's random-walk velocity lets the water track (60 mm/s) pull it there
+    (False, "north_crossing", "1 Hz"): "position 0.188 m against dead reckoning's 0.148",
+    (False, "north_crossing", "hole 20 s"): "position 0.219 m against dead reckoning's 0.057",
+    (False, "north_crossing", "WT 3x noise"): "position 0.091 m against dead reckoning's 0.050",
+    (False, "forced_disturbance", "10 Hz"): "position 0.064 m against dead reckoning's 0.053",
+    (True, "tour", "10 Hz"): "position 0.117 m against the reference KF's 0.090 (the kinetic model)",
+    (True, "north_crossing", "1 Hz"): "position 0.188 m against dead reckoning's 0.148",
+    (True, "north_crossing", "hole 20 s"): "position 0.227 m against dead reckoning's 0.057",
+    (True, "north_crossing", "WT 3x noise"): "position 0.064 m against dead reckoning's 0.050",
+    (True, "forced_disturbance", "hole 20 s"): "position 0.099 m against dead reckoning's 0.037",
+    (True, "forced_disturbance", "heading +2 deg"): "current 0.010 m/s against the reference KF's 0.008",
 }
+CELLS = [(plc, kind, dog) for plc in (False, True) for kind in KINDS for dog in DOGS]
+WON = [c for c in CELLS if c not in LOST]
 
 
-@pytest.mark.parametrize("kind,dog", WON)
-def test_corrected_is_no_worse_than_dead_reckoning_or_the_reference_kf(kind, dog):
-    c, best = bars(kind, dog)
-    assert c["corrected"]["model"] == "kinematic"
+@pytest.mark.parametrize("plc,kind,dog", WON)
+def test_corrected_is_no_worse_than_dead_reckoning_or_the_reference_kf(plc, kind, dog):
+    c, best = bars(kind, dog, plc)
     assert c["corrected"]["pos_rmse"] <= best + 0.01
     assert c["corrected"]["cur_rmse"] <= 1.2 * c["reference KF"]["cur_rmse"]
     assert np.isfinite(c["corrected"]["nees_above"])
 
 
-@pytest.mark.parametrize("kind,dog", list(LOST))
-def test_the_cells_still_lost_are_lost_by_what_the_table_says(kind, dog):
-    c, best = bars(kind, dog)
+@pytest.mark.parametrize("plc,kind,dog", list(LOST))
+def test_the_cells_still_lost_are_lost_by_what_the_table_says(plc, kind, dog):
+    c, best = bars(kind, dog, plc)
     won = c["corrected"]["pos_rmse"] <= best + 0.01 and c["corrected"]["cur_rmse"] <= 1.2 * c["reference KF"]["cur_rmse"]
     if not won:
-        pytest.xfail(LOST[(kind, dog)])
+        pytest.xfail(LOST[(plc, kind, dog)])
     pytest.fail(f"{kind} / {dog} is won now ({c['corrected']['pos_rmse']:.3f} m against {best:.3f}): re-measure the "
                 "table and move the cell to WON")
+
+
+def test_the_model_follows_the_force_input_and_the_ping():
+    """With the PLC trace's force the kinetic model runs, unless the DVL pings slower
+    than ``KINETIC_MAX_PING_S`` (1 Hz, one ensemble per 5 s): then the kinematic one."""
+    for dog, model in (("10 Hz", "kinetic"), ("1 Hz", "kinematic"), ("DVL 1 per 5 s", "kinematic")):
+        assert bars("tour", dog, True)[0]["corrected"]["model"] == model, dog
+    assert bars("tour", "10 Hz", False)[0]["corrected"]["model"] == "kinematic"
+
+
+ENSEMBLE = range(20, 24)  # seeds: the smoother and sigma are judged on an ensemble, not one realisation
+
+
+@functools.lru_cache(maxsize=None)
+def ensemble_scores(kind, dog):
+    v = A.ensemble_scores(kind, dog, ENSEMBLE)
+    return v["pf"], v["ps"], v["vf"], v["vs"], v["nees_above"]
+
+
+SMOOTHED = [(k, d) for k in KINDS for d in ("10 Hz", "hole 20 s", "DVL 1 per 5 s")]
+
+
+@pytest.mark.parametrize("kind,dog", SMOOTHED)
+def test_the_smoother_is_no_worse_than_the_filter_on_an_ensemble(kind, dog):
+    """The RTS pass runs on the measurements the filter judged real in hindsight,
+    without gates or resets: over an ensemble its position error is the filter's
+    or less (where the position is unobservable both end on the same error: 1 %),
+    its velocity error less."""
+    pf, ps, vf, vs, _ = ensemble_scores(kind, dog)
+    assert ps <= 1.01 * pf, (ps, pf)
+    assert vs <= vf, (vs, vf)
+
+
+#: where sigma is not yet calibrated from below (no error beyond its 95 % bound): the velocity random walk's
+#: 1e-3 (m/s)^2/s, which a tour's manoeuvres need, is wider than a vehicle holding its speed through a
+#: dropout or between slow pings moves; one density for both is the open part of issue 24
+CONSERVATIVE = {("station_keeping", "DVL 1 per 5 s"), ("tour", "10 Hz"), ("tour", "DVL 1 per 5 s"),
+                ("north_crossing", "10 Hz"), ("north_crossing", "hole 20 s"), ("north_crossing", "DVL 1 per 5 s"),
+                ("forced_disturbance", "10 Hz"), ("forced_disturbance", "hole 20 s"),
+                ("forced_disturbance", "DVL 1 per 5 s")}
+#: where sigma is overconfident: a turn inside a 20 s hole, across which the heading is interpolated
+OVERCONFIDENT = {("tour", "hole 20 s")}
+
+
+@pytest.mark.parametrize("kind,dog", SMOOTHED)
+def test_sigma_is_never_overconfident_on_an_ensemble(kind, dog):
+    """Over the ensemble at most 15 % of the position errors lie beyond sigma's 95 %
+    bound (a calibrated sigma: 5 %)."""
+    share = ensemble_scores(kind, dog)[4]
+    if (kind, dog) in OVERCONFIDENT:
+        if share > 0.15:
+            pytest.xfail(f"{share:.3f} of errors beyond the 95 % bound: the heading across the hole is not known")
+        pytest.fail(f"{kind} / {dog}: no longer overconfident ({share:.3f}): take it off OVERCONFIDENT")
+    assert share <= 0.15, share
+
+
+@pytest.mark.parametrize("kind,dog", SMOOTHED)
+def test_sigma_is_not_meaningless_on_an_ensemble(kind, dog):
+    """Over the ensemble at least 1 % of the position errors reach sigma's 95 % bound:
+    a sigma that no error ever reaches says nothing."""
+    share = ensemble_scores(kind, dog)[4]
+    if (kind, dog) in CONSERVATIVE:
+        if share < 0.01:
+            pytest.xfail(f"sigma conservative: {share:.3f} of errors beyond the 95 % bound")
+        pytest.fail(f"{kind} / {dog}: sigma calibrated now ({share:.3f}): take it off CONSERVATIVE")
+    assert share >= 0.01, share
 
 
 def test_the_force_input_chooses_the_model_and_a_setting_overrides_it():
@@ -96,8 +160,6 @@ def test_the_force_input_chooses_the_model_and_a_setting_overrides_it():
     assert res.diagnostics["horizontal_model"] == "kinematic"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 24 open: after a 20 s hole the coasting random walk (2 sigma^2 tau) "
-                   "gives sigma 24.5 m for an error of centimetres")
 def test_after_a_hole_sigma_grows_as_the_velocity_error_integrates_not_to_kilometres():
     """A 20 s hole on a vehicle in station keeping: the position sigma after it is of
     the size of the error the hole can make (the Gauss-Markov velocity integrated),
@@ -110,6 +172,29 @@ def test_after_a_hole_sigma_grows_as_the_velocity_error_integrates_not_to_kilome
     err = float(np.hypot(est["N_hat"][k] - lg.truth["N"][k], est["E_hat"][k] - lg.truth["E"][k]))
     assert 0.05 < sig < 10.0
     assert err < 3 * sig
+
+
+def test_after_a_600_s_hole_sigma_is_the_dives_own_speed_integrated():
+    """A 600 s hole in a station-keeping dive: across it the velocity is a
+    Gauss-Markov process of the RMS speed the dive showed (``ekf.speed_envelope``),
+    so sigma after it is metres, not the 80 m of a 0.3 m/s envelope, and the error
+    is inside it."""
+    from dpreplay.estimators.params import EstimatorConfig
+
+    lg = A.degrade(A.simulate_log("station_keeping", seed=SEED, duration_s=1500.0), "hole 600 s", SEED, plc=False)
+    res = A.dpreplay_estimates(lg)
+    est = res.estimates
+    t = est["t"].to_numpy()
+    k = int(np.argmax(np.diff(t) > 300)) + 1
+    assert res.diagnostics["gap_restarts"] == 1
+    sig = float(np.hypot(est["N_hat_std"][k], est["E_hat_std"][k]))
+    tr = lg.truth
+    err = float(np.hypot(est["N_hat"][k] - (tr["N"][k] - tr["N"][0]), est["E_hat"][k] - (tr["E"][k] - tr["E"][0])))
+    hp = EstimatorConfig().horizontal
+    env = max(hp.coast_sigma_min, float(np.sqrt(np.mean(0.5 * (tr["u_s"][:k] ** 2 + tr["v_s"][:k] ** 2)))))
+    expect = np.sqrt(2 * 2 * env ** 2 * hp.coast_tau_s * (t[k] - t[k - 1]))  # N and E
+    assert sig == pytest.approx(expect, rel=0.35)
+    assert 0.5 < sig < 20.0 and err < 2.5 * sig
 
 
 def test_lock_limits_are_never_shorter_than_a_few_pings():

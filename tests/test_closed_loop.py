@@ -43,7 +43,7 @@ def test_station_keeping_near_the_seabed_holds_a_0_2_m_sphere(merlin):
     assert dp.mean() > 0.95 and T.t[dp].iloc[-1] - T.t[dp].iloc[0] > 280  # minutes in DP
     err = np.sqrt((T.N - T.N_d) ** 2 + (T.E - T.E_d) ** 2 + (T.D - T.D_d) ** 2)[dp]
     assert err.max() < 0.2
-    assert err.max() == pytest.approx(0.053, rel=0.25)  # the README's figure (seed 1), pinned
+    assert err.max() == pytest.approx(0.067, rel=0.25)  # the README's figure (seed 1), pinned
     # and the setpoint is where DP locked on, not somewhere else
     assert abs(T.N_d[dp].iloc[-1] - T.N[dp].iloc[0]) < 0.1 and abs(T.E_d[dp].iloc[-1] - T.E[dp].iloc[0]) < 0.1
 

@@ -115,7 +115,7 @@ def test_horizontal_filter_agrees_with_filterpy_to_1e9(merlin):
     t, psi, z, zok, tau = _synthetic()
     cfg = EstimatorConfig()
     m = horizontal_model(merlin, "corrected")
-    o = _opts(HORIZONTAL, cfg, gate2=np.full(2, np.inf), wt_current_only=False)
+    o = _opts(HORIZONTAL, cfg, gate2=np.full(2, np.inf), wt_current_only=False, r_window=np.zeros(2), kinematic=False)
     out, _ = horizontal_filter(t, psi, z, zok, tau, m, o, True)
 
     from scipy.stats import multivariate_normal
@@ -149,6 +149,86 @@ def test_horizontal_filter_agrees_with_filterpy_to_1e9(merlin):
     assert np.max(np.abs(out.x - ref) / (1 + np.abs(ref))) < 1e-9
     assert np.allclose(out.Pd[-1], np.diag(ekf.P), rtol=1e-9, atol=1e-12)
     assert np.nansum(out.ll[1:]) == pytest.approx(nll, rel=1e-9)  # the likelihood the tuner maximises
+
+
+def test_kinematic_jacobian_matches_finite_differences():
+    """The kinematic model (``f_coast``): random walk (tau = inf) and Gauss-Markov."""
+    rng = np.random.default_rng(13)
+    for tau_c in (np.inf, 60.0):
+        for _ in range(100):
+            x = rng.normal(0, [5, 0.8, 5, 0.8, 0.4, 0.4, 0, 0])
+            psi, r = rng.uniform(0, 2 * np.pi), rng.normal(0, 0.1)
+            F = np.zeros((8, 8))
+            ekf.jac_coast(psi, r, tau_c, F)
+
+            def f(xx):
+                out = np.zeros(8)
+                ekf.f_coast(xx, psi, r, tau_c, out)
+                return out
+
+            assert np.allclose(F, _fd(f, x), rtol=1e-6, atol=1e-7)
+
+
+def test_the_kinematic_velocity_is_constant_in_the_level_frame_while_the_vehicle_turns():
+    """u_dot = r v, v_dot = -r u: a vehicle spinning at 0.2 rad/s while it drifts
+    north at 0.3 m/s keeps its velocity over ground (the body-frame velocity turns)."""
+    x = np.array([0.0, 0.3, 0.0, 0.0, 0, 0, 0, 0])
+    psi, r, h = 0.0, 0.2, 0.001
+    for _ in range(5000):  # 5 s
+        xd = np.zeros(8)
+        ekf.f_coast(x, psi + 0.5 * r * h, r, np.inf, xd)
+        x = x + h * xd
+        psi += r * h
+    vn, ve = np.cos(psi) * x[1] - np.sin(psi) * x[3], np.sin(psi) * x[1] + np.cos(psi) * x[3]
+    assert vn == pytest.approx(0.3, abs=1e-3) and ve == pytest.approx(0.0, abs=1e-3)
+    assert x[0] == pytest.approx(1.5, abs=2e-3) and x[2] == pytest.approx(0.0, abs=2e-3)
+
+
+@pytest.mark.parametrize("wt_noise", [0.1, 0.01])
+def test_the_water_tracks_noise_is_matched_from_its_innovations(merlin, wt_noise):
+    """A water track of 0.1 m/s noise where R says 0.04: after ten minutes the matched
+    R (``ekf._adapt_r``) is the noise's variance within 15 %; a water track quieter
+    than the configured R leaves R at that floor; and the current's sigma is honest
+    (its error within 3 sigma) although the first updates ran with the small R."""
+    df, _, _ = _station_keeping_log(21, wt_noise)
+    cfg = EstimatorConfig()
+    fi = prepare(df, cfg, merlin)
+    out, mem = run_filter(fi.horizontal)
+    j = HORIZONTAL.meas_index("u_wt")
+    r_cfg = fi.horizontal.opts.r[j]
+    r_used = max(mem[0]["r_hat"][j], r_cfg)
+    if wt_noise ** 2 > r_cfg:
+        assert r_used == pytest.approx(wt_noise ** 2 + 0.01 ** 2 / 12, rel=0.15)
+    else:
+        assert r_used == r_cfg
+    ic = HORIZONTAL.state_index("N_c")
+    uc_true = 0.1 * np.cos(0.4) + 0.05 * np.sin(0.4)  # the log's body current (0.1, -0.05) on the chart
+    for k in (50, 300, 3000, len(df) - 1):
+        assert abs(out.x[k, ic] - uc_true) < 3 * np.sqrt(out.Pd[k, ic]) + 1e-3, k
+        assert out.Pd[k, ic] <= fi.horizontal.opts.P0[ic] * (1 + 1e-9)  # never inflated beyond its prior
+
+
+def test_the_smoother_keeps_a_real_change_and_drops_an_outlier():
+    """``hindsight``: a run of gated measurements that ended in a re-admission was
+    real (kept for the RTS pass); an isolated rejection followed by an accepted
+    measurement like the prediction was an outlier (dropped)."""
+    from types import SimpleNamespace
+
+    from dpreplay.estimators.ekf import READMITTED
+    from dpreplay.estimators.stack import hindsight
+
+    n = 10
+    flag = np.full((n, 2), ACCEPTED, np.int8)
+    flag[2, 0] = REJECTED  # an outlier: the next one is like the prediction
+    flag[5:7, 0] = REJECTED  # a step: re-admitted at 7
+    flag[7, 0] = READMITTED
+    innov = np.zeros((n, 4))
+    innov[2, :2] = 1.5
+    innov[5:8, :2] = 0.5
+    zok = np.ones((n, 4), bool)
+    kept = hindsight(zok, SimpleNamespace(flag=flag, innov=innov), HORIZONTAL.group_rows())
+    assert not kept[2, :2].any() and kept[5:8, :2].all() and kept[:, 2:].all()
+    assert kept.sum() == zok.sum() - 2
 
 
 def test_linear_special_case_equals_a_linear_kalman_filter(merlin):
@@ -272,8 +352,9 @@ def test_covariances_stay_symmetric_positive_definite_and_bounded_through_a_long
 
 def test_no_jump_when_bottom_track_returns_after_an_outage(merlin):
     """After 60 s of dead reckoning the returning bottom track disagrees with the
-    estimate by 0.4 m/s: the filter resets the velocity and moves the position by no
-    more than the velocity allows over one step."""
+    estimate by 0.4 m/s: the outage has widened the velocity's variance, so the
+    measurement passes its gate (no forced reset), the velocity takes it and the
+    position moves by no more than the velocity allows over one step."""
     n = 1200
     t = np.arange(n) * 0.1
     u_true = np.where(t < 30, 0.2, 0.6)  # the vehicle speeds up while the DVL is out
@@ -289,7 +370,7 @@ def test_no_jump_when_bottom_track_returns_after_an_outage(merlin):
     assert (step <= (vel + 0.5) * 0.1 + 1.0).all()
     assert step[k - 1] < 0.1  # the return moved the position by a few centimetres, not by 0.4 m/s x 60 s
     assert out.x[k, 1] == pytest.approx(0.6, abs=0.01)  # the velocity took the measurement
-    assert mem[0]["n_reset"][0] == 1
+    assert out.flag[k, 0] == ACCEPTED and mem[0]["n_reset"][0] == 0 and mem[0]["n_rejected"][0] == 0
 
 
 def test_a_long_hole_restarts_velocity_current_and_bias(merlin):
@@ -377,8 +458,9 @@ def _dead_reckoning(df):
 
 @pytest.mark.parametrize("noise,bias", [(0.15, 0.0), (0.04, 0.3), (0.3, -0.2)])
 def test_a_mis_specified_water_track_cannot_make_the_filter_worse_than_bottom_track(merlin, noise, bias):
-    """Water track four to eight times noisier than R says, or biased: the gate
-    counts what it rejects, and the position stays within dead reckoning's error."""
+    """Water track four to eight times noisier than R says, or biased: its R is
+    matched to the innovations (``ekf._adapt_r``), the gate counts what it still
+    rejects, and the position stays within dead reckoning's error."""
     df, N, E = _station_keeping_log(3, noise, bias)
     cfg = EstimatorConfig()
     fi = prepare(df, cfg, merlin)
@@ -387,9 +469,9 @@ def test_a_mis_specified_water_track_cannot_make_the_filter_worse_than_bottom_tr
     Nd, Ed = _dead_reckoning(df)
     e_dr = np.sqrt(np.mean((Nd - N) ** 2 + (Ed - E) ** 2))
     assert e_f <= 1.05 * e_dr + 1e-3, (e_f, e_dr)
-    if noise > 0.1:
-        rej = (out.flag[:, 1] == REJECTED).sum()
-        assert rej > 0 and mem[0]["n_rejected"][1] == rej
+    assert mem[0]["n_rejected"][1] == (out.flag[:, 1] == REJECTED).sum()
+    wt = HORIZONTAL.meas_index("u_wt")
+    assert mem[0]["r_hat"][wt] > 0.8 * noise ** 2  # the matched R holds the noise the log has
 
 
 def test_a_bottom_track_outlier_is_rejected_and_a_real_step_readmitted(merlin):

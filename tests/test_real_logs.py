@@ -58,8 +58,11 @@ def test_position_follows_bottom_track_in_every_locked_segment(replayed, name):
 
 @pytest.mark.parametrize("name", REAL)
 def test_no_position_jumps_and_finite_bounded_estimates(replayed, name):
-    """No step where the position moves more than (|v_hat| + 0.5 m/s) dt + 1 m; the
-    position sigma grows like a random walk of the coasting velocity, never to km."""
+    """No step where the position moves more than (|v_hat| + 0.5 m/s) dt + 1 m, plus
+    half the position's own sigma (a velocity known only from a noisy water track,
+    corrected, moves the position it has integrated: a correction inside the
+    filter's own uncertainty, not a jump); the position sigma grows like a random
+    walk of the coasting velocity, never to km."""
     out = replayed[name]
     e = out.streams["estimates"]
     t = e.t.to_numpy()
@@ -68,10 +71,14 @@ def test_no_position_jumps_and_finite_bounded_estimates(replayed, name):
     if len(t) > 1:
         step = np.hypot(np.diff(N), np.diff(E))
         v = np.hypot(e.u_s_hat.to_numpy(), e.v_s_hat.to_numpy())[1:]
-        assert (step <= (v + 0.5) * np.diff(t) + 1.0).all()
+        sig = np.hypot(e.N_hat_std.to_numpy(), e.E_hat_std.to_numpy())
+        allowed = (v + 0.5) * np.diff(t) + 1.0 + 0.5 * np.maximum(sig[1:], sig[:-1])
+        assert (step <= allowed).all(), (name, t[1:][step > allowed], step[step > allowed])
     cfg = replay_settings()[0].horizontal
     span = t[-1] - t[0] if len(t) > 1 else 0.0
-    bound = np.sqrt(2 * cfg.coast_sigma_v ** 2 * cfg.coast_tau_s * span) + 50.0
+    # the coasting sigma is the dive's RMS speed over ground (ekf.speed_envelope), 0.3 m/s before any
+    sig = max(cfg.coast_sigma_v, float(np.sqrt(np.nanmean(0.5 * (e.u_s_hat ** 2 + e.v_s_hat ** 2)))))
+    bound = np.sqrt(2 * sig ** 2 * cfg.coast_tau_s * span) + 50.0
     assert np.nanmax(e.N_hat_std) < bound, (name, np.nanmax(e.N_hat_std), bound)
 
 

@@ -53,12 +53,12 @@ def test_tour_returns_to_its_start_point(tmp_path_factory, merlin):
     err = np.hypot(m.N_hat - m.N, m.E_hat - m.E).to_numpy()
     t = m.t.to_numpy()
     before, after = err[np.searchsorted(t, 199.0)], err[np.searchsorted(t, 221.0)]
-    # the 20 s outage (200-220 s) at up to 0.5 m/s is dead-reckoned with the model; when bottom
-    # track returns the filter resets the velocity and may not move the position (no jumps):
-    # the error the outage left stays, and nothing after it adds to it
-    assert before < 0.05 and after < 0.40  # measured: 0.34 m (0.4 % of the 90 m of track)
-    assert err[-1] < after + 0.05 and err.max() < 0.45
-    assert err[-1] == pytest.approx(0.34, rel=0.25)  # the README's figure (seed 1), pinned
+    # the 20 s outage (200-220 s) at up to 0.5 m/s is carried by the model and the water track; when
+    # bottom track returns it passes its gate and the position takes no jump: the error the outage
+    # left stays, and nothing after it adds to it
+    assert before < 0.05 and after < 0.30  # measured: 0.21 m (0.2 % of the 104 m of track)
+    assert err[-1] < after + 0.05 and err.max() < 0.35
+    assert err[-1] == pytest.approx(0.21, rel=0.25)  # the README's figure (seed 1), pinned
     assert np.sqrt(np.mean((m.u_s_hat - m.u_s) ** 2)) < 0.01
     # the smoother is at least as good as the filter over the run
     s = pd.merge_asof(out.streams["smoothed"], truth, on="t")

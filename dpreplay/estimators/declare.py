@@ -35,6 +35,9 @@ class Group:
     nis_name: str  # column suffix of the NIS stream (nis_<nis_name>)
     decorrelate: tuple = ()  # states cut loose from the others at that reset (no jump through old correlations)
     releases: tuple = ()  # states set back to their initial variance at that reset (the filter sets their value)
+    # accepted updates over which the measurement noise is matched to the innovations (0: R as
+    # configured); the configured R is the floor (``ekf._adapt_r``)
+    r_window: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -159,7 +162,8 @@ HORIZONTAL = FilterDecl(
         # outliers, and a change that persists for a quarter of a second (and two pings) is a real one
         # (a tether pull, a grip): the accuracy table of docs/estimators.md
         Group("bottom_track", ("u_bt", "v_bt"), ("u_s", "v_s"), 10.0, 0.25, "bt", ("N", "E"), ("b_X", "b_Y")),
-        Group("water_track", ("u_wt", "v_wt"), ("N_c", "E_c"), 5.0, 60.0, "wt"),
+        # water track's noise depends on the layer, the scatterers and the vehicle's own wake: matched
+        Group("water_track", ("u_wt", "v_wt"), ("N_c", "E_c"), 5.0, 60.0, "wt", r_window=100.0),
     ),
     inputs=("psi", "tau_X", "tau_Y"),
     fit_groups=(
@@ -186,7 +190,7 @@ VERTICAL = FilterDecl(
     measurements=(("depth", "m"), ("altitude", "m")),
     groups=(
         Group("depth", ("depth",), ("D",), 10.0, 1.0, "depth", (), ("D_dot", "b_Z")),
-        Group("altitude", ("altitude",), ("A",), 5.0, 5.0, "altitude"),
+        Group("altitude", ("altitude",), ("A",), 5.0, 5.0, "altitude", r_window=100.0),  # seabed roughness
     ),
     inputs=("tau_Z",),
     fit_groups=(

@@ -24,18 +24,21 @@ updates with the measurement groups of the declaration, each behind a
 chi-square gate. The same steps run the log loops of ``replay``, the closed-loop
 simulator and ``live``. What happens on real logs (docs/estimators.md):
 
+- without the force input (``kinematic``) the velocity over ground is a random
+  walk constant in the level frame (6.1 and the kinematics of 6.3), no bias;
 - a hole longer than ``gap_s``: velocity, current and bias restart; the
   position is carried with a random-walk growth of its variance;
-- no velocity over ground for ``coast_after_s``: the velocity becomes a
-  Gauss-Markov process (correlation time tau, standard deviation sigma) and the
-  position a random walk of density 2 sigma^2 tau, cut loose from the rest;
-- bottom track back after an outage of more than ``reset_after_s``: soft reset
-  (velocity from the measurement, position decorrelated), so the position never
-  jumps through correlations built up while it was gone;
+- no velocity over ground (neither bottom nor water track) for
+  ``coast_after_s``: the velocity becomes a Gauss-Markov process (correlation
+  time tau, standard deviation sigma: the RMS speed the dive has shown so far,
+  never below ``coast_sigma_min``) and the position a random walk of density
+  2 sigma^2 tau, cut loose from the rest;
+- a group with ``r_window`` has its R matched to its innovations (``_adapt_r``);
 - a group rejected by its gate for ``readmit_s`` without a break is re-admitted
   with a reset of its states (a real jump is not ignored forever);
-- water track updates only the current while bottom track is valid (Schmidt's
-  consider filter), so a bad water track cannot spoil the position."""
+- optional, off by default (docs/estimators.md): a soft reset when bottom track
+  returns after ``reset_after_s``; water track updating only the current while
+  bottom track is valid (``wt_current_only``, a consider update)."""
 
 from __future__ import annotations
 
@@ -51,6 +54,8 @@ from dpreplay.model.kinematics import to_level, to_ned, wrap_pi
 
 NX_H, NZ_H, NX_V, NZ_V = HORIZONTAL.nx, HORIZONTAL.nz, VERTICAL.nx, VERTICAL.nz
 NG = 2  # measurement groups per filter
+NZ_MAX = max(NZ_H, NZ_V)
+R_PRIOR = 3  # the configured R's weight in the matched one, in updates
 LOG_2PI = np.log(2.0 * np.pi)
 
 # per-group outcome of a step (the ``flag`` output)
@@ -67,8 +72,10 @@ MEMORY = np.dtype([
     ("seen", "u1", (NG,)), ("rej_since", "f8", (NG,)),
     ("n_accepted", "i8", (NG,)), ("n_rejected", "i8", (NG,)), ("n_readmitted", "i8", (NG,)), ("n_reset", "i8", (NG,)),
     ("n_skipped", "i8"), ("n_gaps", "i8"), ("coast_s", "f8"),
+    ("v2_int", "f8"), ("v2_t", "f8"),  # the squared speed over ground (per axis) integrated over time, and that time
     ("debt", "f8", (2,)),  # N, E the rejected bottom track would have moved the vehicle (paid if it was real)
     ("rej_mean", "f8", (2,)), ("rej_n", "i8"),  # the mean rejected innovation of the present run
+    ("r_hat", "f8", (NZ_MAX,)), ("r_n", "i8", (NZ_MAX,)), ("r_max", "f8", (NZ_MAX,)),  # matched R (``_adapt_r``)
 ], align=True)
 
 def _workspace_dtype(nx, nz):
@@ -95,9 +102,9 @@ def _options_dtype(nx, nz):
     """``params.StepOptions`` as the record the kernels take (``options_record``)."""
     f, u = "f8", "u1"
     return np.dtype([("q", f, (nx,)), ("r", f, (nz,)), ("P0", f, (nx,)), ("gate2", f, (NG,)), ("readmit_s", f, (NG,)),
-                     ("groups", "i8", (NG, 2)), ("resets", u, (NG, nx)), ("h_max", f), ("gap_s", f), ("taylor", "?"),
-                     ("reset_after_s", f), ("coast_after_s", f), ("coast_tau_s", f), ("coast_q_v", f),
-                     ("coast_q_pos", f), ("kinematic", "?"), ("wt_current_only", "?"), ("vel_group", "i8"), ("cur_group", "i8"),
+                     ("r_window", f, (NG,)), ("groups", "i8", (NG, 2)), ("resets", u, (NG, nx)), ("h_max", f), ("gap_s", f), ("taylor", "?"),
+                     ("reset_after_s", f), ("coast_after_s", f), ("coast_tau_s", f), ("coast_sigma_v", f),
+                     ("coast_sigma_min", f), ("kinematic", "?"), ("wt_current_only", "?"), ("vel_group", "i8"), ("cur_group", "i8"),
                      ("decorrelate", u, (NG, nx)), ("releases", u, (NG, nx)), ("kept", u, (nx,))], align=True)
 
 
@@ -245,19 +252,22 @@ def jac_horizontal(x, psi, r, m, F):
 
 
 @njit(**KERNEL)
-def f_coast(x, psi, tau_c, out):
-    """Coasting (no velocity over ground for long): 6.1 for the position, the
-    velocity a first-order Gauss-Markov process u_dot = -u / tau (Fossen 2011, 8.2)."""
+def f_coast(x, psi, r, tau_c, out):
+    """The kinematic model: 6.1 for the position; the velocity over ground constant
+    in the level frame, seen from the turning body-seabed frame (u_dot = r v,
+    v_dot = -r u, the kinematics of 6.3 without force), and decaying as a
+    first-order Gauss-Markov process -u / tau (Fossen 2011, 8.2; tau = inf: the
+    random walk of the kinematic model)."""
     c, s = np.cos(psi), np.sin(psi)
     for i in range(8):
         out[i] = 0.0
     out[0], out[2] = to_ned(c, s, x[1], x[3])
-    out[1] = -x[1] / tau_c
-    out[3] = -x[3] / tau_c
+    out[1] = -x[1] / tau_c + r * x[3]
+    out[3] = -x[3] / tau_c - r * x[1]
 
 
 @njit(**KERNEL)
-def jac_coast(psi, tau_c, F):
+def jac_coast(psi, r, tau_c, F):
     c, s = np.cos(psi), np.sin(psi)
     for i in range(8):
         for j in range(8):
@@ -266,6 +276,8 @@ def jac_coast(psi, tau_c, F):
     F[2, 1], F[2, 3] = s, c
     F[1, 1] = -1.0 / tau_c
     F[3, 3] = -1.0 / tau_c
+    F[1, 3] = r
+    F[3, 1] = -r
 
 
 @njit(**KERNEL)
@@ -430,6 +442,53 @@ def _write_innovation(row, g, ws, m, nis):
 
 
 @njit(**KERNEL)
+def r_used(o, rec, g, j):
+    """R of measurement row j (group g): the matched value when matching is on and
+    larger than the configured one (the configured R is the instrument's floor)."""
+    if o.r_window[g] > 0.0 and rec.r_n[j] > 0 and rec.r_hat[j] > o.r[j]:
+        return rec.r_hat[j]
+    return o.r[j]
+
+
+@njit(**KERNEL)
+def _adapt_r(o, rec, g, ws, m, P):
+    """Innovation-based adaptive estimation of R (Mehra 1970; Mohamed & Schwarz 1999,
+    eq. 25): R_hat = mean of nu^2 - H P- H^T over the window, the configured R
+    counting as ``R_PRIOR`` updates at the start, then an exponential window.
+    Only accepted predictions count (a gated or reset sample says nothing of the
+    noise). While the first window fills, the states only this group observes
+    (its reset states) took too much information from it whenever R_hat rises
+    above the largest R used so far: their covariance grows by that ratio, never
+    beyond its initial value (without this the configured R of the first
+    updates bakes in a P far too small)."""
+    if not o.r_window[g] > 0.0:
+        return
+    f = 1.0
+    for a in range(m):
+        j = ws.rows[a]
+        if rec.r_n[j] == 0:
+            rec.r_hat[j] = o.r[j]
+            rec.r_max[j] = o.r[j]
+        e = ws.y[a] * ws.y[a] - (ws.S[a, a] - ws.rr[a])  # nu^2 - H P- H^T
+        rec.r_n[j] += 1
+        w = 1.0 / min(float(rec.r_n[j] + R_PRIOR), o.r_window[g])
+        rec.r_hat[j] += w * (e - rec.r_hat[j])
+        r = r_used(o, rec, g, j)
+        if rec.r_n[j] <= o.r_window[g] and r > rec.r_max[j]:  # while the first window fills
+            f = max(f, r / rec.r_max[j])
+            rec.r_max[j] = r
+    if f > 1.0:
+        n = P.shape[0]
+        for i in range(n):
+            if o.resets[g, i] and P[i, i] > 0.0:
+                fi = min(f, max(o.P0[i] / P[i, i], 1.0))
+                sf = np.sqrt(fi)
+                for k in range(n):
+                    P[i, k] *= sf
+                    P[k, i] *= sf
+
+
+@njit(**KERNEL)
 def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store):
     """Gate and apply the measurement rows of group g. Returns (flag, log-likelihood
     term 0.5 (log det S + NIS + m log 2 pi); NaN when not a genuine prediction)."""
@@ -450,7 +509,7 @@ def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store):
                     s += hv * x[i]
             ws.hn[m] = c
             ws.y[m] = z[j] - s
-            ws.rr[m] = o.r[j]
+            ws.rr[m] = r_used(o, rec, g, j)
             m += 1
     if m == 0:
         return NONE, np.nan
@@ -497,6 +556,8 @@ def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store):
             rec.n_readmitted[g] += 1
         elif rec.seen[g]:  # a reset, not the first measurement ever
             rec.n_reset[g] += 1
+    else:
+        _adapt_r(o, rec, g, ws, m, P)
     rec.rej_since[g] = np.nan
     rec.seen[g] = 1
     rec.n_accepted[g] += 1
@@ -580,10 +641,20 @@ def _set_identity(A, kept):
 
 
 @njit(**KERNEL)
-def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast):
+def speed_envelope(rec, o):
+    """sigma^2 of the coasting Gauss-Markov velocity, per axis: the mean squared
+    speed over ground of the time the velocity was known (a vehicle that held
+    station does not coast off at 0.3 m/s; an AUV at 1.5 m/s does not coast at
+    0.3), ``coast_sigma_v``^2 before any, never below ``coast_sigma_min``^2."""
+    s2 = rec.v2_int / rec.v2_t if rec.v2_t > 0.0 else o.coast_sigma_v * o.coast_sigma_v
+    return max(s2, o.coast_sigma_min * o.coast_sigma_min)
+
+
+@njit(**KERNEL)
+def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast, sig2):
     """Propagate 6.1.1 over h seconds in sub-steps of at most h_max (eq. 5.5-5.7),
     the heading linear from psi0 to psi0 + dpsi through them; coasting: the
-    velocity Gauss-Markov, the position a decorrelated random walk."""
+    velocity Gauss-Markov of variance sig2, the position a decorrelated random walk."""
     nx = x.shape[0]
     if store:
         _set_identity(ws.Phit, None)
@@ -593,19 +664,19 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
     for j in range(nsub):
         psi = psi0 + (j + 0.5) / nsub * dpsi
         if o.kinematic and not coast:  # no force input: 6.1 and a random-walk velocity over ground (q_v in q)
-            jac_coast(psi, np.inf, ws.F)
-            f_coast(x, psi, np.inf, ws.xd)
+            jac_coast(psi, r, np.inf, ws.F)
+            f_coast(x, psi, r, np.inf, ws.xd)
             _euler_substep(x, P, ws.F, hs, o.q, o.taylor, ws, store)
         elif coast:
-            jac_coast(psi, o.coast_tau_s, ws.F)
-            f_coast(x, psi, o.coast_tau_s, ws.xd)
+            jac_coast(psi, r, o.coast_tau_s, ws.F)
+            f_coast(x, psi, r, o.coast_tau_s, ws.xd)
             for i in range(nx):
                 ws.qc[i] = o.q[i]
-            ws.qc[1] += o.coast_q_v  # Gauss-Markov driving noise 2 sigma^2 / tau
-            ws.qc[3] += o.coast_q_v
+            ws.qc[1] += 2.0 * sig2 / o.coast_tau_s  # Gauss-Markov driving noise 2 sigma^2 / tau
+            ws.qc[3] += 2.0 * sig2 / o.coast_tau_s
             _euler_substep(x, P, ws.F, hs, ws.qc, o.taylor, ws, store)
-            P[0, 0] += o.coast_q_pos * hs
-            P[2, 2] += o.coast_q_pos * hs
+            P[0, 0] += 2.0 * sig2 * o.coast_tau_s * hs  # its integral: a random walk of density 2 sigma^2 tau
+            P[2, 2] += 2.0 * sig2 * o.coast_tau_s * hs
             _decorrelate(P, o.kept)
         else:
             jac_horizontal(x, psi, r, m, ws.F)
@@ -642,8 +713,9 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
             x[0] += dN * dist
             x[2] += dE * dist
             _restart(x, P, o, h)
-            P[0, 0] += o.coast_q_pos * h
-            P[2, 2] += o.coast_q_pos * h
+            sig2 = speed_envelope(rec, o)
+            P[0, 0] += 2.0 * sig2 * o.coast_tau_s * h
+            P[2, 2] += 2.0 * sig2 * o.coast_tau_s * h
             _decorrelate(P, o.kept)
             rec.n_gaps += 1
             ev |= EV_GAP
@@ -651,7 +723,11 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
                 _set_identity(ws.Phit, o.kept)  # across a gap only the kept states carry over
         elif h > 0.0:
             coast = rec.t_prev - rec.t_vel >= o.coast_after_s and rec.t_prev > rec.t_vel
-            horizontal_predict(x, P, rec.psi_prev, dpsi, tau_x, tau_y, h, m, o, ws, store, coast)
+            horizontal_predict(x, P, rec.psi_prev, dpsi, tau_x, tau_y, h, m, o, ws, store, coast,
+                               speed_envelope(rec, o))
+            if not coast:  # the velocity is known: the speed envelope
+                rec.v2_int += 0.5 * (x[1] * x[1] + x[3] * x[3]) * h
+                rec.v2_t += h
             if coast:
                 ev |= EV_COAST
                 rec.coast_s += h
@@ -709,7 +785,9 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
         if o.wt_current_only:  # bottom track is valid: water track may only move the current
             for i in range(nx):
                 ws.kmask[i] = o.resets[wt, i]
-    fw, ll2 = _update_group(x, P, z, zok, o, wt, ws, rec, t, row, not rec.seen[wt], store)
+    fw, ll2 = _update_group(x, P, z, zok, o, wt, ws, rec, t, row, False, store)
+    if fw == ACCEPTED or fw == READMITTED:  # water track + current is a velocity over ground too: no coasting
+        rec.t_vel = t
     row.flag[bt] = fb
     row.flag[wt] = fw
     row.event = ev

@@ -8,7 +8,7 @@ on the sample rate or the sub-step (DESIGN.md, "Time, not samples").
 ``as-flown`` holds the sea-trial weights of thesis 6.1.2 and 6.1.4 (discrete,
 per 0.1 s PLC cycle with Gamma = h E, Table 5: the density is h Q) with the
 current measurement and the control input switched off (ch. 9), Euler's
-discretisation, and none of dpreplay's safeguards (gates, resets, coasting),
+discretisation, and none of dpreplay's safeguards (gates, resets, coasting, matched R),
 which the PLC did not have; ``corrected`` holds dpreplay's defaults
 (docs/thesis-deviations.md, docs/estimators.md)."""
 
@@ -49,19 +49,29 @@ class HorizontalParams:
     P0: dict = field(default_factory=lambda: _named(HORIZONTAL, "P0", (0.0, 0.01, 0.0, 0.01, 0.04, 0.04, 1e6, 1e6)))
     gate_sigma: dict = field(default_factory=lambda: _per_group(HORIZONTAL, "gate_sigma"))
     readmit_s: dict = field(default_factory=lambda: _per_group(HORIZONTAL, "readmit_s"))
+    r_window: dict = field(default_factory=lambda: _per_group(HORIZONTAL, "r_window"))
     use_tau: bool = True  # take tau_X, tau_Y from the Run when it has them
     q_bias_no_tau: float = 1e6  # N^2/s on b_X, b_Y when the Run has no tau: the bias is then the whole thrust
     use_water_track: bool = True
-    water_track_current_only: bool = True  # while bottom track is valid, water track updates only the current
-    reset_after_s: float = -1.0  # bottom track back after a longer outage: soft reset (< 0: lock.max_dropout_s)
-    coast_after_s: float = 30.0  # no velocity over ground this long: velocity becomes a Gauss-Markov process
-    # (without tau in the Run the model cannot carry the velocity: coasting starts after reset_after_s)
+    # true: while bottom track is valid, water track updates only the current (a consider update); false
+    # (default): the plain Kalman update, water track informing the velocity as well, with its matched R
+    water_track_current_only: bool = False
+    # bottom track back after a longer outage: soft reset, no gate (< 0: lock.max_dropout_s; default never:
+    # the outage has grown the velocity's variance, so the gate already widens; docs/estimators.md)
+    reset_after_s: float = np.inf
+    # neither bottom nor water track this long: the velocity becomes a Gauss-Markov process (without tau
+    # in the Run the kinetic model cannot carry the velocity: coasting starts after reset_after_s)
+    coast_after_s: float = 30.0
     coast_tau_s: float = 60.0  # its correlation time
-    coast_sigma_v: float = 0.3  # m/s, its standard deviation (the vehicle's speed envelope near the seabed)
+    # m/s, its standard deviation: the dive's RMS speed over ground so far (``ekf.speed_envelope``); this
+    # value before any velocity is known, and never below coast_sigma_min
+    coast_sigma_v: float = 0.3
+    coast_sigma_min: float = 0.02
     discretization: str = "taylor"
     # the process model: "kinetic" (6.3 with the force input and the bias states), "kinematic" (6.1 with
-    # the velocity over ground a random walk, no bias; after an outage the coasting Gauss-Markov process
-    # above), "auto": kinetic when the Run has tau
+    # the velocity over ground a random walk in the level frame, no bias; after a long outage the coasting
+    # Gauss-Markov process above), "auto": kinetic when the Run has tau and the DVL pings at least every
+    # KINETIC_MAX_PING_S, else kinematic
     model: str = "auto"
     kinematic_q_v: float = 1e-3  # (m/s)^2/s: the random walk's density, 3 cm/s in a second
     # the current's density in the kinematic model, where nothing but water track moves it: a tidal
@@ -78,6 +88,7 @@ class VerticalParams:
     P0: dict = field(default_factory=lambda: _named(VERTICAL, "P0", (0.01, 0.01, 100.0, 1e6)))
     gate_sigma: dict = field(default_factory=lambda: _per_group(VERTICAL, "gate_sigma"))
     readmit_s: dict = field(default_factory=lambda: _per_group(VERTICAL, "readmit_s"))
+    r_window: dict = field(default_factory=lambda: _per_group(VERTICAL, "r_window"))
     use_tau: bool = True
     q_bias_no_tau: float = 1e6  # N^2/s on b_Z when the Run has no tau_Z
     discretization: str = "taylor"
@@ -136,12 +147,14 @@ AS_FLOWN = EstimatorConfig(
         q=_named(HORIZONTAL, "q", _discrete_to_density((0.001, 1e-6, 0.001, 1e-6, 0.0, 0.0, 100.0, 100.0))),
         r=_named(HORIZONTAL, "r", (0.01, 0.01, 0.0, 0.0)),
         P0=_named(HORIZONTAL, "P0", (0.0, 0.01, 0.0, 0.01, 0.0, 0.0, 1e6, 1e6)),
-        gate_sigma={g.name: 0.0 for g in HORIZONTAL.groups}, use_tau=False, use_water_track=False,
+        gate_sigma={g.name: 0.0 for g in HORIZONTAL.groups}, r_window={g.name: 0.0 for g in HORIZONTAL.groups},
+        use_tau=False, use_water_track=False,
         water_track_current_only=False, reset_after_s=np.inf, coast_after_s=np.inf, discretization="euler",
         q_bias_no_tau=0.0, model="kinetic"),
     vertical=VerticalParams(q=_named(VERTICAL, "q", _discrete_to_density((0.001, 1e-6, 0.001, 1.5))),
                             r=_named(VERTICAL, "r", (0.01, 1.5)), P0=_named(VERTICAL, "P0", (0.01, 0.01, 100.0, 1e6)),
-                            gate_sigma={g.name: 0.0 for g in VERTICAL.groups}, use_tau=False, discretization="euler",
+                            gate_sigma={g.name: 0.0 for g in VERTICAL.groups},
+                            r_window={g.name: 0.0 for g in VERTICAL.groups}, use_tau=False, discretization="euler",
                             q_bias_no_tau=0.0),
     gap_s=np.inf,
 )
@@ -160,8 +173,8 @@ HModel = namedtuple("HModel", ["m_u", "m_v", "m_in", "X_u", "X_uu", "X_uu_neg", 
 VModel = namedtuple("VModel", ["m_w", "m_in", "Z_w", "Z_ww", "Z_ww_neg", "phi_bias"])
 #: what a filter step needs besides the model (one per filter, built by ``step_options``)
 StepOptions = namedtuple("StepOptions", [
-    "q", "r", "P0", "gate2", "readmit_s", "groups", "resets", "h_max", "gap_s", "taylor",
-    "reset_after_s", "coast_after_s", "coast_tau_s", "coast_q_v", "coast_q_pos", "kinematic", "wt_current_only",
+    "q", "r", "P0", "gate2", "readmit_s", "r_window", "groups", "resets", "h_max", "gap_s", "taylor",
+    "reset_after_s", "coast_after_s", "coast_tau_s", "coast_sigma_v", "coast_sigma_min", "kinematic", "wt_current_only",
     "vel_group", "cur_group", "decorrelate", "releases", "kept"])
 
 
@@ -186,14 +199,20 @@ def _f(x) -> float:
 
 
 MODELS = ("auto", "kinetic", "kinematic")
+#: the slowest DVL the kinetic model of 6.3 predicts across: between slower pings a force the PLC did not
+#: command (a tether pull) integrates into a velocity error the plain kinematic model does not make
+#: (docs/estimators.md, "The process model follows what the log carries")
+KINETIC_MAX_PING_S = 0.5
 
 
-def process_model(p, has_tau: bool) -> str:
+def process_model(p, has_tau: bool, ping_s: float = 0.0) -> str:
     """The horizontal process model that runs: ``p.model``, or for "auto" the kinetic
-    model of 6.3 when the filter gets its force input, else the kinematic one."""
+    model of 6.3 when the filter gets its force input and the DVL's ping interval
+    (0 or NaN: unknown, as in simulation) is at most ``KINETIC_MAX_PING_S``, else
+    the kinematic one."""
     model = getattr(p, "model", "kinetic")
     if model == "auto":
-        return "kinetic" if has_tau else "kinematic"
+        return "kinetic" if has_tau and not ping_s > KINETIC_MAX_PING_S else "kinematic"
     return model
 
 
@@ -212,7 +231,7 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
     coast_after = _f(getattr(p, "coast_after_s", np.inf))
     tau_c = getattr(p, "coast_tau_s", 60.0)
     sig = getattr(p, "coast_sigma_v", 0.0)
-    kinematic = horizontal and process_model(p, has_tau) == "kinematic"
+    kinematic = horizontal and process_model(p, has_tau, ping_s) == "kinematic"
     if kinematic:  # 6.1 with a random-walk velocity: no force, no bias
         for s in decl.state_names:
             if s.startswith("b_"):
@@ -234,11 +253,11 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
         q=decl.pack(q, "q"), r=decl.pack(r, "r"), P0=decl.pack(P0, "P0"),
         gate2=decl.gate_thresholds(p.gate_sigma),
         readmit_s=np.array([max(_f(p.readmit_s[g]), READMIT_PINGS * ping_s if ping_s > 0 else 0.0) for g in names]),
+        r_window=np.array([_f(getattr(p, "r_window", {}).get(g, 0.0)) for g in names]),
         groups=decl.group_rows(), resets=decl.reset_mask(),
         h_max=float(cfg.h_max), gap_s=_f(cfg.gap_s), taylor=p.discretization == "taylor",
         reset_after_s=_f(reset_after), coast_after_s=coast_after,
-        coast_tau_s=float(tau_c), coast_q_v=2.0 * sig * sig / tau_c,  # Gauss-Markov: sigma^2 = q tau / 2
-        coast_q_pos=2.0 * sig * sig * tau_c,  # its integral: a random walk of density 2 sigma^2 tau
+        coast_tau_s=float(tau_c), coast_sigma_v=float(sig), coast_sigma_min=float(getattr(p, "coast_sigma_min", 0.0)),
         kinematic=kinematic,
         wt_current_only=bool(getattr(p, "water_track_current_only", False)),
         vel_group=names.index("bottom_track") if "bottom_track" in names else -1,

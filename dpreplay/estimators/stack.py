@@ -13,7 +13,8 @@ import pandas as pd
 from dpreplay.estimators import diagnostics as dg
 from dpreplay.estimators.checks import ANGLES, check_signals, reach, settle_s, unwrap_finite
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
-from dpreplay.estimators.ekf import (EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES, NX_H, NX_V, NZ_H, NZ_V,
+from dpreplay.estimators.ekf import (ACCEPTED, EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES, NONE, NX_H, NX_V, NZ_H,
+                                     NZ_V, READMITTED, REJECTED,
                                      horizontal_filter, horizontal_run, new_memory, new_state_h, new_state_v,
                                      options_record, outputs, vertical_filter, vertical_run)
 from dpreplay.estimators.kalman import rts_smooth
@@ -143,6 +144,47 @@ def run_filter(args: FilterArgs, store: bool = False):
     return vertical_filter(args.t, args.z, args.zok, args.u, args.model, o, store)
 
 
+def hindsight(zok: np.ndarray, out, groups: np.ndarray) -> np.ndarray:
+    """The measurements the filter judged real once it had seen what followed:
+    every one it used, and a run of gated ones only where it ended in a
+    re-admission or in an accepted measurement nearer the run's mean innovation
+    than the prediction (the rejected ones were a real change, ``ekf._like_rejected``);
+    an isolated rejection that the next measurement contradicts is an outlier."""
+    zok = zok.copy()
+    for g, (first, cnt) in enumerate(groups):
+        fl = out.flag[:, g]
+        rows = slice(first, first + cnt)
+        k, n = 0, len(fl)
+        while k < n:
+            if fl[k] != REJECTED:
+                k += 1
+                continue
+            a = k
+            while k < n and fl[k] in (REJECTED, NONE):
+                k += 1
+            run = np.flatnonzero(fl[a:k] == REJECTED) + a
+            real = False
+            if k < n and fl[k] == READMITTED:
+                real = True
+            elif k < n and fl[k] == ACCEPTED:
+                y = np.nan_to_num(out.innov[k, rows])
+                mu = np.nanmean(out.innov[run, rows], axis=0)
+                real = float(np.sum((y - mu) ** 2)) < float(np.sum(y ** 2))
+            if not real:
+                zok[run, rows] = False
+    return zok
+
+
+def smoother_args(args: FilterArgs, out) -> FilterArgs:
+    """The filter run the RTS pass smooths: the filter's inputs with its outliers
+    removed in hindsight (``hindsight``) and no gate, reset or re-admission, so
+    the forward pass is one linear-Gaussian chain the backward pass can invert
+    (a reset or a jump the model does not know of would be smeared backwards)."""
+    o = args.opts
+    zok = hindsight(args.zok, out, o.groups)
+    return args._replace(zok=zok, opts=o._replace(gate2=np.full_like(o.gate2, np.inf), reset_after_s=np.inf))
+
+
 def _filter_events(t, out, decl, name) -> list:
     rows = []
     ev = out.event
@@ -173,11 +215,12 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
     # the two filters are independent: run them side by side (compiled, GIL released)
     with ThreadPoolExecutor(max_workers=2) as pool:
         fh = pool.submit(run_filter, fi.horizontal, False)
-        ov, mv = run_filter(fi.vertical, store)
+        ov, mv = run_filter(fi.vertical, False)
         oh, mh = fh.result()
-        if store:  # the smoother may redistribute an outage's error backwards: its pass keeps the
-            # correlations the filter's soft reset cuts (the filter itself must not jump)
-            sh, _ = run_filter(fi.horizontal._replace(opts=fi.horizontal.opts._replace(reset_after_s=np.inf)), True)
+        if store:  # the smoother's forward pass: the measurements the filter judged real in hindsight
+            fs = pool.submit(run_filter, smoother_args(fi.horizontal, oh), True)
+            sv, _ = run_filter(smoother_args(fi.vertical, ov), True)
+            sh, _ = fs.result()
 
     state = fi.state
     est, inn, lock_df = estimate_table(t, oh, ov), innovation_table(t, oh, ov), lock_table(t, state)
@@ -186,7 +229,7 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
     smoothed = None
     if store:
         sm = {"t": t}
-        for names, o in ((H_STATES, sh), (V_STATES, ov)):
+        for names, o in ((H_STATES, sh), (V_STATES, sv)):
             xs, ss = rts_smooth(o.x, o.Pf, o.xp, o.Pp, o.Phi)
             for i, nm in enumerate(names):
                 sm[f"{nm}_smooth"] = xs[:, i]
@@ -201,6 +244,8 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
             sensors[grp.name] = dg.measurement_summary(
                 t, {m: o.innov[:, r] for m, r in zip(grp.measurements, rows)}, o.nis[:, g], dof, o.flag[:, g],
                 gate_sigma=float(getattr(cfg, decl.name).gate_sigma[grp.name]))
+            sensors[grp.name]["r"] = r_summary(fi.horizontal.opts if decl is HORIZONTAL else fi.vertical.opts,
+                                               mem[0], g, grp, rows)
     finite = bool(np.isfinite(oh.x).all() and np.isfinite(ov.x).all())
     diag = {**sensors,
             "dvl": dg.lock_summary(t, state, fi.lock.max_dropout_s),
@@ -221,6 +266,18 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
                for r in fi.findings.itertuples()]
     events += _filter_events(t, oh, HORIZONTAL, "horizontal") + _filter_events(t, ov, VERTICAL, "vertical")
     return StackResult(est, inn, lock_df, checks_df, fi.findings, smoothed, diag, events)
+
+
+def r_summary(opts, rec, g, grp, rows) -> dict:
+    """Per measurement: the configured R, the matched one the filter ended with
+    (None when matching is off or nothing was counted) and the updates counted."""
+    out = {}
+    for m, j in zip(grp.measurements, rows):
+        n = int(rec["r_n"][j])
+        on = opts.r_window[g] > 0 and n > 0
+        out[m] = {"configured": float(opts.r[j]), "matched": float(max(rec["r_hat"][j], opts.r[j])) if on else None,
+                  "updates": n}
+    return out
 
 
 def estimate_table(t: np.ndarray, oh, ov) -> pd.DataFrame:

@@ -253,7 +253,11 @@ def _apply(cfg, hfit, vfit, no_tau: dict):
 
 
 def _ungated(args):
-    return args._replace(opts=args.opts._replace(gate2=np.full(len(args.opts.gate2), np.inf)))
+    """The filter the likelihood fit runs: no gate, and R as given (the fit is what
+    sets R: matching it to the innovations on top would make the likelihood flat
+    below the matched value)."""
+    o = args.opts
+    return args._replace(opts=o._replace(gate2=np.full(len(o.gate2), np.inf), r_window=np.zeros(len(o.r_window))))
 
 
 def _nis_summary(prepared: list) -> dict:
