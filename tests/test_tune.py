@@ -140,6 +140,39 @@ def test_ekf_fit_with_truth_and_a_holdout(tmp_path_factory, merlin):
     assert s["holdout"]["nll_per_update_after"] < s["holdout"]["nll_per_update_before"]
 
 
+def _log_only(tmp_path_factory, scenario, seed, duration):
+    """The simulated TOGSNAV log alone (no PLC trace, as a DVL/INS log arrives)."""
+    from dpreplay.config import load_rig
+    from dpreplay.ingest import ingest_files
+
+    _, _, paths = simulated(tmp_path_factory, scenario, seed=seed, duration=duration)
+    return ingest_files([paths["log"]], load_rig(None))
+
+
+def test_ekf_fit_converges_without_a_plc_trace_and_improves_a_held_out_log(tmp_path_factory, merlin):
+    """Two logs without the PLC trace (the kinematic model runs): the likelihood fit
+    converges, writes the kinematic model's own densities (not the bias it does not
+    have), leaves the filter consistent, and scores better on a third log it did
+    not see (a drift test of another seed: the drift log pulls the velocity
+    density down to 4e-5 (m/s)^2/s, which a held-out tour's manoeuvres exceed;
+    fitted on two tours the density is 8e-5 and a third tour improves, but the
+    vertical filter's q_depth stays unidentified there)."""
+    cfg, model = merlin
+    runs = [_log_only(tmp_path_factory, "tour", 2, 240.0), _log_only(tmp_path_factory, "drift", 4, 240.0)]
+    held = _log_only(tmp_path_factory, "drift", 6, 240.0)
+    r = tune("ekf", runs, [], cfg, ControlConfig(), model, holdout=[held])
+    assert r.converged, r.warnings
+    h = r.fragment["estimators"]["horizontal"]
+    assert "kinematic_q_v" in h and "kinematic_q_current" in h and "q_bias_no_tau" not in h
+    assert "q_bias" not in r.summary["horizontal"]["params"]
+    assert h["kinematic_q_v"] != cfg.horizontal.kinematic_q_v  # fitted, not the default passed through
+    for g in ("bottom_track", "water_track"):
+        a = r.summary["nis_after"][g]
+        assert 0.8 < a["nis_mean"] / a["dof"] < 1.25, g
+    s = r.summary["holdout"]
+    assert s["nll_per_update_after"] < s["nll_per_update_before"]
+
+
 def test_ekf_fit_is_deterministic_whatever_the_thread_count(tmp_path_factory, merlin, monkeypatch):
     import dpreplay.tune.ekf as ekf
 

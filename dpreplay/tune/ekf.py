@@ -90,9 +90,13 @@ def curvature(fun, theta, h: float = 0.25, pool=None) -> tuple[np.ndarray, float
 
 
 def active_groups(decl, runs_args) -> list:
-    """Fit groups of measurements that some Run has (the others are exactly flat)."""
+    """Fit groups of measurements that some Run has (the others are exactly flat),
+    and not the bias density where every Run ran the kinematic model (it has no bias)."""
     seen = np.any(np.vstack([a.zok.any(axis=0) for a in runs_args]), axis=0)
-    return [g for g in decl.fit_groups if g.kind == "q" or any(seen[decl.meas_index(m)] for m in g.members)]
+    no_bias = all(getattr(a.opts, "kinematic", False) for a in runs_args)
+    return [g for g in decl.fit_groups
+            if (g.kind == "q" and not (no_bias and all(m.startswith("b_") for m in g.members)))
+            or (g.kind == "r" and any(seen[decl.meas_index(m)] for m in g.members))]
 
 
 def excerpts(args, share: float = COARSE_SHARE, chunks: int = COARSE_CHUNKS) -> list:
@@ -232,8 +236,14 @@ def not_converged(fits: dict, nis_after: dict) -> list[str]:
     return why
 
 
-def _apply(cfg, hfit, vfit, no_tau: dict):
-    """The estimator config with the fitted values (names from the declarations)."""
+#: the kinematic model's own densities (``params.step_options`` puts them in place of q)
+KINEMATIC_Q = {"u_s": "kinematic_q_v", "v_s": "kinematic_q_v", "N_c": "kinematic_q_current", "E_c": "kinematic_q_current"}
+
+
+def _apply(cfg, hfit, vfit, no_tau: dict, kinematic: bool = False):
+    """The estimator config with the fitted values (names from the declarations);
+    ``kinematic``: the horizontal filter ran the kinematic model, whose velocity and
+    current densities are its own settings, and which has no bias to fit."""
     parts = {}
     for name, fit in (("horizontal", hfit), ("vertical", vfit)):
         p = getattr(cfg, name)
@@ -244,6 +254,10 @@ def _apply(cfg, hfit, vfit, no_tau: dict):
             for m in g.members:
                 if g.kind == "r":
                     r[m] = v
+                elif name == "horizontal" and kinematic and m in KINEMATIC_Q:
+                    kw[KINEMATIC_Q[m]] = v
+                elif name == "horizontal" and kinematic and m.startswith("b_"):
+                    continue
                 elif m.startswith("b_") and no_tau.get(name):
                     kw["q_bias_no_tau"] = v  # a Run without tau: the bias density that applies then
                 else:
@@ -349,7 +363,8 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
         no_tau[which] = not np.any([np.any(a.u != 0) for a in args])
         tf = _truth_objective(args, truths, quants, which)[0] if truths else None
         fits[which] = fit_filter(args, quants, tf, progress, staged)
-    fitted = _apply(cfg, fits["horizontal"], fits["vertical"], no_tau)
+    kinematic = all(a.opts.kinematic for a in args_of["horizontal"])
+    fitted = _apply(cfg, fits["horizontal"], fits["vertical"], no_tau, kinematic)
     for which, fit in fits.items():
         for name, p in fit["params"].items():
             if p["bound_only"]:
@@ -390,7 +405,9 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
     for which in ("horizontal", "vertical"):
         p = getattr(fitted, which)
         part = {"q": dict(p.q), "r": dict(p.r)}
-        if no_tau[which]:
+        if which == "horizontal" and kinematic:  # the densities the kinematic model runs with
+            part.update(kinematic_q_v=p.kinematic_q_v, kinematic_q_current=p.kinematic_q_current)
+        elif no_tau[which]:
             part["q_bias_no_tau"] = p.q_bias_no_tau
         frag["estimators"][which] = part
     why = not_converged(fits, summary["nis_after"])
