@@ -208,6 +208,29 @@ def test_damping_recovered_from_a_simulated_identification_log(tmp_path, merlin)
     assert d["quadratic_negative"][1] == pytest.approx(1.1 * 2525, rel=0.05)
 
 
+def test_damping_recovered_from_a_simulated_tour_of_another_plant(tmp_path, merlin):
+    """A tour (turns, speed changes, a current) flown by a plant with 15 % more surge
+    and 20 % more sway damping than the model: the log fit, with the rigid-body
+    Coriolis force of the turns taken out of the accelerations, finds both axes
+    within 5 % (without it sway came out 13 % high on this seed, 53 % low on the
+    next). On seed 2 the reverse directions are excited only below 0.16 m/s through
+    the water, where the estimated current's error dominates u_r^2: sway is still
+    29 % low there (issue 24)."""
+    from dpreplay.io.mcapio import load_run
+    from dpreplay.sim.io import write_simulation
+    from dpreplay.sim.scenarios import SCENARIOS
+
+    cfg, model = merlin
+    scale = np.array([1.15, 1.2, 1, 1, 1, 1])
+    plant = replace(model, D_q=model.D_q * scale, D_q_neg=model.D_q_neg * scale)
+    paths = write_simulation(SCENARIOS["tour"], str(tmp_path / "tour.log"), seed=1, duration_s=None, rate_hz=10.0,
+                             latitude_deg=58.5, spec_name="ikm1", run_out=str(tmp_path / "tour.mcap"), plant=plant)
+    r = tune("damping", [load_run(paths["run"])], [], cfg, ControlConfig(), model)
+    d = r.fragment["vehicle"]["damping"]
+    assert d["quadratic"][0] == pytest.approx(plant.D_q[0], rel=0.05)
+    assert d["quadratic"][1] == pytest.approx(plant.D_q[1], rel=0.05)
+
+
 def test_damping_from_a_log_that_does_not_excite_says_so(tmp_path_factory, merlin):
     cfg, model = merlin
     run, _, _ = simulated(tmp_path_factory, "drift", seed=3)

@@ -62,20 +62,26 @@ def fit_tow_tank(df: pd.DataFrame, linear: bool = False) -> FitResult:
 
 
 def fit_log_dynamics(table: pd.DataFrame, model, min_points: int = 200, fit_gain: bool = False) -> FitResult:
-    """From a replayed Run (rows with t, tau_X, tau_Y, u_r, v_r, u_dot, v_dot):
-    per axis the regression of 3.14 with M known,
+    """From a replayed Run (rows with t, tau_X, tau_Y, u_r, v_r, u_dot, v_dot and,
+    when known, r_v, r_u): per axis the regression of 3.14 with M and m known,
 
-        M_ii nu_dot = k tau - d+ |u_r| u_r [u_r > 0] - d- |u_r| u_r [u_r < 0] - c,
+        M_ii nu_dot - C_i = k tau - d+ |u_r| u_r [u_r > 0] - d- |u_r| u_r [u_r < 0] - c,
+
+    C_i the rigid-body Coriolis force (m r v in surge, -m r u in sway: a turning
+    vehicle's sway acceleration is mostly r u, which left in the residual made the
+    tour's sway damping 20-50 % off),
 
     giving the quadratic damping per direction and a constant force c (tether,
     bias); the thrust gain k (1 = the thruster map is right) only with
     ``fit_gain``. A direction the log does not excite is reported and left out."""
     fits, damping, warnings, gains = {}, {}, [], {}
-    for axis, (tau, ur, acc) in enumerate((("tau_X", "u_r", "u_dot"), ("tau_Y", "v_r", "v_dot"))):
+    for axis, (tau, ur, acc, cor, sign_c) in enumerate((("tau_X", "u_r", "u_dot", "r_v", 1.0),
+                                                        ("tau_Y", "v_r", "v_dot", "r_u", -1.0))):
         name = "surge" if axis == 0 else "sway"
         F = table[tau].to_numpy(float)
         u = table[ur].to_numpy(float)
-        y = model.M[axis, axis] * table[acc].to_numpy(float)
+        c_rb = sign_c * model.m * table[cor].to_numpy(float) if cor in table else 0.0  # m r v, -m r u (3.14)
+        y = model.M[axis, axis] * table[acc].to_numpy(float) - c_rb
         ok = np.isfinite(F) & np.isfinite(u) & np.isfinite(y)
         F, u, y = F[ok], u[ok], y[ok]
         cols, names, used = [], [], {}

@@ -29,8 +29,10 @@ def truth_on(df: pd.DataFrame, truth: pd.DataFrame, name: str = "--truth") -> di
 def dynamics_table(run, cfg, model, window_s: float = 1.0) -> pd.DataFrame:
     """Rows for ``fit_log_dynamics``: over windows of ``window_s`` the mean force
     tau_X, tau_Y, the mean relative velocity (the smoothed velocity minus the
-    smoothed current) and the acceleration as the velocity change of the raw
-    bottom track across the window, all in the body-seabed frame.
+    smoothed current), the acceleration as the velocity change of the raw
+    bottom track across the window, and the mean r v and r u (the rigid-body
+    Coriolis force of a turning vehicle, m r v and -m r u), all in the
+    body-seabed frame.
 
     Why a window and the raw DVL: a smoothed estimate would carry the model's own
     damping into the fit, and a one-step difference correlates with the force the
@@ -69,7 +71,9 @@ def dynamics_table(run, cfg, model, window_s: float = 1.0) -> pd.DataFrame:
             out_[:-m] = (cs[m:-1] - cs[:-m - 1]) / m if m > 1 else x[:-1]
         return out_
 
-    tab = pd.DataFrame({"t": t, "u_r": mean(ur), "v_r": mean(vr), "u_dot": diff(col("u_bt", us)), "v_dot": diff(col("v_bt", vs))})
+    r = np.gradient(psi, t) if len(t) > 1 else np.zeros(len(t))  # psi_dot (eq. 3.9)
+    tab = pd.DataFrame({"t": t, "u_r": mean(ur), "v_r": mean(vr), "u_dot": diff(col("u_bt", us)), "v_dot": diff(col("v_bt", vs)),
+                        "r_v": mean(r * vs), "r_u": mean(r * us)})  # the rigid-body Coriolis terms m r v, m r u
     for a in ("tau_X", "tau_Y"):
         tab[a] = mean(inp[a].to_numpy(float)) if a in inp else np.nan
     return tab
