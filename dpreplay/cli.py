@@ -16,6 +16,7 @@ from dpreplay import __version__
 from dpreplay.bounds import Bound
 from dpreplay.errors import DpreplayError
 from dpreplay.text import figure as _fmt
+from dpreplay.tune import MAX_EVALUATIONS
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
@@ -447,8 +448,10 @@ def info(run, as_json):
         if st.get("dvl_ping_s"):
             click.echo(f"  DVL ping interval {st['dvl_ping_s']:.2f} s (median over the first readings; the lock "
                        "limits are never shorter than a few of it)")
-        sig = ", ".join(f"{k} {100 * v['valid_share']:.0f}%" for k, v in st["signals"].items())
-        click.echo(f"  signals (valid share): {sig}")
+        sig = ", ".join(f"{k} {100 * v['valid_share']:.0f}%" + (f" ({100 * v['frozen_share']:.0f}% frozen)"
+                                                                  if v.get("frozen_share") else "")
+                        for k, v in st["signals"].items())
+        click.echo(f"  signals (valid share; frozen is not valid): {sig}")
 
 
 @main.command(context_settings=CONTEXT)
@@ -998,7 +1001,8 @@ def capability(output, failed, directions, configs, sets, as_json):
 @click.option("--set", "sets", multiple=True, help="Override a starting value.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="Model variant of the filters being tuned.")
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the simulations (--target controller).")
-@click.option("--max-evaluations", "max_evaluations", type=click.IntRange(4, 10000), default=40, show_default=True,
+@click.option("--max-evaluations", "max_evaluations", type=click.IntRange(4, 10000), default=MAX_EVALUATIONS,
+              show_default=True,
               help="Closed-loop evaluations the controller search may use (about 0.3 s each).")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False), help="Write a fit report (self-contained HTML).")
 @click.option("--scheduler", help="--target damping on many Runs: spread the per-Run work over Dask (local: a "

@@ -116,6 +116,9 @@ def stream_stats(df: pd.DataFrame, time_source: str | None = None) -> dict:
         "signals": {c: {"valid_share": float(df[c].notna().mean()) if df[c].dtype != bool else 1.0}
                     for c in df.columns if c != "t"},
     }
+    for c, share in frozen_shares(df).items():  # frozen is not valid: the filters do not use it either
+        st["signals"][c]["frozen_share"] = share
+        st["signals"][c]["valid_share"] = max(st["signals"][c]["valid_share"] - share, 0.0)
     if "bottom_lock" in df and len(df):
         st["bottom_lock"] = lock_stats(t, df["bottom_lock"].to_numpy(dtype=bool))
     dvl = [c for c in DVL_REPORT if c in df.columns]
@@ -123,6 +126,20 @@ def stream_stats(df: pd.DataFrame, time_source: str | None = None) -> dict:
         ping = ping_interval(t, df[dvl].to_numpy(float))
         st["dvl_ping_s"] = ping if np.isfinite(ping) else None
     return st
+
+
+def frozen_shares(df: pd.DataFrame) -> dict:
+    """Per signal the checks freeze-test (``checks.FROZEN_SIGNALS``): the share of
+    samples the estimators' checks call frozen (hung at one value while the
+    sensor unit shows no life)."""
+    from dpreplay.estimators.checks import FROZEN_SIGNALS, CheckParams, frozen, unit_alive
+
+    if len(df) < 2:
+        return {}
+    t = np.maximum.accumulate(df["t"].to_numpy(float))
+    fs = CheckParams().frozen_s
+    return {c: float(frozen(t, df[c].to_numpy(float), fs, unit_alive(df, c)).mean())
+            for c in FROZEN_SIGNALS if c in df.columns and df[c].dtype != bool}
 
 
 DVL_SIGNALS = ("u_bt", "v_bt", "u_wt", "v_wt", "altitude")  # what one DVL ensemble gives (its ping)

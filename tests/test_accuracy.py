@@ -240,6 +240,23 @@ def test_a_frozen_heading_is_not_used_to_put_a_velocity_on_the_chart():
     assert (gate[frozen] == 0).all()  # no bottom-track update while the heading is frozen
 
 
+def test_info_does_not_call_a_frozen_signal_valid():
+    """The AHRS hangs for 60 s of a 300 s log: ``info``'s valid share of psi leaves
+    out what the checks call frozen (50 s: the first 10 s of the run went to the
+    filters before anyone could tell), and says how much that was."""
+    from dpreplay.run import stream_stats
+
+    df = log_of("tour").inputs.copy()
+    df = df[df["t"] < 300].reset_index(drop=True)
+    hung = (df["t"] >= 150) & (df["t"] < 210)
+    for c in ("psi", "phi", "theta", "p", "q", "r", "acc_x", "acc_y", "acc_z"):
+        if c in df.columns:
+            df.loc[hung, c] = df.loc[hung, c].iloc[0]
+    st = stream_stats(df)["signals"]["psi"]
+    assert st["frozen_share"] == pytest.approx(50.0 / 300.0, abs=0.01)
+    assert st["valid_share"] == pytest.approx(df["psi"].notna().mean() - st["frozen_share"], abs=1e-9)
+
+
 def test_no_update_on_a_slow_real_dvl_skips_its_gate():
     """NE051400.PD0 pings every ~3.5 s: no bottom-track update is a forced soft reset
     (116 of 163 were before), and the lock is approved most of the time."""

@@ -4,6 +4,10 @@ from dataclasses import dataclass, field
 
 from dpreplay.text import figure as _fmt
 
+#: closed-loop evaluations the controller search may use by default: enough for Nelder-Mead to converge
+#: from the defaults (73 on the corrected model, 25 s on 2 cores; 40 stopped short)
+MAX_EVALUATIONS = 200
+
 
 @dataclass
 class FitResult:

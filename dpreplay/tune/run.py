@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 
 from dpreplay.errors import InputError, UsageError
-from dpreplay.tune import FitResult
+from dpreplay.tune import MAX_EVALUATIONS, FitResult
 
 
 def thruster_table(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -35,7 +35,7 @@ def dynamics_of(run, cfg, model) -> pd.DataFrame:
 
 
 def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, holdout=None, seed: int = 0,
-         max_evaluations: int = 40, progress=None, client=None) -> FitResult:
+         max_evaluations: int = MAX_EVALUATIONS, progress=None, client=None) -> FitResult:
     """``progress(what)``: called once per evaluation of an objective (a pass of the
     filters, a closed-loop simulation), from any thread. ``client``: a Dask client
     the per-Run work of a joint damping fit is spread over (``runs`` may then be
