@@ -926,7 +926,8 @@ def _print_diagnostics(d: dict) -> None:
             "nis_outside_share", "%", 100)
         mo, mu = LIMITS["nis_mean_over"], LIMITS["nis_mean_under"]
         click.echo(f"    {'mean NIS / dof':22s} {_fmt(m.get('nis_mean_per_dof'), '.2f'):>9s}  "
-                   f"{m.get('nis_mean_level', 'n/a'):4s}  (pass {1 / mu[0]:g}-{mo[0]:g}, warn {1 / mu[1]:g}-{mo[1]:g})")
+                   f"{m.get('nis_mean_level', 'n/a'):4s}  (pass {1 / mu[0]:g}-{mo[0]:g}, warn {1 / mu[1]:g}-{mo[1]:g}; "
+                   "below: warn, conservative)")
         row("longest gap", f"{_fmt(m['longest_gap_s'], '.1f')} s", m.get("longest_gap_level", "n/a"), "longest_gap_s", " s")
         for n, w in m["whiteness"].items():
             row(f"whiteness {n}", f"{_fmt(w.get('whiteness_outside_share'), '.0f', 100)}%", w["whiteness_level"],

@@ -222,6 +222,23 @@ def test_a_hole_in_the_log_is_unsuitable_time():
     assert d["suitable_share"] == pytest.approx(1 - d["unsuitable_share"], abs=1e-9)
 
 
+def test_a_conservative_filter_warns_an_overconfident_one_fails():
+    """The mean NIS per dof 100 times too small (a moored instrument's quantised
+    depth that never moves) is a warning; 100 times too large is a fail; the
+    real files' verdicts differ accordingly (ND072023.PD0 only warns)."""
+    from dpreplay.estimators.diagnostics import nis_summary
+
+    rng = np.random.default_rng(7)
+    chi = rng.chisquare(1, 500)
+    assert nis_summary(chi * 0.01, 1)["nis_mean_level"] == "warn"
+    assert nis_summary(chi * 100.0, 1)["nis_mean_level"] == "fail"
+    assert nis_summary(chi, 1)["nis_mean_level"] == "pass"
+    sys.path.insert(0, os.path.dirname(A.__file__))
+    import real_files
+
+    assert real_files.replay_file("ND072023.PD0")["verdict"] == "warn"
+
+
 def test_a_frozen_heading_is_not_used_to_put_a_velocity_on_the_chart():
     """A heading hung at one value for a minute: once the checks call it frozen the
     bottom track is not integrated with it (the position only coasts), and the

@@ -22,7 +22,8 @@ from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED, UNSUITABLE
 LIMITS = {
     "nis_outside_share": (0.10, 0.25, "share of NIS above the chi-square 95% quantile (consistent: 0.05)"),
     "nis_mean_over": (1.5, 3.0, "mean NIS per dof above 1: the filter is overconfident (consistent: 1)"),
-    "nis_mean_under": (2.0, 10.0, "1 / (mean NIS per dof) above 1: the filter is conservative (safe, not optimal)"),
+    "nis_mean_under": (2.0, 10.0, "1 / (mean NIS per dof) above 1: the filter is conservative (safe, not optimal: "
+                                  "at most a warning, never a fail)"),
     "whiteness_outside_share": (0.20, 0.50, "share of lags 1..20 outside +-1.96/sqrt(n) (white: 0.05)"),
     "gate_rejected_share": (0.01, 0.10, "share of measurements the gate rejected"),
     "longest_gap_s": (5.0, 30.0, "longest time without an update"),
@@ -73,7 +74,10 @@ def nis_summary(nis: np.ndarray, dof: int) -> dict:
     lo, hi = chi2_isf(np.array([0.975, 0.025]), dof * n) / n  # 95% band of the mean of a consistent filter
     mean = float(v.mean())
     per = mean / dof
+    # overconfident is unsafe (a fail); conservative is only not optimal, e.g. R of a quantised signal that
+    # does not move (a moored instrument's depth: every innovation 0), so it warns at worst
     lv = level("nis_mean_over", per) if per >= 1 else level("nis_mean_under", 1.0 / per if per > 0 else np.inf)
+    lv = "warn" if per < 1 and lv == "fail" else lv
     return {
         "measurements": int(n), "dof": dof, "chi2_95": upper,
         "nis_outside_share": share, "nis_outside_level": level("nis_outside_share", share),
