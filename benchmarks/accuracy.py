@@ -14,6 +14,7 @@ are applied to the ingested table, which the filter sees as it would see a log.
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 from dataclasses import dataclass, replace
@@ -157,7 +158,8 @@ REF_Q_V, REF_Q_C, REF_R_BT, REF_R_WT = 1e-3, 1e-6, 0.005 ** 2, 0.05 ** 2
 def reference_kf(df: pd.DataFrame, smooth: bool = False):
     """The 6-state linear KF x = [N, E, v_N, v_E, N_c, E_c] in filterpy: velocity and
     current random walks, bottom track R^T v and water track R^T (v - c) with the
-    logged heading; with ``smooth`` filterpy's RTS. Returns (x (n, 6), P diag (n, 6))."""
+    logged heading; with ``smooth`` filterpy's RTS. Returns (x (n, 6), P diag (n, 6)),
+    with ``smooth`` the filter's and the smoother's: ((x, P), (xs, Ps))."""
     from filterpy.kalman import KalmanFilter
 
     t = df["t"].to_numpy(float)
@@ -202,11 +204,12 @@ def reference_kf(df: pd.DataFrame, smooth: bool = False):
             kf.dim_z = H.shape[0]
             kf.update(np.concatenate(zz), R=np.diag(rr), H=H)
         xs[k], Ps[k], Fs[k], Qs[k] = kf.x, kf.P, F, Q
-    if smooth:
-        Fn = np.concatenate([Fs[1:], np.eye(6)[None]])
-        Qn = np.concatenate([Qs[1:], np.zeros((1, 6, 6))])
-        xs, Ps, _, _ = kf.rts_smoother(xs, Ps, Fs=Fn, Qs=Qn)
-    return xs, np.einsum("kii->ki", Ps)
+    if not smooth:
+        return xs, np.einsum("kii->ki", Ps)
+    Fn = np.concatenate([Fs[1:], np.eye(6)[None]])
+    Qn = np.concatenate([Qs[1:], np.zeros((1, 6, 6))])
+    xr, Pr, _, _ = kf.rts_smoother(xs, Ps, Fs=Fn, Qs=Qn)
+    return (xs, np.einsum("kii->ki", Ps)), (xr, np.einsum("kii->ki", Pr))
 
 
 # ------------------------------------------------------------------ scoring
@@ -269,10 +272,15 @@ def cell(log: Log, dog: str, seed: int = 0, plc: bool | None = None) -> dict:
     af = dpreplay_estimates(lg, "as-flown").estimates
     out["as flown"] = score(af[["N_hat", "E_hat"]].to_numpy(), tr, af[["u_s_hat", "v_s_hat"]].to_numpy())
     out["dead reckoning"] = score(dead_reckoning(lg.inputs), tr)
-    for name, smooth in (("reference KF", False), ("reference RTS", True)):
-        x, pd_ = reference_kf(lg.inputs, smooth)
+    for name, (x, pd_) in zip(("reference KF", "reference RTS"), reference_kf(lg.inputs, smooth=True)):
         out[name] = score(x[:, :2], tr, body(x[:, 2:4], psi), x[:, 4:6], np.sqrt(pd_[:, :2]))
     return out
+
+
+@functools.lru_cache(maxsize=32)
+def _seed_log(kind: str, seed: int) -> Log:
+    """``simulate_log``, once per (kind, seed): an ensemble degrades each log several ways."""
+    return simulate_log(kind, seed=seed)
 
 
 def ensemble_scores(kind: str, dog: str, seeds) -> dict:
@@ -282,7 +290,7 @@ def ensemble_scores(kind: str, dog: str, seeds) -> dict:
     where the position is unobservable: the error is one random-walk draw)."""
     acc = {k: [] for k in ("pf", "ps", "vf", "vs", "nees")}
     for s in seeds:
-        d = degrade(simulate_log(kind, seed=s), dog, s, plc=False)
+        d = degrade(_seed_log(kind, s), dog, s, plc=False)
         r = dpreplay_estimates(d, smooth=True)
         e, sm, tr = r.estimates, r.smoothed, d.truth
         N, E = tr["N"] - tr["N"].iloc[0], tr["E"] - tr["E"].iloc[0]

@@ -177,7 +177,7 @@ def test_ekf_fit_is_deterministic_whatever_the_thread_count(tmp_path_factory, me
     import dpreplay.tune.ekf as ekf
 
     cfg, model = merlin
-    run, truth, _ = simulated(tmp_path_factory, "tour", seed=1)
+    run, truth, _ = simulated(tmp_path_factory, "tour", seed=1, duration=180)  # long enough to turn, short to fit
     out = []
     for threads in (1, 2):
         monkeypatch.setattr(ekf, "THREADS", threads)
