@@ -22,7 +22,6 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REAL_DVL = os.path.join(ROOT, "datasets", "real-dvl")
-FIGURES = ("nis_outside_level", "nis_mean_level", "longest_gap_level", "gate_rejected_level")
 
 
 def off_track(nav, e) -> tuple:
@@ -46,15 +45,10 @@ def off_track(nav, e) -> tuple:
 
 
 def why(d: dict) -> str:
-    """The figures that failed, as group.figure."""
-    out = []
-    for g in ("bottom_track", "water_track", "depth", "altitude"):
-        x = d.get(g) or {}
-        out += [f"{g}.{f.removesuffix('_level')}" for f in FIGURES if x.get(f) == "fail"]
-        out += [f"{g}.whiteness({m})" for m, w in (x.get("whiteness") or {}).items() if w.get("whiteness_level") == "fail"]
-    dv = d.get("dvl") or {}
-    out += [f"dvl.{f.removesuffix('_level')}" for f in ("dead_reckoning_level", "unsuitable_level") if dv.get(f) == "fail"]
-    return ", ".join(out) or "-"
+    """The figures that failed (``diagnostics.figure_levels``)."""
+    from dpreplay.estimators.diagnostics import figure_levels
+
+    return ", ".join(name for name, lv in figure_levels(d) if lv == "fail") or "-"
 
 
 def replay_file(name: str) -> dict:

@@ -189,17 +189,24 @@ def worst(levels) -> str:
 SENSORS = ("bottom_track", "water_track", "depth", "altitude")
 
 
-def overall(diag: dict) -> str:
-    """The worst level of the figures of every sensor that was measured."""
-    levels = []
+def figure_levels(diag: dict) -> list:
+    """(name, level) of every figure the verdict is made of: per measured sensor
+    its NIS, gap, gate and whiteness figures, and the DVL logic's shares
+    (``bottom_track.longest_gap``, ``altitude.whiteness(altitude)``, ...)."""
+    out = []
     for k in SENSORS:
         d = diag.get(k) or {}
-        levels += [d.get("nis_outside_level", "n/a"), d.get("nis_mean_level", "n/a"), d.get("longest_gap_level", "n/a"),
-                   d.get("gate_rejected_level", "n/a")]
-        levels += [w.get("whiteness_level", "n/a") for w in d.get("whiteness", {}).values()]
+        out += [(f"{k}.{f.removesuffix('_level')}", d.get(f, "n/a"))
+                for f in ("nis_outside_level", "nis_mean_level", "longest_gap_level", "gate_rejected_level")]
+        out += [(f"{k}.whiteness({m})", w.get("whiteness_level", "n/a")) for m, w in d.get("whiteness", {}).items()]
     dv = diag.get("dvl", {})
-    levels += [dv.get("dead_reckoning_level", "n/a"), dv.get("unsuitable_level", "n/a")]
-    return worst(levels)
+    out += [(f"dvl.{f.removesuffix('_level')}", dv.get(f, "n/a")) for f in ("dead_reckoning_level", "unsuitable_level")]
+    return out
+
+
+def overall(diag: dict) -> str:
+    """The worst level of the figures of every sensor that was measured."""
+    return worst(lv for _, lv in figure_levels(diag))
 
 
 def limits_table() -> dict:

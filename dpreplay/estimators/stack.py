@@ -154,20 +154,15 @@ def hindsight(zok: np.ndarray, out, groups: np.ndarray) -> np.ndarray:
     for g, (first, cnt) in enumerate(groups):
         fl = out.flag[:, g]
         rows = slice(first, first + cnt)
-        k, n = 0, len(fl)
-        while k < n:
-            if fl[k] != REJECTED:
-                k += 1
-                continue
-            a = k
-            while k < n and fl[k] in (REJECTED, NONE):
-                k += 1
-            run = np.flatnonzero(fl[a:k] == REJECTED) + a
-            real = False
-            if k < n and fl[k] == READMITTED:
-                real = True
-            elif k < n and fl[k] == ACCEPTED:
-                y = np.nan_to_num(out.innov[k, rows])
+        seen = np.flatnonzero(fl != NONE)  # a run of rejections may have unmeasured samples inside it
+        rej = (fl[seen] == REJECTED).astype(np.int8)
+        edges = np.diff(np.concatenate([[0], rej, [0]]))
+        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+            run = seen[a:b]
+            nxt = fl[seen[b]] if b < len(seen) else NONE
+            real = nxt == READMITTED
+            if nxt == ACCEPTED:
+                y = np.nan_to_num(out.innov[seen[b], rows])
                 mu = np.nanmean(out.innov[run, rows], axis=0)
                 real = float(np.sum((y - mu) ** 2)) < float(np.sum(y ** 2))
             if not real:

@@ -243,7 +243,7 @@ KINEMATIC_Q = {"u_s": "kinematic_q_v", "v_s": "kinematic_q_v", "N_c": "kinematic
 def _apply(cfg, hfit, vfit, no_tau: dict, kinematic: bool = False):
     """The estimator config with the fitted values (names from the declarations);
     ``kinematic``: the horizontal filter ran the kinematic model, whose velocity and
-    current densities are its own settings, and which has no bias to fit."""
+    current densities are its own settings (its bias is not fitted: ``active_groups``)."""
     parts = {}
     for name, fit in (("horizontal", hfit), ("vertical", vfit)):
         p = getattr(cfg, name)
@@ -256,8 +256,6 @@ def _apply(cfg, hfit, vfit, no_tau: dict, kinematic: bool = False):
                     r[m] = v
                 elif name == "horizontal" and kinematic and m in KINEMATIC_Q:
                     kw[KINEMATIC_Q[m]] = v
-                elif name == "horizontal" and kinematic and m.startswith("b_"):
-                    continue
                 elif m.startswith("b_") and no_tau.get(name):
                     kw["q_bias_no_tau"] = v  # a Run without tau: the bias density that applies then
                 else:
