@@ -4,6 +4,7 @@ library function, and print or write. Exit status: 0 ok, 1 unusable data,
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
@@ -15,6 +16,7 @@ import numpy as np
 from dpreplay import __version__
 from dpreplay.bounds import Bound
 from dpreplay.errors import DpreplayError
+from dpreplay.io.files import is_temporary, remove_pending
 from dpreplay.text import figure as _fmt
 from dpreplay.tune import MAX_EVALUATIONS
 
@@ -39,6 +41,26 @@ class Number(click.ParamType):
         return x
 
 
+class Output(click.Path):
+    """An output file: its extension says what it holds, the same rule for every
+    command (checked before any work, exit status 2); ``-`` for standard output
+    where ``stdout`` allows it."""
+
+    def __init__(self, *exts: str, what: str, stdout: bool = False):
+        super().__init__(dir_okay=False, allow_dash=stdout)
+        self.exts, self.what = tuple(e.lower() for e in exts), what
+
+    def convert(self, value, param, ctx):
+        value = super().convert(value, param, ctx)
+        if value == "-" and self.allow_dash:
+            return value
+        if not str(value).lower().endswith(self.exts):
+            ends = self.exts[0] if len(self.exts) == 1 else f"{', '.join(self.exts[:-1])} or {self.exts[-1]}"
+            self.fail(f"{value}: {self.what} is written as {ends}; name it so", param, ctx)
+        return value
+
+
+RUN_OUT = Output(".mcap", what="a Run")
 RATE = Number(Bound(lo=0.0, lo_open=True, hi=10_000.0, unit="Hz"))
 LATITUDE = Number(Bound(lo=-90.0, hi=90.0, unit="degrees"))
 SEED = click.IntRange(0, 2 ** 32 - 1)
@@ -59,13 +81,29 @@ def _fail(e: DpreplayError):
     sys.exit(e.exit_code)
 
 
+def _os_error(e: OSError) -> tuple[str, int]:
+    """One sentence and an exit status for an operating-system error no command
+    caught: a full disk or a device error is 1 (the data could not be written),
+    a path the user named that cannot be written is 2 (a wrong command line)."""
+    name = e.filename or ""
+    if name and is_temporary(os.path.basename(str(name))):  # name the output, not its temporary
+        base = os.path.basename(str(name))[1:].rsplit(".dpreplay-", 1)[0]
+        name = os.path.join(os.path.dirname(str(name)), base)
+    what = f"{name}: " if name else ""
+    if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        return (f"{what}{e.strerror.lower()}: the output was not written (no partial file is left); "
+                "free some space or write elsewhere"), 1
+    if e.errno in (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOENT, errno.ENOTDIR, errno.EISDIR,
+                   errno.ENAMETOOLONG, errno.EINVAL):
+        return f"{what}cannot be written ({(e.strerror or str(e)).lower()}); name another path", 2
+    return f"{what}{(e.strerror or str(e)).lower()}", 1
+
+
 def _on_signal(signum, frame):
     """Ctrl-C (exit 130) or SIGTERM (143): remove the temporary outputs and exit at
     once. An exception would not do: raised inside a compiled callback (numba's
     cache) Python prints and ignores it, and the command would run on."""
-    from dpreplay.io.files import remove_pending
-
-    remove_pending()
+    remove_pending()  # imported with the CLI: a signal during a later import finds it whole
     what = "interrupted" if signum == signal.SIGINT else "terminated"
     os.write(2, f"dpreplay: {what}; no partial output was left\n".encode())
     os._exit(128 + signum)
@@ -95,6 +133,10 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except DpreplayError as e:
             _fail(e)
+        except OSError as e:
+            msg, code = _os_error(e)
+            click.echo(f"dpreplay: {msg}", err=True)
+            sys.exit(code)
         finally:  # a program that calls main() as a library gets its own handlers back
             for sig, h in before.items():
                 signal.signal(sig, h)
@@ -133,7 +175,7 @@ NOMINAL_RATE = click.option("--rate", type=RATE, help="Nominal output rate in Hz
 
 @main.command(context_settings=CONTEXT)
 @click.argument("raw", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Run file to write (.mcap).")
+@click.option("-o", "--output", required=True, type=RUN_OUT, help="Run file to write (.mcap).")
 @click.option("--rig", type=click.Path(exists=True, dir_okay=False), help="Rig TOML: site latitude, string format, units, PLC mapping.")
 @FORMAT_SPEC
 @click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), help="A built-in string format (default: found from the content).")
@@ -192,7 +234,7 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
 @click.option("--baud", type=click.IntRange(50, 10_000_000), default=115200, show_default=True, help="Serial baud rate.")
 @click.option("--follow", type=click.Path(exists=True, dir_okay=False), help="A capture file another logger is still writing.")
 @click.option("--idle-end", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), help="With --follow: end after this long without new bytes.")
-@click.option("--record", required=True, type=click.Path(dir_okay=False),
+@click.option("--record", required=True, type=RUN_OUT,
               help="The Run to write when the stream ends (.mcap); the raw capture goes to RECORD.capture.log as it arrives.")
 @click.option("--duration", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), help="Stop after this many seconds.")
 @click.option("--plc", "plc_files", multiple=True, type=click.Path(dir_okay=False),
@@ -400,6 +442,11 @@ def _print_counts(s: dict) -> None:
     click.echo(f"lines: {s['lines_total']} read, {s['lines_accepted']} accepted, {s['lines_rejected']} rejected")
     for reason, n in s["rejected_by_reason"].items():
         click.echo(f"  {n:>8}  {reason}")
+    for src in s.get("sources", []):
+        if src.get("embedded_pd0"):
+            e = src["embedded_pd0"]
+            click.echo(f"{src['path']}: a TOGSNAV capture with {e['ensembles']} PD0 ensembles ({e['bytes']} bytes) "
+                       "inside: their bytes are rejected as undecodable_bytes, the text around them is read as usual")
     ts = s.get("time_stamps") or {}
     if ts.get("rejected"):
         why = ", ".join(f"{n} {k}" for k, n in ts["rejected_by_detail"].items())
@@ -448,7 +495,7 @@ def info(run, as_json):
         if st.get("dvl_ping_s"):
             click.echo(f"  DVL ping interval {st['dvl_ping_s']:.2f} s (median over the first readings; the lock "
                        "limits are never shorter than a few of it)")
-        sig = ", ".join(f"{k} {100 * v['valid_share']:.0f}%" + (f" ({100 * v['frozen_share']:.0f}% frozen)"
+        sig = ", ".join(f"{k} " + ("n/a" if v["valid_share"] is None else f"{100 * v['valid_share']:.0f}%") + (f" ({100 * v['frozen_share']:.0f}% frozen)"
                                                                   if v.get("frozen_share") else "")
                         for k, v in st["signals"].items())
         click.echo(f"  signals (valid share; frozen is not valid): {sig}")
@@ -456,7 +503,7 @@ def info(run, as_json):
 
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="The version-2 Run to write (not RUN itself).")
+@click.option("-o", "--output", type=RUN_OUT, required=True, help="The version-2 Run to write (not RUN itself).")
 @_salvage
 def upgrade(run, output):
     """Rewrite a Run file of an older format version (1: dpreplay 0.1) as the
@@ -562,7 +609,7 @@ def _load(path, load_run, **kw):
 
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="OUT.csv or OUT.parquet.")
+@click.option("-o", "--output", type=Output(".csv", ".parquet", what="a table"), help="OUT.csv or OUT.parquet.")
 @click.option("--columns", help="Comma-separated signal names to export (default: all). A name two streams carry is "
               "name@stream outside the reference stream (tau_X@control).")
 @click.option("--align", type=click.Choice(["nearest", "hold", "none"]), default="nearest", show_default=True,
@@ -573,7 +620,7 @@ def _load(path, load_run, **kw):
 @click.option("--flags", is_flag=True, help="Add why_<column>: the Invalid code of every NaN (0 valid).")
 @click.option("--units", is_flag=True, help="CSV: units in the header names, 'psi [rad]' (Parquet always has them in "
               "its schema metadata).")
-@click.option("--rerun", "rrd", type=click.Path(dir_okay=False), help="Write a Rerun recording (.rrd): 3D pose, track, setpoint, seabed, all series.")
+@click.option("--rerun", "rrd", type=Output(".rrd", what="a Rerun recording"), help="Write a Rerun recording (.rrd): 3D pose, track, setpoint, seabed, all series.")
 @_salvage
 def export(run, output, columns, align, on, flags, units, rrd):
     """Write a Run as one table, one row per sample instant: t [s from the Run's
@@ -593,10 +640,6 @@ def export(run, output, columns, align, on, flags, units, rrd):
 
     if not output and not rrd:
         raise click.UsageError("give -o OUT.csv|OUT.parquet and/or --rerun OUT.rrd")
-    if output and os.path.splitext(output)[1].lower() not in (".csv", ".parquet"):
-        raise click.UsageError(f"{output}: the output must end in .csv or .parquet")
-    if rrd and not rrd.lower().endswith(".rrd"):
-        raise click.UsageError(f"{rrd}: a Rerun recording ends in .rrd")
     cols = [c.strip() for c in columns.split(",") if c.strip()] if columns else None
     only, names = ({}, None) if rrd else _only(run, cols, on)
     r = _load(run, load_run, raw=False, **only)
@@ -642,7 +685,7 @@ def formats():
 @main.command(context_settings=CONTEXT)
 @click.argument("scenario", required=False)
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="TOGSNAV log to write; LOG.truth.csv, LOG.plc.csv and LOG.rig.toml go next to it.")
-@click.option("--run", "run_out", type=click.Path(dir_okay=False), help="Also ingest the log and PLC trace into this Run (.mcap).")
+@click.option("--run", "run_out", type=RUN_OUT, help="Also ingest the log and PLC trace into this Run (.mcap).")
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Random seed: the same seed writes the same files.")
 @click.option("--duration", type=Number(Bound(lo=0.0, lo_open=True, hi=30 * 86400.0, unit="s")), help="Seconds to simulate (default: the scenario's).")
 @click.option("--rate", type=RATE, default=10.0, show_default=True, help="Log rate in Hz.")
@@ -750,7 +793,7 @@ def _thruster_loss(text: str | None) -> dict:
 
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Run file to write (.mcap).")
+@click.option("-o", "--output", required=True, type=RUN_OUT, help="Run file to write (.mcap).")
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Config TOML or tune fragment ([estimators], [vehicle]); several are applied in order.")
 @click.option("--set", "sets", multiple=True, help="Override one value: --set estimators.lock.uptime_s=10, --set estimators.horizontal.r='[1e-4,1e-4,4e-4,4e-4]'.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="corrected (default): the consistent model; as-flown: the sea-trial configuration of thesis 6.1.")
@@ -810,14 +853,14 @@ def replay(run, output, configs, sets, variant, smooth, control_mode, no_control
 
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The counterfactual dive as a Run (.mcap): every report, export and viewer reads it.")
+@click.option("-o", "--output", required=True, type=RUN_OUT, help="The counterfactual dive as a Run (.mcap): every report, export and viewer reads it.")
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="The candidate: a config or fragment ([control] gains, reference model, allocation weights, [estimators], [vehicle]); on top of the dive's own settings, later ones win.")
 @click.option("--set", "sets", multiple=True, help="One candidate value: --set control.lambda_eta='[0.4,0.4,0.3,1,1,0.6]'.")
 @click.option("--plant", "plants", multiple=True, type=click.Path(exists=True, dir_okay=False), help="The vehicle as identified (tune --target damping / thruster fragments): the simulated vehicle of both the dive's own settings and the candidate.")
 @click.option("--failed", multiple=True, type=click.IntRange(1, 64), help="A failed thruster of the candidate (1-based, as the PLC numbers them); repeat for several.")
 @click.option("--draws", type=click.IntRange(1, 1000), default=1, show_default=True, help="Noise draws per simulation: the figures are the median, with the range.")
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the noise draws.")
-@click.option("--report", "report_path", type=click.Path(dir_okay=False), help="Write the comparison report (self-contained HTML).")
+@click.option("--report", "report_path", type=Output(".html", what="a report"), help="Write the comparison report (self-contained HTML).")
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
 @_salvage
 def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path, as_json):
@@ -948,7 +991,7 @@ def _print_diagnostics(d: dict) -> None:
 
 
 @main.command(context_settings=CONTEXT)
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Polar plot to write (.png, .svg, .pdf).")
+@click.option("-o", "--output", type=Output(".png", ".svg", ".pdf", what="the polar plot"), help="Polar plot to write (.png, .svg, .pdf).")
 @click.option("--failed", multiple=True, type=click.IntRange(1, 64), help="A failed thruster (1-based, in the vehicle file's order: Merlin 1-8); repeat for several. The plot shows intact and failed.")
 @click.option("--directions", type=click.IntRange(8, 3600), default=360, show_default=True, help="Number of directions.")
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Vehicle/config TOML (damping, thrusters).")
@@ -965,8 +1008,6 @@ def capability(output, failed, directions, configs, sets, as_json):
       dpreplay capability -o capability.png --failed 5
     """
     _not_an_input(output, *configs)
-    if output and not output.lower().endswith((".png", ".svg", ".pdf")):
-        raise click.UsageError(f"{output}: the polar plot is written as .png, .svg or .pdf")
     from dpreplay.config import replay_settings
     from dpreplay.control.capability import capability as cap
 
@@ -995,7 +1036,7 @@ def capability(output, failed, directions, configs, sets, as_json):
 @main.command(context_settings=CONTEXT)
 @click.argument("inputs", nargs=-1, type=click.Path(exists=True, dir_okay=False))
 @click.option("--target", required=True, type=click.Choice(["ekf", "damping", "thruster", "controller"]), help="What to fit.")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Config fragment to write (.toml); replay --config takes it.")
+@click.option("-o", "--output", required=True, type=Output(".toml", what="a config fragment"), help="Config fragment to write (.toml); replay --config takes it.")
 @click.option("--truth", "truths", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Ground truth CSV (from simulate), one per Run, in order: fit to the truth instead of the likelihood.")
 @click.option("--holdout", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Runs only scored, not fitted (cross-validation).")
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Config/fragments to start from (e.g. the identified damping for --target controller).")
@@ -1005,7 +1046,7 @@ def capability(output, failed, directions, configs, sets, as_json):
 @click.option("--max-evaluations", "max_evaluations", type=click.IntRange(4, 10000), default=MAX_EVALUATIONS,
               show_default=True,
               help="Closed-loop evaluations the controller search may use (about 0.3 s each).")
-@click.option("--report", "report_path", type=click.Path(dir_okay=False), help="Write a fit report (self-contained HTML).")
+@click.option("--report", "report_path", type=Output(".html", what="a fit report"), help="Write a fit report (self-contained HTML).")
 @click.option("--scheduler", help="--target damping on many Runs: spread the per-Run work over Dask (local: a "
                                   "LocalCluster on this machine; tcp://HOST:8786: a running scheduler whose workers "
                                   "read the Run files themselves). Default: in this process.")
@@ -1246,20 +1287,41 @@ def report():
 
 @report.command("plan", context_settings=CONTEXT)
 @click.argument("plan_file", required=False, type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="PLAN.html, or PLAN.md for Markdown.")
+@click.option("-o", "--output", required=True, type=Output(".html", ".md", ".pdf", what="a plan"), help="PLAN.html, PLAN.md for Markdown, or PLAN.pdf (printed by headless Chromium).")
 def report_plan(plan_file, output):
     """The test plan as the document a team takes to sea: ordered tests, a
     checklist per procedure, what to log (signal names), acceptance criteria,
     space for notes. Without PLAN_FILE: the ch. 8 programme of the thesis."""
     _not_an_input(output, *([plan_file] if plan_file else []))
-    from dpreplay.io.files import atomic_output
+    _printable(output)
     from dpreplay.report.plan import plan_html, plan_markdown
 
     plan = _plan(plan_file)
     text = plan_markdown(plan) if output.lower().endswith(".md") else plan_html(plan)
-    with atomic_output(output) as fh:
-        fh.write(text.encode())
+    _write_document(output, text)
     click.echo(f"wrote {output} ({len(plan.tests)} tests)")
+
+
+def _printable(output: str) -> None:
+    """Refuse a .pdf before any work when no browser can print it."""
+    if output.lower().endswith(".pdf"):
+        from dpreplay.report.pdf import browser, no_browser
+
+        if browser() is None:
+            raise click.UsageError(no_browser(output))
+
+
+def _write_document(output: str, html: str) -> None:
+    """A report or plan as the extension says: .pdf printed by headless Chromium, else the text itself."""
+    from dpreplay.io.files import atomic_output
+
+    if output.lower().endswith(".pdf"):
+        from dpreplay.report.pdf import write_pdf
+
+        write_pdf(html, output)
+        return
+    with atomic_output(output) as fh:
+        fh.write(html.encode())
 
 
 def _plan(path):
@@ -1271,12 +1333,12 @@ def _plan(path):
 
 @report.command("results", context_settings=CONTEXT)
 @click.argument("runs", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="REPORT.html to write.")
+@click.option("-o", "--output", required=True, type=Output(".html", ".pdf", what="a report"), help="REPORT.html to write, or REPORT.pdf (printed by headless Chromium).")
 @click.option("--plan", "plan_file", type=click.Path(exists=True, dir_okay=False), help="Plan TOML (default: the ch. 8 plan).")
 @click.option("--test", "test_id", help="Which plan test the Runs are (default: from each Run's metadata).")
 @click.option("--compare", "compare_cfg", type=click.Path(exists=True, dir_okay=False), help="A config fragment: replay each Run with it too and plot both.")
 @click.option("--truth", "truths", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Truth CSV per Run (simulations): drawn in the North-East plot.")
-@click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the summary of every metric as JSON ('-' for standard output).")
+@click.option("--json", "json_out", type=Output(".json", what="a summary", stdout=True), help="Also write the summary of every metric as JSON ('-' for standard output).")
 @_salvage
 def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_out):
     """Results of Runs against a test plan: per test the metrics with pass /
@@ -1287,6 +1349,7 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
     (corrected variant). Exit status 0 whatever the verdict; read --json."""
     _not_an_input(output, *runs, plan_file, compare_cfg, *truths)
     _not_an_input(json_out, *runs, plan_file, compare_cfg, *truths)
+    _printable(output)
     import pandas as pd
 
     from dpreplay.config import control_settings, replay_settings
@@ -1308,8 +1371,7 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
         for _label, step in bar:
             step()
     summ, html = job.summary, job.html
-    with atomic_output(output) as fh:
-        fh.write(html.encode())
+    _write_document(output, html)
     if json_out:
         text = _dumps(summ, sort_keys=True)
         if json_out == "-":

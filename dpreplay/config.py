@@ -77,6 +77,8 @@ def load_toml(path: str) -> dict:
 # matched here must be finite; infinity and NaN are accepted only where a rule
 # says what they mean.
 
+MIN_MASS_KG, MAX_MASS_KG = 0.5, 2e5  # a micro-ROV to a trenching ROV
+MAX_LENGTH_M = 50.0  # a lever arm on a vehicle: positions of thrusters, CG, CB
 FINITE = Bound()
 POS = Bound(lo=0.0, lo_open=True)
 NONNEG = Bound(lo=0.0)
@@ -121,23 +123,28 @@ RULES: dict[str, Bound] = {
     "control.reset_zero": Bound(lo=0.0),
     "control.setpoint_*": Bound(nan=True, unit="nan: hold where the vehicle is"),
     "control.weights": Bound(lo=0.0, lo_open=True, unit="allocation weight"),
+    # what a vehicle can have, from a 0.5 kg micro-ROV to a 200 t trencher (the unit in the message)
     "thrusters.alpha_deg": Bound(lo=0.0, hi=90.0, unit="degrees"),
-    "thrusters.l": Bound(lo=0.0, unit="m"),
-    "thrusters.tau_max": Bound(lo=0.0, lo_open=True, unit="N"),
+    "thrusters.l": Bound(lo=0.0, hi=MAX_LENGTH_M, unit="m, a thruster's arm"),
+    "thrusters.tau_max": Bound(lo=0.0, lo_open=True, hi=1e6, unit="N"),
+    "thrusters.units[[]*].tau_max": Bound(lo=0.0, hi=1e6, unit="N; 0: the vehicle's thrusters.tau_max"),
+    "thrusters.units[[]*].position": Bound(lo=-MAX_LENGTH_M, hi=MAX_LENGTH_M, unit="m from CO"),
     "thrusters.map_a": Bound(lo=0.0, lo_open=True, unit="Hz"),
     "thrusters.map_b": Bound(lo=0.0, lo_open=True, unit="1/N"),
     "thrusters.table_*": Bound(lo=0.0),
     "thrusters.thrust_gain_fitted": Bound(lo=0.0, lo_open=True),
-    "mass.m": Bound(lo=0.0, lo_open=True, hi=1e8, unit="kg"),
-    "mass.M": FINITE,
-    "damping.*": Bound(lo=0.0, unit="N s^2/m^2 or N s/m"),
-    "restoring.g": Bound(lo=0.0, lo_open=True, unit="m/s^2"),
-    "restoring.rho": Bound(lo=0.0, lo_open=True, unit="kg/m^3"),
-    "restoring.V": Bound(lo=0.0, lo_open=True, hi=1e4, unit="m^3"),
-    "restoring.weight_mass": Bound(lo=0.0, lo_open=True, hi=1e8, unit="kg"),
-    "outfits.*.mass": Bound(lo=0.0, unit="kg"),
-    "outfits.*.volume": Bound(lo=0.0, unit="m^3"),
-    "outfits.*.inertia": Bound(lo=0.0, unit="kg m^2"),
+    "mass.m": Bound(lo=MIN_MASS_KG, hi=MAX_MASS_KG, unit="kg, a vehicle's mass"),
+    "mass.M": Bound(lo=-MAX_MASS_KG * 10, hi=MAX_MASS_KG * 10, unit="kg, kg m^2"),
+    "damping.*": Bound(lo=0.0, hi=1e8, unit="N s^2/m^2 or N s/m"),
+    "restoring.g": Bound(lo=9.7, hi=9.9, unit="m/s^2, gravity at the Earth's surface"),
+    "restoring.rho": Bound(lo=950.0, hi=1100.0, unit="kg/m^3, water from fresh to brine"),
+    "restoring.V": Bound(lo=MIN_MASS_KG / 1100.0, hi=MAX_MASS_KG / 950.0, unit="m^3, the vehicle's displaced volume"),
+    "restoring.weight_mass": Bound(lo=MIN_MASS_KG, hi=MAX_MASS_KG, unit="kg"),
+    "restoring.r_?": Bound(lo=-MAX_LENGTH_M, hi=MAX_LENGTH_M, unit="m from CO"),
+    "outfits.*.mass": Bound(lo=0.0, hi=MAX_MASS_KG, unit="kg"),
+    "outfits.*.volume": Bound(lo=0.0, hi=MAX_MASS_KG / 950.0, unit="m^3"),
+    "outfits.*.inertia": Bound(lo=0.0, hi=1e8, unit="kg m^2"),
+    "outfits.*.r_?": Bound(lo=-MAX_LENGTH_M, hi=MAX_LENGTH_M, unit="m from CO"),
     "plc.cycle_s": Bound(lo=0.0, lo_open=True, hi=60.0, unit="s"),
     "plc.columns.*.scale": Bound(unit="multiplier from the PLC value to SI"),
     "plc.sync_wrap": Bound(lo=0.0),
@@ -542,6 +549,10 @@ def vehicle_from_dict(d: dict, where: str):
         M = numbers(ms["M"], where, "mass.M", shape=(6, 6))
         if not np.allclose(M, M.T, atol=1e-9) or np.any(np.linalg.eigvalsh(M) <= 0):
             raise ConfigError("must be a symmetric positive definite 6x6 matrix (kg, kg m^2)", where, "mass.M")
+        m = kw.get("m")
+        if m is not None and np.any(np.diag(M)[:3] < 0.5 * m):  # M = M_RB + M_A (3.4): added mass is not far below -m
+            raise ConfigError(f"its translational diagonal ({', '.join(f'{x:g}' for x in np.diag(M)[:3])} kg) must be "
+                              f"at least half the mass m = {m:g} kg (M = M_RB + M_A)", where, "mass.M")
         kw["M"] = M
     dm = table(d, "damping", where)
     _check(dm, {"quadratic", "quadratic_negative", "linear"}, where, "damping.")

@@ -39,8 +39,9 @@ def _dive(d: dict, where: str, base: str) -> Dive:
     unknown = set(d) - _KEYS
     if unknown:
         raise ConfigError(f"unknown key (allowed: {', '.join(sorted(_KEYS))})", where, sorted(unknown)[0])
-    if not isinstance(d.get("id"), str) or not d["id"] or "/" in d["id"] or d["id"].startswith("."):
-        raise ConfigError("every dive needs an id: a non-empty name without '/' (it names the dive's folder)", where, "id")
+    why = _bad_id(d.get("id"))
+    if why:
+        raise ConfigError(f"every dive needs an id that can name its folder: {why}", where, "id")
     files = d.get("files")
     if isinstance(files, str):
         files = [f for f in files.split(";") if f.strip()]
@@ -62,38 +63,76 @@ def _dive(d: dict, where: str, base: str) -> Dive:
                 d.get("vehicle") or None, d.get("test") or None, str(d["date"]) if d.get("date") else None)
 
 
+MAX_ID_BYTES = 200  # a folder name: file systems allow 255 bytes
+
+
+def _bad_id(i) -> str | None:
+    """Why ``i`` cannot name a dive's folder, or None."""
+    if not isinstance(i, str) or not i.strip():
+        return "a non-empty name"
+    if "/" in i or "\\" in i or i.startswith("."):
+        return f"{i[:40]!r} has a '/' or '\\' or starts with '.'"
+    if any(ord(c) < 32 or ord(c) == 127 for c in i):
+        return f"{i[:40]!r} holds a control character"
+    if len(i.encode()) > MAX_ID_BYTES:
+        return f"{len(i.encode())} bytes, more than the {MAX_ID_BYTES} a folder name may have here"
+    return None
+
+
 def is_url(p: str) -> bool:
     return "://" in p
 
 
+#: protocols a dive's file may be fetched from (one remote file each); archives,
+#: caches and chained URLs (zip://...::...) are not dive files
+REMOTE = ("http", "https", "s3", "s3a", "gs", "gcs", "abfs", "abfss", "az", "ftp", "sftp", "hdfs", "webhdfs",
+          "memory")  # memory://: files a program calling run_dive put in fsspec's memory file system
+
+
 def _filesystem(url: str, where: str = ""):
-    """The fsspec filesystem of a URL; a ConfigError naming the protocol when its
-    package is missing (s3:// needs s3fs, gs:// gcsfs, ...)."""
+    """The fsspec filesystem class of a URL, checked without connecting; a ConfigError
+    naming the protocol when it is not one of ``REMOTE`` or its package is missing
+    (s3:// needs s3fs, gs:// gcsfs, ...)."""
     import fsspec
 
-    proto = url.split("://", 1)[0]
+    proto = url.split("://", 1)[0].lower()
+    if "::" in url or proto not in REMOTE:
+        raise ConfigError(f"{url[:200]}: a dive's file is a path or a URL of one remote file "
+                          f"({', '.join(p + '://' for p in REMOTE)}); not '{proto}://'"
+                          + (" or a chained URL ('::')" if "::" in url else ""), where or None, "files")
     try:
-        return fsspec.filesystem(proto)
+        return fsspec.get_filesystem_class(proto)
     except (ImportError, ValueError) as e:
         raise ConfigError(f"{url}: the protocol '{proto}' cannot be read here ({e})", where or None, "files") from None
 
 
 def fetch(files, folder: str) -> tuple:
     """Local paths for a dive's files: URLs copied into ``folder`` (under their own
-    names) with fsspec, local paths as they are."""
+    names) with fsspec, local paths as they are. A URL that cannot be fetched is an
+    ``InputError`` naming it and why."""
+    import fsspec
+
+    from dpreplay.errors import DpreplayError, InputError
+    from dpreplay.io.files import atomic_output
+
     out = []
     for f in files:
         if not is_url(f):
             out.append(f)
             continue
+        _filesystem(f)
         os.makedirs(folder, exist_ok=True)
         local = os.path.join(folder, os.path.basename(f.rstrip("/")) or "input")
-        fs = _filesystem(f)
-        from dpreplay.io.files import atomic_output
-
-        with fs.open(f, "rb") as src, atomic_output(local) as dst:
-            for block in iter(lambda: src.read(1 << 20), b""):
-                dst.write(block)
+        try:
+            fs, where = fsspec.core.url_to_fs(f)
+            with fs.open(where, "rb") as src, atomic_output(local) as dst:
+                for block in iter(lambda: src.read(1 << 20), b""):
+                    dst.write(block)
+        except DpreplayError:
+            raise
+        except Exception as e:  # noqa: BLE001 - any remote file system's failure, said in one sentence
+            why = " ".join(str(e).split())[:200] or type(e).__name__
+            raise InputError(f"{f}: cannot be fetched ({why})") from None
         out.append(local)
     return tuple(out)
 
@@ -299,7 +338,10 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
         _write_json(stamp, {"key": key, "status": "done", "row": row})
         return row
     except Exception as e:  # noqa: BLE001 - a dive's failure is data for the fleet table, not the batch's end
-        msg = " ".join(f"{type(e).__name__}: {e}".split())[:500]
+        from dpreplay.errors import DpreplayError
+
+        said = str(e) if isinstance(e, (DpreplayError, ValueError)) else f"{type(e).__name__}: {e}"
+        msg = " ".join(said.split())[:500]
         return {"id": dive.id, "date": dive.date, "vehicle": dive.vehicle, "test": dive.test, "verdict": "n/a",
                 "status": "failed", "stage": stage, "error": msg}
     finally:

@@ -18,10 +18,10 @@ from dpreplay.config import RigConfig, as_dict
 from dpreplay.errors import InputError, UsageError
 from dpreplay.io.files import not_a_file
 from dpreplay.parsers.base import ParseResult, nanoseconds, seconds
-from dpreplay.parsers.pd0 import looks_like_pd0, parse_pd0
+from dpreplay.parsers.pd0 import ensemble_bytes, parse_pd0
 from dpreplay.parsers.plc import MIN_ALIGN_SAMPLES, align_offset, parse_plc
 from dpreplay.parsers.spec import BUILTIN, builtin_spec, load_spec_file
-from dpreplay.parsers.togsnav import detect_specs, parse_togsnav
+from dpreplay.parsers.togsnav import detect_specs, parse_togsnav, sentence_bytes
 from dpreplay.run import Run, Source, stream_stats
 
 
@@ -30,6 +30,10 @@ class Detected:
     kind: str  # togsnav, pd0, plc
     specs: tuple = ()
     why: str = ""
+    embedded_pd0: tuple = (0, 0)  # PD0 ensembles (count, bytes) inside a TOGSNAV capture
+
+
+DETECT_WINDOW = 1 << 20  # bytes of a file whose content decides its format
 
 
 MAX_INPUT_BYTES = 64 << 30  # one capture file larger than this is refused (a dive at 10 Hz is < 1 GB)
@@ -86,16 +90,27 @@ def detect(path: str, data: bytes, rig: RigConfig) -> Detected:
     """The format of one file, from its content where that is unambiguous. A PD0
     file or a PLC trace with the mapped sync column is never a TOGSNAV string, so
     --format / --format-spec only choose among TOGSNAV formats."""
-    if looks_like_pd0(data):
-        return Detected("pd0", (), "PD0 ensemble with a valid checksum")
     if _looks_like_plc(path, data, rig):
         return Detected("plc", (), "CSV header has the PLC sync column")
     if rig.format_spec:
-        return Detected("togsnav", (load_spec_file(rig.format_spec),), "--format-spec")
-    if rig.format:
-        return Detected("togsnav", (builtin_spec(rig.format),), "--format")
-    known = [builtin_spec(n) for n in BUILTIN]
-    specs = detect_specs(data, known)
+        forced = Detected("togsnav", (load_spec_file(rig.format_spec),), "--format-spec")
+    elif rig.format:
+        forced = Detected("togsnav", (builtin_spec(rig.format),), "--format")
+    else:
+        forced = None
+    specs = list(forced.specs) if forced else detect_specs(data, [builtin_spec(n) for n in BUILTIN])
+    n_ens, ens_b = ensemble_bytes(data, DETECT_WINDOW)
+    if n_ens:  # per span: the format that covers more of the file; the other's spans are counted
+        text_b = sentence_bytes(data, specs, DETECT_WINDOW) if specs else 0
+        if ens_b >= text_b:
+            inside = f"; {text_b} bytes of TOGSNAV text inside are rejected as garbage" if text_b else ""
+            return Detected("pd0", (), f"PD0 ensembles with a valid checksum{inside}")
+        n_all, b_all = ensemble_bytes(data)
+        base = forced or Detected("togsnav", tuple(specs), "sentence headers and field counts")
+        return replace(base, why=f"{base.why}; {n_all} PD0 ensembles ({b_all} bytes) inside are binary, "
+                                 "rejected line by line (undecodable_bytes)", embedded_pd0=(n_all, b_all))
+    if forced:
+        return forced
     if specs:
         return Detected("togsnav", tuple(specs), "sentence headers and field counts")
     header = _csv_trace_header(data)
@@ -106,6 +121,11 @@ def detect(path: str, data: bytes, rig: RigConfig) -> Detected:
                          f"not a TOGSNAV capture: a PLC data trace {what}")
     # nothing recognisable: parse with the default spec so every line gets its reason
     return Detected("togsnav", (builtin_spec("ikm1"),), "no known sentence found; tried $IKM1")
+
+
+def _embedded(det: Detected) -> dict:
+    n, b = det.embedded_pd0
+    return {"embedded_pd0": {"ensembles": n, "bytes": b}} if n else {}
 
 
 def _shift(df: pd.DataFrame, dt_ns: int) -> pd.DataFrame:
@@ -154,7 +174,8 @@ def ingest_files(paths: list[str], rig: RigConfig, progress=None, plc_offset_s: 
     used: dict[str, int] = {}
     plc_done = False
     for sid, path, data, det, res in results:
-        sources.append(Source.of(sid, path, res.kind, data, dict(res.stats, detected=det.why, specs=[s.text for s in det.specs])))
+        sources.append(Source.of(sid, path, res.kind, data, dict(res.stats, detected=det.why, specs=[s.text for s in det.specs],
+                                                                    **_embedded(det))))
         rejs.append(res.rejections.assign(source=sid))
         if res.kind == "plc":
             if plc_done:
@@ -228,6 +249,7 @@ def summarize(run: Run, stats: dict | None = None) -> dict:
             "size": s.size,
             "detected": s.stats.get("detected"),
             "rejected_by_reason": s.stats.get("rejected_by_reason", {}),
+            **({"embedded_pd0": s.stats["embedded_pd0"]} if s.stats.get("embedded_pd0") else {}),
             **({"coordinates": s.stats.get("coordinates_by_ensemble"), "coordinate_handling": s.stats.get("coordinate_handling"),
                 "three_beam_solutions": s.stats.get("three_beam_solutions"), "waves_packets": s.stats.get("waves_packets")}
                if s.kind == "pd0" else {}),

@@ -310,14 +310,16 @@ def host_clock():
 
 def run_live(source, capture: Capture, rig=None, duration_s: float | None = None, on_status=None,
              status_every_s: float = 1.0, window_s: float = 60.0, stop=None, publisher=None, alarms=None,
-             on_alarm=None, estimates: LiveEstimates | None = None, on_estimates=None) -> dict:
+             on_alarm=None, estimates: LiveEstimates | None = None, on_estimates=None, clock=None) -> dict:
     """Read ``source`` (an iterator of byte pieces) into ``capture`` until it ends,
     ``duration_s`` passes or ``stop()`` says so; ``on_status(Status)`` about every
     ``status_every_s`` (the last ``window_s`` of the capture parsed); the new
     lines' samples to ``publisher`` (a ``FoxglovePublisher``) at the same pace;
     ``alarms`` (an ``Alarms``) judged on each status, its events to ``on_alarm``
     and in the result's ``events``; ``estimates`` (a ``LiveEstimates``) run when
-    due, their settled rows to ``publisher`` and ``on_estimates``."""
+    due, their settled rows to ``publisher`` and ``on_estimates``. ``clock``: host
+    seconds that never go back (default ``host_clock()``); it stamps the lines and
+    paces the status, alarms and ``duration_s`` (a test gives a scripted one)."""
     from collections import deque
 
     lines = Lines()
@@ -325,9 +327,9 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     fresh: list = []  # stamped lines not yet published
     events: list = []
     t_last_line = None
-    t0 = time.monotonic()
+    clock = clock or host_clock()
+    t0 = clock()
     next_status = t0 + status_every_s
-    clock = host_clock()
 
     def raised(ev):  # an alarm raised or cleared: kept, told, and shown in the viewers
         events.append(ev)
@@ -363,7 +365,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             fresh.extend(written)
         while recent and recent[0][0] < now - window_s:
             recent.popleft()
-        mono = time.monotonic()
+        mono = clock()
         if rig is not None and mono >= next_status:
             if on_status or alarms is not None:
                 if pd0 is not None:
@@ -397,7 +399,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     if estimates is not None:
         _estimated(estimates.update(final=True), publisher, on_estimates)
     return {"lines": capture.lines, "unit": "records" if pd0 is not None else "lines", "bytes": capture.bytes,
-            "seconds": time.monotonic() - t0, "events": events}
+            "seconds": clock() - t0, "events": events}
 
 
 def _estimated(got, publisher, on_estimates) -> None:
@@ -520,10 +522,14 @@ class FoxglovePublisher:
     schema stays the same from sample to sample."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8765):
+        import threading
+
         import foxglove
 
         self._fg = foxglove
-        self.server = foxglove.start_server(name="dpreplay live", host=host, port=port)
+        self._subscribed = threading.Condition()
+        self.subscriptions: dict = {}  # topic -> subscriptions made so far (a client's, or several)
+        self.server = foxglove.start_server(name="dpreplay live", host=host, port=port, server_listener=self)
         self.port = self.server.port
         self._channels: dict = {}  # stream -> (channel, layout)
         self._t0_ns = None
@@ -561,6 +567,17 @@ class FoxglovePublisher:
         for k in range(len(rec)):
             channel.log(rec[k].tobytes(), log_time=int(t_abs[k]))
         return len(rec)
+
+    def on_subscribe(self, client, channel) -> None:  # foxglove.websocket.ServerListener
+        with self._subscribed:
+            self.subscriptions[channel.topic] = self.subscriptions.get(channel.topic, 0) + 1
+            self._subscribed.notify_all()
+
+    def wait_subscribed(self, topic: str, count: int = 1, timeout_s: float | None = None) -> bool:
+        """Block until ``topic`` has had ``count`` subscriptions (what is logged after
+        reaches the subscriber); False if ``timeout_s`` passed first."""
+        with self._subscribed:
+            return self._subscribed.wait_for(lambda: self.subscriptions.get(topic, 0) >= count, timeout_s)
 
     def alarm(self, ev) -> None:
         """An alarm event (t_unix, kind, detail) on ``/alarms`` with Foxglove's own Log

@@ -113,7 +113,8 @@ def stream_stats(df: pd.DataFrame, time_source: str | None = None) -> dict:
         "gaps": int((pos > 1.5 * np.median(pos)).sum()) if len(pos) else 0,
         "longest_gap_s": float(pos.max()) if len(pos) else 0.0,
         "time_source": time_source,
-        "signals": {c: {"valid_share": float(df[c].notna().mean()) if df[c].dtype != bool else 1.0}
+        "signals": {c: {"valid_share": None if not len(df) else  # n/a: a stream without rows (a salvage)
+                        float(df[c].notna().mean()) if df[c].dtype != bool else 1.0}
                     for c in df.columns if c != "t"},
     }
     for c, share in frozen_shares(df).items():  # frozen is not valid: the filters do not use it either

@@ -18,6 +18,29 @@ def pytest_configure(config):
     if config.getoption("--long"):
         os.environ["DPREPLAY_FUZZ_SCALE"] = "20"
 
+def wait_for(cond, what: str, timeout_s: float = 120.0, poll_s: float = 0.01) -> None:
+    """Wait for an event another thread or process causes (``cond()`` turns true),
+    however busy the machine; ``timeout_s`` only bounds a failure, it is no tolerance."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            pytest.fail(f"waited {timeout_s:.0f} s for {what}")
+        time.sleep(poll_s)
+
+
+def handlers_installed(pid: int, *signums: int) -> bool:
+    """True once process ``pid`` catches every signal of ``signums`` (Linux: the
+    SigCgt mask of /proc/PID/status): it is past its imports and in its command."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            mask = int(next(ln for ln in fh if ln.startswith("SigCgt:")).split()[1], 16)
+    except (OSError, StopIteration):
+        return False
+    return all(mask >> (s - 1) & 1 for s in signums)
+
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "datasets")
 REAL_DVL = os.path.join(DATA, "real-dvl")
@@ -75,9 +98,11 @@ def read_with_js(path) -> dict:
     import subprocess
 
     if not js_reader_available():
-        if os.environ.get("CI"):
-            raise AssertionError("CI: node and tests/js/node_modules (" + ", ".join(JS_PACKAGES) + ") must be installed")
-        pytest.skip("node or the npm packages of tests/js are not installed (.ci/run installs them)")
+        if os.environ.get("DPREPLAY_SKIP_JS") == "1" and not os.environ.get("CI"):
+            pytest.skip("DPREPLAY_SKIP_JS=1: the second MCAP reader (Node, tests/js) is left out")
+        pytest.fail("the second MCAP reader needs Node and the npm packages of tests/js (" + ", ".join(JS_PACKAGES)
+                    + "): the README's test command installs them (cd tests/js && npm install); without Node, "
+                    "DPREPLAY_SKIP_JS=1 skips this reader by name")
     out = subprocess.run(["node", os.path.join(JS, "check_mcap.mjs"), str(path)], cwd=JS, capture_output=True,
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr

@@ -285,11 +285,32 @@ def test_devices_and_fifos_are_refused(tmp_path):
 def test_a_killed_process_leaves_temporaries_that_the_next_start_removes(tmp_path):
     p = subprocess.Popen([sys.executable, "-c", "pass"])
     p.wait()
-    stale = tmp_path / f".a.mcap.tmp-{p.pid}"
+    from dpreplay.io import files
+
+    stale = tmp_path / f".a.mcap.dpreplay-{p.pid}-{files._tag('a.mcap', p.pid)}.part"
     stale.write_bytes(b"\0" * 1000)
+    os.setxattr(stale, files._XATTR, str(p.pid).encode())
     r = CliRunner().invoke(main, ["ingest", str(write(tmp_path, "a.log", log(3))), "-o", str(tmp_path / "a.mcap")])
     assert r.exit_code == 0 and not stale.exists() and "removed" in r.output
     assert sorted(os.listdir(tmp_path)) == ["a.log", "a.mcap"]
+
+
+def test_a_users_files_that_look_like_temporaries_are_never_removed(tmp_path):
+    """Only a name whose tag verifies and, on a file system with attributes, the
+    attribute dpreplay sets, is ever removed: not the old ``.X.tmp-N`` pattern, not a
+    forged name without the attribute, not a name with a wrong tag."""
+    from dpreplay.io import files
+
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    mine = {f".notes.txt.tmp-{p.pid}": b"notes", ".a.mcap.tmp-999999": b"x",
+            f".b.mcap.dpreplay-{p.pid}-{files._tag('b.mcap', p.pid)}.part": b"no attribute",
+            f".c.mcap.dpreplay-{p.pid}-{'0' * 12}.part": b"wrong tag"}
+    for n, b in mine.items():
+        (tmp_path / n).write_bytes(b)
+    r = CliRunner().invoke(main, ["ingest", str(write(tmp_path, "a.log", log(3))), "-o", str(tmp_path / "a.mcap")])
+    assert r.exit_code == 0 and "removed" not in r.output
+    assert all((tmp_path / n).read_bytes() == b for n, b in mine.items())
 
 
 def test_markdown_plans_escape_like_the_html_ones(tmp_path):
@@ -301,6 +322,191 @@ def test_markdown_plans_escape_like_the_html_ones(tmp_path):
     md = (tmp_path / "p.md").read_text()
     assert "<script" not in md and "<img" not in md and "[click](" not in md
     assert "&lt;script>" in md and "\\[click\\]" in md and "``psi`x``" in md
+
+
+# ------------------------------------------------------------------ the fuzzing campaign's findings
+
+BAD = os.path.join(os.path.dirname(__file__), "data", "bad")
+
+
+def _chunk_start(path) -> int:
+    """Where the Run file's first chunk starts (a byte in it damages one channel)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        return min(c.chunk_start_offset for c in make_reader(fh).get_summary().chunk_indexes)
+
+
+def test_replay_salvage_of_a_run_whose_only_stream_is_damaged(tmp_path, small_run):
+    """replay --salvage once crashed on the empty stream a damaged chunk leaves
+    (``Out of range float values are not JSON compliant``); now the replayed Run is
+    written, its valid shares are n/a (not NaN), and it does not claim the damage."""
+    data = bytearray(small_run.read_bytes())
+    data[_chunk_start(small_run) + 60] ^= 1
+    bad = write(tmp_path, "in.mcap", bytes(data), "wb")
+    r = cli("replay", bad, "-o", tmp_path / "r.mcap", "--salvage")
+    assert r.exit_code == 0 and (r.exception is None or isinstance(r.exception, SystemExit)), r.output
+    assert "salvaged" in r.output and (tmp_path / "r.mcap").exists()
+    info = cli("info", tmp_path / "r.mcap", "--json")
+    assert info.exit_code == 0 and "salvaged" not in info.output.split("{", 1)[0]  # r.mcap itself is whole
+    sig = json.loads(info.output)["streams"]["togsnav"]["signals"]
+    assert {v["valid_share"] for v in sig.values()} == {None}
+    assert "psi n/a" in cli("info", tmp_path / "r.mcap").output
+
+
+def test_a_stamp_a_run_file_cannot_hold_is_refused_before_anything_is_written(tmp_path, small_run):
+    """An old Run with a wild stamp once gave OverflowError, and a stamp past the
+    unsigned log time wrapped silently (1e12 s read back as 3.9e9 s)."""
+    from dataclasses import replace
+
+    from dpreplay.errors import InputError
+
+    run = load_run(str(small_run))
+    for wild in (1e12, -1e12, float("inf")):
+        df = run.streams["togsnav"].copy()
+        df.loc[5, "t"] = wild
+        with pytest.raises(InputError, match=r"stream togsnav row 6 has t = .* which a Run's log time cannot hold"):
+            save_run(replace(run, streams={**run.streams, "togsnav": df}), str(tmp_path / "w.mcap"))
+        assert os.listdir(tmp_path) == []
+    df = run.streams["togsnav"].copy()
+    df.loc[5, "t"] = 9e9  # 285 years: still held, exactly
+    save_run(replace(run, streams={**run.streams, "togsnav": df}), str(tmp_path / "w.mcap"))
+    assert load_run(str(tmp_path / "w.mcap")).streams["togsnav"]["t"].iloc[5] == 9e9
+
+
+def _mixed(tmp_path, newline_after: bool):
+    from conftest import REAL_DVL
+
+    text = log(600).encode().split(b"\n")
+    pd0 = open(os.path.join(REAL_DVL, "adcp_auv_51.pd0"), "rb").read()[:3000]
+    return write(tmp_path, "mixed.log", b"\n".join(text[:100]) + b"\n" + pd0 + (b"\n" if newline_after else b"")
+                 + b"\n".join(text[100:]), "wb")
+
+
+@pytest.mark.parametrize("newline_after", [True, False])
+def test_a_text_capture_with_pd0_ensembles_inside_keeps_every_text_line(tmp_path, newline_after):
+    """3000 bytes of a real PD0 file inside a TOGSNAV capture were read as PD0
+    (8 lines read, 600 lost without a word); now the text is TOGSNAV, every one
+    of its 600 lines is accepted (also the one glued after the binary span), and
+    the ensembles are counted and said."""
+    r = cli("ingest", _mixed(tmp_path, newline_after), "-o", tmp_path / "m.mcap", "--json")
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.output)
+    assert s["sources"][0]["kind"] == "togsnav" and s["lines_accepted"] == 600
+    assert s["lines_total"] == s["lines_accepted"] + s["lines_rejected"]
+    assert set(s["rejected_by_reason"]) == {"undecodable_bytes"}
+    assert s["sources"][0]["embedded_pd0"] == {"ensembles": 6, "bytes": 2592}
+    said = cli("ingest", tmp_path / "mixed.log", "-o", tmp_path / "n.mcap").output
+    assert "a TOGSNAV capture with 6 PD0 ensembles (2592 bytes) inside" in said
+
+
+def test_a_pd0_file_with_text_inside_stays_pd0(tmp_path):
+    from conftest import REAL_DVL
+
+    pd0 = open(os.path.join(REAL_DVL, "RDI_withBT.000"), "rb").read()
+    p = write(tmp_path, "m.000", pd0[:300000] + log(200).encode() + pd0[300000:], "wb")
+    s = json.loads(cli("ingest", p, "-o", tmp_path / "m.mcap", "--json").output)
+    alone = json.loads(cli("ingest", os.path.join(REAL_DVL, "RDI_withBT.000"), "-o", tmp_path / "a.mcap", "--json").output)
+    assert s["sources"][0]["kind"] == "pd0" and "bytes of TOGSNAV text inside" in s["sources"][0]["detected"]
+    assert s["lines_accepted"] >= alone["lines_accepted"] - 1  # at most the ensemble the text was put into
+
+
+@pytest.mark.parametrize("cmd", ["ingest", "replay", "report"])
+def test_a_full_disk_is_one_sentence_exit_1_and_no_partial_file(tmp_path, small_run, monkeypatch, cmd):
+    """ENOSPC once gave OSError tracebacks in ingest, replay and report results
+    (tried on a 2 MB tmpfs); here the disk fills at the last flush of the output."""
+    import errno
+
+    import dpreplay.io.files as files
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(files.os, "fsync", full)
+    out = tmp_path / "out"
+    out.mkdir()
+    args = {"ingest": ["ingest", write(tmp_path, "a.log", log(30)), "-o", out / "a.mcap"],
+            "replay": ["replay", small_run, "-o", out / "r.mcap"],
+            "report": ["report", "results", small_run, "-o", out / "r.html"]}[cmd]
+    r = cli(*args)
+    assert r.exit_code == 1 and isinstance(r.exception, SystemExit), (r.output, r.exception)
+    assert f"{args[-1]}: no space left on device: the output was not written" in r.output
+    assert os.listdir(out) == []
+
+
+def test_an_output_that_cannot_be_written_is_exit_2_naming_it(tmp_path):
+    r = cli("ingest", write(tmp_path, "a.log", log(5)), "-o", "/proc/x.mcap")
+    assert r.exit_code == 2 and "/proc/x.mcap: cannot be written" in r.output, r.output
+    assert isinstance(r.exception, SystemExit), r.exception
+
+
+def test_a_plc_trace_with_a_damaged_header_is_one_sentence(tmp_path):
+    """Its header's newline lost, the first row glued on: once ``ValueError:
+    Duplicate names`` or ``AttributeError: 'DataFrame' object has no attribute 'str'``."""
+    trace = os.path.join(BAD, "plc-header-glued.csv")
+    r = cli("ingest", write(tmp_path, "a.log", log(30)), trace, "--rig", os.path.join(BAD, "plc.rig.toml"),
+            "-o", tmp_path / "a.mcap")
+    assert r.exit_code == 1 and isinstance(r.exception, SystemExit), (r.output, r.exception)
+    assert "plc-header-glued.csv line 2: the header is damaged (the column name '0' is there twice)" in r.output
+    assert not (tmp_path / "a.mcap").exists()
+
+
+@pytest.mark.parametrize("files,said", [
+    ('["zip://x::/etc/passwd"]', "not 'zip://' or a chained URL ('::')"),
+    ('["zip://dive.log"]', "not 'zip://'"),
+    ('["file::https://x/dive.log"]', "or a chained URL ('::')"),
+])
+def test_manifest_urls_dpreplay_cannot_read_are_refused_by_name(tmp_path, files, said):
+    m = write(tmp_path, "m.toml", f'[[dive]]\nid = "a"\nfiles = {files}\n')
+    r = cli("batch", m, "-o", tmp_path / "out")
+    assert r.exit_code == 2 and said in r.output and "m.toml, dive 1: key 'files'" in r.output, r.output
+
+
+@pytest.mark.parametrize("dive_id,said", [("a\\u0000b", "holds a control character"),
+                                          ("x" * 300, "300 bytes, more than the 200")])
+def test_a_dive_id_that_cannot_name_a_folder_is_refused(tmp_path, dive_id, said):
+    m = write(tmp_path, "m.toml", f'[[dive]]\nid = "{dive_id}"\nfiles = ["a.log"]\n')
+    r = cli("batch", m, "-o", tmp_path / "out")
+    assert r.exit_code == 2 and said in r.output and "key 'id'" in r.output, r.output
+
+
+def test_an_ftp_url_that_cannot_be_fetched_fails_its_dive_in_one_sentence(tmp_path):
+    """``ftp://127.0.0.1:9/x`` once failed with ``TypeError: FTPFileSystem.__init__()
+    missing 'host'``: now it is fetched as a URL, and its failure is said."""
+    from dpreplay.fleet import Dive, run_dive
+
+    row = run_dive(Dive("a", ("ftp://127.0.0.1:9/x.log",)), str(tmp_path))
+    assert row["status"] == "failed" and row["stage"] == "read"
+    assert row["error"].startswith("ftp://127.0.0.1:9/x.log: cannot be fetched (") and "TypeError" not in row["error"]
+
+
+@pytest.mark.parametrize("setting,said", [
+    ("vehicle.mass.m=1e-320", "'mass.m': must be a finite number >= 0.5 and <= 200000 (kg, a vehicle's mass)"),
+    ("vehicle.restoring.rho=1.0", "'restoring.rho': must be a finite number >= 950 and <= 1100 (kg/m^3"),
+    ("vehicle.restoring.g=98.1", "'restoring.g': must be a finite number >= 9.7 and <= 9.9 (m/s^2"),
+    ("vehicle.restoring.r_b=[0,0,-160]", "'restoring.r_b': must be a finite number >= -50 and <= 50 (m from CO)"),
+])
+def test_values_no_vehicle_can_have_are_refused_with_their_unit(tmp_path, small_run, setting, said):
+    r = cli("replay", small_run, "-o", tmp_path / "r.mcap", "--set", setting)
+    assert r.exit_code == 2 and said in r.output, r.output
+    assert not (tmp_path / "r.mcap").exists()
+
+
+def test_report_to_pdf_is_printed_or_refused_never_html_named_pdf(tmp_path, small_run, monkeypatch):
+    from dpreplay.report.pdf import browser
+
+    monkeypatch.setenv("DPREPLAY_CHROMIUM", str(tmp_path / "no-such-browser"))
+    r = cli("report", "results", small_run, "-o", tmp_path / "r.pdf")
+    assert r.exit_code == 2 and "a PDF is printed by headless Chromium, which is not installed" in r.output
+    assert os.listdir(tmp_path) == []
+    monkeypatch.delenv("DPREPLAY_CHROMIUM")
+    if browser() is None:
+        if os.environ.get("CI"):
+            pytest.fail("CI must have Debian's chromium (.ci/run installs it)")
+        pytest.skip("no chromium here: the printed half of this test needs it")
+    r = cli("report", "plan", "-o", tmp_path / "p.pdf")
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "p.pdf").read_bytes()[:5] == b"%PDF-" and sorted(os.listdir(tmp_path)) == ["p.pdf"]
 
 
 # ------------------------------------------------------------------ the fuzzing campaign
@@ -443,7 +649,7 @@ def test_fuzz_cli_never_a_traceback(small_run, tmp_path_factory, cmd, flips, ext
     r = CliRunner().invoke(main, args)
     assert r.exit_code in (0, 1, 2), (args, r.output, r.exception)
     assert r.exception is None or isinstance(r.exception, SystemExit), (args, r.output)
-    assert not [n for n in os.listdir(d) if ".tmp-" in n]
+    assert not [n for n in os.listdir(d) if ".part" in n]
 
 
 def every_nan_flagged_and_nothing_infinite(run) -> list:

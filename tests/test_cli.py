@@ -90,11 +90,11 @@ def test_outputs_never_overwrite_an_input(tmp_path):
     link = tmp_path / "link.mcap"
     link.symlink_to(out)
     for args in (("replay", out, "-o", out), ("replay", out, "-o", link), ("replay", link, "-o", tmp_path / "." / "dive.mcap"),
-                 ("export", out, "-o", out), ("upgrade", out, "-o", link)):
+                 ("upgrade", out, "-o", link)):
         r = run(*args)
         assert r.exit_code == 2 and "never overwrites an input" in r.output, (args, r.output)
     assert out.read_bytes() == before
-    copy = tmp_path / "fig41.txt"
+    copy = tmp_path / "fig41.mcap"  # a capture misnamed .mcap: still never overwritten
     copy.write_bytes(open(FIG41, "rb").read())
     r = run("ingest", copy, "-o", copy)
     assert r.exit_code == 2 and "never overwrites an input" in r.output
@@ -106,7 +106,8 @@ def test_interrupt_and_terminate_leave_no_partial_output(tmp_path):
     import signal
     import subprocess
     import sys
-    import time
+
+    from conftest import handlers_installed, wait_for
 
     for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
         d = tmp_path / str(int(sig))
@@ -116,7 +117,8 @@ def test_interrupt_and_terminate_leave_no_partial_output(tmp_path):
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              # SIGINT default, not ignored as in a job that `cmd &` started
                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        time.sleep(4.0)
+        wait_for(lambda: handlers_installed(p.pid, signal.SIGINT, signal.SIGTERM) or p.poll() is not None,
+                 "dpreplay to start its command")
         p.send_signal(sig)
         _, err = p.communicate(timeout=120)
         assert p.returncode == code, err
@@ -134,6 +136,32 @@ def test_everyday_mistakes_are_one_sentence_before_any_work(tmp_path):
         assert r.exit_code == 2 and "does not exist (create it first)" in r.output, (args, r.output)
     r = CliRunner().invoke(main, ["capability", "-o", str(tmp_path / "cap.xyz")])
     assert r.exit_code == 2 and "cap.xyz: the polar plot is written as .png, .svg or .pdf" in r.output
+
+
+def test_every_output_is_named_for_what_it_holds(tmp_path):
+    """-o (and --record, --run, --rerun, --report, --json) with the wrong extension:
+    the same rule and the same sentence in every command, exit 2, before any work."""
+    rdi = os.path.join(REAL_DVL, "RDI_withBT.000")
+    run_ = tmp_path / "r.mcap"
+    assert run("ingest", rdi, "-o", run_).exit_code == 0
+    cases = [(["ingest", rdi, "-o", tmp_path / "x.txt"], "a Run is written as .mcap"),
+             (["replay", run_, "-o", tmp_path / "x.csv"], "a Run is written as .mcap"),
+             (["upgrade", run_, "-o", tmp_path / "x.mcap.bak"], "a Run is written as .mcap"),
+             (["whatif", run_, "-o", tmp_path / "w.html"], "a Run is written as .mcap"),
+             (["whatif", run_, "-o", tmp_path / "w.mcap", "--report", tmp_path / "w.pdf"], "a report is written as .html"),
+             (["export", run_, "-o", run_], "a table is written as .csv or .parquet"),
+             (["export", run_, "--rerun", tmp_path / "x.mcap"], "a Rerun recording is written as .rrd"),
+             (["simulate", "tour", "-o", tmp_path / "t.log", "--run", tmp_path / "t.rrd"], "a Run is written as .mcap"),
+             (["tune", run_, "--target", "ekf", "-o", tmp_path / "e.json"], "a config fragment is written as .toml"),
+             (["report", "plan", "-o", tmp_path / "p.txt"], "a plan is written as .html, .md or .pdf"),
+             (["report", "results", run_, "-o", tmp_path / "r.md"], "a report is written as .html or .pdf"),
+             (["report", "results", run_, "-o", tmp_path / "r.html", "--json", tmp_path / "s.txt"],
+              "a summary is written as .json"),
+             (["live", "--follow", rdi, "--record", tmp_path / "l.pd0"], "a Run is written as .mcap")]
+    for args, said in cases:
+        r = CliRunner().invoke(main, [str(a) for a in args])
+        assert r.exit_code == 2 and said in r.output and "name it so" in r.output, (args, r.output)
+    assert sorted(os.listdir(tmp_path)) == ["r.mcap"]  # nothing written, nothing begun
     pull = os.path.join(DATA, "thesis", "pull-test-single-thruster.csv")
     r = CliRunner().invoke(main, ["tune", pull, "--target", "damping", "-o", str(tmp_path / "d.toml")])
     assert r.exit_code == 2 and "not a tow-tank table" in r.output and "--target thruster" in r.output

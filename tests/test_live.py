@@ -16,6 +16,7 @@ from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import wait_for
 from dpreplay.cli import main
 from dpreplay.config import load_rig
 from dpreplay.ingest import ingest_files, summarize
@@ -83,34 +84,41 @@ def test_live_over_tcp_records_every_line_and_gives_the_run_ingest_gives(capture
         assert np.array_equal(live_run.streams["estimates"][c].to_numpy(), again.streams["estimates"][c].to_numpy())
 
 
-def test_live_from_a_serial_port_in_random_pieces(capture):
+def test_live_from_a_serial_port_in_random_pieces(capture, tmp_path):
     """A pseudo-terminal pair stands in for the serial port; the bytes go in pieces
-    of 1 to 300 bytes at about 20x real time."""
+    of 1 to 300 bytes. The port is opened (pyserial flushes its input on open)
+    before the first byte is written, and the run ends when every line is in the
+    capture: events, not pauses."""
+    import itertools
+
+    from dpreplay.live import Capture, run_live, serial_source
+
     data = b"".join(line + b"\r\n" for line in _sentences((capture / "dirty.log").read_bytes())[:400])
     master, slave = os.openpty()
     name = os.ttyname(slave)
     rng = random.Random(9)
+    written = threading.Event()
 
     def write():
-        time.sleep(1.0)
         i = 0
         while i < len(data):
             n = rng.randint(1, 300)
             os.write(master, data[i:i + n])
             i += n
-            time.sleep(n / 40000.0)
+        written.set()
 
+    source = serial_source(name)
+    first = next(source)  # the port is open (and flushed) once the source has given its first piece
     th = threading.Thread(target=write, daemon=True)
     th.start()
-    rec = capture / "pty.mcap"
-    r = CliRunner().invoke(main, ["live", "--serial", name, "--record", str(rec), "--duration", "6", "--rig",
-                                  str(capture / "sk.rig.toml")])
-    th.join(10)
+    cap = Capture(str(tmp_path / "pty.capture.log"))
+    want = len(_sentences(data))
+    run_live(itertools.chain([first], source), cap, load_rig(str(capture / "sk.rig.toml")),
+             stop=lambda: written.is_set() and cap.lines >= want)
+    th.join(60)
     os.close(master)
     os.close(slave)
-    assert r.exit_code == 0, r.output
-    cap = (capture / "pty.mcap.capture.log").read_bytes()
-    assert _sentences(cap) == _sentences(data)
+    assert _sentences((tmp_path / "pty.capture.log").read_bytes()) == _sentences(data)
 
 
 def test_the_host_clock_stamps_never_go_back_when_the_wall_clock_is_set_back(monkeypatch):
@@ -125,42 +133,42 @@ def test_the_host_clock_stamps_never_go_back_when_the_wall_clock_is_set_back(mon
     assert a <= b < a + 1.0
 
 
-def test_kill_9_mid_stream_loses_at_most_the_last_second(capture, tmp_path):
-    """live --follow of a file a 'logger' writes at 50 lines/s; kill -9 after 3 s: every
-    line written more than a second before the kill is in the capture, which ingests."""
+def test_kill_9_mid_stream_loses_nothing_live_had_read(capture, tmp_path):
+    """live --follow of a file a 'logger' writes; kill -9 once live has read 150
+    lines: every one of them is in the capture, whole and in order (each is written
+    unbuffered as it is read), no Run was left, and the capture ingests. The waits
+    are for events (the capture file opened, the lines in it), not pauses; how soon
+    a line reaches the capture is for benchmarks, not a test."""
     src = tmp_path / "growing.log"
     src.write_bytes(b"")
-    lines = _sentences((capture / "sk.log").read_bytes())
+    lines = _sentences((capture / "sk.log").read_bytes())[:300]
     rec = tmp_path / "k.mcap"
+    cap_path = tmp_path / "k.mcap.capture.log"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     p = subprocess.Popen([sys.executable, "-m", "dpreplay", "live", "--follow", str(src), "--record", str(rec)],
                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    written = []  # (time written, line)
+
+    def captured():
+        return cap_path.read_bytes().splitlines() if cap_path.exists() else []
     try:
-        time.sleep(2.0)  # the process starts (imports)
+        wait_for(lambda: cap_path.exists() or p.poll() is not None, "live to open its capture")
         with open(src, "ab", buffering=0) as fh:
-            t_end = time.monotonic() + 3.0
-            i = 0
-            while time.monotonic() < t_end:
-                fh.write(lines[i] + b"\n")
-                written.append((time.monotonic(), lines[i]))
-                i += 1
-                time.sleep(0.02)
-        t_kill = time.monotonic()
+            for ln in lines[:150]:
+                fh.write(ln + b"\n")
+            wait_for(lambda: len(captured()) >= 150 or p.poll() is not None, "live to read 150 lines")
+            fh.write(lines[150] + b"\n" + lines[151][:30])  # more on the way when the kill comes
         p.send_signal(signal.SIGKILL)
-        p.wait(10)
+        p.wait(60)
     finally:
         if p.poll() is None:
             p.kill()
-    cap = (tmp_path / "k.mcap.capture.log").read_bytes()
-    got = [ln for ln in (x.split(b" ", 1)[1] if b" " in x else x for x in cap.splitlines())]
-    must = [ln for t, ln in written if t < t_kill - 1.0]
-    assert len(must) > 50 and got[:len(must)] == must
+    got = [x.split(b" ", 1)[1] if b" " in x else x for x in captured()]
+    assert len(got) >= 150 and got[:150] == lines[:150] and set(got[150:]) <= {lines[150], lines[151][:30]}
     assert not rec.exists()  # no Run: the process never got to write it
-    r = CliRunner().invoke(main, ["ingest", str(tmp_path / "k.mcap.capture.log"), "-o", str(tmp_path / "back.mcap")])
+    r = CliRunner().invoke(main, ["ingest", str(cap_path), "-o", str(tmp_path / "back.mcap")])
     assert r.exit_code == 0, r.output
     back = summarize(load_run(str(tmp_path / "back.mcap")))
-    assert back["lines_accepted"] >= len(must) and back["lines_rejected"] <= 1  # at most a line cut by the kill
+    assert back["lines_accepted"] >= 150 and back["lines_rejected"] <= 1  # at most a line cut by the kill
 
 
 def test_status_names_the_silent_signals_and_the_rejections_of_the_last_minute(capture):
@@ -194,11 +202,13 @@ def test_lines_in_any_pieces_are_the_lines_of_the_whole(data, cuts):
     assert out == [p[:-1] if p.endswith(b"\r") else p for p in whole[:-1]] and rest == whole[-1]
 
 
-def _foxglove_client(port: int, topic: str, sub_id: int, n: int, then):
+def _foxglove_client(pub, topic: str, sub_id: int, n: int, then):
     """A Foxglove WebSocket protocol client (the websockets package): waits for
-    ``topic`` to be advertised, subscribes with ``sub_id``, runs ``then()`` (which
-    logs on the server) and returns (the channel's advertisement, the first ``n``
+    ``topic`` to be advertised, subscribes with ``sub_id``, and once the server has
+    the subscription (``pub.wait_subscribed``: an event, not a pause) runs ``then()``
+    (which logs on the server); returns (the channel's advertisement, the first ``n``
     binary messages)."""
+    port = pub.port
     import asyncio
     import json
 
@@ -208,15 +218,17 @@ def _foxglove_client(port: int, topic: str, sub_id: int, n: int, then):
         async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
             chan = None
             while chan is None:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
                 if msg.get("op") == "advertise":
                     chan = next((c for c in msg["channels"] if c["topic"] == topic), None)
             await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": chan["id"]}]}))
-            await asyncio.sleep(0.5)
-            await asyncio.get_running_loop().run_in_executor(None, then)
+            def subscribed_then():
+                assert pub.wait_subscribed(topic, timeout_s=60), f"the server never had the subscription to {topic}"
+                then()
+            await asyncio.get_running_loop().run_in_executor(None, subscribed_then)
             got = []
             while len(got) < n:
-                m = await asyncio.wait_for(ws.recv(), 10)
+                m = await asyncio.wait_for(ws.recv(), 60)
                 if isinstance(m, bytes) and m[0] == 1:
                     got.append(m)
             return chan, got
@@ -275,7 +287,7 @@ def test_foxglove_websocket_client_receives_samples_that_decode_with_the_adverti
     try:
         pub.publish(first.table, first.flags, first.start_time_utc)  # the channel exists from the first samples on
 
-        chan, got = _foxglove_client(pub.port, "/togsnav", 7, len(second.table),
+        chan, got = _foxglove_client(pub, "/togsnav", 7, len(second.table),
                                      lambda: pub.publish(second.table, second.flags, second.start_time_utc))
     finally:
         pub.close()
@@ -292,12 +304,38 @@ def test_foxglove_websocket_client_receives_samples_that_decode_with_the_adverti
     assert np.all(np.diff(rec["t_ns"]) > 0)
 
 
+class ScriptedClock:
+    """Host seconds that a test sets: what ``run_live`` stamps and paces by."""
+
+    def __init__(self, t: float = 1.7e9):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def scripted_source(data: bytes, clock: ScriptedClock, speed: float, tick_s: float = 0.1):
+    """The pieces a TCP client gets from ``serve(data, speed)``, each arriving on
+    ``clock`` at the time its pace says (the clock is set before it is yielded); in a
+    silence an empty piece every ``tick_s``, as ``tcp_source``'s socket timeout gives."""
+    from dpreplay.live import paced
+
+    for delay, piece in paced(data, speed):
+        at = clock.t + delay
+        while clock.t + tick_s < at:
+            clock.t += tick_s
+            yield b""
+        clock.t = at
+        yield piece
+
+
 def test_alarms_are_raised_and_cleared_at_the_right_times_and_nothing_is_lost(capture, tmp_path):
     """A 30 s silence (1.5 s at 20x) and a device reset (boot chatter) in the middle of
-    the stream: no_data is raised once the silence has lasted no_data_s and cleared
-    when lines come back; rejections while the chatter is in the window; every line
-    is in the capture."""
-    from dpreplay.live import Alarms, Capture, run_live, tcp_source, with_alarm_events
+    the stream, on a scripted clock (the machine's load cannot move it): no_data is
+    raised once the silence has lasted no_data_s (at the first socket timeout after)
+    and cleared when lines come back; rejections while the chatter is in the window;
+    every line is in the capture, stamped with its arrival."""
+    from dpreplay.live import Alarms, Capture, run_live, with_alarm_events
 
     raw = (capture / "sk.log").read_bytes().splitlines()
     stamps = [float(x.split(b" ", 1)[0]) for x in raw]
@@ -306,27 +344,23 @@ def test_alarms_are_raised_and_cleared_at_the_right_times_and_nothing_is_lost(ca
     lines[mid:mid] = [b"%.3f TOGS BOOT v2.1 ready" % (stamps[mid] + 30.0), b"%.3f \x00\xff\xfe" % (stamps[mid] + 30.0)]
     data = b"\n".join(lines) + b"\n"
     rig = load_rig(str(capture / "sk.rig.toml"))
-    from dpreplay.live import parse_lines
-
-    parse_lines(raw[:20], rig)  # the parser loaded before the clock matters
-    port, th = _served(data, speed=20.0)
+    clock, tick = ScriptedClock(), 0.1
     cap = Capture(str(tmp_path / "a.capture.log"))
-    done = run_live(tcp_source("127.0.0.1", port), cap, rig, status_every_s=0.1, window_s=1.0,
-                    alarms=Alarms(no_data_s=0.5, stale_s=5.0))
-    th.join(5)
+    done = run_live(scripted_source(data, clock, 20.0, tick), cap, rig, status_every_s=0.1, window_s=1.0,
+                    alarms=Alarms(no_data_s=0.5, stale_s=5.0), clock=clock)
     got = (tmp_path / "a.capture.log").read_bytes()
     assert _sentences(got) == _sentences(data)
     host = [float(x.split(b" ", 1)[0]) for x in got.splitlines()]
     back = next(i for i, x in enumerate(got.splitlines()) if b"TOGS BOOT" in x)  # the first line after the silence
     t_quiet, t_back = host[back - 1], host[back]
-    assert 1.2 < t_back - t_quiet < 2.0  # 30 s at 20x
+    assert t_back - t_quiet == pytest.approx(30.0 / 20.0 + 0.1 / 20.0, abs=2e-3)  # 30 s at 20x, and one period
     raised = [t for t, k, d in done["events"] if k == "no_data" and d.startswith("raised")]
-    assert len(raised) == 1 and raised[0] - t_quiet == pytest.approx(0.5, abs=0.3)
+    assert len(raised) == 1 and 0.5 < raised[0] - t_quiet <= 0.5 + tick + 0.1 + 1e-9  # a tick and a status period
     cleared = [t for t, k, d in done["events"] if k == "no_data" and d.startswith("cleared")]
-    assert len(cleared) == 1 and cleared[0] - t_back == pytest.approx(0.0, abs=0.3)
+    assert len(cleared) == 1 and 0.0 <= cleared[0] - t_back <= 0.1 + 1e-9
     rej = [(t, d) for t, k, d in done["events"] if k == "rejections"]
-    assert rej[0][1].startswith("raised") and rej[0][0] - t_back == pytest.approx(0.0, abs=0.3)
-    assert rej[1][1].startswith("cleared") and rej[1][0] - rej[0][0] == pytest.approx(1.0, abs=0.4)
+    assert rej[0][1].startswith("raised") and 0.0 <= rej[0][0] - t_back <= 0.1 + 1e-9
+    assert rej[1][1].startswith("cleared") and rej[1][0] - rej[0][0] == pytest.approx(1.0, abs=0.1 + 2e-3)
     assert [k for _, k, _ in done["events"]].count("no_data") == 2  # raised once, cleared once
     run = with_alarm_events(ingest_files([str(tmp_path / "a.capture.log")], rig), done["events"])
     live_ev = run.events[run.events.stream == "live"]
@@ -372,14 +406,23 @@ def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, t
     warm = tmp_path / "warm.log"  # the filters loaded before the clock matters
     warm.write_bytes(b"\n".join((capture / "sk.log").read_bytes().splitlines()[:50]) + b"\n")
     LiveEstimates(str(warm), rig, est, model).update(final=True)
-    logged = str(tmp_path / "logger.log")  # followed as a logger writes it: the log's own clock, so the
-    th = _written(_hard(capture), logged, speed=20.0)  # AHRS hangs for 25 s of it (at 20x, 1.25 s of host time)
-    path = str(tmp_path / "e.capture.log")
+    logged = str(tmp_path / "logger.log")  # followed as a logger writes it: the log's own clock
     got = []
+
+    def gate(k):  # the logger waits for a pass that settles rows: early, inside the hang (lines 250-500 of
+        if k in (15, 40, 58):  # about 600, 10 a piece) and after it, however busy the machine
+            n = len(got)
+            wait_for(lambda: len(got) > n, f"a live pass with settled rows after piece {k}")
+
+    hard = _hard(capture)
+    th = _written(hard, logged, speed=20.0, gate=gate)  # the AHRS hangs for 25 s of it
+    path = str(tmp_path / "e.capture.log")
     live_est = LiveEstimates(path, rig, est, model, every_s=0.5)
-    done = run_live(follow_source(logged, idle_end_s=1.0), Capture(path), rig, estimates=live_est, alarms=Alarms(),
-                    on_estimates=lambda start, e, i, lk: got.append((e, i, lk)))
-    th.join(5)
+    cap, n_lines = Capture(path), len(hard.splitlines())
+    done = run_live(follow_source(logged), cap, rig, estimates=live_est, alarms=Alarms(),
+                    on_estimates=lambda start, e, i, lk: got.append((e, i, lk)),
+                    stop=lambda: th.done.is_set() and cap.lines >= n_lines)
+    th.join(60)
     assert done["lines"] > 600 and len(got) >= 3  # several passes while it streamed, and the last one
     run = live_est.run()  # the recording's Run
     final = run_stack(estimator_inputs(run), est, model, False, resolution_of(run))
@@ -480,7 +523,7 @@ def test_alarms_reach_foxglove_on_its_log_schema():
     try:
         pub.alarm((time.time(), "no_data", "raised: no line for 5.0 s"))  # the channel exists from the first alarm on
 
-        chan, (m,) = _foxglove_client(pub.port, "/alarms", 3, 1,
+        chan, (m,) = _foxglove_client(pub, "/alarms", 3, 1,
                                       lambda: pub.alarm((time.time(), "no_data", "cleared after 2.0 s")))
     finally:
         pub.close()
@@ -557,10 +600,12 @@ def test_live_pd0_over_tcp_in_pieces_records_the_stream_and_ingests_like_the_fil
         assert seen and seen[-1].unit == "records" and seen[-1].accepted > 100
 
 
-def _written(src: bytes, path, speed: float, pieces: int = 60, beside=None):
+def _written(src: bytes, path, speed: float, pieces: int = 60, beside=None, gate=None):
     """A logger writing ``src`` (stamped lines) to ``path`` at ``speed`` times its
     stamps' pace; ``beside``: (trace, its path, head lines, pieces behind): a PLC
-    logger writing its trace in the same steps, that many pieces late."""
+    logger writing its trace in the same steps, that many pieces late; ``gate(k)``
+    is called after piece k (it may wait for the reader: an event, however busy the
+    machine). The thread's ``done`` event is set after the last piece."""
     lines = src.splitlines(keepends=True)
     step = -(-len(lines) // pieces)
     span = float(lines[-1].split(b" ", 1)[0]) - float(lines[0].split(b" ", 1)[0])
@@ -579,10 +624,14 @@ def _written(src: bytes, path, speed: float, pieces: int = 60, beside=None):
                 if beside is not None and 0 <= k - beside[3] < pieces:
                     with open(beside[1], "ab") as tf:
                         tf.write(b"".join(other[k - beside[3]]))
-                time.sleep(span / speed / pieces)
+                if gate is not None:
+                    gate(k)
+                time.sleep(span / speed / pieces)  # the logger's pace: nothing is judged by it
+        th.done.set()
 
     open(path, "wb").close()
     th = threading.Thread(target=write, daemon=True)
+    th.done = threading.Event()
     th.start()
     return th
 
@@ -606,14 +655,23 @@ def test_a_plc_trace_beside_the_stream_feeds_the_live_estimates_and_the_run(capt
     est, model = replay_settings()
     plc = str(tmp_path / "plc-logger.csv")
     logged = str(tmp_path / "logger.log")
-    th = _written((capture / "sk.log").read_bytes(), logged, speed=10.0,
-                  beside=((capture / "sk.plc.csv").read_bytes(), plc, 2, 3))
-    path = str(tmp_path / "k.capture.log")
     got = []
+    pieces = 60
+
+    def gate(k):  # twice after the lag is fixed, the logger waits for a pass that settles rows
+        if k in (2 * pieces // 3, pieces - 5):
+            n = len(got)
+            wait_for(lambda: len(got) > n, f"a live pass with settled rows after piece {k}")
+
+    sk = (capture / "sk.log").read_bytes()
+    th = _written(sk, logged, speed=10.0, pieces=pieces, beside=((capture / "sk.plc.csv").read_bytes(), plc, 2, 3),
+                  gate=gate)
+    path = str(tmp_path / "k.capture.log")
     live_est = LiveEstimates(path, rig, est, model, every_s=0.5, alongside=(plc, str(tmp_path / "later.csv")))
-    run_live(follow_source(logged, idle_end_s=1.0), Capture(path), rig, estimates=live_est,
-             on_estimates=lambda start, e, i, lk: got.append(e))
-    th.join(5)
+    cap, n_lines = Capture(path), len(sk.splitlines())
+    run_live(follow_source(logged), cap, rig, estimates=live_est, on_estimates=lambda start, e, i, lk: got.append(e),
+             stop=lambda: th.done.is_set() and cap.lines >= n_lines)
+    th.join(60)
     run = live_est.run()
     assert "plc" in run.streams and len(run.streams["plc"])
     assert run.meta["stream_meta"]["plc"]["aligned_by"].startswith("given")

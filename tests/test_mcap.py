@@ -47,7 +47,7 @@ def test_load_save_load_is_exact(tmp_path):
         pd.testing.assert_frame_equal(run.streams[k], r1.streams[k])
         pd.testing.assert_frame_equal(run.flags[k], r1.flags[k], check_index_type=False, check_column_type=False)
     assert read(p1) == read(p2)  # the writer is deterministic
-    assert not [f for f in os.listdir(tmp_path) if ".tmp-" in f]
+    assert not [f for f in os.listdir(tmp_path) if ".part" in f]
 
 
 def test_times_are_exact_nanoseconds():

@@ -80,6 +80,17 @@ def test_bottom_locked_line_values():
     assert t["psi"] == pytest.approx(math.radians(12.5))
 
 
+def test_binary_bytes_before_a_whole_sentence_cost_it_nothing():
+    """Line noise or a binary span (a PD0 ensemble) glued before a sentence
+    without a newline between: the sentence after the last binary byte is kept,
+    with its logger stamp; binary inside a sentence is still rejected."""
+    stamped = b"1371024000.100 " + GOOD
+    r = parse(GOOD + b"\n" + b"\x7f\x7f\x00\x9a\xff" + stamped + b"\n" + GOOD + b"\n")
+    assert_counts_add_up(r)
+    assert r.stats["lines_accepted"] == 3 and r.stats["rejected_by_reason"] == {}
+    assert classify_line(b"\xff\xfe" + stamped, [FIG])[:3] == ("accept", 0, b"1371024000.100")
+
+
 @pytest.mark.parametrize(
     "line,reason",
     [
@@ -93,7 +104,8 @@ def test_bottom_locked_line_values():
         (GOOD[:60], "truncated_line"),
         (GOOD + b",1,2", "wrong_field_count"),
         (GOOD[:100] + GOOD, "glued_sentences"),
-        (b"\xff\xfe" + GOOD, "undecodable_bytes"),
+        (GOOD[:40] + b"\xff\xfe" + GOOD[42:], "undecodable_bytes"),
+        (b"\xff\xfe" + GOOD[:60] + b"\x7f", "undecodable_bytes"),
         (GOOD + b"*00", "checksum_mismatch"),
     ],
 )

@@ -1,16 +1,22 @@
 """Files: inputs that are files (not devices or pipes), and outputs written
 whole or not at all.
 
-Every output goes to a temporary name next to its target (``.NAME.tmp-PID``)
-and is renamed into place when complete.
+Every output goes to a temporary name next to its target
+(``.NAME.dpreplay-PID-TAG.part``, TAG a hash of NAME and PID that only dpreplay
+computes) and is renamed into place when complete. Where the file system keeps
+extended attributes the temporary also carries ``user.dpreplay.partial = PID``.
 
 A signal handler removes the temporaries being written (``remove_pending``); a
 process killed outright (SIGKILL, power loss) cannot, so the next output written
 to the same directory removes every temporary whose process is gone, and says so
-on stderr."""
+on stderr. Only a file whose name carries the right TAG (and, where the file
+system keeps them, the attribute) is ever removed: a user's ``.notes.tmp-9`` is
+never touched."""
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import os
 import re
 import stat
@@ -19,7 +25,8 @@ from contextlib import contextmanager
 
 #: temporary files being written now: a signal handler removes them before the process exits
 PENDING: set = set()
-_TEMP = re.compile(r"^\..+\.tmp-(\d+)$")
+_TEMP = re.compile(r"^\.(?P<name>.+)\.dpreplay-(?P<pid>\d+)-(?P<tag>[0-9a-f]{12})\.part$")
+_XATTR = "user.dpreplay.partial"
 
 
 def not_a_file(path: str) -> str | None:
@@ -36,9 +43,38 @@ def not_a_file(path: str) -> str | None:
     return None
 
 
+def _tag(name: str, pid: int) -> str:
+    return hashlib.sha256(f"dpreplay partial output\0{name}\0{pid}".encode()).hexdigest()[:12]
+
+
 def temp_path(path: str) -> str:
     d = os.path.dirname(os.path.abspath(path))
-    return os.path.join(d, f".{os.path.basename(path)}.tmp-{os.getpid()}")
+    name, pid = os.path.basename(path), os.getpid()
+    return os.path.join(d, f".{name}.dpreplay-{pid}-{_tag(name, pid)}.part")
+
+
+def is_temporary(name: str) -> bool:
+    """True for a file name that dpreplay's ``temp_path`` gives (its tag verifies)."""
+    m = _TEMP.match(name)
+    return bool(m) and m["tag"] == _tag(m["name"], int(m["pid"]))
+
+
+def _mark(tmp: str) -> None:
+    """The attribute that says dpreplay wrote ``tmp`` (where the file system keeps attributes)."""
+    try:
+        os.setxattr(tmp, _XATTR, str(os.getpid()).encode())
+    except (OSError, AttributeError):
+        pass
+
+
+def _marked_or_unmarkable(path: str, pid: int) -> bool:
+    """The file carries dpreplay's attribute for ``pid``, or its file system keeps none."""
+    try:
+        return os.getxattr(path, _XATTR) == str(pid).encode()
+    except AttributeError:  # no xattr calls on this platform
+        return True
+    except OSError as e:
+        return e.errno in (errno.ENOTSUP, errno.EOPNOTSUPP)
 
 
 def _alive(pid: int) -> bool:
@@ -59,15 +95,18 @@ def remove_stale(directory: str) -> list[str]:
     except OSError:
         return removed
     for n in names:
-        m = _TEMP.match(n)
-        if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
-            try:
-                os.remove(os.path.join(directory, n))
-            except OSError:
-                continue
-            removed.append(n)
-            sys.stderr.write(f"dpreplay: removed {os.path.join(directory, n)}, a partial output left by an "
-                             f"interrupted dpreplay (process {m.group(1)} is gone)\n")
+        if not is_temporary(n):
+            continue
+        pid, path = int(_TEMP.match(n)["pid"]), os.path.join(directory, n)
+        if pid == os.getpid() or _alive(pid) or not _marked_or_unmarkable(path, pid):
+            continue
+        try:
+            os.remove(path)
+        except OSError:
+            continue
+        removed.append(n)
+        sys.stderr.write(f"dpreplay: removed {path}, a partial output left by an "
+                         f"interrupted dpreplay (process {pid} is gone)\n")
     return removed
 
 
@@ -78,8 +117,15 @@ def atomic_path(path: str):
     remove_stale(os.path.dirname(tmp))
     PENDING.add(tmp)
     try:
+        with open(tmp, "wb"):  # created here, so it carries the mark whoever writes it
+            pass
+        _mark(tmp)
         yield tmp
         os.replace(tmp, path)
+    except OSError as e:
+        if e.filename is None:  # a write that failed (a full disk): name the output it was for
+            raise OSError(e.errno, e.strerror, path) from e
+        raise
     finally:
         PENDING.discard(tmp)
         if os.path.exists(tmp):

@@ -30,6 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import zstandard
 
+from dpreplay.errors import InputError
 from dpreplay.io.files import atomic_output
 from dpreplay.io.mcapfile import DamagedFile, McapReader, McapWriter
 from dpreplay.parsers.base import nanoseconds, seconds
@@ -169,14 +170,38 @@ def _pose_columns(run: Run, lt: np.ndarray) -> dict | None:
     return cols
 
 
+MAX_T_S = (2 ** 63 - 1) / 1e9  # a stamp in int64 nanoseconds: about 292 years either side of the start
+
+
+def _wild_stamp(run: Run, start_ns: int) -> str | None:
+    """The first stamp a Run file cannot hold (log time is unsigned 64-bit nanoseconds
+    from 1970; t is signed 64-bit nanoseconds from the start), said in a sentence; or None."""
+    tables = [(f"stream {n}", df["t"].to_numpy(float)) for n, df in run.streams.items()]
+    tables.append(("events", np.nan_to_num(run.events["t"].to_numpy(float)) if len(run.events) else np.zeros(0)))
+    for what, t in tables:
+        bad = ~np.isfinite(t) | (np.abs(t) > MAX_T_S) | (start_ns + t * 1e9 >= 2.0 ** 64) | (start_ns + t * 1e9 < -MAX_T_S * 1e9)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            return (f"{what} row {i + 1} has t = {t[i]:g} s, which a Run's log time cannot hold (signed 64-bit "
+                    f"nanoseconds, about 292 years from the start; {int(bad.sum())} such rows): a wild stamp that the "
+                    "ingest of this version rejects; ingest the raw log again")
+    return None
+
+
 def save_run(run: Run, path: str, compression: str = "zstd", pose: bool = True) -> None:
-    """Write ``run`` as a version-2 Run file (atomically: a temporary file renamed into place)."""
+    """Write ``run`` as a version-2 Run file (atomically: a temporary file renamed into place).
+    A stamp the file cannot hold is refused (``InputError``) before anything is written."""
     start = _start_ns(run)
+    wild = _wild_stamp(run, start)
+    if wild:
+        raise InputError(f"{path}: not written: {wild}")
     t_streams = {n: nanoseconds(df["t"].to_numpy(float), _tick(run, n)) for n, df in run.streams.items()}
     lows = [int(v.min()) for v in t_streams.values() if len(v)]
     base = max(start, -min(lows + [0]))  # log times are unsigned: a stream that starts before t = 0 shifts the base
     meta = dict(run.meta)
     meta["parser_totals"] = run.parser_totals()
+    if "salvaged" in meta:  # what this Run was made from had been damaged: provenance, not this file's damage
+        meta["salvaged_from"] = meta.pop("salvaged")
     with atomic_output(path) as fh, ThreadPoolExecutor(max_workers=2) as pool:
         raw_jobs = {s.id: pool.submit(zstandard.ZstdCompressor(level=3).compress, s.raw) for s in run.sources}
         w = McapWriter(fh, profile="", library="dpreplay", compression=compression)
@@ -354,6 +379,7 @@ def _load(path, r, raw, streams, columns, verify, on_damage, notes) -> Run:
             sources.append(Source(sid, m["path"], m["kind"], m["sha256"], int(m["size"]), json.loads(m["stats"]), data))
     if rejections is None:
         rejections = pd.DataFrame({"source": [], "position": [], "reason": [], "detail": []})
+    meta.pop("salvaged", None)  # a Run made from a salvaged one says so in "salvaged_from", not here
     if notes:
         meta["salvaged"] = notes
     run = Run(out_s, out_f, rejections, tuple(sources), meta)

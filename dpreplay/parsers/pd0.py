@@ -548,6 +548,22 @@ _HANDLING = {
 }
 
 
+def ensemble_bytes(data: bytes, end: int | None = None) -> tuple[int, int]:
+    """Checksum-valid ensembles that start before ``end`` (default: the whole of
+    ``data``): how many, and how many bytes they cover."""
+    n, stop = len(data), len(data) if end is None else min(end, len(data))
+    count = covered = pos = 0
+    while True:
+        i = data.find(SYNC, pos, stop)
+        if i < 0:
+            return count, covered
+        nbytes = _header_ok(data, i, n)
+        if nbytes is not None and nbytes > 0 and i + nbytes + 2 <= n and _checksum_ok(data, i, nbytes):
+            count, covered, pos = count + 1, covered + nbytes + 2, i + nbytes + 2
+        else:
+            pos = i + 1
+
+
 def looks_like_pd0(data: bytes) -> bool:
     """True when a checksum-valid ensemble starts within the first 64 KiB."""
     n = len(data)

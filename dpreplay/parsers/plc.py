@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from dpreplay.errors import ConfigError
+from dpreplay.errors import ConfigError, InputError
 from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame, seconds
 from dpreplay.signals import Invalid
 
@@ -71,6 +71,24 @@ def unwrap_counter(x: np.ndarray, wrap: int) -> np.ndarray:
     return x + jumps
 
 
+def header_damage(header: list[str]) -> str | None:
+    """Why a trace's header line cannot be a header (a name twice or empty, a byte
+    no export writes: the newline after it lost, a row glued on), or None."""
+    seen, twice = set(), None
+    for h in header:
+        if h in seen and twice is None:
+            twice = h
+        seen.add(h)
+    if twice is not None:
+        return f"the column name '{twice[:30]}' is there twice"
+    if any(not h for h in header):
+        return f"column {header.index('') + 1} has no name"
+    odd = next((h for h in header if any(ord(ch) < 32 or ord(ch) > 126 for ch in h)), None)
+    if odd is not None:
+        return f"the name {odd[:30]!r} holds a control byte"
+    return None
+
+
 def read_trace(data: bytes, source: str, mapping: PlcMapping) -> tuple[pd.DataFrame, pd.DataFrame, int]:
     """One trace CSV -> (rows with 'line', 'sync' and mapped signals, rejections, lines total)."""
     text = data.decode("latin-1")
@@ -80,6 +98,10 @@ def read_trace(data: bytes, source: str, mapping: PlcMapping) -> tuple[pd.DataFr
     if hdr_i is None:
         return pd.DataFrame(), rejections_frame([i + 1 for i in range(len(lines))], ["blank_line"] * len(lines), [""] * len(lines)), len(lines)
     header = [h.strip() for h in lines[hdr_i].split(",")]
+    damaged = header_damage(header)
+    if damaged:
+        raise InputError(f"{source} line {hdr_i + 1}: the header is damaged ({damaged}), so no column can be "
+                         "mapped; mend the header line (the rows are intact) or leave the trace out")
     good_lines, good_idx = [], []
     for i in range(len(lines)):
         if i == hdr_i:

@@ -101,6 +101,10 @@ def classify_line(line: bytes, specs: Sequence[Spec], terminated: bool = True):
         return ("blank_line", "")
     if any((b < 32 and b != 9) or b > 126 for b in line):
         bad = next(i for i, b in enumerate(line) if (b < 32 and b != 9) or b > 126)
+        last = max(i for i, b in enumerate(line) if (b < 32 and b != 9) or b > 126)
+        tail = classify_line(line[last + 1:], specs, terminated) if b"$" in line[last + 1:] else None
+        if tail is not None and tail[0] == "accept":  # binary bytes glued before a whole sentence: the sentence is kept
+            return tail
         return ("undecodable_bytes", f"byte 0x{line[bad]:02x} at column {bad + 1}")
     headers = [s.header.encode() for s in specs]
     bare = [h.lstrip(b"$") for h in headers]
@@ -544,6 +548,13 @@ def _gaps(t: np.ndarray, rate_hz: float) -> dict:
     nominal = np.median(d[d > 0]) if (d > 0).any() else 1.0 / rate_hz
     g = d > 1.5 * nominal
     return {"gaps": int(g.sum()), "longest_gap_s": float(d.max()) if g.any() else 0.0}
+
+
+def sentence_bytes(data: bytes, specs: Sequence[Spec], end: int = 1 << 20) -> int:
+    """Bytes of the lines before ``end`` that hold a sentence of ``specs`` (a header
+    and a comma): how much of a capture is navigation text."""
+    heads = [s.header.encode() + b"," for s in specs] + [s.header.lstrip("$").encode() + b"," for s in specs]
+    return sum(len(ln) + 1 for ln in data[:end].split(b"\n") if any(h in ln for h in heads))
 
 
 def detect_specs(data: bytes, known: Sequence[Spec]) -> list[Spec]:
