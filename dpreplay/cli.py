@@ -758,6 +758,8 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
         raise click.UsageError(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)})")
     if not output:
         raise click.UsageError("give -o LOG, the TOGSNAV log to write")
+    if output.lower().endswith((".mcap", ".rrd", ".parquet", ".html", ".toml", ".csv")):
+        raise click.UsageError(f"-o {output}: -o is the TOGSNAV text log (LOG.log or LOG.txt); the Run goes to --run X.mcap")
     _not_an_input(output, *configs)
     _not_an_input(run_out, *configs)
     from dpreplay.sim.io import write_simulation

@@ -152,6 +152,7 @@ def test_every_output_is_named_for_what_it_holds(tmp_path):
              (["export", run_, "-o", run_], "a table is written as .csv or .parquet"),
              (["export", run_, "--rerun", tmp_path / "x.mcap"], "a Rerun recording is written as .rrd"),
              (["simulate", "tour", "-o", tmp_path / "t.log", "--run", tmp_path / "t.rrd"], "a Run is written as .mcap"),
+             (["simulate", "tour", "-o", tmp_path / "t.mcap"], "-o is the TOGSNAV text log"),
              (["tune", run_, "--target", "ekf", "-o", tmp_path / "e.json"], "a config fragment is written as .toml"),
              (["report", "plan", "-o", tmp_path / "p.txt"], "a plan is written as .html, .md or .pdf"),
              (["report", "results", run_, "-o", tmp_path / "r.md"], "a report is written as .html or .pdf"),
@@ -160,7 +161,7 @@ def test_every_output_is_named_for_what_it_holds(tmp_path):
              (["live", "--follow", rdi, "--record", tmp_path / "l.pd0"], "a Run is written as .mcap")]
     for args, said in cases:
         r = CliRunner().invoke(main, [str(a) for a in args])
-        assert r.exit_code == 2 and said in r.output and "name it so" in r.output, (args, r.output)
+        assert r.exit_code == 2 and said in r.output and ("name it so" in r.output or "--run" in r.output), (args, r.output)
     assert sorted(os.listdir(tmp_path)) == ["r.mcap"]  # nothing written, nothing begun
     pull = os.path.join(DATA, "thesis", "pull-test-single-thruster.csv")
     r = CliRunner().invoke(main, ["tune", pull, "--target", "damping", "-o", str(tmp_path / "d.toml")])
