@@ -387,7 +387,7 @@ def _hard(capture) -> bytes:
 
 
 def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, tmp_path):
-    """The estimators step on every 0.5 s while a 60 s log is written at 20x (and
+    """The estimators step on every 0.5 s while a 60 s log is written at 40x (and
     followed) with garbage, a device reset, a hung AHRS and wild depths (the
     checks that look ahead: each is removed, live and in replay alike); every row
     they hand on (estimates, innovations, DVL state) is, to the last bit, the row
@@ -415,7 +415,7 @@ def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, t
             wait_for(lambda: len(got) > n, f"a live pass with settled rows after piece {k}")
 
     hard = _hard(capture)
-    th = _written(hard, logged, speed=20.0, gate=gate)  # the AHRS hangs for 25 s of it
+    th = _written(hard, logged, speed=40.0, gate=gate)  # the AHRS hangs for 25 s of it
     path = str(tmp_path / "e.capture.log")
     live_est = LiveEstimates(path, rig, est, model, every_s=0.5)
     cap, n_lines = Capture(path), len(hard.splitlines())
@@ -555,7 +555,7 @@ def _served_raw(data: bytes, seed: int, pause_s: float = 0.002):
     return srv.getsockname()[1], th
 
 
-@pytest.mark.parametrize("name,pause_s,counted", [("RDI_withBT.000", 0.002, True),
+@pytest.mark.parametrize("name,pause_s,counted", [("RDI_withBT.000", 0.001, True),
                                                    ("ADCP_data_Corrupted.000", 0.0, False)])  # one ensemble, at its end
 def test_live_pd0_over_tcp_in_pieces_records_the_stream_and_ingests_like_the_file(name, pause_s, counted, tmp_path):
     """A binary PD0 stream (a real RDI file, one with damaged ensembles) over TCP in
@@ -596,7 +596,7 @@ def test_live_pd0_over_tcp_in_pieces_records_the_stream_and_ingests_like_the_fil
     assert a["lines_accepted"] == b["lines_accepted"] == done["lines"] > 0
     assert a["rejected_by_reason"] == b["rejected_by_reason"]
     assert live_run.streams["pd0"].equals(file_run.streams["pd0"])
-    if counted:  # 1 MB over 6 s: the status counted the records of the last minute while it streamed
+    if counted:  # 1 MB over 3 s: the status counted the records of the last minute while it streamed
         assert seen and seen[-1].unit == "records" and seen[-1].accepted > 100
 
 
@@ -638,7 +638,7 @@ def _written(src: bytes, path, speed: float, pieces: int = 60, beside=None, gate
 
 def test_a_plc_trace_beside_the_stream_feeds_the_live_estimates_and_the_run(capture, tmp_path):
     """A capture another logger writes (followed, its own stamps: the log's clock)
-    at 10x with the PLC trace another logger writes beside it, 3 s late (--plc): the
+    at 30x with the PLC trace another logger writes beside it, 3 s late (--plc): the
     trace is read at each pass, its clock's lag fixed from the first 30 s of
     navigation and kept, and rows wait for the trace to pass them; the settled
     estimates are, bit for bit, those of replay of the recording (capture + trace
@@ -664,7 +664,7 @@ def test_a_plc_trace_beside_the_stream_feeds_the_live_estimates_and_the_run(capt
             wait_for(lambda: len(got) > n, f"a live pass with settled rows after piece {k}")
 
     sk = (capture / "sk.log").read_bytes()
-    th = _written(sk, logged, speed=10.0, pieces=pieces, beside=((capture / "sk.plc.csv").read_bytes(), plc, 2, 3),
+    th = _written(sk, logged, speed=30.0, pieces=pieces, beside=((capture / "sk.plc.csv").read_bytes(), plc, 2, 3),
                   gate=gate)
     path = str(tmp_path / "k.capture.log")
     live_est = LiveEstimates(path, rig, est, model, every_s=0.5, alongside=(plc, str(tmp_path / "later.csv")))

@@ -55,8 +55,8 @@ def md_code(x) -> str:
 def fig_tag(fig, caption: str = "", alt: str = "") -> str:
     import matplotlib.pyplot as plt
 
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    buf = io.BytesIO()  # every figure lays itself out (tight_layout): one draw, not bbox_inches="tight"'s second
+    fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     data = base64.b64encode(buf.getvalue()).decode()
     cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
