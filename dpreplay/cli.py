@@ -479,6 +479,8 @@ def info(run, as_json):
         click.echo(_dumps(s))
         return
     click.echo(f"{run}: start {s['start_time_utc'] or 'unknown (no timestamps)'}")
+    for note in s.get("salvaged_from", []):
+        click.echo(f"  made from a salvaged Run, which left out: {note}")
     for src in s["sources"]:
         click.echo(f"  source {src['id']}: {src['path']} [{src['kind']}] sha256 {src['sha256'][:16]}... ({src['detected']})")
         for cs, n in (src.get("coordinates") or {}).items():

@@ -240,6 +240,8 @@ def summarize(run: Run, stats: dict | None = None) -> dict:
     out = dict(run.parser_totals())
     out["start_time_utc"] = run.meta.get("start_time_utc")
     out["test"] = run.meta.get("test")
+    if run.meta.get("salvaged_from"):  # what this Run was made from had been damaged (its notes)
+        out["salvaged_from"] = list(run.meta["salvaged_from"])
     out["sources"] = [
         {
             "id": s.id,

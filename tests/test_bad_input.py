@@ -351,7 +351,9 @@ def test_replay_salvage_of_a_run_whose_only_stream_is_damaged(tmp_path, small_ru
     assert info.exit_code == 0 and "salvaged" not in info.output.split("{", 1)[0]  # r.mcap itself is whole
     sig = json.loads(info.output)["streams"]["togsnav"]["signals"]
     assert {v["valid_share"] for v in sig.values()} == {None}
-    assert "psi n/a" in cli("info", tmp_path / "r.mcap").output
+    said = cli("info", tmp_path / "r.mcap").output
+    assert "psi n/a" in said and "made from a salvaged Run, which left out: chunk at byte" in said
+    assert json.loads(info.output)["salvaged_from"]
 
 
 def test_a_stamp_a_run_file_cannot_hold_is_refused_before_anything_is_written(tmp_path, small_run):
