@@ -42,13 +42,15 @@ def test_batch_on_a_local_cluster_equals_each_dive_alone_and_isolates_the_broken
     assert df.loc[0, "verdict"] in ("pass", "warn", "fail") and df.loc[0, "test"] == "station_keeping_seabed"
     html = (out / "fleet.html").read_text()
     assert 'href="dive-001/report.html"' in html and "dive-004" in html
-    # a second batch: everything up to date is skipped; --force redoes it
-    r = CliRunner().invoke(main, ["batch", manifest, "-o", str(out), "--workers", "2", "--json"])
-    s = __import__("json").loads(r.stdout)
-    assert (s["skipped"], s["done"], s["failed"]) == (3, 0, 1)
-    r = CliRunner().invoke(main, ["batch", manifest, "-o", str(out), "--workers", "2", "--force", "--json"])
-    s = __import__("json").loads(r.stdout)
-    assert (s["skipped"], s["done"], s["failed"]) == (0, 3, 1)
+    # a second batch, on a running scheduler (tcp://): everything up to date is skipped; --force redoes it
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=":0") as cluster:
+        for extra, want in (([], (3, 0, 1)), (["--force"], (0, 3, 1))):
+            r = CliRunner().invoke(main, ["batch", manifest, "-o", str(out), "--scheduler", cluster.scheduler_address,
+                                          "--json", *extra])
+            s = __import__("json").loads(r.stdout)
+            assert (s["skipped"], s["done"], s["failed"]) == want, r.output
 
 
 def test_manifests_toml_csv_and_folders(fleet, tmp_path):

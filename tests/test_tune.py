@@ -353,16 +353,16 @@ def test_a_joint_damping_fit_lists_each_run_and_the_one_that_disagrees(tmp_path,
     assert [p["disagrees"] for p in per] == [False] * 5 + [True]
     assert per[5]["damping_scale"] > 1.3 * np.median([p["damping_scale"] for p in per[:5]])
     assert res.summary["damping_scale"] is not None
-    # the same joint fit with the per-Run work on a LocalCluster of two workers that read the files
+    # the same joint fit through the CLI, the per-Run work on a LocalCluster of two workers that read the files
     paths = [str(tmp_path / f"s{i}.mcap") for i in range(6)]
-    out = {}
-    for how, extra in (("here", []), ("dask", ["--scheduler", "local", "--workers", "2"])):
-        r = CliRunner().invoke(main, ["tune", *paths, "--target", "damping", "-o", str(tmp_path / f"{how}.toml"),
-                                      "--json", *extra])
-        assert r.exit_code in (0, 1), r.output
-        out[how] = json.loads(r.output[:r.output.rindex("}") + 1])
-    assert out["dask"]["fragment"] == out["here"]["fragment"] == json.loads(json.dumps(res.fragment))
-    assert out["dask"]["summary"]["per_run"] == out["here"]["summary"]["per_run"]
+    r = CliRunner().invoke(main, ["tune", *paths, "--target", "damping", "-o", str(tmp_path / "dask.toml"), "--json",
+                                  "--scheduler", "local", "--workers", "2"])
+    assert r.exit_code in (0, 1), r.output
+    dask = json.loads(r.output[:r.output.rindex("}") + 1])
+    assert dask["fragment"] == json.loads(json.dumps(res.fragment))
+    from dpreplay.cli import _dumps
+
+    assert dask["summary"]["per_run"] == json.loads(_dumps(res.summary["per_run"]))
     r = CliRunner().invoke(main, ["tune", paths[0], "--target", "ekf", "-o", str(tmp_path / "e.toml"), "--scheduler", "local"])
     assert r.exit_code == 2 and "joint damping fit" in r.output
 
