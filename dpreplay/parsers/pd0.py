@@ -548,31 +548,28 @@ _HANDLING = {
 }
 
 
-def ensemble_bytes(data: bytes, end: int | None = None) -> tuple[int, int]:
-    """Checksum-valid ensembles that start before ``end`` (default: the whole of
-    ``data``): how many, and how many bytes they cover."""
-    n, stop = len(data), len(data) if end is None else min(end, len(data))
-    count = covered = pos = 0
+def _valid_ensembles(data: bytes, end: int):
+    """(offset, length) of each checksum-valid ensemble that starts before ``end``, in order."""
+    n, stop, pos = len(data), min(end, len(data)), 0
     while True:
         i = data.find(SYNC, pos, stop)
         if i < 0:
-            return count, covered
+            return
         nbytes = _header_ok(data, i, n)
         if nbytes is not None and nbytes > 0 and i + nbytes + 2 <= n and _checksum_ok(data, i, nbytes):
-            count, covered, pos = count + 1, covered + nbytes + 2, i + nbytes + 2
+            yield i, nbytes + 2
+            pos = i + nbytes + 2
         else:
             pos = i + 1
 
 
+def ensemble_bytes(data: bytes, end: int | None = None) -> tuple[int, int]:
+    """Checksum-valid ensembles that start before ``end`` (default: the whole of
+    ``data``): how many, and how many bytes they cover."""
+    lengths = [ln for _, ln in _valid_ensembles(data, len(data) if end is None else end)]
+    return len(lengths), sum(lengths)
+
+
 def looks_like_pd0(data: bytes) -> bool:
     """True when a checksum-valid ensemble starts within the first 64 KiB."""
-    n = len(data)
-    pos = 0
-    while True:
-        i = data.find(SYNC, pos, 1 << 16)
-        if i < 0:
-            return False
-        nbytes = _header_ok(data, i, n)
-        if nbytes is not None and nbytes > 0 and i + nbytes + 2 <= n and _checksum_ok(data, i, nbytes):
-            return True
-        pos = i + 1
+    return next(_valid_ensembles(data, 1 << 16), None) is not None
