@@ -456,6 +456,50 @@ def _print_counts(s: dict) -> None:
                    "later samples continue one period on (a discontinuity, not a gap)")
 
 
+def _print_pd0(src: dict) -> None:
+    """A PD0 source in ``info``: its frames (what the instrument had applied, what dpreplay applied),
+    screening counts, sound speed, heading and constant attitude channels."""
+    frames = src.get("frames")
+    if frames:
+        for name, f in frames.items():
+            inst = "; ".join(f["instrument_applied"]) or "nothing (raw beam velocities)"
+            click.echo(f"    {f['ensembles']} ensembles in {name} coordinates")
+            click.echo(f"      the instrument had applied: {inst}")
+            click.echo(f"      dpreplay applied: {'; '.join(f['dpreplay_applied'])}")
+    else:  # a Run written before frames were recorded
+        for cs, n in (src.get("coordinates") or {}).items():
+            click.echo(f"    {n} ensembles in {cs} coordinates: {src['coordinate_handling'][cs]}")
+    click.echo(f"    {src.get('three_beam_solutions', 0)} 3-beam solutions, {src.get('waves_packets', 0)} waves packets")
+    sc = src.get("screening")
+    if sc:
+        th = sc["thresholds"]
+        if not th.get("enabled"):
+            click.echo("    screening: off ([dvl.screening] enabled = false)")
+        else:
+            lim = ", ".join(f"{k} {v:g}" for k, v in th.items() if k not in ("enabled", "instrument") and v is not None)
+            own = ", ".join(f"{k} {v:g}" for k, v in (th.get("instrument") or {}).items() if v is not None)
+            click.echo(f"    screening by dpreplay: {lim or 'none'}; the instrument's own (already applied): {own or 'not recorded'}")
+        for kind in ("bottom_track", "water_track"):
+            got = sc.get(kind) or {}
+            click.echo(f"      {kind.replace('_', ' ')}: " + (", ".join(f"{n} {k}" for k, n in got.items()) or "none rejected"))
+    ss = src.get("sound_speed")
+    if ss and ss.get("instrument"):
+        how = ss.get("corrected_by") or ss.get("not_corrected") or "no correction needed"
+        fac = f", factor {ss['factor_min']:.4f}..{ss['factor_max']:.4f}" if ss.get("corrected_ensembles") else ""
+        click.echo(f"    sound speed: the instrument's {ss['instrument']}; {ss['corrected_ensembles']} ensembles corrected "
+                   f"({how}){fac}")
+    hd = src.get("heading")
+    if hd and (any(hd["heading_bias_eb_deg"]) or hd["declination_added_deg"]):
+        click.echo(f"    heading: EB {hd['heading_bias_eb_deg']} deg already in the instrument's heading; "
+                   f"{hd['declination_added_deg']:g} deg declination added by the rig")
+    for name, c in (src.get("attitude_constant") or {}).items():
+        click.echo(f"    {name} is constant at {c['value_deg']:g} deg over all {c['ensembles']} ensembles ({c['source']}): "
+                   "no sensor is reporting it")
+    for name, h in (src.get("attitude_held") or {}).items():
+        click.echo(f"    {name} repeats one value in {h['ensembles']} ensembles (longest: {h['longest_ensembles']} from row "
+                   f"{h['longest_first_row']}, at {h['value_deg']:g} deg; {h['source']}): hung, or pinned at its sensor's range")
+
+
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (lines_total, lines_accepted, lines_rejected, rejected_by_reason, streams, ...).")
@@ -483,10 +527,8 @@ def info(run, as_json):
         click.echo(f"  made from a salvaged Run, which left out: {note}")
     for src in s["sources"]:
         click.echo(f"  source {src['id']}: {src['path']} [{src['kind']}] sha256 {src['sha256'][:16]}... ({src['detected']})")
-        for cs, n in (src.get("coordinates") or {}).items():
-            click.echo(f"    {n} ensembles in {cs} coordinates: {src['coordinate_handling'][cs]}")
         if src.get("coordinates"):
-            click.echo(f"    {src.get('three_beam_solutions', 0)} 3-beam solutions, {src.get('waves_packets', 0)} waves packets")
+            _print_pd0(src)
     _print_counts(s)
     for name, st in s["streams"].items():
         rate = f"{st['rate_hz']:.2f} Hz" if st["rate_hz"] else "-"

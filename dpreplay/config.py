@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, fields, replace
 
 from dpreplay.bounds import Bound
 from dpreplay.errors import ConfigError
+from dpreplay.parsers.pd0 import Pd0Options, Screening
 from dpreplay.parsers.plc import ColumnMap, PlcMapping
 from dpreplay.signals import CATALOGUE
 from dpreplay.parsers.togsnav import TogsnavOptions
@@ -45,8 +46,7 @@ class RigConfig:
     format_spec: str | None = None
     togsnav: TogsnavOptions = field(default_factory=TogsnavOptions)
     plc: PlcMapping | None = None
-    dvl_mounting_yaw_deg: float = 0.0  # [dvl]: the DVL's forward axis, clockwise from the vehicle's x axis
-    dvl_min_beams: int = 0  # [dvl]: beams with a range bottom lock needs (0: the DVL's own verdict)
+    dvl: Pd0Options = field(default_factory=Pd0Options)  # [dvl]: mounting, lever arm, screening, sound speed of a PD0 DVL
     dp_vehicle: bool = False  # [rig]: the vehicle flew DP (replay runs the controller without a PLC trace)
     source: str = "<defaults>"
 
@@ -151,6 +151,15 @@ RULES: dict[str, Bound] = {
     "togsnav.rate_hz": Bound(lo=0.0, lo_open=True, hi=10_000.0, unit="Hz"),
     "togsnav.imu_rate_hz": Bound(lo=0.0, lo_open=True, hi=10_000.0, unit="Hz"),
     "togsnav.max_clock_jump_s": Bound(lo=0.0, lo_open=True, inf=True, unit="s"),
+    "dvl.mounting_*_deg": Bound(lo=-360.0, hi=360.0, unit="degrees"),
+    "dvl.declination_deg": Bound(lo=-180.0, hi=180.0, unit="degrees east"),
+    "dvl.lever_arm_m": Bound(lo=-MAX_LENGTH_M, hi=MAX_LENGTH_M, unit="m from the vehicle origin"),
+    "dvl.sound_speed_mps": Bound(lo=1300.0, hi=1700.0, unit="m/s, water's speed of sound"),
+    "dvl.min_beams": Bound(lo=0.0, hi=4.0, unit="beams"),
+    "dvl.screening.max_error_velocity": Bound(lo=0.0, lo_open=True, hi=10.0, unit="m/s"),
+    "dvl.screening.min_correlation": Bound(lo=0.0, hi=255.0, unit="counts"),
+    "dvl.screening.min_amplitude": Bound(lo=0.0, hi=255.0, unit="counts"),
+    "dvl.screening.min_percent_good": Bound(lo=0.0, hi=100.0, unit="%"),
 }
 
 
@@ -271,8 +280,7 @@ def rig_from_dict(d: dict, where: str) -> RigConfig:
     _check(d, {"rig", "togsnav", "plc", "dvl"}, where, "")
     rig = table(d, "rig", where)
     _check(rig, {"name", "vehicle", "latitude_deg", "test", "pressure_tare_dbar", "dp_vehicle"}, where, "rig.")
-    dvl = table(d, "dvl", where)
-    _check(dvl, {"mounting_yaw_deg", "min_beams"}, where, "dvl.")
+    dvl = dvl_options(table(d, "dvl", where), where)
     tog = table(d, "togsnav", where)
     _check(tog, set(_TOGSNAV_TYPES) - {"latitude_deg"} | {"format", "format_spec"} | _CLOCK_KEYS, where, "togsnav.")
     lat = rig.get("latitude_deg")
@@ -291,13 +299,7 @@ def rig_from_dict(d: dict, where: str) -> RigConfig:
             raise ConfigError("must be within -1..20 dbar (the reading at the surface), or \"auto\"", where,
                               "rig.pressure_tare_dbar")
         opts = replace(opts, pressure_tare_dbar=tare)
-    yaw = _typed(dvl.get("mounting_yaw_deg", 0.0), float, where, "dvl.mounting_yaw_deg")
-    if not -360.0 <= yaw <= 360.0:
-        raise ConfigError("must be within -360..360 degrees", where, "dvl.mounting_yaw_deg")
-    mb = _typed(dvl.get("min_beams", 0), int, where, "dvl.min_beams")
-    if not 0 <= mb <= 4:
-        raise ConfigError("must be 0..4", where, "dvl.min_beams")
-    opts = replace(opts, min_beams=mb)
+    opts = replace(opts, min_beams=dvl.min_beams)
     dp = rig.get("dp_vehicle", False)
     if not isinstance(dp, bool):
         raise ConfigError(f"must be true or false, not {dp!r}", where, "rig.dp_vehicle")
@@ -311,11 +313,48 @@ def rig_from_dict(d: dict, where: str) -> RigConfig:
         format_spec=_typed(tog["format_spec"], str, where, "togsnav.format_spec") if "format_spec" in tog else None,
         togsnav=opts,
         plc=plc,
-        dvl_mounting_yaw_deg=yaw,
-        dvl_min_beams=mb,
+        dvl=dvl,
         dp_vehicle=dp,
         source=where,
     )
+
+
+_DVL_FLOATS = ("mounting_yaw_deg", "mounting_pitch_deg", "mounting_roll_deg", "declination_deg")
+_SCREEN_KEYS = {"enabled": bool, "max_error_velocity": float, "min_correlation": int, "min_amplitude": int,
+                "min_percent_good": int}
+
+
+def dvl_options(dvl: dict, where: str) -> Pd0Options:
+    """The [dvl] table (``Pd0Options``); a screening threshold given as false is
+    switched off, one left out is the instrument's own."""
+    _check(dvl, set(_DVL_FLOATS) | {"min_beams", "lever_arm_m", "sound_speed_mps", "sound_speed_correction", "screening"},
+           where, "dvl.")
+    kw: dict = {k: _typed(dvl[k], float, where, f"dvl.{k}") for k in _DVL_FLOATS if k in dvl}
+    if "min_beams" in dvl:
+        kw["min_beams"] = _typed(dvl["min_beams"], int, where, "dvl.min_beams")
+    if "lever_arm_m" in dvl:
+        kw["lever_arm_m"] = tuple(float(x) for x in numbers(dvl["lever_arm_m"], where, "dvl.lever_arm_m", n=3))
+    if "sound_speed_mps" in dvl:
+        kw["sound_speed_mps"] = _typed(dvl["sound_speed_mps"], float, where, "dvl.sound_speed_mps")
+    if "sound_speed_correction" in dvl:
+        if not isinstance(dvl["sound_speed_correction"], bool):
+            raise ConfigError(f"must be true or false, not {dvl['sound_speed_correction']!r}", where, "dvl.sound_speed_correction")
+        kw["sound_speed_correction"] = dvl["sound_speed_correction"]
+    sc = table(dvl, "screening", where, "dvl.screening")
+    _check(sc, set(_SCREEN_KEYS), where, "dvl.screening.")
+    skw: dict = {}
+    for k, typ in _SCREEN_KEYS.items():
+        if k not in sc:
+            continue
+        v = sc[k]
+        if typ is bool or v is False:
+            if not isinstance(v, bool) or (typ is not bool and v):
+                raise ConfigError(f"must be {'true or false' if typ is bool else 'a number, or false (off)'}, not {v!r}",
+                                  where, f"dvl.screening.{k}")
+            skw[k] = v if typ is bool else (None if k == "max_error_velocity" else 0)
+        else:
+            skw[k] = _typed(v, typ, where, f"dvl.screening.{k}")
+    return Pd0Options(screening=Screening(**skw), **kw)
 
 
 def mapping_from_dict(d: dict, where: str) -> PlcMapping:

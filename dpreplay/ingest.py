@@ -151,8 +151,7 @@ def ingest_files(paths: list[str], rig: RigConfig, progress=None, plc_offset_s: 
         if det.kind == "plc":
             plc_files.append((sid, path, data, det))
         elif det.kind == "pd0":
-            results.append((sid, path, data, det, parse_pd0(data, os.path.basename(path), rig.dvl_min_beams,
-                                                            rig.dvl_mounting_yaw_deg)))
+            results.append((sid, path, data, det, parse_pd0(data, os.path.basename(path), rig.dvl)))
         else:
             results.append((sid, path, data, det, parse_togsnav(data, det.specs, os.path.basename(path), opts)))
         if progress:
@@ -233,6 +232,9 @@ def _align_plc(streams: dict, rig: RigConfig) -> dict:
     return {"aligned_by": f"cross-correlation of {sig}", "offset_s": float(lag)}
 
 
+PD0_INFO = ("frames", "screening", "sound_speed", "heading", "attitude_constant", "attitude_held", "mounting")  # per PD0 source, in info
+
+
 def summarize(run: Run, stats: dict | None = None) -> dict:
     """What ``dpreplay info`` prints: sources, span, rates, signals, lock, parser counts;
     ``stats``: the streams' ``run.stream_stats`` as a Run file records them (its
@@ -253,7 +255,8 @@ def summarize(run: Run, stats: dict | None = None) -> dict:
             "rejected_by_reason": s.stats.get("rejected_by_reason", {}),
             **({"embedded_pd0": s.stats["embedded_pd0"]} if s.stats.get("embedded_pd0") else {}),
             **({"coordinates": s.stats.get("coordinates_by_ensemble"), "coordinate_handling": s.stats.get("coordinate_handling"),
-                "three_beam_solutions": s.stats.get("three_beam_solutions"), "waves_packets": s.stats.get("waves_packets")}
+                "three_beam_solutions": s.stats.get("three_beam_solutions"), "waves_packets": s.stats.get("waves_packets"),
+                **{k: s.stats.get(k) for k in PD0_INFO}}
                if s.kind == "pd0" else {}),
         }
         for s in run.sources

@@ -964,8 +964,8 @@ class Pd0Tail(CaptureTail):
         recs = self.scanner.feed(data)
         if not recs:
             return None, len(data)
-        res = records_to_result(recs, len(data), os.path.basename(self.path), self.rig.dvl_min_beams,
-                                self.rig.dvl_mounting_yaw_deg, fixed=self.fixed)
+        res = records_to_result(recs, len(data), os.path.basename(self.path), self.rig.dvl,
+                                fixed=self.fixed)
         self.fixed = res.stats.get("fixed_leader_last") or self.fixed
         return res, len(data)
 
@@ -1064,7 +1064,7 @@ def parse_records(records: list, rig):
     if not records:
         return None
     n = sum(len(r[2]) if r[0] == "ok" else r[2] for r in records)
-    return records_to_result(records, n, "<live>", rig.dvl_min_beams, rig.dvl_mounting_yaw_deg)
+    return records_to_result(records, n, "<live>", rig.dvl)
 
 
 def parse_lines(lines: list[bytes], rig):

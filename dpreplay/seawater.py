@@ -1,6 +1,7 @@
 """Seawater pressure to depth, UNESCO 1983 (Fofonoff & Millard, UNESCO technical
 papers in marine science 44, "Algorithms for computation of fundamental
-properties of seawater", section 6). Pure functions, numpy in and out."""
+properties of seawater", section 6), and the speed of sound as RDI instruments
+compute it (Medwin 1975). Pure functions, numpy in and out."""
 
 from __future__ import annotations
 
@@ -32,3 +33,15 @@ def pressure_from_depth(depth_m, latitude_deg, iterations: int = 4):
         df = (depth_from_pressure(p + eps, latitude_deg) - depth_from_pressure(p - eps, latitude_deg)) / (2 * eps)
         p = p - f / df
     return p
+
+
+def sound_speed_medwin(temperature_c, salinity_ppt, depth_m=0.0):
+    """Speed of sound in m/s, Medwin (1975), "Speed of sound in water: a simple
+    equation for realistic parameters", JASA 58(6): the formula RDI's firmware
+    uses when EZ says it computes the sound speed (c = 1449.2 + 4.6 T - 0.055 T^2
+    + 0.00029 T^3 + (1.34 - 0.01 T)(S - 35) + 0.016 z). Check value: 1489.99 m/s
+    at 10 degC, 35 ppt, the surface."""
+    T = np.asarray(temperature_c, dtype=float)
+    S = np.asarray(salinity_ppt, dtype=float)
+    return (1449.2 + 4.6 * T - 0.055 * T ** 2 + 0.00029 * T ** 3 + (1.34 - 0.01 * T) * (S - 35.0)
+            + 0.016 * np.asarray(depth_m, dtype=float))

@@ -40,6 +40,11 @@ class Invalid(IntEnum):
     NOT_FINITE = 12  # the source wrote an infinite value, or a number beyond float range (1e400)
     NO_BLOCK = 13  # the PD0 ensemble lacks the data type (leader) that carries this value
     NO_UPDATE = 14  # an innovation: the filter made no update from this measurement here (reset, skipped)
+    ERROR_VELOCITY = 15  # PD0 screening: the error velocity is above [dvl.screening] max_error_velocity
+    LOW_CORRELATION = 16  # PD0 screening: a beam's correlation below the threshold left no solution
+    LOW_AMPLITUDE = 17  # PD0 screening: a beam's evaluation amplitude below the threshold left no solution
+    LOW_PERCENT_GOOD = 18  # PD0 screening: a beam's percent good below the threshold left no solution
+    THREE_BEAM_NOT_ALLOWED = 19  # PD0: one beam bad, and EX does not allow 3-beam solutions
 
 
 def _s(name, unit, frame, group, description, dtype="float64"):

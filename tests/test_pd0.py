@@ -10,8 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import REAL_DVL, read
-from dpreplay.parsers.pd0 import Pd0Scanner, looks_like_pd0, parse_pd0, scan
+from conftest import REAL_DVL, ROOT, read
+from dpreplay.parsers.pd0 import Pd0Options, Pd0Scanner, Screening, looks_like_pd0, parse_pd0, scan
+from dpreplay.seawater import sound_speed_medwin
 from dpreplay.signals import Invalid
 
 REAL = sorted(f for f in os.listdir(REAL_DVL) if not f.endswith(".md"))
@@ -87,16 +88,20 @@ def test_auv_first_ensemble_decoded_by_hand():
     assert r.start_time_utc.startswith("2014-12-19T17:17:55.94")
     assert t["ensemble"] == 14 and t["sound_speed"] == 1500
     assert np.rad2deg(t["psi"]) == pytest.approx(260.67)
-    th, ph = np.radians(-4.58), np.radians(3.40)
+    # EZ 0000001: attitude from outside (no gimbal-pitch correction), a fixed sound speed, the temperature measured
     assert np.rad2deg(t["theta"]) == pytest.approx(-4.58) and np.rad2deg(t["phi"]) == pytest.approx(3.40)
     assert [t[f"range_{k}"] for k in range(1, 5)] == pytest.approx([14.23, 14.26, 13.69, 14.81])
-    # the vehicle's body velocity is minus the bottom's: u = 0.137 fwd, v = 0.058 stbd, w = +0.012 down
-    u, v, w = 0.137, 0.058, 0.012
-    # levelled into the body-seabed frame: R_y(theta) R_x(phi) [u, v, w] (eq. 3.2 without R_z)
-    us = np.cos(th) * u + np.sin(th) * np.sin(ph) * v + np.sin(th) * np.cos(ph) * w
-    vs = np.cos(ph) * v - np.sin(ph) * w
-    assert t["u_bt"] == pytest.approx(us, abs=1e-12) and t["v_bt"] == pytest.approx(vs, abs=1e-12)
-    assert t["e_bt"] == pytest.approx(-0.003)
+    # the vehicle's velocity is minus the bottom's: 0.137 fwd, 0.058 stbd, 0.012 down. EX 0x17 says ship
+    # coordinates with tilts: the instrument has levelled it already, so it is the body-seabed velocity as it is
+    # (dolfyn: pitch = roll = 0 there), scaled from the fixed 1500 m/s to Medwin's at 5.18 degC, 31 ppt, ED 0 m
+    k = sound_speed_medwin(5.18, 31.0, 0.0) / 1500.0
+    assert k == pytest.approx(0.9776, abs=1e-4)
+    assert t["u_bt"] == pytest.approx(0.137 * k, abs=1e-12) and t["v_bt"] == pytest.approx(0.058 * k, abs=1e-12)
+    assert t["w_bt"] == pytest.approx(0.012 * k, abs=1e-12) and t["e_bt"] == pytest.approx(-0.003 * k)
+    raw = parse_pd0(data, opts=Pd0Options(sound_speed_correction=False)).table.iloc[0]
+    assert (raw["u_bt"], raw["v_bt"], raw["w_bt"]) == pytest.approx((0.137, 0.058, 0.012), abs=1e-12)
+    assert r.stats["sound_speed"]["instrument"] == "fixed (EC)" and r.stats["sound_speed"]["corrected_ensembles"] == 51
+    assert r.stats["frames"]["ship, tilts, 3-beam"]["instrument_applied"][-1] == "levelled by pitch and roll"
     assert t["bt_pg_1"] == 100 and bool(t["bottom_lock"])
     assert np.isnan(t["pressure"]) and r.flags["pressure"].iloc[0] == Invalid.NOT_MEASURED  # a 46-byte leader
     assert r.stats["fixed_leader"]["beam_angle_deg"] == 30 and r.stats["fixed_leader"]["heading_alignment_deg"] == 45.0
@@ -117,7 +122,11 @@ def test_glider_bottom_track_never_valid_and_water_track_only():
     r = parse_pd0(read(os.path.join(REAL_DVL, "ND072023.PD0")))
     assert r.table["u_bt"].isna().all() and not r.table["bottom_lock"].any()
     r = parse_pd0(read(os.path.join(REAL_DVL, "ND161646.PD0")))
-    assert r.table["u_wt"].notna().all() and r.table["u_bt"].isna().all()
+    screened = r.flags["u_wt"] == Invalid.ERROR_VELOCITY  # |e| above 0.1 m/s: the beams disagree
+    assert screened.sum() == 2 == r.stats["screening"]["water_track"]["error_velocity"]
+    assert r.table["u_wt"][~screened].notna().all() and r.table["u_bt"].isna().all()
+    off = parse_pd0(read(os.path.join(REAL_DVL, "ND161646.PD0")), opts=Pd0Options(screening=Screening(enabled=False)))
+    assert off.table["u_wt"].notna().all() and off.stats["screening"]["water_track"] == {}
 
 
 def test_beam_coordinate_file_without_bottom_track_gives_no_velocity():
@@ -128,7 +137,7 @@ def test_beam_coordinate_file_without_bottom_track_gives_no_velocity():
 
 
 # ------------------------------------------------------------ an encoder for tests
-def _fixed(ex=0b11111, ea=0.0, angle=20, convex=True, up=False, freq=4, short=False):
+def _fixed(ex=0b11111, ea=0.0, angle=20, convex=True, up=False, freq=4, short=False, ez=0, eb=0.0):
     b = bytearray(59)
     struct.pack_into("<H", b, 0, 0x0000)
     b[2], b[3] = 51, 40
@@ -138,6 +147,8 @@ def _fixed(ex=0b11111, ea=0.0, angle=20, convex=True, up=False, freq=4, short=Fa
     b[8], b[9] = 4, 10
     b[25] = ex
     struct.pack_into("<h", b, 26, int(round(ea * 100)))
+    struct.pack_into("<h", b, 28, int(round(eb * 100)))
+    b[30] = ez
     if not short:
         b[58] = angle
     return bytes(b[:58] if short else b)
@@ -160,12 +171,13 @@ def _variable(heading=0.0, pitch=0.0, roll=0.0, ens=1, length=65, pressure=None)
     return bytes(b)
 
 
-def _bottom(vel_mm=(0, 0, 0, 0), ranges_cm=(500, 500, 500, 500), ref=(0, 0, 0), ref_vel=(-32768,) * 4):
+def _bottom(vel_mm=(0, 0, 0, 0), ranges_cm=(500, 500, 500, 500), ref=(0, 0, 0), ref_vel=(-32768,) * 4,
+            corr=(250,) * 4, amp=(80,) * 4, pg=(100,) * 4):
     b = bytearray(85)
     struct.pack_into("<H", b, 0, 0x0600)
     struct.pack_into("<4H", b, 16, *ranges_cm)
     struct.pack_into("<4h", b, 24, *[int(round(v)) for v in vel_mm])
-    b[40:44] = bytes([100] * 4)
+    b[32:36], b[36:40], b[40:44] = bytes(corr), bytes(amp), bytes(pg)
     struct.pack_into("<3H", b, 44, *ref)
     struct.pack_into("<4h", b, 50, *ref_vel)
     return bytes(b)
@@ -239,12 +251,15 @@ def test_beam_coordinates_three_beam_solution():
     X, Y, Z = 0.25, 0.1, -0.01
     b = _beams_for(X, Y, Z) * 1000
     b[2] = -32768  # beam 3 bad
-    r = parse_pd0(ensemble([_fixed(ex=0), _variable(), _bottom(vel_mm=b)]))
+    r = parse_pd0(ensemble([_fixed(ex=0), _variable(), _bottom(vel_mm=b)]))  # EX: no 3-beam solutions
+    assert np.isnan(r.table["u_bt"].iloc[0]) and r.flags["u_bt"].iloc[0] == Invalid.THREE_BEAM_NOT_ALLOWED
+    assert r.stats["screening"]["bottom_track"] == {"three_beam_not_allowed": 1}
+    r = parse_pd0(ensemble([_fixed(ex=0b00010), _variable(), _bottom(vel_mm=b)]))
     t = r.table.iloc[0]
     assert t["u_bt"] == pytest.approx(-Y, abs=2e-3) and t["v_bt"] == pytest.approx(-X, abs=2e-3)
     assert np.isnan(t["e_bt"]) and r.stats["three_beam_solutions"] == 1
     b[1] = -32768  # two bad beams: no solution
-    r = parse_pd0(ensemble([_fixed(ex=0), _variable(), _bottom(vel_mm=b)]))
+    r = parse_pd0(ensemble([_fixed(ex=0b00010), _variable(), _bottom(vel_mm=b)]))
     assert np.isnan(r.table["u_bt"].iloc[0]) and not r.table["bottom_lock"].iloc[0]
 
 
@@ -342,3 +357,25 @@ def test_fed_in_pieces_the_scanner_gives_the_records_of_the_whole(cuts, noise):
         pos += c
     got += sc.feed(data[pos:]) + sc.close()
     assert got == whole
+
+
+def _screening_row(name: str) -> str:
+    r = parse_pd0(read(os.path.join(REAL_DVL, name)), name)
+    st = r.stats
+
+    def counts(d):
+        return ", ".join(f"{n} {k}" for k, n in d.items()) or "0"
+
+    frames = "; ".join(f"{k} ({v['ensembles']})" for k, v in st["frames"].items())
+    return (f"| `{name}` | {frames} | {int(r.table['u_bt'].notna().sum())} | {counts(st['screening']['bottom_track'])} | "
+            f"{counts(st['screening']['water_track'])} | {st['three_beam_solutions']} | {st['sound_speed']['corrected_ensembles']} |")
+
+
+def test_screening_counts_of_the_real_files_are_these():
+    """docs/formats.md's table of frames and screening counts is what the parser gives on every real file."""
+    doc = open(os.path.join(ROOT, "docs", "formats.md"), encoding="utf-8").read()
+    names = sorted(f for f in os.listdir(REAL_DVL) if not f.endswith(".md"))
+    assert len(names) == 10
+    for name in names:
+        row = _screening_row(name)
+        assert row in doc, f"docs/formats.md should hold the row\n{row}"
