@@ -26,7 +26,7 @@ rig file describes the site and the sources of a dive::
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 from dpreplay.bounds import Bound
 from dpreplay.errors import ConfigError
@@ -407,8 +407,11 @@ def rig_with(rig: RigConfig, *, rate_hz=None, latitude_deg=None, fmt=None, forma
 
 
 def as_dict(rig: RigConfig) -> dict:
-    out = {f.name: getattr(rig, f.name) for f in fields(rig) if f.name not in ("togsnav", "plc")}
+    """The rig as the Run's metadata records it (plain JSON: tables as dicts, tuples as lists)."""
+    out = {f.name: getattr(rig, f.name) for f in fields(rig) if f.name not in ("togsnav", "plc", "dvl")}
     out["togsnav"] = {f.name: getattr(rig.togsnav, f.name) for f in fields(rig.togsnav)}
+    out["dvl"] = asdict(rig.dvl)
+    out["dvl"]["lever_arm_m"] = list(rig.dvl.lever_arm_m)
     return out
 
 

@@ -168,6 +168,15 @@ def test_replay_refuses_a_wrong_control_value_even_without_control(tmp_path):
     ("[togsnav]\nrate_hz = nan\n", "togsnav.rate_hz"),
     ('[togsnav]\nplausible_from = "soon"\n', "togsnav.plausible_from"),
     ("rig = 3\n", "rig"),
+    ("[dvl]\nlever_arm_m = [0.4, 0.0]\n", "dvl.lever_arm_m"),
+    ("[dvl]\nlever_arm_m = [0.4, 0.0, 80.0]\n", "dvl.lever_arm_m"),
+    ("[dvl]\nmounting_pitch_deg = 400\n", "dvl.mounting_pitch_deg"),
+    ("[dvl]\nsound_speed_mps = 15000\n", "dvl.sound_speed_mps"),
+    ('[dvl]\nsound_speed_correction = "yes"\n', "dvl.sound_speed_correction"),
+    ("[dvl.screening]\nmax_error_velocity = -0.1\n", "dvl.screening.max_error_velocity"),
+    ("[dvl.screening]\nmin_correlation = true\n", "dvl.screening.min_correlation"),
+    ("[dvl.screening]\nmin_pg = 20\n", "dvl.screening.min_pg"),
+    ("[dvl]\nscreening = 1\n", "dvl.screening"),
 ])
 def test_rig_files_are_checked_like_configs(tmp_path, text, key):
     rig = write(tmp_path, "rig.toml", text)
@@ -596,7 +605,8 @@ def test_fuzz_config_values(sets):
 @given(st.dictionaries(st.sampled_from(["rig", "togsnav", "dvl", "plc"]),
                        st.dictionaries(st.sampled_from(["latitude_deg", "rate_hz", "min_beams", "cycle_s", "name",
                                                         "depth_units", "mounting_yaw_deg", "dp_vehicle", "columns",
-                                                        "max_clock_jump_s", "plausible_to"]),
+                                                        "max_clock_jump_s", "plausible_to", "lever_arm_m",
+                                                        "sound_speed_mps", "sound_speed_correction", "screening"]),
                                        st.one_of(st.floats(), st.integers(), st.text(max_size=5), st.booleans(),
                                                  st.lists(st.integers(), max_size=2))), max_size=3))
 def test_fuzz_rig_tables(d):

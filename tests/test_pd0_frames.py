@@ -244,3 +244,37 @@ def test_sound_speed_scaling():
     c = sound_speed_medwin(0.0, 0.0, 20.0)  # _variable writes T = 0, S = 0, ED = 20 m
     assert t.table["u_bt"].iloc[0] == pytest.approx(base["u_bt"] * c / 1500.0, abs=1e-12)
     assert parse_pd0(e2, opts=Pd0Options(sound_speed_correction=False)).table["u_bt"].iloc[0] == base["u_bt"]
+
+
+def test_the_rigs_dvl_table_reaches_the_parser_and_info(tmp_path):
+    """A rig with [dvl] mounting, lever arm, sound speed and screening: ingest uses it, the
+    Run records it as plain data, and info says per source what was applied."""
+    import json
+    import os
+
+    from click.testing import CliRunner
+
+    from conftest import REAL_DVL
+    from dpreplay.cli import main
+    from dpreplay.config import load_rig
+    from dpreplay.io.mcapio import load_run
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[dvl]\nmounting_yaw_deg = 45.0\nlever_arm_m = [0.4, 0.0, 0.3]\nsound_speed_mps = 1470.0\n"
+                   "[dvl.screening]\nmax_error_velocity = false\nmin_correlation = 140\n")
+    opts = load_rig(str(rig)).dvl
+    assert opts.screening.max_error_velocity is None and opts.screening.min_correlation == 140
+    src = os.path.join(REAL_DVL, "adcp_auv_51.pd0")
+    run = tmp_path / "auv.mcap"
+    r = CliRunner().invoke(main, ["ingest", src, "-o", str(run), "--rig", str(rig)])
+    assert r.exit_code == 0, r.output
+    meta = load_run(str(run)).meta["rig"]["dvl"]
+    assert meta["mounting_yaw_deg"] == 45.0 and meta["lever_arm_m"] == [0.4, 0.0, 0.3]
+    assert meta["screening"]["min_correlation"] == 140
+    info = json.loads(CliRunner().invoke(main, ["info", str(run), "--json"]).output)["sources"][0]
+    (note,) = info["frames"].values()
+    assert "mounting yaw 45 deg" in note["dpreplay_applied"] and any("lever arm" in x for x in note["dpreplay_applied"])
+    assert info["sound_speed"]["corrected_by"].startswith("the rig's sound_speed_mps 1470")
+    assert info["screening"]["bottom_track"] == {"low_correlation": 2}  # two ensembles hold a beam under 140 (133 the lowest)
+    text = CliRunner().invoke(main, ["info", str(run)]).output
+    assert "dpreplay applied: mounting yaw 45 deg" in text and "2 low_correlation" in text
