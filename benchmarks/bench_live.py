@@ -14,6 +14,13 @@ time it was handed on minus its arrival time (the capture stamps each line on
 arrival, and the Run's time is that stamp). "Falls behind": the reader's last
 line arrives later than the server sent it by more than a second.
 
+Arrival to stamp (``--stamps RATES``, e.g. ``10,1000``): a server in another
+process sends the log's sentences (without stamps) over loopback TCP at each
+rate, one ``send`` per line, noting its wall time before each; ``live`` records
+them with the estimators and the status on, while a CPU-bound process competes
+for each core. A line's delay is its capture stamp minus its send time: the
+reader thread's stamp, whatever the estimators are doing.
+
 Pass cost: a capture of ``--hours`` of 10 Hz data (a simulated one-hour tour,
 repeated with shifted stamps), 5 s more of it, and a pass of ``LiveEstimates``
 (the median of five such) (the new text read on, the checks, the filters stepped over the new
@@ -87,11 +94,67 @@ def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str) -
             "all_median_s": float(np.median(lat))}
 
 
+SENDER = r"""
+import socket, sys, time, numpy as np
+lines, rate, out, base = open(sys.argv[1], "rb").read().splitlines(), float(sys.argv[2]), sys.argv[3], float(sys.argv[4])
+now = lambda: base + time.monotonic()  # live's own clock (HostClock): the delays need no clock mapping
+srv = socket.socket(); srv.bind(("127.0.0.1", 0)); srv.listen(1)
+print(srv.getsockname()[1], flush=True)
+conn, _ = srv.accept(); conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+sent = np.empty(len(lines)); t0 = now() + 0.2
+for k, ln in enumerate(lines):
+    while now() < t0 + k / rate:
+        time.sleep(min(0.001, max(0.0, t0 + k / rate - now())))
+    sent[k] = now(); conn.sendall(ln + b"\r\n")
+conn.close(); np.save(out, sent)
+"""
+
+
+def stamp_delay(data: bytes, rig, est, model, rate_hz: float, seconds: float, folder: str, compete: int,
+                process: bool = True) -> dict:
+    """Capture stamp minus send time of every line sent at ``rate_hz`` for ``seconds``, with ``compete``
+    CPU-bound processes running and the estimators stepping on; the reader in a process of its own
+    (``Source``, as `dpreplay live` runs it) or a thread (``process`` False)."""
+    from dpreplay.live import tcp_source
+
+    from dpreplay.live import Capture, HostClock, LiveEstimates, Source, favour_the_reader, run_live
+
+    favour_the_reader()  # as `dpreplay live` does
+    body = [ln.split(b" ", 1)[1] for ln in data.splitlines()[:int(rate_hz * seconds)]]
+    src = os.path.join(folder, f"send-{rate_hz:g}.txt")
+    with open(src, "wb") as fh:
+        fh.write(b"\n".join(body) + b"\n")
+    out = os.path.join(folder, f"sent-{rate_hz:g}.npy")
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(compete)]
+    try:
+        clock = HostClock()
+        sender = subprocess.Popen([sys.executable, "-c", SENDER, src, str(rate_hz), out, repr(clock.base)],
+                                  stdout=subprocess.PIPE)
+        port = int(sender.stdout.readline())
+        path = os.path.join(folder, f"stamps-{rate_hz:g}.capture.log")
+        if os.path.exists(path):
+            os.remove(path)
+        run_live(Source("tcp", ("127.0.0.1", port)) if process else tcp_source("127.0.0.1", port), Capture(path), rig,
+                 estimates=LiveEstimates(path, rig, est, model), clock=clock)
+        sender.wait(60)
+    finally:
+        for h in hogs:
+            h.kill()
+    sent = np.load(out)
+    stamps = np.array([float(x.split(b" ", 1)[0]) for x in open(path, "rb").read().splitlines()])
+    d = (stamps[:len(sent)] - sent) * 1000.0
+    return {"rate_hz": rate_hz, "lines": len(stamps), "sent": len(sent), "median_ms": float(np.median(d)),
+            "p99_ms": float(np.percentile(d, 99)), "max_ms": float(d.max()),
+            "distinct_stamps": int(len(np.unique(stamps)))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=40.0)
     ap.add_argument("--speeds", default="1,4,16,64,256,1024", help="times the log's 10 Hz (each with Foxglove off and on)")
     ap.add_argument("--hours", default="1,4,12", help="dive lengths for the pass cost (empty: skip)")
+    ap.add_argument("--stamps", default="", help="rates (Hz) for arrival -> stamp, e.g. 10,1000 (empty: skip)")
+    ap.add_argument("--compete", type=int, default=2, help="CPU-bound processes during --stamps")
     a = ap.parse_args()
     from dpreplay.config import load_rig, replay_settings
     from dpreplay.live import LiveEstimates
@@ -106,6 +169,15 @@ def main() -> None:
         with open(warm, "wb") as fh:
             fh.write(b"\n".join(data.splitlines()[:50]) + b"\n")
         LiveEstimates(warm, rig, est, model).update(final=True)  # compiled before the clock runs
+        for rate in [float(x) for x in a.stamps.split(",") if x]:
+            for process in (True, False):
+                r = stamp_delay(data, rig, est, model, rate, a.seconds, d, a.compete, process)
+                print(f"arrival -> stamp at {rate:g} Hz, reader {'process' if process else 'thread '}, {a.compete} "
+                      f"CPU-bound processes competing: median {r['median_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, max "
+                      f"{r['max_ms']:.1f} ms ({r['lines']} of {r['sent']} lines, {r['distinct_stamps']} distinct stamps)",
+                      flush=True)
+        if a.stamps:
+            return
         results = []
         for speed in speeds:
             part = b"\n".join(lines[:int(10 * speed * a.seconds)]) + b"\n"

@@ -255,6 +255,9 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
               help="Show the samples and settled estimates in Rerun with the blueprint of `export --rerun`: a viewer "
                    "is spawned, or the one at URL (rerun+http://HOST:PORT/proxy) is connected to.")
 @click.option("--rerun-serve", is_flag=True, help="Serve the Rerun web viewer and its gRPC stream (the URL is printed).")
+@click.option("--host", "bind_host", default="127.0.0.1", show_default=True,
+              help="The address the Foxglove server, the Rerun servers and --udp :PORT listen on (0.0.0.0: every "
+                   "interface, for a viewer on another machine).")
 @click.option("--alarm-no-data", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), default=5.0, show_default=True,
               help="Alarm when no line has arrived for this long.")
 @click.option("--alarm-stale", type=Number(Bound(lo=0.0, lo_open=True, unit="s")), default=10.0, show_default=True,
@@ -267,7 +270,7 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
 @click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
 def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, rig, format_spec, fmt, rate, latitude,
          configs, sets, fox_port,
-         rerun_to, rerun_serve, alarm_no_data, alarm_stale, alarm_gated, alarm_wild, as_json):
+         rerun_to, rerun_serve, bind_host, alarm_no_data, alarm_stale, alarm_gated, alarm_wild, as_json):
     """Record a TOGSNAV or PD0 stream as it arrives and replay it when it ends.
 
     \b
@@ -324,21 +327,22 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
         raise click.UsageError("--plc needs --rig with a [plc] mapping (the trace's columns to signal names), as ingest does")
     est, model = replay_settings(configs, sets)
     ctrl = control_settings(configs, sets)
-    if tcp:
-        source = lv.tcp_source(*_host_port(tcp, "--tcp", "127.0.0.1"))
+    if tcp:  # opened by the reader process (live.ProcessReader)
+        source = lv.Source("tcp", _host_port(tcp, "--tcp", "127.0.0.1"))
     elif udp:
-        host, port = _host_port(udp, "--udp")
-        source = lv.udp_source(port, host)
+        host, port = _host_port(udp, "--udp", bind_host)
+        source = lv.Source("udp", (port, host))
     elif device:
-        source = lv.serial_source(device, baud)
+        source = lv.Source("serial", (device, baud))
     else:
-        source = lv.follow_source(follow, idle_end_s=idle_end)
+        source = lv.Source("follow", (follow,), {"idle_end_s": idle_end})
     stop = {"now": False}
 
     def on_signal(_sig, _frame):  # Ctrl-C ends a live run normally: the Run is written
         stop["now"] = True
 
     old = {sg: signal.signal(sg, on_signal) for sg in (signal.SIGINT, signal.SIGTERM)}
+    lv.favour_the_reader()
     tty = sys.stderr.isatty()
     last = {"t": 0.0}
 
@@ -359,13 +363,13 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
 
     pubs = []
     if fox_port is not None:
-        pubs.append(lv.FoxglovePublisher(port=fox_port))
-        click.echo(f"Foxglove: open a connection to ws://127.0.0.1:{pubs[-1].port}", err=True)
+        pubs.append(lv.FoxglovePublisher(host=bind_host, port=fox_port))
+        click.echo(f"Foxglove: open a connection to ws://{bind_host}:{pubs[-1].port}", err=True)
     if rerun_to:
         pubs.append(lv.RerunPublisher("spawn") if rerun_to == "spawn" else lv.RerunPublisher("connect", rerun_to))
     if rerun_serve:
-        pubs.append(lv.RerunPublisher("serve"))
-        click.echo(f"Rerun: open http://127.0.0.1:{lv.WEB_VIEWER_PORT} (the web viewer, on the stream {pubs[-1].url})",
+        pubs.append(lv.RerunPublisher("serve", host=bind_host))
+        click.echo(f"Rerun: open http://{bind_host}:{lv.WEB_VIEWER_PORT} (the web viewer, on the stream {pubs[-1].url})",
                    err=True)
     pub = lv.Publishers(pubs) if pubs else None
     try:

@@ -21,8 +21,10 @@ capture is ingested and replayed: the recorded Run is ``dpreplay ingest`` +
 from __future__ import annotations
 
 import os
+import queue
 import re
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -32,7 +34,14 @@ SYNC_EVERY_S = 1.0  # the capture is synced to disk at least this often: a crash
 
 class Lines:
     """Bytes in arbitrary pieces -> complete lines (without the line end); the
-    unterminated rest waits for the next piece."""
+    unterminated rest waits for the next piece.
+
+    Framing resynchronises on ``$`` as well as on line ends: a sentence starts
+    with ``$``, so a ``$`` inside a line (after its logger stamp, if it has one)
+    starts a new line. Garbage that arrived without a line end before a sentence
+    is then a line of its own (rejected by ingest) and costs the sentence
+    nothing; two sentences glued by a lost line end are both kept. The pieces cut
+    from a stamped line keep its stamp."""
 
     def __init__(self):
         self._rest = b""
@@ -41,12 +50,31 @@ class Lines:
         data = self._rest + chunk
         parts = data.split(b"\n")
         self._rest = parts.pop()
-        return [p[:-1] if p.endswith(b"\r") else p for p in parts]
+        out: list = []
+        for p in parts:
+            out.extend(resync(p[:-1] if p.endswith(b"\r") else p))
+        return out
 
     def rest(self) -> bytes:
         """What is left when the stream ends: a line without its end (ingest calls it truncated)."""
         out, self._rest = self._rest, b""
         return out
+
+
+def resync(line: bytes) -> list[bytes]:
+    """A line cut before each ``$`` that does not start it (after its logger stamp):
+    what came before a sentence is its own line; every piece keeps the stamp."""
+    m = _STAMP.match(line)
+    stamp, body = (line[:m.end()], line[m.end():]) if m else (b"", line)
+    cut = body.find(b"$", 1)
+    if cut < 0:
+        return [line]
+    pieces, start = [], 0
+    while cut >= 0:
+        pieces.append(body[start:cut])
+        start, cut = cut, body.find(b"$", cut + 1)
+    pieces.append(body[start:])
+    return [stamp + p for p in pieces if p.strip()]
 
 
 def stamped(line: bytes, t_unix: float) -> bytes:
@@ -56,8 +84,9 @@ def stamped(line: bytes, t_unix: float) -> bytes:
 
 class Capture:
     """The raw capture file: lines appended as they arrive, flushed at once, synced
-    to disk at least every ``SYNC_EVERY_S``. Opened for append: a restarted
-    ``live`` continues the same capture."""
+    to disk at least every ``SYNC_EVERY_S`` by a thread of its own (an fsync can
+    take milliseconds; the reader that appends must not wait for it). Opened for
+    append: a restarted ``live`` continues the same capture."""
 
     def __init__(self, path: str):
         self.path = path
@@ -65,6 +94,21 @@ class Capture:
         self._synced = time.monotonic()
         self.lines = 0
         self.bytes = 0
+        self._due = threading.Event()
+        self._closing = False
+        self._syncer = threading.Thread(target=self._sync_loop, name="dpreplay-capture-sync", daemon=True)
+        self._syncer.start()
+
+    def _sync_loop(self) -> None:
+        while True:
+            self._due.wait()
+            self._due.clear()
+            if self._closing:
+                return
+            try:
+                os.fsync(self._fh.fileno())
+            except (OSError, ValueError):  # closed under it: close() syncs itself
+                return
 
     def add(self, lines: list[bytes], t_unix: float) -> list[bytes]:
         """Append the lines as the logger writes them; returns them so written (stamped)."""
@@ -90,8 +134,8 @@ class Capture:
     def _sync_if_due(self) -> None:
         now = time.monotonic()
         if now - self._synced >= SYNC_EVERY_S:
-            os.fsync(self._fh.fileno())
             self._synced = now
+            self._due.set()
 
     def add_unterminated(self, rest: bytes, t_unix: float) -> None:
         """The last piece of a stream that ended inside a line, written without a line end."""
@@ -101,6 +145,11 @@ class Capture:
             self.bytes += len(data)
 
     def close(self) -> None:
+        if self._fh.closed:
+            return
+        self._closing = True
+        self._due.set()
+        self._syncer.join()
         os.fsync(self._fh.fileno())
         self._fh.close()
 
@@ -122,8 +171,9 @@ def tcp_source(host: str, port: int, timeout_s: float = 10.0, chunk: int = 4096)
             yield data
 
 
-def udp_source(port: int, host: str = "", chunk: int = 65535):
-    """Datagrams on a UDP port (each may hold one or several lines); never ends by itself."""
+def udp_source(port: int, host: str = "127.0.0.1", chunk: int = 65535):
+    """Datagrams on a UDP port (each may hold one or several lines) at ``host``
+    (loopback unless told; "0.0.0.0" every interface); never ends by itself."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((host, port))
         s.settimeout(0.5)
@@ -152,14 +202,22 @@ def follow_source(path: str, poll_s: float = 0.1, idle_end_s: float | None = Non
             yield b""
 
 
-def serial_source(device: str, baud: int = 115200, chunk: int = 4096):
-    """Bytes from a serial port (pyserial); ends when the port goes away."""
+SERIAL_WAIT_S = 0.05  # a serial read returns after this long without a byte (the caller's clock runs on)
+
+
+def serial_source(device: str, baud: int = 115200, wait_s: float = SERIAL_WAIT_S):
+    """Bytes from a serial port (pyserial) as they come: one byte waited for (up to
+    ``wait_s``), then whatever is waiting behind it (``in_waiting``), so a line is
+    handed on when its last byte is in, not when a buffer fills or a timeout runs
+    out; ends when the port goes away."""
     import serial
 
-    with serial.Serial(device, baud, timeout=0.5) as port:
+    with serial.Serial(device, baud, timeout=wait_s) as port:
         while True:
             try:
-                data = port.read(chunk)
+                data = port.read(1)
+                if data and port.in_waiting:
+                    data += port.read(port.in_waiting)
             except serial.SerialException:
                 return
             yield data
@@ -289,6 +347,8 @@ class Alarms:
         return self._changes(now, cond)
 
     def update(self, st: Status, t_last_line: float | None) -> list[tuple[float, str, str]]:
+        """Alarms from a status; ``t_last_line``: the host time of the last line, or of
+        the start while none has come (a stream is not silent before ``no_data_s``)."""
         now = st.t_host
         silent = t_last_line is None or now - t_last_line > self.no_data_s
         cond = {"no_data": (silent, f"no line for {0 if t_last_line is None else now - t_last_line:.1f} s")}
@@ -301,11 +361,236 @@ class Alarms:
         return self._changes(now, cond)
 
 
-def host_clock():
+class HostClock:
     """Unix seconds that never go back: the wall clock at the start, then the
-    monotonic clock (a clock set back by NTP mid-dive would stamp lines backwards)."""
-    base = time.time() - time.monotonic()
-    return lambda: base + time.monotonic()
+    monotonic clock (a clock set back by NTP mid-dive would stamp lines backwards).
+    ``base`` maps the monotonic clock (the same in every process of the machine)
+    to UTC, so a reader process stamps on the very same clock."""
+
+    def __init__(self, base: float | None = None):
+        self.base = time.time() - time.monotonic() if base is None else base
+
+    def __call__(self) -> float:
+        return self.base + time.monotonic()
+
+
+def host_clock() -> HostClock:
+    return HostClock()
+
+
+@dataclass(frozen=True)
+class Source:
+    """A source named by how to open it ("tcp", "udp", "serial" or "follow" and the
+    arguments of that ``*_source``): picklable, so a reader process can open it."""
+
+    kind: str
+    args: tuple = ()
+    kwargs: dict = field(default_factory=dict)
+
+    def open(self):
+        opener = {"tcp": tcp_source, "udp": udp_source, "serial": serial_source, "follow": follow_source}[self.kind]
+        return opener(*self.args, **self.kwargs)
+
+
+class _Pipe:
+    """The reader process's items, sent with the capture's counts (and the stream's
+    kind) by a thread of their own: a parent busy for a while fills the pipe, and
+    it is that thread, not the reader, that waits."""
+
+    def __init__(self, conn, capture: Capture, reader_kind):
+        self.conn, self.capture, self.kind = conn, capture, reader_kind
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._send, name="dpreplay-reader-pipe", daemon=True)
+        self._thread.start()
+
+    def put(self, item) -> None:
+        kind, t, got = item
+        if isinstance(got, BaseException):
+            try:  # an exception travels if it pickles (OSError does); else its text
+                import pickle
+
+                pickle.dumps(got)
+            except Exception:  # noqa: BLE001 - whatever it is, it must not lose the end
+                got = OSError(str(got))
+        self._q.put((kind, t, got, self.capture.lines, self.capture.bytes, self.kind()))
+
+    def _send(self) -> None:
+        while True:
+            item = self._q.get()
+            try:
+                self.conn.send(item)
+            except (OSError, ValueError):  # the parent is gone
+                return
+            if item[0] == "end":
+                return
+
+    def join(self) -> None:
+        self._thread.join()
+
+
+def _while_parent(pieces, parent: int):
+    """The pieces while the process that started this one lives (a kill -9 of
+    ``live`` does not leave its reader behind)."""
+    for piece in pieces:
+        yield piece
+        if os.getppid() != parent:
+            return
+
+
+def _reader_process(source: Source, path: str, base: float, parent: int, conn, stop) -> None:
+    """A ``Reader`` in a process of its own: no computation in ``live`` can hold it up."""
+    cap = Capture(path)
+    holder: list = []
+    pipe = _Pipe(conn, cap, lambda: holder[0].kind)
+    reader = Reader(_while_parent(source.open(), parent), cap, HostClock(base), items=pipe, stop_event=stop)
+    holder.append(reader)
+    try:
+        reader._run()
+    finally:
+        pipe.join()
+        cap.close()
+        conn.close()
+
+
+class ProcessReader:
+    """``Reader`` run in a child process (spawned): it reads, stamps on the same
+    clock (the parent's ``HostClock.base`` on the machine's monotonic clock) and
+    appends to the capture, and sends the items over a pipe. Used for a ``Source``
+    (what ``dpreplay live`` opens): the estimators' numpy and pandas calls hold
+    the interpreter's lock for up to half a second at 1 kHz, which a reader
+    thread must wait out; a process does not."""
+
+    def __init__(self, source: Source, capture: Capture, base: float | None):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.capture = capture
+        self._recv, send = ctx.Pipe(duplex=False)
+        self._stop = ctx.Event()
+        base = HostClock().base if base is None else base
+        self._proc = ctx.Process(target=_reader_process, args=(source, capture.path, base, os.getpid(), send, self._stop),
+                                 name="dpreplay-reader", daemon=True)
+        self._send = send
+        self._clock = HostClock(base)
+        self.kind = None
+
+    def start(self) -> "ProcessReader":
+        self._proc.start()
+        self._send.close()  # the child's end: EOF here when the child is gone
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def join(self, timeout_s: float | None = 10.0) -> None:
+        self._proc.join(timeout_s)
+
+    def get(self, timeout: float):
+        if not self._recv.poll(timeout):
+            raise queue.Empty
+        try:
+            kind, t, got, lines, nbytes, k = self._recv.recv()
+        except EOFError:  # the child died without its "end"
+            return "end", self._clock(), OSError("the reader process ended without a word")
+        self.capture.lines, self.capture.bytes, self.kind = lines, nbytes, k
+        return kind, t, got
+
+
+SWITCH_S = 0.001  # how often the interpreter hands its lock to a waiting thread while `live` runs (default 5 ms)
+
+
+def favour_the_reader() -> float:
+    """Let the reader thread in within a millisecond of its data whatever the other
+    threads compute (``sys.setswitchinterval``; benchmarks/bench_live.py --stamps:
+    arrival -> stamp p99 8.9 ms at 10 Hz with Python's 5 ms, 3.7 ms with 1 ms).
+    Process-wide, so ``dpreplay live`` calls it, not the library; returns the old value."""
+    import sys
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_S)
+    return old
+
+
+class Reader:
+    """The source read on a thread of its own that does nothing but read, stamp and
+    append: each piece is stamped with ``clock()`` the moment it is read (a line at
+    the arrival of the piece that ends it, a PD0 ensemble at that of its last
+    byte), cut into lines (or ensembles) and appended to the capture, then handed
+    to the consumer as ``(kind, t, items)``: "lines" (the lines as written),
+    "records" (PD0 scanner records), "tick" (the source said nothing for a while)
+    and finally "end" (with the exception that ended it, if any). Whatever the
+    consumer does (status, estimators, publishing) cannot delay a stamp.
+
+    ``stop()`` asks it to finish at its next piece (a source yields at least
+    every half second); what it read until then is in the capture."""
+
+    def __init__(self, source, capture: Capture, clock, items=None, stop_event=None):
+        self.source, self.capture, self.clock = source, capture, clock
+        self.items = items if items is not None else queue.SimpleQueue()  # anything with put(); get() for the consumer
+        self.kind = None  # True: PD0 ensembles, False: text lines, None: not known yet
+        self._stop = stop_event if stop_event is not None else threading.Event()
+        self._thread = threading.Thread(target=self._run, name="dpreplay-reader", daemon=True)
+
+    def start(self) -> "Reader":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def join(self, timeout_s: float | None = None) -> None:
+        self._thread.join(timeout_s)
+
+    def get(self, timeout: float):
+        """The next item, or ``queue.Empty`` after ``timeout`` seconds without one."""
+        return self.items.get(timeout=timeout)
+
+    def _take(self, now: float, chunk: bytes, lines: "Lines", pd0) -> None:
+        """One piece, read at ``now``: appended and handed on."""
+        if pd0 is not None:  # the capture is the stream itself; the records are its ensembles and rejects
+            recs = pd0.feed(chunk) if chunk else []
+            self.capture.add_raw(chunk, sum(r[0] == "ok" for r in recs))
+            self.items.put(("records", now, recs) if recs else ("tick", now, None))
+        else:
+            written = self.capture.add(lines.feed(chunk), now) if chunk else []
+            self.items.put(("lines", now, written) if written else ("tick", now, None))
+
+    def _run(self) -> None:
+        lines, pd0, error = Lines(), None, None
+        held: list = []  # (arrival, piece) until the stream's kind is known: each keeps its own arrival
+        try:
+            for chunk in self.source:
+                now = self.clock()
+                if self.kind is None and chunk:
+                    held.append((now, chunk))
+                    self.kind = looks_binary(b"".join(c for _, c in held))
+                    if self.kind is None:
+                        self.items.put(("tick", now, None))
+                        continue
+                    if self.kind:
+                        from dpreplay.parsers.pd0 import Pd0Scanner
+
+                        pd0 = Pd0Scanner()
+                    for at, piece in held:
+                        self._take(at, piece, lines, pd0)
+                    held = []
+                else:
+                    self._take(now, chunk, lines, pd0)
+                if self._stop.is_set():
+                    break
+        except Exception as e:  # noqa: BLE001 - the consumer raises it (a lost port, a refused connection)
+            error = e
+        now = self.clock()
+        for at, piece in held:  # too little to tell: lines
+            self._take(at, piece, lines, None)
+        if pd0 is not None:
+            recs = pd0.close()
+            self.capture.add_raw(b"", sum(r[0] == "ok" for r in recs))
+            if recs:
+                self.items.put(("records", now, recs))
+        else:
+            self.capture.add_unterminated(lines.rest(), now)
+        self.items.put(("end", now, error))
 
 
 def run_live(source, capture: Capture, rig=None, duration_s: float | None = None, on_status=None,
@@ -318,11 +603,12 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     ``alarms`` (an ``Alarms``) judged on each status, its events to ``on_alarm``
     and in the result's ``events``; ``estimates`` (a ``LiveEstimates``) run when
     due, their settled rows to ``publisher`` and ``on_estimates``. ``clock``: host
-    seconds that never go back (default ``host_clock()``); it stamps the lines and
-    paces the status, alarms and ``duration_s`` (a test gives a scripted one)."""
+    seconds that never go back (default ``host_clock()``); the ``Reader`` thread
+    stamps the lines with it at their arrival, and this loop runs on those stamps
+    (status, alarms, ``duration_s``), on the clock only while nothing arrives (a
+    test gives a scripted one: the result is then the same on any machine)."""
     from collections import deque
 
-    lines = Lines()
     recent: deque = deque()  # (host time, stamped line) of the last window
     fresh: list = []  # stamped lines not yet published
     events: list = []
@@ -330,6 +616,10 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     clock = clock or host_clock()
     t0 = clock()
     next_status = t0 + status_every_s
+    if isinstance(source, Source):
+        reader = ProcessReader(source, capture, getattr(clock, "base", None)).start()
+    else:
+        reader = Reader(source, capture, clock).start()
 
     def raised(ev):  # an alarm raised or cleared: kept, told, and shown in the viewers
         events.append(ev)
@@ -337,78 +627,67 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             on_alarm(ev)
         if publisher is not None and hasattr(publisher, "alarm"):
             publisher.alarm(ev)
-    head, pd0 = b"", None  # the first bytes until the stream's kind is known; a Pd0Scanner if it is binary
-    kind = None  # True: PD0 ensembles, False: text lines
-    for chunk in source:
-        now = clock()
-        if kind is None and chunk:
-            head += chunk
-            kind = looks_binary(head)
-            chunk = head if kind is not None else b""
-            if kind is not None:
-                head = b""
-            if kind:
-                from dpreplay.parsers.pd0 import Pd0Scanner
-
-                pd0 = Pd0Scanner()
-        if pd0 is not None:  # the capture is the stream itself; the records are its ensembles and rejects
-            written = pd0.feed(chunk) if chunk else []
-            capture.add_raw(chunk, sum(r[0] == "ok" for r in written))
-            arrived = any(r[0] == "ok" for r in written)
-        else:
-            written = capture.add(lines.feed(chunk) if chunk else [], now)
-            arrived = bool(written)
-        if arrived:
+    error, stopping, now = None, False, t0
+    while True:
+        try:
+            what, now, got = reader.get(timeout=status_every_s)
+        except queue.Empty:
+            what, now, got = "tick", max(now, clock()), None
+        if what == "end":
+            error = got
+            break
+        pd0 = reader.kind is True
+        written = got if what in ("lines", "records") else []
+        if what == "lines" or (what == "records" and any(r[0] == "ok" for r in written)):
             t_last_line = now
         recent.extend((now, ln) for ln in written)
         if publisher is not None:
             fresh.extend(written)
         while recent and recent[0][0] < now - window_s:
             recent.popleft()
-        mono = clock()
-        if rig is not None and mono >= next_status:
+        if rig is not None and now >= next_status:
             if on_status or alarms is not None:
-                if pd0 is not None:
+                if pd0:
                     st = status_records([r for _, r in recent], rig, now, capture.lines, window_s)
                 else:
                     st = status(b"\n".join(r for _, r in recent) + b"\n" if recent else b"", rig, now, capture.lines,
                                 window_s)
                 if on_status:
                     on_status(st)
-                for ev in alarms.update(st, t_last_line) if alarms is not None else []:
+                for ev in alarms.update(st, t_last_line if t_last_line is not None else t0) if alarms is not None else []:
                     raised(ev)
             if publisher is not None and fresh:
-                res = parse_records(fresh, rig) if pd0 is not None else parse_lines(fresh, rig)
+                res = parse_records(fresh, rig) if pd0 else parse_lines(fresh, rig)
                 if res is not None:
-                    publisher.publish(res.table, res.flags, res.start_time_utc, "pd0" if pd0 is not None else "togsnav")
+                    publisher.publish(res.table, res.flags, res.start_time_utc, "pd0" if pd0 else "togsnav")
                 fresh = []
-            next_status = mono + status_every_s
+            next_status = now + status_every_s
         if estimates is not None and estimates.due():
             _estimated(estimates.update(), publisher, on_estimates)
-            for ev in alarms.update_filters(clock(), estimates.latest) if alarms is not None else []:
+            for ev in alarms.update_filters(now, estimates.latest) if alarms is not None else []:
                 raised(ev)
-        if (duration_s is not None and mono - t0 >= duration_s) or (stop and stop()):
-            break
-    if pd0 is not None:
-        capture.add_raw(b"", sum(r[0] == "ok" for r in pd0.close()))
-    else:  # text, or too little to tell: lines
-        if head:
-            capture.add(lines.feed(head), clock())
-        capture.add_unterminated(lines.rest(), clock())
+        if not stopping and ((duration_s is not None and now - t0 >= duration_s) or (stop and stop())):
+            reader.stop()  # it finishes at its next piece; what it read until then is handed on
+            stopping = True
+    reader.join()
     capture.close()
+    if error is not None:
+        raise error
     if estimates is not None:
         _estimated(estimates.update(final=True), publisher, on_estimates)
-    return {"lines": capture.lines, "unit": "records" if pd0 is not None else "lines", "bytes": capture.bytes,
-            "seconds": clock() - t0, "events": events}
+    return {"lines": capture.lines, "unit": "records" if reader.kind is True else "lines", "bytes": capture.bytes,
+            "seconds": now - t0, "events": events}
 
 
 def _estimated(got, publisher, on_estimates) -> None:
     if got is None:
         return
+    from dpreplay.estimators.stack import innovation_flags
+
     start, est, inn, lock = got
     if publisher is not None:
         publisher.publish(est, None, start, "estimates")
-        publisher.publish(inn, None, start, "innovations")
+        publisher.publish(inn, innovation_flags(inn), start, "innovations")  # the recording's why codes
         publisher.publish(lock, None, start, "dvl_lock")
     if on_estimates:
         on_estimates(start, est, inn, lock)
@@ -514,6 +793,9 @@ def serve(data: bytes, host: str = "127.0.0.1", port: int = 0, speed: float = 1.
 
 # ------------------------------------------------------------------ Foxglove
 
+BACKLOG = 1 << 16  # messages foxglove-sdk holds per client before it drops (its default, 1024, dropped estimates)
+
+
 class FoxglovePublisher:
     """Samples as they become known, on a Foxglove WebSocket server (foxglove-sdk),
     one channel ``/<stream>`` per stream with the Run file's ``ros1msg`` schema and
@@ -521,19 +803,20 @@ class FoxglovePublisher:
     works live. Every column has its ``why_<column>`` code here, so a channel's
     schema stays the same from sample to sample."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765):
-        import threading
-
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, backlog: int = BACKLOG):
         import foxglove
 
         self._fg = foxglove
         self._subscribed = threading.Condition()
         self.subscriptions: dict = {}  # topic -> subscriptions made so far (a client's, or several)
-        self.server = foxglove.start_server(name="dpreplay live", host=host, port=port, server_listener=self)
+        from foxglove.channels import LogChannel
+
+        self.server = foxglove.start_server(name="dpreplay live", host=host, port=port, server_listener=self,
+                                            message_backlog_size=backlog)
         self.port = self.server.port
         self._channels: dict = {}  # stream -> (channel, layout)
         self._t0_ns = None
-        self._alarms = None  # the /alarms channel, opened with the first alarm
+        self._alarms = LogChannel("/alarms")  # advertised at the start: a client connected before the first alarm gets it
 
     def publish(self, table, flags, start_utc: str | None, stream: str = "togsnav") -> int:
         """Log each row of a table (``t`` in s from ``start_utc``) on ``/<stream>``; returns the rows sent."""
@@ -582,11 +865,8 @@ class FoxglovePublisher:
     def alarm(self, ev) -> None:
         """An alarm event (t_unix, kind, detail) on ``/alarms`` with Foxglove's own Log
         schema (a Log panel lists them): raised as a warning, cleared as info."""
-        from foxglove.channels import LogChannel
         from foxglove.messages import Log, LogLevel, Timestamp
 
-        if self._alarms is None:
-            self._alarms = LogChannel("/alarms")
         t, kind, detail = ev
         ns = int(round(t * 1e9))
         level = LogLevel.Warning if detail.startswith("raised") else LogLevel.Info
@@ -608,7 +888,7 @@ class RerunPublisher:
     "connect" to one at ``target`` (a rerun+http URL), "serve" a gRPC server and the
     web viewer (``url`` is printed by the CLI), or "save" to the file ``target``."""
 
-    def __init__(self, how: str = "spawn", target: str | None = None):
+    def __init__(self, how: str = "spawn", target: str | None = None, host: str = "127.0.0.1"):
         import rerun as rr
 
         from dpreplay.export.rerun import blueprint
@@ -621,8 +901,8 @@ class RerunPublisher:
         elif how == "connect":
             self.rec.connect_grpc(target, default_blueprint=bp)
         elif how == "serve":
-            self.url = self.rec.serve_grpc(default_blueprint=bp)
-            rr.serve_web_viewer(web_port=WEB_VIEWER_PORT, connect_to=self.url, open_browser=False)
+            self.url = self.rec.serve_grpc(bind_ip=host, default_blueprint=bp)
+            rr.serve_web_viewer(bind_ip=host, web_port=WEB_VIEWER_PORT, connect_to=self.url, open_browser=False)
         elif how == "save":
             self.rec.save(target, default_blueprint=bp)
         else:
@@ -1044,8 +1324,9 @@ def present(paths) -> list[str]:
 def looks_binary(head: bytes) -> bool | None:
     """Whether a stream's first bytes are PD0 (True), text (False) or not yet
     known (None: wait for more). PD0 once a checksum-valid ensemble is there;
-    text once three lines have come that are printable, or 8 KiB without an
-    ensemble."""
+    text once a first line of 8 or more printable bytes has come with no ensemble
+    start (0x7F 0x7F) before it, three lines that are mostly printable, or 8 KiB
+    without an ensemble."""
     from dpreplay.parsers.pd0 import looks_like_pd0
 
     if looks_like_pd0(head):
@@ -1054,6 +1335,9 @@ def looks_binary(head: bytes) -> bool | None:
     printable = sum(32 <= c < 127 or c in (9, 13) for c in b"".join(lines)) if lines else 0
     if (len(lines) >= 3 and printable >= 0.9 * max(1, sum(len(x) for x in lines))) or len(head) >= 8192:
         return False
+    first = lines[0].rstrip(b"\r") if lines else b""
+    if len(first) >= 8 and all(32 <= c < 127 or c == 9 for c in first) and b"\x7f\x7f" not in head:
+        return False  # a whole printable line, no ensemble start: text at once (the first line is not held)
     return None
 
 

@@ -21,7 +21,7 @@ from dpreplay.cli import main
 from dpreplay.config import load_rig
 from dpreplay.ingest import ingest_files, summarize
 from dpreplay.io.mcapio import load_run
-from dpreplay.live import Lines, paced, serve, status
+from dpreplay.live import Lines, paced, resync, serve, status
 
 GARBAGE = [b"\x00\xff\xfe garbage at the wrong baud rate \x81\x82", b"$IKM1,1,2,3", b"TOGS BOOT v2.1 ready"]
 
@@ -199,7 +199,39 @@ def test_lines_in_any_pieces_are_the_lines_of_the_whole(data, cuts):
         i, k = i + n, k + 1
     rest = lines.rest()
     whole = data.split(b"\n")
-    assert out == [p[:-1] if p.endswith(b"\r") else p for p in whole[:-1]] and rest == whole[-1]
+    assert out == [q for p in whole[:-1] for q in resync(p[:-1] if p.endswith(b"\r") else p)] and rest == whole[-1]
+
+
+@pytest.mark.parametrize("line,pieces", [
+    (b"$IKM1,1,2", [b"$IKM1,1,2"]),
+    (b"1700000000.100 $IKM1,1,2", [b"1700000000.100 $IKM1,1,2"]),
+    (b"\x1b[2Jjunk$IKM1,1,2", [b"\x1b[2Jjunk", b"$IKM1,1,2"]),  # garbage without its line end before a sentence
+    (b"$IKM1,1,2$IKM1,3,4", [b"$IKM1,1,2", b"$IKM1,3,4"]),  # a lost line end: both sentences kept
+    (b"1700000000.100 xx$IKM1,1,2", [b"1700000000.100 xx", b"1700000000.100 $IKM1,1,2"]),  # the stamp kept
+    (b"Packet loss", [b"Packet loss"]),
+    (b"", [b""]),  # a blank line stays one (ingest counts it)
+])
+def test_framing_resynchronises_on_a_dollar(line, pieces):
+    assert resync(line) == pieces
+
+
+def test_garbage_without_a_line_end_costs_only_itself(tmp_path):
+    """600 valid lines, 200 of them after a garbage chunk that has no line end (the
+    issue's TCP case): all 600 accepted, the 200 garbage pieces rejected on their own."""
+    from dpreplay.live import Capture, run_live
+
+    rng = random.Random(3)
+    valid = [b"$TGNAV,%06.2f,+001.00,-000.50,00,2,,0012.500,,+0.10,-0.05,010.00,010.10,009.90,010.00" % (k % 360)
+             for k in range(600)]
+    pieces = []
+    for k, ln in enumerate(valid):
+        if k % 3 == 0:
+            pieces.append(bytes(rng.randrange(33, 127) for _ in range(rng.randint(1, 20))).replace(b"$", b"#"))
+        pieces.append(ln + b"\r\n")
+    cap = Capture(str(tmp_path / "g.capture.log"))
+    run_live(iter(pieces), cap, load_rig(None), clock=lambda: 1.7e9)
+    s = summarize(ingest_files([str(tmp_path / "g.capture.log")], load_rig(None)))
+    assert s["lines_accepted"] == 600 and s["lines_rejected"] == 200
 
 
 def _foxglove_client(pub, topic: str, sub_id: int, n: int, then):
@@ -516,19 +548,18 @@ def test_filter_alarms_from_the_estimators_pass():
 
 def test_alarms_reach_foxglove_on_its_log_schema():
     """An alarm raised live goes to Foxglove on /alarms with Foxglove's own Log
-    schema (its Log panel lists them); a subscribed client receives it."""
+    schema (its Log panel lists them); /alarms is advertised from the start, so a
+    client connected before the first alarm subscribes and receives that one."""
     from dpreplay.live import FoxglovePublisher
 
     pub = FoxglovePublisher(port=0)
     try:
-        pub.alarm((time.time(), "no_data", "raised: no line for 5.0 s"))  # the channel exists from the first alarm on
-
         chan, (m,) = _foxglove_client(pub, "/alarms", 3, 1,
-                                      lambda: pub.alarm((time.time(), "no_data", "cleared after 2.0 s")))
+                                      lambda: pub.alarm((time.time(), "no_data", "raised: no line for 5.0 s")))
     finally:
         pub.close()
     assert chan["schemaName"] == "foxglove.Log"
-    assert int.from_bytes(m[1:5], "little") == 3 and b"no_data cleared after 2.0 s" in m
+    assert int.from_bytes(m[1:5], "little") == 3 and b"no_data raised: no line for 5.0 s" in m
 
 
 def _served_raw(data: bytes, seed: int, pause_s: float = 0.002):
@@ -703,3 +734,96 @@ def test_play_serves_a_pd0_capture_at_its_ensembles_pace_byte_for_byte():
     got = b"".join(tcp_source("127.0.0.1", port))
     th.join(10)
     assert got == data
+
+
+@pytest.mark.parametrize("quiet_s,raised", [(0.3, False), (1.0, True)])
+def test_no_data_is_not_raised_before_its_threshold_at_the_start(quiet_s, raised):
+    """A stream whose first line comes after ``quiet_s`` of silence: no_data (0.5 s) is
+    raised only once the silence from the start has lasted that long."""
+    from dpreplay.live import Alarms, Capture, run_live
+
+    clock = ScriptedClock()
+    t0 = clock.t
+    line = b"$TGNAV,010.00,+001.00,-000.50,00,2,,0012.500,,+0.10,-0.05,010.00,010.10,009.90,010.00\r\n"
+
+    def source():
+        while clock.t < t0 + quiet_s:
+            clock.t += 0.1
+            yield b""
+        for _ in range(5):
+            clock.t += 0.1
+            yield line
+
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        done = run_live(source(), Capture(os.path.join(d, "q.capture.log")), load_rig(None), status_every_s=0.1,
+                        alarms=Alarms(no_data_s=0.5), clock=clock)
+    ev = [(t - t0, d) for t, k, d in done["events"] if k == "no_data"]
+    if raised:
+        assert ev[0][1].startswith("raised") and 0.5 < ev[0][0] <= 0.5 + 0.1 + 1e-9
+        assert "no line for 0.6 s" in ev[0][1] and ev[1][1].startswith("cleared")
+    else:
+        assert ev == []
+
+
+def test_each_serial_line_has_its_own_stamp(tmp_path):
+    """Through a pseudo-terminal pair, a line at a time (the next written once the
+    capture has the last): every line its own stamp, the clock's reading when it
+    arrived (a scripted clock moved 0.1 s per line: the machine's load cannot move it)."""
+    from dpreplay.live import Capture, run_live, serial_source
+
+    master, slave = os.openpty()
+    clock = ScriptedClock()
+    t0 = clock.t
+    line = b"$TGNAV,010.00,+001.00,-000.50,00,2,,0012.500,,+0.10,-0.05,010.00,010.10,009.90,010.00\r\n"
+    source = serial_source(os.ttyname(slave))
+    first = next(source)  # the port is open (and flushed)
+    cap = Capture(str(tmp_path / "s.capture.log"))
+    n = 30
+
+    def write():
+        for k in range(n):
+            clock.t = t0 + 0.1 * (k + 1)
+            os.write(master, line)
+            wait_for(lambda: cap.lines > k, f"line {k} in the capture")
+
+    th = threading.Thread(target=write, daemon=True)
+    th.start()
+    import itertools
+
+    run_live(itertools.chain([first], source), cap, load_rig(None), stop=lambda: cap.lines >= n, clock=clock)
+    th.join(60)
+    os.close(master)
+    os.close(slave)
+    stamps = [float(x.split(b" ", 1)[0]) for x in (tmp_path / "s.capture.log").read_bytes().splitlines()]
+    assert stamps == pytest.approx([t0 + 0.1 * (k + 1) for k in range(n)], abs=1e-6)
+
+
+def test_a_reader_process_records_what_a_reader_thread_does(capture, tmp_path):
+    """A ``Source`` (what the CLI opens) is read in a process of its own
+    (``ProcessReader``): the capture holds every sentence served, in order, with
+    stamps that never go back, and the end result counts what the child read."""
+    from dpreplay.live import Capture, Source, run_live
+
+    data = (capture / "dirty.log").read_bytes()
+    port, th = _served(data, speed=40.0)
+    cap = Capture(str(tmp_path / "p.capture.log"))
+    done = run_live(Source("tcp", ("127.0.0.1", port)), cap, load_rig(str(capture / "sk.rig.toml")))
+    th.join(10)
+    got = (tmp_path / "p.capture.log").read_bytes()
+    assert _sentences(got) == _sentences(data)
+    stamps = [float(x.split(b" ", 1)[0]) for x in got.splitlines()]
+    assert np.all(np.diff(stamps) >= 0) and done["lines"] == len(got.splitlines()) and done["bytes"] == len(got)
+
+
+def test_a_source_that_cannot_be_opened_is_one_sentence_exit_2(tmp_path):
+    """Nothing listens on the port: the reader process's error reaches the command."""
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # a port nothing listens on
+    r = CliRunner().invoke(main, ["live", "--tcp", f"127.0.0.1:{port}", "--record", str(tmp_path / "x.mcap")])
+    assert r.exit_code == 2 and "the source cannot be read" in r.output and "Traceback" not in r.output
