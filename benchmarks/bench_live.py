@@ -58,7 +58,7 @@ def simulated(folder: str, seconds: float) -> tuple[bytes, str]:
 
 
 def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str) -> dict:
-    from dpreplay.live import Capture, FoxglovePublisher, LiveEstimates, run_live, serve, tcp_source
+    from dpreplay.live import Capture, FoxglovePublisher, LiveEstimates, Source, run_live, serve
 
     port, ready = [], threading.Event()
     sent = {}
@@ -76,7 +76,7 @@ def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str) -
     handed = []
     pub = FoxglovePublisher(port=0) if viewer else None
     t0 = time.time()
-    done = run_live(tcp_source("127.0.0.1", port[0]), Capture(path), rig, publisher=pub,
+    done = run_live(Source("tcp", ("127.0.0.1", port[0])), Capture(path), rig, publisher=pub,  # as `dpreplay live`
                     estimates=LiveEstimates(path, rig, est, model),
                     on_estimates=lambda start, e, i, lk: handed.append((time.time(), pd.Timestamp(start).timestamp(),
                                                                          e["t"].to_numpy(float))))
@@ -117,9 +117,10 @@ def stamp_delay(data: bytes, rig, est, model, rate_hz: float, seconds: float, fo
     (``Source``, as `dpreplay live` runs it) or a thread (``process`` False)."""
     from dpreplay.live import tcp_source
 
-    from dpreplay.live import Capture, HostClock, LiveEstimates, Source, favour_the_reader, run_live
+    from dpreplay.live import Capture, HostClock, LiveEstimates, Source, run_live
 
-    favour_the_reader()  # as `dpreplay live` does
+    if not process:  # a thread reader waits for the interpreter's lock: hand it over every 1 ms, not 5
+        sys.setswitchinterval(0.001)
     body = [ln.split(b" ", 1)[1] for ln in data.splitlines()[:int(rate_hz * seconds)]]
     src = os.path.join(folder, f"send-{rate_hz:g}.txt")
     with open(src, "wb") as fh:

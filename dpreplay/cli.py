@@ -342,7 +342,6 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
         stop["now"] = True
 
     old = {sg: signal.signal(sg, on_signal) for sg in (signal.SIGINT, signal.SIGTERM)}
-    lv.favour_the_reader()
     tty = sys.stderr.isatty()
     last = {"t": 0.0}
 

@@ -4,7 +4,9 @@ it ends.
 
 Bytes come from a serial port (pyserial), a TCP connection (a serial-to-Ethernet
 server, as ROV umbilicals use), UDP datagrams or a file another logger is still
-writing. They arrive in arbitrary pieces. A binary PD0 stream (told from text by
+writing. They arrive in arbitrary pieces, read by a ``Reader`` that does nothing
+but read, stamp on arrival and append (a process of its own for a ``Source``,
+``ProcessReader``). A binary PD0 stream (told from text by
 its first checksum-valid ensemble, ``looks_binary``) goes to the capture byte for
 byte and through the incremental scanner of ``ingest`` (``Pd0Scanner``). Of a text
 stream ``Lines`` cuts the lines: every complete line is appended to the capture
@@ -496,21 +498,6 @@ class ProcessReader:
         return kind, t, got
 
 
-SWITCH_S = 0.001  # how often the interpreter hands its lock to a waiting thread while `live` runs (default 5 ms)
-
-
-def favour_the_reader() -> float:
-    """Let the reader thread in within a millisecond of its data whatever the other
-    threads compute (``sys.setswitchinterval``; benchmarks/bench_live.py --stamps:
-    arrival -> stamp p99 8.9 ms at 10 Hz with Python's 5 ms, 3.7 ms with 1 ms).
-    Process-wide, so ``dpreplay live`` calls it, not the library; returns the old value."""
-    import sys
-
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(SWITCH_S)
-    return old
-
-
 class Reader:
     """The source read on a thread of its own that does nothing but read, stamp and
     append: each piece is stamped with ``clock()`` the moment it is read (a line at
@@ -602,11 +589,13 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     lines' samples to ``publisher`` (a ``FoxglovePublisher``) at the same pace;
     ``alarms`` (an ``Alarms``) judged on each status, its events to ``on_alarm``
     and in the result's ``events``; ``estimates`` (a ``LiveEstimates``) run when
-    due, their settled rows to ``publisher`` and ``on_estimates``. ``clock``: host
-    seconds that never go back (default ``host_clock()``); the ``Reader`` thread
-    stamps the lines with it at their arrival, and this loop runs on those stamps
-    (status, alarms, ``duration_s``), on the clock only while nothing arrives (a
-    test gives a scripted one: the result is then the same on any machine)."""
+    due, their settled rows to ``publisher`` and ``on_estimates``. ``source``: a
+    ``Source`` (read by a ``ProcessReader``) or any iterator of byte pieces (read
+    by a ``Reader`` thread). ``clock``: host seconds that never go back (default
+    ``host_clock()``); the reader stamps the lines with it at their arrival, and
+    this loop runs on those stamps (status, alarms, ``duration_s``), on the clock
+    only while nothing arrives (a test gives a scripted one: the result is then
+    the same on any machine)."""
     from collections import deque
 
     recent: deque = deque()  # (host time, stamped line) of the last window
