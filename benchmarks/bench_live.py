@@ -57,7 +57,7 @@ def simulated(folder: str, seconds: float) -> tuple[bytes, str]:
     return b"".join(lines), os.path.join(folder, "sk.rig.toml")
 
 
-def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str) -> dict:
+def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str, every_s: float = 1.0) -> dict:
     from dpreplay.live import Capture, FoxglovePublisher, LiveEstimates, Source, run_live, serve
 
     port, ready = [], threading.Event()
@@ -77,7 +77,7 @@ def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str) -
     pub = FoxglovePublisher(port=0) if viewer else None
     t0 = time.time()
     done = run_live(Source("tcp", ("127.0.0.1", port[0])), Capture(path), rig, publisher=pub,  # as `dpreplay live`
-                    estimates=LiveEstimates(path, rig, est, model),
+                    estimates=LiveEstimates(path, rig, est, model, every_s=every_s),
                     on_estimates=lambda start, e, i, lk: handed.append((time.time(), pd.Timestamp(start).timestamp(),
                                                                          e["t"].to_numpy(float))))
     th.join(30)
@@ -155,12 +155,14 @@ def main() -> None:
     ap.add_argument("--speeds", default="1,4,16,64,256,1024", help="times the log's 10 Hz (each with Foxglove off and on)")
     ap.add_argument("--hours", default="1,4,12", help="dive lengths for the pass cost (empty: skip)")
     ap.add_argument("--stamps", default="", help="rates (Hz) for arrival -> stamp, e.g. 10,1000 (empty: skip)")
+    ap.add_argument("--causal", action="store_true", help="causal checks and a pass every 0.1 s, as `live --causal`")
     ap.add_argument("--compete", type=int, default=2, help="CPU-bound processes during --stamps")
     a = ap.parse_args()
     from dpreplay.config import load_rig, replay_settings
     from dpreplay.live import LiveEstimates
 
-    est, model = replay_settings()
+    est, model = replay_settings((), ("estimators.checks.causal=true",) if a.causal else ())
+    every = 0.1 if a.causal else 1.0
     with tempfile.TemporaryDirectory() as d:
         speeds = [float(x) for x in a.speeds.split(",")]
         data, rig_path = simulated(d, a.seconds * max(speeds))
@@ -183,7 +185,7 @@ def main() -> None:
         for speed in speeds:
             part = b"\n".join(lines[:int(10 * speed * a.seconds)]) + b"\n"
             for viewer in (False, True):
-                results.append(one(part, rig, est, model, speed, viewer, d))
+                results.append(one(part, rig, est, model, speed, viewer, d, every))
                 r = results[-1]
                 print(f"{r['rate_hz']:6.0f} Hz (served at {r['served_hz']:.0f} Hz), viewer {'on ' if viewer else 'off'}: "
                       f"latency median {r['median_s']:.2f} s, p99 {r['p99_s']:.2f} s while streaming ({r['rows']} rows of "

@@ -216,6 +216,13 @@ def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
         sys.exit(1)
 
 
+CAUSAL_SET = ("estimators.checks.causal=true",)
+CAUSAL = click.option("--causal", is_flag=True,
+                      help="Signal checks from the past only (a trailing wild-point median): every verdict final at "
+                           "once, so live settles a sample as it comes; the same as --set estimators.checks.causal=true. "
+                           "The default looks a second ahead (a centred median).")
+
+
 def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
     host, _, port = text.rpartition(":")
     try:
@@ -255,6 +262,7 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
               help="Show the samples and settled estimates in Rerun with the blueprint of `export --rerun`: a viewer "
                    "is spawned, or the one at URL (rerun+http://HOST:PORT/proxy) is connected to.")
 @click.option("--rerun-serve", is_flag=True, help="Serve the Rerun web viewer and its gRPC stream (the URL is printed).")
+@CAUSAL
 @click.option("--host", "bind_host", default="127.0.0.1", show_default=True,
               help="The address the Foxglove server, the Rerun servers and --udp :PORT listen on (0.0.0.0: every "
                    "interface, for a viewer on another machine).")
@@ -270,7 +278,7 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
 @click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
 def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, rig, format_spec, fmt, rate, latitude,
          configs, sets, fox_port,
-         rerun_to, rerun_serve, bind_host, alarm_no_data, alarm_stale, alarm_gated, alarm_wild, as_json):
+         rerun_to, rerun_serve, causal, bind_host, alarm_no_data, alarm_stale, alarm_gated, alarm_wild, as_json):
     """Record a TOGSNAV or PD0 stream as it arrives and replay it when it ends.
 
     \b
@@ -322,6 +330,7 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
     _not_an_input(record, *([follow] if follow else []), *configs)
     capture = record + ".capture.log"
     _not_an_input(capture, *([follow] if follow else []))
+    sets = sets + CAUSAL_SET if causal else sets
     rcfg = rig_with(load_rig(rig), rate_hz=rate, latitude_deg=latitude, fmt=fmt, format_spec=format_spec)
     if plc_files and rcfg.plc is None:
         raise click.UsageError("--plc needs --rig with a [plc] mapping (the trace's columns to signal names), as ingest does")
@@ -347,7 +356,8 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
 
     from dpreplay.estimators.lock import STATE_NAMES
 
-    live_est = lv.LiveEstimates(capture, rcfg, est, model, alongside=plc_files)
+    # causal checks settle a sample at once: a pass every 0.1 s (or five times the last one's cost) hands it on
+    live_est = lv.LiveEstimates(capture, rcfg, est, model, every_s=0.1 if causal else 1.0, alongside=plc_files)
 
     def show(st):
         e = live_est.latest
@@ -847,6 +857,7 @@ def _thruster_loss(text: str | None) -> dict:
 @click.option("--set", "sets", multiple=True, help="Override one value: --set estimators.lock.uptime_s=10, --set estimators.horizontal.r='[1e-4,1e-4,4e-4,4e-4]'.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="corrected (default): the consistent model; as-flown: the sea-trial configuration of thesis 6.1.")
 @click.option("--smooth", is_flag=True, help="Add an RTS smoother pass (stream 'smoothed'): the best offline estimate.")
+@CAUSAL
 @click.option("--control", "control_mode", type=click.Choice(["auto", "hold", "off"]), default="auto", show_default=True,
               help="auto: run the controller where the Run says what the pilot did (a PLC trace with the mode or "
                    "pilot inputs, or a rig with dp_vehicle = true); hold: always, holding station where the log "
@@ -854,7 +865,7 @@ def _thruster_loss(text: str | None) -> dict:
 @click.option("--no-control", is_flag=True, help="Same as --control off.")
 @click.option("--json", "as_json", is_flag=True, help="Print the diagnostics as JSON.")
 @_salvage
-def replay(run, output, configs, sets, variant, smooth, control_mode, no_control, as_json):
+def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no_control, as_json):
     """Run the thesis' DP system offline on a Run: estimators, then controller.
 
     Signal checks (wild points, frozen and stuttering signals), the DVL lock
@@ -876,6 +887,7 @@ def replay(run, output, configs, sets, variant, smooth, control_mode, no_control
     pass / warn / fail.
     """
     _not_an_input(output, run, *configs)
+    sets = sets + CAUSAL_SET if causal else sets
     from dpreplay.config import control_settings, replay_settings
     from dpreplay.io.mcapio import load_run, save_run
     from dpreplay.replay import replay as do_replay

@@ -622,12 +622,13 @@ def test_a_still_vehicle_is_not_a_frozen_sensor():
 
 
 @settings(max_examples=40, deadline=None, derandomize=True)
-@given(st.integers(0, 2**32 - 1), st.floats(-5.0, 45.0))
-def test_the_checks_on_a_prefix_give_the_wholes_verdicts_a_look_ahead_before_its_end(seed, cut_after_s):
+@given(st.integers(0, 2**32 - 1), st.floats(-5.0, 45.0), st.booleans())
+def test_the_checks_on_a_prefix_give_the_wholes_verdicts_a_look_ahead_before_its_end(seed, cut_after_s, causal):
     """What live knows at time T (the checks on the samples up to T) is what replay
     of the whole log says for every sample up to T - look_ahead_s: wild points
     (the noise level changing, so the MAD matters), a frozen heading cut while it
-    is frozen, on jittered stamps with repeats."""
+    is frozen, stuttering, on jittered stamps with repeats. Causal checks: for every
+    sample up to T, values and codes."""
     from dpreplay.estimators.checks import CheckParams, look_ahead_s
 
     rng = np.random.default_rng(seed)
@@ -640,13 +641,18 @@ def test_the_checks_on_a_prefix_give_the_wholes_verdicts_a_look_ahead_before_its
     depth[wild] += rng.choice([-1, 1], 40) * rng.uniform(0.3, 1.5, 40)
     a = int(rng.integers(100, 1300))
     psi[a:a + int(rng.integers(50, 400))] = psi[a]  # a frozen heading (its unit stopped too: no accelerometers)
+    b = int(rng.integers(100, 1500))
+    depth[b:b + 120:9] = np.nan  # a stutter: valid/invalid toggling for 12 s
     df = pd.DataFrame({"t": t, "psi": psi, "depth": depth})
-    whole, codes, _ = check_signals(df, ["psi", "depth"])
+    params = CheckParams(causal=causal)
+    whole, codes, _ = check_signals(df, ["psi", "depth"], params)
     k = int(np.searchsorted(t, t[a] + cut_after_s, side="right"))
-    part, _, _ = check_signals(df.iloc[:k], ["psi", "depth"])
-    final = t[:k] < t[k - 1] - look_ahead_s(CheckParams()) - 0.05
+    part, part_codes, _ = check_signals(df.iloc[:k], ["psi", "depth"], params)
+    final = t[:k] < t[k - 1] - look_ahead_s(params) - 0.05 if not causal else np.ones(k, bool)
     for c in ("psi", "depth"):
         assert np.array_equal(part[c].to_numpy()[final], whole[c].to_numpy()[:k][final], equal_nan=True), c
+        if causal:
+            assert np.array_equal(part_codes[c].to_numpy(), codes[c].to_numpy()[:k]), c
     assert 0 < codes["depth"].to_numpy()[wild].astype(bool).sum()  # some wild depths are found
 
 
@@ -874,3 +880,27 @@ def test_the_stepper_says_where_the_history_under_it_changed(tmp_path_factory):
     assert stepper.diverged is None
     stepper.advance(inputs, inputs["t"].iloc[1150], whole=True)  # the last pass checks everything again
     assert stepper.diverged == (float(inputs["t"].iloc[800]), "vertical.z")
+
+
+def test_causal_checks_follow_a_trend_and_a_step_costs_one_sample():
+    """The causal level (trailing_level) is a line's own value on a ramp (a trailing
+    median lags it by half a window: on the tour log that removed 543 samples of a
+    turn); a spike is wild both ways; a step is a step to the centred median and
+    costs its first sample to the causal check, no more."""
+    from dpreplay.estimators.checks import trailing_level, wild_points
+
+    rng = np.random.default_rng(11)
+    t = np.arange(300) * 0.1
+    ramp = 2.0 + 0.5 * t
+    assert trailing_level(t, ramp, 1.0, 5)[10:] == pytest.approx(ramp[10:], abs=1e-12)
+    noisy = ramp + rng.normal(0, 0.01, len(t))
+    assert not wild_points(t, noisy, 1.0, 5, 8.0, 0.05, causal=True).any()  # a ramp is no wild point
+    centred = wild_points(t, noisy, 1.0, 5, 8.0, 0.05)  # nor to the centred median, but in the last half window,
+    assert not centred[:-5].any() and centred[-5:].any()  # where its median is one-sided and lags the ramp
+    spiky = noisy.copy()
+    spiky[150] += 1.0
+    assert np.flatnonzero(wild_points(t, spiky, 1.0, 5, 8.0, 0.05, causal=True)).tolist() == [150]
+    assert wild_points(t, spiky, 1.0, 5, 8.0, 0.05)[150]
+    step = np.where(t < 15.0, 0.4, 0.0) + rng.normal(0, 0.005, len(t))
+    assert not wild_points(t, step, 1.0, 5, 8.0, 0.15).any()
+    assert np.flatnonzero(wild_points(t, step, 1.0, 5, 8.0, 0.15, causal=True)).tolist() == [150]

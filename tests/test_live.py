@@ -418,13 +418,16 @@ def _hard(capture) -> bytes:
     return b"\n".join(lines)
 
 
-def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, tmp_path):
+@pytest.mark.parametrize("causal", [False, True])
+def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, tmp_path, causal):
     """The estimators step on every 0.5 s while a 60 s log is written at 40x (and
     followed) with garbage, a device reset, a hung AHRS and wild depths (the
     checks that look ahead: each is removed, live and in replay alike); every row
     they hand on (estimates, innovations, DVL state) is, to the last bit, the row
     replay of the recording gives; together they cover every sample once, and the
-    live run has nothing to confess (no closing note)."""
+    live run has nothing to confess (no closing note). With causal checks
+    (``--causal``) the same holds, and a row is settled 0.05 s after its sample
+    instead of 1.05 s."""
     import pandas as pd
 
     from dpreplay.config import replay_settings
@@ -432,9 +435,11 @@ def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, t
     from dpreplay.live import Alarms, Capture, LiveEstimates, follow_source, parse_lines, run_live
     from dpreplay.replay import estimator_inputs, resolution_of
 
+    from dpreplay.cli import CAUSAL_SET
+
     rig = load_rig(str(capture / "sk.rig.toml"))
     parse_lines((capture / "sk.log").read_bytes().splitlines()[:20], rig)
-    est, model = replay_settings()
+    est, model = replay_settings((), CAUSAL_SET if causal else ())
     warm = tmp_path / "warm.log"  # the filters loaded before the clock matters
     warm.write_bytes(b"\n".join((capture / "sk.log").read_bytes().splitlines()[:50]) + b"\n")
     LiveEstimates(str(warm), rig, est, model).update(final=True)
@@ -450,6 +455,7 @@ def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, t
     th = _written(hard, logged, speed=40.0, gate=gate)  # the AHRS hangs for 25 s of it
     path = str(tmp_path / "e.capture.log")
     live_est = LiveEstimates(path, rig, est, model, every_s=0.5)
+    assert live_est.settle_s == pytest.approx(0.05 if causal else 1.05)
     cap, n_lines = Capture(path), len(hard.splitlines())
     done = run_live(follow_source(logged), cap, rig, estimates=live_est, alarms=Alarms(),
                     on_estimates=lambda start, e, i, lk: got.append((e, i, lk)),

@@ -7,7 +7,9 @@ WILD_POINT / FROZEN); unstable stretches are kept and marked UNSTABLE.
 
 What reaches the filters is causal up to ``look_ahead_s`` (one wild-point
 window): a sample's verdict never changes once the samples of the next second
-are in, so ``live`` and ``replay`` give the filters the same values."""
+are in, so ``live`` and ``replay`` give the filters the same values. With
+``CheckParams(causal=True)`` (``replay --causal``, ``live --causal``) every
+verdict is made from the past only and is final at once."""
 
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ class CheckParams:
     frozen_s: float = 10.0  # identical values for this long are a frozen signal (from then on)
     stutter_window_s: float = 10.0
     stutter_toggles: int = 6  # valid/invalid changes within the window that make a signal unstable
+    causal: bool = False  # True: every verdict from the past only (a trailing median; live settles at once)
 
 
 # margins below which a jump is never wild (about the sensors' resolution times a few)
@@ -91,6 +94,54 @@ def medians_at(t: np.ndarray, x: np.ndarray, idx: np.ndarray, back_s: float, ahe
     return out
 
 
+TREND_SAMPLES = 64  # the causal level is fitted on at most this many of the window's latest samples
+
+
+@njit(cache=True, nogil=True)
+def trailing_level(t: np.ndarray, x: np.ndarray, back_s: float, min_count: int) -> np.ndarray:
+    """The causal counterpart of a centred median: for each sample, the level at its
+    time of a line through the finite values of the ``back_s`` before it (itself
+    included; at most ``TREND_SAMPLES`` of them): its slope the median of the
+    slopes between neighbours, its level the median of the values carried along
+    that slope to the sample's time. A trend (a turn, a descent) is followed, not
+    lagged, and one wild value moves neither median (NaN with fewer than
+    ``min_count`` values)."""
+    n = x.shape[0]
+    out = np.full(n, np.nan)
+    vals = np.empty(TREND_SAMPLES)
+    times = np.empty(TREND_SAMPLES)
+    slopes = np.empty(TREND_SAMPLES)
+    lo = 0
+    for i in range(n):
+        while lo < i and t[lo] < t[i] - back_s:
+            lo += 1
+        m = 0
+        for a in range(i, lo - 1, -1):  # newest first
+            if x[a] == x[a]:
+                vals[m] = x[a]
+                times[m] = t[a]
+                m += 1
+                if m == TREND_SAMPLES:
+                    break
+        if m < min_count:
+            continue
+        k = 0
+        for a in range(m - 1):
+            dt = times[a] - times[a + 1]
+            if dt > 0:
+                slopes[k] = (vals[a] - vals[a + 1]) / dt
+                k += 1
+        s = 0.0
+        if k > 0:
+            sv = np.sort(slopes[:k])
+            s = sv[k // 2] if k % 2 else 0.5 * (sv[k // 2 - 1] + sv[k // 2])
+        for a in range(m):
+            vals[a] = vals[a] + s * (t[i] - times[a])
+        v = np.sort(vals[:m])
+        out[i] = v[m // 2] if m % 2 else 0.5 * (v[m // 2 - 1] + v[m // 2])
+    return out
+
+
 @njit(cache=True, inline="always")
 def _insert(buf, m, v):
     if v != v:  # NaN stays out
@@ -124,7 +175,7 @@ def unwrap_finite(x: np.ndarray) -> np.ndarray:
 
 
 def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int, k: float, floor: float,
-                angle: bool = False, unwrapped: np.ndarray | None = None) -> np.ndarray:
+                angle: bool = False, unwrapped: np.ndarray | None = None, causal: bool = False) -> np.ndarray:
     """|x - running median| > max(k * 1.4826 * MAD, floor) over a centred window of
     ``window_s`` seconds, the MAD (median absolute deviation from the running
     median) taken over the ``MAD_WINDOWS`` windows before the sample and its own
@@ -133,13 +184,18 @@ def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int,
     ``window_s`` after it and none later (``look_ahead_s``): a live run knows it a
     second after the sample, as the DP system would. Where a window holds fewer than
     ``min_samples`` samples (a log slower than the test can judge) nothing is wild.
-    ``unwrapped``: an angle already unwrapped over a longer log (``x`` a window of it)."""
+    ``unwrapped``: an angle already unwrapped over a longer log (``x`` a window of it).
+    ``causal``: the level of the ``window_s`` before the sample carried along its
+    trend (``trailing_level``) and the MAD over the windows before: no sample
+    after it is needed. A causal check cannot tell a step from a spike at its
+    first sample; a sample far off that agrees with the one before it, far off
+    too, is the step's second and is kept (so a step costs one sample)."""
     v = np.asarray(x, float)
     if angle:
         v = unwrap_finite(v) if unwrapped is None else np.asarray(unwrapped, float)
     tt = np.maximum.accumulate(np.asarray(t, float)) if len(t) else np.asarray(t, float)
-    half = 0.5 * window_s
-    med = running_median(tt, v, half, half, min_samples)
+    half = 0.0 if causal else 0.5 * window_s
+    med = trailing_level(tt, v, window_s, min_samples) if causal else running_median(tt, v, half, half, min_samples)
     dev = np.abs(v - med)
     spread = dev.copy()  # a value repeating its predecessor (a hung sensor, a still one at its print step)
     spread[1:][v[1:] == v[:-1]] = np.nan  # says nothing of the noise: it stays out of the MAD
@@ -150,14 +206,20 @@ def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int,
     else:
         mad = medians_at(tt, spread, cand, back, half, min_samples)
     out = np.zeros(len(v), bool)
-    out[cand] = dev[cand] > np.maximum(k * 1.4826 * np.nan_to_num(mad, nan=0.0), floor)
+    thr = np.maximum(k * 1.4826 * np.nan_to_num(mad, nan=0.0), floor)
+    out[cand] = dev[cand] > thr
+    if causal and len(v) > 1:  # a step, not a spike: far off, but with the sample before (far off too)
+        lim = np.full(len(v), np.inf)
+        lim[cand] = thr
+        out[1:] &= ~(out[:-1] & (np.abs(v[1:] - v[:-1]) <= lim[1:]))
     return out
 
 
 def look_ahead_s(params: CheckParams) -> float:
     """How far past a sample the checks that remove values look (the wild-point
-    median's half window, and the half window of the last deviation in its MAD)."""
-    return float(params.wild_window_s)
+    median's half window, and the half window of the last deviation in its MAD;
+    none when causal)."""
+    return 0.0 if params.causal else float(params.wild_window_s)
 
 
 SETTLE_MARGIN_S = 0.05  # beyond the look-ahead: the rounding of the window edges
@@ -231,8 +293,10 @@ def unit_alive(df: pd.DataFrame, name: str) -> np.ndarray | None:
     return alive
 
 
-def unstable(t: np.ndarray, valid: np.ndarray, window_s: float, toggles: int) -> np.ndarray:
-    """Samples inside a window with more than ``toggles`` valid/invalid changes."""
+def unstable(t: np.ndarray, valid: np.ndarray, window_s: float, toggles: int, causal: bool = False) -> np.ndarray:
+    """Samples inside a window with more than ``toggles`` valid/invalid changes
+    (``causal``: samples with more than ``toggles`` changes in the ``window_s``
+    before them, themselves included: known when they come)."""
     n = len(valid)
     out = np.zeros(n, bool)
     if n < 2:
@@ -241,6 +305,8 @@ def unstable(t: np.ndarray, valid: np.ndarray, window_s: float, toggles: int) ->
     if len(ch) <= toggles:
         return out
     tc = t[ch]
+    if causal:
+        return np.searchsorted(tc, t, side="right") - np.searchsorted(tc, t - window_s, side="right") > toggles
     # for each change i, the changes within window_s after it
     j = np.searchsorted(tc, tc + window_s, side="right")
     for i in np.flatnonzero(j - np.arange(len(tc)) > toggles):
@@ -263,9 +329,9 @@ def check_signal(t: np.ndarray, df: pd.DataFrame, name: str, params: CheckParams
     x = df[name].to_numpy(float)
     code = np.zeros(len(x), np.int8)
     w = wild_points(t, x, params.wild_window_s, params.wild_min_samples, params.wild_k,
-                    WILD_FLOOR.get(name, params.wild_floor), name in ANGLES, unwrapped)
+                    WILD_FLOOR.get(name, params.wild_floor), name in ANGLES, unwrapped, params.causal)
     fz = frozen(t, x, params.frozen_s, unit_alive(df, name)) if name in FROZEN_SIGNALS else np.zeros(len(x), bool)
-    us = unstable(t, np.isfinite(x), params.stutter_window_s, params.stutter_toggles)
+    us = unstable(t, np.isfinite(x), params.stutter_window_s, params.stutter_toggles, params.causal)
     code[us] = Invalid.UNSTABLE
     code[fz] = Invalid.FROZEN
     code[w] = Invalid.WILD_POINT
