@@ -545,7 +545,9 @@ def info(run, as_json):
     _print_counts(s)
     for name, st in s["streams"].items():
         rate = f"{st['rate_hz']:.2f} Hz" if st["rate_hz"] else "-"
-        click.echo(f"stream {name}: {st['rows']} rows, {st['duration_s']:.1f} s, {rate} ({st['time_source']}), {st['gaps']} gaps, longest {st['longest_gap_s']:.2f} s")
+        click.echo(f"stream {name}: {st['rows']} rows, {st['duration_s']:.1f} s, {rate} "
+                   f"({st['time_source'] or 'derived: the times of the stream it was computed from'}), {st['gaps']} gaps, "
+                   f"longest {st['longest_gap_s']:.2f} s")
         if "bottom_lock" in st:
             bl = st["bottom_lock"]
             click.echo(f"  bottom lock {100 * bl['share']:.1f}% of samples, {bl['dropouts']} dropouts, longest {bl['longest_dropout_s']:.1f} s")
@@ -804,6 +806,9 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
                            scenarios=(scenario,) if scenario else FLEET_SCENARIOS,
                            vehicles=tuple(f"rov-{chr(97 + i)}" for i in range(vehicles)), drift=drift)
         click.echo(_dumps({"manifest": path, "dives": fleet}) if as_json else f"wrote {fleet} dives and {path}")
+        return
+    if list_ and as_json:
+        click.echo(_dumps([{"name": s.name, "test": s.test, "description": s.description} for s in SCENARIOS.values()]))
         return
     if list_ or scenario is None:
         for s in SCENARIOS.values():

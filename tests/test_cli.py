@@ -193,3 +193,20 @@ def test_live_plc_without_a_rig_mapping_is_a_usage_error(tmp_path):
     r = CliRunner().invoke(main, ["live", "--tcp", "127.0.0.1:9", "--record", str(tmp_path / "x.mcap"), "--plc",
                                   str(tmp_path / "plc.csv")])
     assert r.exit_code == 2 and "--plc needs --rig with a [plc] mapping" in r.output
+
+
+def test_simulate_list_json_is_json():
+    r = run("simulate", "--list", "--json")
+    assert r.exit_code == 0, r.output
+    got = json.loads(r.output)
+    assert {"tour", "drift", "station_keeping_seabed"} <= {s["name"] for s in got}
+    assert all(s["description"] and s["test"] for s in got)
+
+
+def test_info_names_a_derived_streams_clock(tmp_path):
+    """A replayed Run's derived streams have no time source of their own: info says so, not "(None)"."""
+    run("ingest", os.path.join(REAL_DVL, "NE051400.PD0"), "-o", str(tmp_path / "a.mcap"))
+    r = run("replay", str(tmp_path / "a.mcap"), "-o", str(tmp_path / "b.mcap"))
+    assert r.exit_code == 0, r.output
+    out = run("info", str(tmp_path / "b.mcap")).output
+    assert "(None)" not in out and "stream estimates:" in out and "(derived: the times of the stream" in out
