@@ -150,3 +150,17 @@ def test_url_inputs_are_read_with_fsspec(tmp_path):
     man.write_text("[[dive]]\nid = 'a'\nfiles = ['nosuchprotocol://x/y.log']\n")
     with pytest.raises(ConfigError, match="nosuchprotocol"):
         read_manifest(str(man))
+
+
+def test_a_metric_with_one_value_in_every_dive_is_listed_not_drawn():
+    """A histogram of five zeros says nothing: the fleet page lists the metric with
+    its value, and draws the ones that vary (their dive counts on integer ticks)."""
+    from dpreplay.report.fleet import fleet_html
+
+    df = pd.DataFrame({"id": [f"d{k}" for k in range(5)], "date": ["2026-01-0%d" % (k + 1) for k in range(5)],
+                       "vehicle": "rov-a", "test": "station_keeping_seabed", "verdict": "pass", "status": "done",
+                       "stage": "", "error": "", "metric.saturation_share": 0.0,
+                       "metric.sk_r95_m": [0.05, 0.06, 0.04, 0.07, 0.05]})
+    html = fleet_html(df, [])
+    assert "The same in every dive (not drawn): metric.saturation_share = 0." in html
+    assert html.count("<figure") == 1 and "metric.sk_r95_m" in html

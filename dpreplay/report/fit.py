@@ -18,7 +18,9 @@ def _damping_figs(summary) -> list[str]:
         fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.2))
         uu = np.linspace(0, u.max() * 1.05, 100)
         a.plot(u, F, "o", label="tow tank")
-        a.plot(uu, f["d_q"] * uu ** 2 + f.get("d_l", 0.0) * uu, "-", label=f"fit {f['d_q']:.1f} |u|u")
+        lin = f" + {f['d_l']:.1f} N s/m u" if f.get("d_l") else ""
+        a.plot(uu, f["d_q"] * uu ** 2 + f.get("d_l", 0.0) * uu, "-",
+               label=f"fit {f['d_q']:.1f} N s²/m² |u|u{lin}")
         a.set_xlabel("speed [m/s]")
         a.set_ylabel("drag [N]")
         a.legend()

@@ -75,6 +75,7 @@ def _dist_figure(df: pd.DataFrame, c: str):
         ax.axvline(v, color="r", lw=0.8)
     ax.set_xlabel(c)
     ax.set_ylabel("dives")
+    ax.yaxis.set_major_locator(plt.MaxNLocator(integer=True))  # a count of dives: no ticks at half a dive
     fig.tight_layout()
     return fig
 
@@ -101,9 +102,15 @@ def fleet_html(df: pd.DataFrame, trends: list[dict]) -> str:
     good = df[df["status"].isin(["done", "skipped"])]
     body.append("<h2>Distributions</h2><p>Red lines: dives further than a robust z of "
                 f"{OUTLIER_Z:g} (median and MAD) from the fleet's median (with {MIN_FOR_OUTLIERS} dives or more).</p>")
+    constant = []
     for c in tuple(TRENDS) + tuple(fitted_columns(good)):
-        if c in good and pd.to_numeric(good[c], errors="coerce").notna().sum() >= 3:
+        x = pd.to_numeric(good[c], errors="coerce").dropna() if c in good else pd.Series(dtype=float)
+        if len(x) >= 3 and x.nunique() == 1:  # nothing to draw: one value in every dive
+            constant.append(f"{esc(c)} = {x.iloc[0]:g}")
+        elif len(x) >= 3:
             body.append(fig_tag(_dist_figure(good, c), c))
+    if constant:
+        body.append("<p>The same in every dive (not drawn): " + ", ".join(constant) + ".</p>")
     rows = []
     for r in df.itertuples():
         link = f'<a href="{esc(r.id)}/report.html">{esc(r.id)}</a>' if r.status != "failed" else esc(r.id)
