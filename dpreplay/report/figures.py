@@ -9,19 +9,29 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+CAPABILITY_ANGLES = ("angle: where the current comes from, relative to the vehicle, clockwise as a compass "
+                     "(0 deg from ahead: the thrusters push forward; 90 deg from starboard)")
+
+
 def capability_polar(caps: dict, title: str = "DP capability"):
     """Polar plot of the largest current that can be held, one curve per case
-    (name -> Capability); 0 deg = surge+, 90 deg = sway+ (clockwise, as a compass)."""
-    fig = plt.figure(figsize=(5.5, 5.5))
+    (name -> Capability); 0 deg = surge+, 90 deg = sway+ (clockwise, as a compass):
+    the direction of the thrust, so the current comes from there (``CAPABILITY_ANGLES``)."""
+    fig = plt.figure(figsize=(5.5, 6.1))
     ax = fig.add_subplot(projection="polar")
     ax.set_theta_zero_location("N")
     ax.set_theta_direction(-1)
+    ax.set_thetagrids(range(0, 360, 45), ["0 ahead", "45", "90 stbd", "135", "180 astern", "225", "270 port", "315"])
     for name, c in caps.items():
         b = np.append(c.beta, c.beta[0])
         v = np.append(c.v_max, c.v_max[0])
         ax.plot(b, v, label=f"{name} (min {c.v_max.min():.2f} m/s)")
     ax.set_title(f"{title}\nlargest current held [m/s]", fontsize=10)
-    ax.legend(loc="lower center", bbox_to_anchor=(0.5, -0.18), fontsize=8)
+    for lab in ax.get_yticklabels():  # the radial labels stay legible where a curve crosses them
+        lab.set_fontsize(8)
+        lab.set_bbox(dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1))
+    ax.legend(loc="lower center", bbox_to_anchor=(0.5, -0.19), fontsize=8)
+    fig.text(0.5, 0.005, "current from: 0 deg ahead, 90 deg starboard (clockwise)", ha="center", va="bottom", fontsize=8)
     fig.tight_layout()
     return fig
 

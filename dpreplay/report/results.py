@@ -125,7 +125,7 @@ def results_html(runs, names, plan, summ: dict, capability=None, compares=None, 
         body += _run_section(run, ev, (compares or [None] * len(runs))[i], (truths or [None] * len(runs))[i], anchors[i])
     if capability is not None:
         body.append("<h2 id=\"capability\">DP capability</h2>" + fig_tag(F.capability_polar(capability),
-                    "largest current the thrusters can hold against (app. E)"))
+                    "largest current the thrusters can hold against (app. E); " + F.CAPABILITY_ANGLES))
     return page(f"dpreplay results: {plan.title}", body)
 
 
