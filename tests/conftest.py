@@ -91,6 +91,9 @@ def js_reader_available() -> bool:
     return bool(shutil.which("node")) and all(os.path.isdir(os.path.join(JS, "node_modules", p)) for p in JS_PACKAGES)
 
 
+JS_TIMEOUT_S = 900.0  # bounds a hung reader only; under load a Run file took it over 120 s (CI plus a second job)
+
+
 def read_with_js(path) -> dict:
     """@mcap/core's streaming and indexed readers (CRCs on) and Foxglove's ROS 1
     decoder on ``path`` (tests/js/check_mcap.mjs). In CI the packages must be there."""
@@ -104,7 +107,7 @@ def read_with_js(path) -> dict:
                     + "): the README's test command installs them (cd tests/js && npm install); without Node, "
                     "DPREPLAY_SKIP_JS=1 skips this reader by name")
     out = subprocess.run(["node", os.path.join(JS, "check_mcap.mjs"), str(path)], cwd=JS, capture_output=True,
-                         text=True, timeout=120)
+                         text=True, timeout=JS_TIMEOUT_S)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
 
