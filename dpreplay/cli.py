@@ -403,11 +403,12 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
         sys.stderr.write("\n")
     from dpreplay.ingest import summarize
     from dpreplay.io.mcapio import save_run
+    from dpreplay.provenance import applied
     from dpreplay.replay import replay as do_replay
 
     run = live_est.run()  # with the PLC lag the live estimates used
     notes = live_est.closing_notes(run)
-    out = lv.with_alarm_events(do_replay(run, est, model, control=ctrl), done["events"])
+    out = lv.with_alarm_events(do_replay(run, est, model, control=ctrl, applied=applied(configs, sets)), done["events"])
     save_run(out, record)
     s = summarize(out)
     for n in notes:
@@ -895,13 +896,14 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
     sets = sets + CAUSAL_SET if causal else sets
     from dpreplay.config import control_settings, replay_settings
     from dpreplay.io.mcapio import load_run, save_run
+    from dpreplay.provenance import applied
     from dpreplay.replay import replay as do_replay
 
     cfg, model = replay_settings(configs, sets, variant)
     control_mode = "off" if no_control else control_mode
     ctrl = None if control_mode == "off" else control_settings(configs, sets, variant)
     r = _load(run, load_run, **_recorded_streams(run))
-    out = do_replay(r, cfg, model, smooth=smooth, control=ctrl, control_mode=control_mode)
+    out = do_replay(r, cfg, model, smooth=smooth, control=ctrl, control_mode=control_mode, applied=applied(configs, sets))
     save_run(out, output)
     d = out.meta["replay"].get("diagnostics", {})
     if as_json:
@@ -982,10 +984,13 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
     save_run(w.run, output)
     if report_path:
         from dpreplay.io.files import atomic_output
+        from dpreplay.provenance import applied, generated, of_run, of_settings
         from dpreplay.report.whatif import whatif_html
 
         with atomic_output(report_path) as fh:
-            fh.write(whatif_html(w.summary, r, w.own_run, w.run, w.forcing.table, f"What if: {run}").encode())
+            trace = (generated() + of_run(r) + of_settings(applied(configs, sets), "candidate")
+                     + (of_settings(applied(plants), "plant") if plants else []))
+            fh.write(whatif_html(w.summary, r, w.own_run, w.run, w.forcing.table, f"What if: {run}", trace).encode())
     con = w.summary["consistency"]
     if as_json:
         click.echo(_dumps({"output": output, "report": report_path, **w.summary}))
@@ -1202,10 +1207,12 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
     with atomic_output(output) as fh:
         fh.write(to_toml(res.fragment, header).encode())
     if report_path:
+        from dpreplay.provenance import applied, generated, of_files, of_settings
         from dpreplay.report.fit import fit_report
 
         with atomic_output(report_path) as fh:
-            fh.write(fit_report(res, list(inputs)).encode())
+            fh.write(fit_report(res, list(inputs), generated() + of_files(list(inputs))
+                                + of_settings(applied(configs, sets))).encode())
     if as_json:
         click.echo(_dumps({"target": target, "output": output, "converged": res.converged,
                            "warnings": res.warnings, "fragment": res.fragment, "summary": res.summary}))
@@ -1301,6 +1308,7 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
     from dpreplay.config import replay_settings
     from dpreplay.fleet import dask_client, fleet_frame, read_manifest, run_fleet
     from dpreplay.io.files import atomic_output
+    from dpreplay.provenance import applied, generated, of_files, of_settings
     from dpreplay.report.fleet import fleet_html, fleet_trends
 
     from dpreplay.fleet import TUNE_TARGETS
@@ -1332,7 +1340,8 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
     with atomic_output(os.path.join(outdir, "fleet.parquet")) as fh:
         df.astype({c: "string" for c in df.columns if df[c].dtype == object}).to_parquet(fh, index=False)
     with atomic_output(os.path.join(outdir, "fleet.html")) as fh:
-        fh.write(fleet_html(df, trends).encode())
+        fh.write(fleet_html(df, trends, generated() + of_files([manifest], "manifest")
+                            + of_settings(applied(configs, sets), "settings for every dive")).encode())
     failed = df[df["status"] == "failed"]
     if as_json:
         click.echo(_dumps({"dives": len(df), **counts, "failed_dives": failed[["id", "stage", "error"]].to_dict("records"),
@@ -1360,10 +1369,12 @@ def report_plan(plan_file, output):
     space for notes. Without PLAN_FILE: the ch. 8 programme of the thesis."""
     _not_an_input(output, *([plan_file] if plan_file else []))
     _printable(output)
+    from dpreplay.provenance import generated, of_files
     from dpreplay.report.plan import plan_html, plan_markdown
 
     plan = _plan(plan_file)
-    text = plan_markdown(plan) if output.lower().endswith(".md") else plan_html(plan)
+    trace = generated() + (of_files([plan_file], "plan file") if plan_file else [("plan file", "the built-in ch. 8 plan")])
+    text = plan_markdown(plan, trace) if output.lower().endswith(".md") else plan_html(plan, trace)
     _write_document(output, text)
     click.echo(f"wrote {output} ({len(plan.tests)} tests)")
 
@@ -1421,16 +1432,17 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
     from dpreplay.config import control_settings, replay_settings
     from dpreplay.io.files import atomic_output
     from dpreplay.io.mcapio import load_run
+    from dpreplay.provenance import applied
     from dpreplay.report.results import ResultsJob
 
     plan = _plan(plan_file)
     if test_id and plan.find(test_id) is None:
         raise click.UsageError(f"--test {test_id}: not in the plan ({', '.join(t.id for t in plan.tests)})")
-    compare = ((os.path.basename(compare_cfg), *replay_settings([compare_cfg]), control_settings([compare_cfg]))
-               if compare_cfg else None)
+    compare = ((os.path.basename(compare_cfg), *replay_settings([compare_cfg]), control_settings([compare_cfg]),
+                applied([compare_cfg])) if compare_cfg else None)
     job = ResultsJob([lambda p=p: _load(p, load_run, raw=False) for p in runs], [os.path.basename(p) for p in runs],
                      plan, test_id, (*replay_settings(), control_settings()), compare,
-                     [pd.read_csv(t) for t in truths] if truths else None)
+                     [pd.read_csv(t) for t in truths] if truths else None, applied())
     show = sys.stderr.isatty() and json_out != "-"
     with click.progressbar(job.stages, label="report", file=sys.stderr, hidden=not show,
                            item_show_func=lambda st: st[0] if st else "") as bar:

@@ -40,6 +40,8 @@ from dpreplay.parsers.togsnav import TogsnavOptions
 class RigConfig:
     name: str = "unnamed rig"
     vehicle: str = "merlin-wr200"
+    site: str | None = None  # where the dive was (reports print it)
+    operator: str | None = None  # who flew it, or the contractor (reports print it)
     latitude_deg: float | None = None
     test: str | None = None  # which ch. 8 test the dive is (reports use it)
     format: str | None = None
@@ -279,7 +281,8 @@ def _clock_limits(d: dict, where: str, base):
 def rig_from_dict(d: dict, where: str) -> RigConfig:
     _check(d, {"rig", "togsnav", "plc", "dvl"}, where, "")
     rig = table(d, "rig", where)
-    _check(rig, {"name", "vehicle", "latitude_deg", "test", "pressure_tare_dbar", "dp_vehicle"}, where, "rig.")
+    _check(rig, {"name", "vehicle", "site", "operator", "latitude_deg", "test", "pressure_tare_dbar", "dp_vehicle"}, where,
+           "rig.")
     dvl = dvl_options(table(d, "dvl", where), where)
     tog = table(d, "togsnav", where)
     _check(tog, set(_TOGSNAV_TYPES) - {"latitude_deg"} | {"format", "format_spec"} | _CLOCK_KEYS, where, "togsnav.")
@@ -307,6 +310,8 @@ def rig_from_dict(d: dict, where: str) -> RigConfig:
     return RigConfig(
         name=_typed(rig.get("name", "unnamed rig"), str, where, "rig.name"),
         vehicle=_typed(rig.get("vehicle", "merlin-wr200"), str, where, "rig.vehicle"),
+        site=_typed(rig["site"], str, where, "rig.site") if "site" in rig else None,
+        operator=_typed(rig["operator"], str, where, "rig.operator") if "operator" in rig else None,
         latitude_deg=lat,
         test=_typed(rig["test"], str, where, "rig.test") if "test" in rig else None,
         format=_typed(tog["format"], str, where, "togsnav.format") if "format" in tog else None,

@@ -11,14 +11,13 @@ with its stage and message and retried by the next batch."""
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import os
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from dpreplay import __version__
 from dpreplay.errors import ConfigError
+from dpreplay.provenance import applied, file_sha256, tool
 
 @dataclass(frozen=True)
 class Dive:
@@ -183,24 +182,14 @@ def read_manifest(path: str) -> list[Dive]:
 
 # ------------------------------------------------------------------ one dive
 
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def dive_key(dive: Dive, settings: dict, local: tuple | None = None) -> dict:
     """What a dive's outputs depend on: its inputs (sha256, of ``local`` copies of URL
     inputs), the settings, the version and the code itself (a hash of dpreplay's
     sources: an edit or upgrade redoes the dive)."""
-    from dpreplay._cache import source_hash
-
-    inputs = {f: _sha256(loc) for f, loc in zip(dive.files, local or dive.files)}
+    inputs = {f: file_sha256(loc) for f, loc in zip(dive.files, local or dive.files)}
     if dive.rig:
-        inputs[dive.rig] = _sha256(dive.rig)
-    return {"version": __version__, "code": source_hash(), "settings": settings, "inputs": inputs, "test": dive.test}
+        inputs[dive.rig] = file_sha256(dive.rig)
+    return {**tool(), "settings": settings, "inputs": inputs, "test": dive.test}
 
 
 def _write_json(path: str, obj) -> None:
@@ -290,7 +279,7 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
     stage = "read"
     t0 = time.perf_counter()
     try:
-        settings = {"configs": {p: _sha256(p) for p in configs}, "sets": list(sets), "tune": list(tune)}
+        settings = {"configs": {p: file_sha256(p) for p in configs}, "sets": list(sets), "tune": list(tune)}
         files = fetch(dive.files, os.path.join(folder, "inputs"))
         key = dive_key(dive, settings, files)
         stamp = os.path.join(folder, "dive.json")
@@ -316,7 +305,7 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
         stage = "replay"
         cfg, model = replay_settings(configs, sets)
         ctrl = control_settings(configs, sets)
-        out = replay(run, cfg, model, control=ctrl)
+        out = replay(run, cfg, model, control=ctrl, applied=applied(configs, sets))
         save_run(out, os.path.join(folder, "run.mcap"))
         stage = "metrics"
         from dpreplay.report.plan import default_plan

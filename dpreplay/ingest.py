@@ -22,6 +22,7 @@ from dpreplay.parsers.pd0 import ensemble_bytes, parse_pd0
 from dpreplay.parsers.plc import MIN_ALIGN_SAMPLES, align_offset, parse_plc
 from dpreplay.parsers.spec import BUILTIN, builtin_spec, load_spec_file
 from dpreplay.parsers.togsnav import detect_specs, parse_togsnav, sentence_bytes
+from dpreplay.provenance import tool
 from dpreplay.run import Run, Source, stream_stats
 
 
@@ -202,6 +203,7 @@ def ingest_files(paths: list[str], rig: RigConfig, progress=None, plc_offset_s: 
     rej = pd.concat(rejs, ignore_index=True) if rejs else pd.DataFrame({"source": [], "position": [], "reason": [], "detail": []})
     rej = rej[["source", "position", "reason", "detail"]] if len(rej.columns) else rej
     meta = {
+        "ingested_by": tool(),
         "rig": as_dict(rig),
         "vehicle": rig.vehicle,
         "latitude_deg": rig.latitude_deg,

@@ -12,6 +12,7 @@ from dpreplay.control.stack import PILOT, has_dp_information, mode_events, run_c
 from dpreplay.estimators.params import EstimatorConfig
 from dpreplay.estimators.stack import INPUTS, innovation_flags, run_stack
 from dpreplay.model.params import VehicleModel
+from dpreplay.provenance import tool
 from dpreplay.run import Run
 
 DERIVED = ("checks", "dvl_lock", "estimates", "innovations", "smoothed", "control")
@@ -89,9 +90,10 @@ def runs_control(run: Run, inputs: pd.DataFrame, how: str) -> bool:
 
 
 def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False, control=None,
-           control_mode: str = "auto") -> Run:
+           control_mode: str = "auto", applied: dict | None = None) -> Run:
     """Estimators (and, with a ControlConfig, controller and allocation, see
-    ``runs_control``) on a Run."""
+    ``runs_control``) on a Run; ``applied``: the config files and --set values
+    that made the settings (``provenance.applied``), recorded with them."""
     run = without_derived(run)
     inputs = estimator_inputs(run)
     if len(inputs) == 0:
@@ -116,6 +118,8 @@ def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = F
     out = replace(out, events=ev)
     used_tau = [c for c in ("tau_X", "tau_Y", "tau_Z") if c in inputs.columns]
     return out.with_meta(replay={
+        "by": tool(),
+        "applied": applied,
         "variant": cfg.variant,
         "smoothed": bool(smooth),
         "config": asdict(cfg),

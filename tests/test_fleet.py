@@ -2,6 +2,7 @@
 each dive's outputs are those of ingest + replay on it alone; a broken dive is
 reported and the others go on; a second batch skips what is up to date."""
 
+import hashlib
 import os
 
 import numpy as np
@@ -42,6 +43,8 @@ def test_batch_on_a_local_cluster_equals_each_dive_alone_and_isolates_the_broken
     assert df.loc[0, "verdict"] in ("pass", "warn", "fail") and df.loc[0, "test"] == "station_keeping_seabed"
     html = (out / "fleet.html").read_text()
     assert 'href="dive-001/report.html"' in html and "dive-004" in html
+    manifest_sha = hashlib.sha256(open(manifest, "rb").read()).hexdigest()
+    assert f"sha256 {manifest_sha}" in html and "settings for every dive</th><td>the defaults" in html
     # a second batch, on a running scheduler (tcp://): everything up to date is skipped; --force redoes it
     from distributed import LocalCluster
 

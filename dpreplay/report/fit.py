@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpreplay.report.figures import plt
-from dpreplay.report.html import esc, fig_tag, flat, page, table
+from dpreplay.report.html import esc, fig_tag, flat, page, table, trace_table
 
 
 def _damping_figs(summary) -> list[str]:
@@ -87,8 +87,10 @@ def _controller_figs(summary) -> list[str]:
 FIGS = {"damping": _damping_figs, "thruster": _thruster_figs, "ekf": _ekf_figs, "controller": _controller_figs}
 
 
-def fit_report(result, inputs: list[str]) -> str:
-    body = [f"<p>Target <code>{esc(result.target)}</code>, inputs: {esc(', '.join(inputs))}. "
+def fit_report(result, inputs: list[str], trace=()) -> str:
+    """``trace``: the traceability rows (``provenance``) printed first."""
+    body = [trace_table(trace)] if trace else []
+    body += [f"<p>Target <code>{esc(result.target)}</code>, inputs: {esc(', '.join(inputs))}. "
             f"Converged: <b>{esc(result.converged)}</b>.</p>"]
     if result.warnings:
         body.append("<h2>Warnings</h2><ul>" + "".join(f"<li>{esc(w)}</li>" for w in result.warnings) + "</ul>")

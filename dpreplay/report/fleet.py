@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from dpreplay.report.html import esc, fig_tag, page, table
+from dpreplay.report.html import esc, fig_tag, page, table, trace_table
 
 TRENDS = ("metric.sk_r95_m", "metric.heading_error_rms_deg", "metric.depth_error_rms_m", "metric.dvl_availability",
           "metric.saturation_share", "diag.bottom_track.nis_outside_share", "diag.depth.nis_outside_share")
@@ -80,10 +80,12 @@ def _dist_figure(df: pd.DataFrame, c: str):
     return fig
 
 
-def fleet_html(df: pd.DataFrame, trends: list[dict]) -> str:
+def fleet_html(df: pd.DataFrame, trends: list[dict], trace=()) -> str:
+    """``trace``: the traceability rows (``provenance``) printed first."""
     n = len(df)
     st = df["status"].value_counts().to_dict()
-    body = [f"<p>{n} dives: {st.get('done', 0)} done, {st.get('skipped', 0)} up to date (skipped), "
+    body = [trace_table(trace)] if trace else []
+    body += [f"<p>{n} dives: {st.get('done', 0)} done, {st.get('skipped', 0)} up to date (skipped), "
             f"{st.get('failed', 0)} failed.</p>"]
     fails = df[df["status"] == "failed"]
     if len(fails):

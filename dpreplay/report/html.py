@@ -15,7 +15,7 @@ table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ccc;padding
 th{background:#f3f3f3}.pass{background:#d9f2d9}.warn{background:#fff2cc}.fail{background:#f8d0d0}.n\\/a{color:#888}
 figure{margin:1em 0}figcaption{font-size:.9em;color:#555}.note{border:1px dashed #999;min-height:4em;padding:.4em}
 code{background:#f5f5f5;padding:0 .2em}figure img{max-width:100%;height:auto}nav ol{margin:.3em 0}
-.conventions{font-size:.9em;color:#444}
+.conventions{font-size:.9em;color:#444}table.trace{font-size:.85em}table.trace th{font-weight:600;white-space:nowrap}table.trace td{word-break:break-all}
 @page{size:A4;margin:14mm}
 @media print{body{margin:0;max-width:none}figure,table,tr{break-inside:avoid}h2{break-after:avoid}nav a{color:#222}}"""
 
@@ -76,6 +76,11 @@ def table(rows, header=None, level_col: int | None = None, html_col: int | None 
         out.append("<tr>" + "".join(cells) + "</tr>")
     out.append("</table>")
     return "\n".join(out)
+
+
+def trace_table(rows) -> str:
+    """The traceability block (``provenance.of_run`` / ``generated`` rows): label, text."""
+    return "<table class=\"trace\">" + "".join(f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" for k, v in rows) + "</table>"
 
 
 def _fmt(v) -> str:

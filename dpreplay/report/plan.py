@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from dpreplay.errors import ConfigError
-from dpreplay.report.html import esc, md_code, md_text, page
+from dpreplay.report.html import esc, md_code, md_text, page, trace_table
 from dpreplay.report.metrics import METRICS
 
 
@@ -103,8 +103,9 @@ def _crit_text(c: Criterion) -> str:
     return f"{c.metric} {c.comparator} {c.limit}{w}{win}" + (f": {c.description}" if c.description else "")
 
 
-def plan_html(plan: Plan) -> str:
-    body = [f"<p>{esc(plan.site)}</p>" if plan.site else "", f"<p>{esc(plan.notes)}</p>" if plan.notes else ""]
+def plan_html(plan: Plan, trace=()) -> str:
+    """``trace``: the traceability rows (``provenance``) printed first."""
+    body = [trace_table(trace) if trace else "", f"<p>{esc(plan.site)}</p>" if plan.site else "", f"<p>{esc(plan.notes)}</p>" if plan.notes else ""]
     body.append("<h2>Order of tests</h2><ol>" + "".join(f"<li>{esc(t.name)} (<code>{esc(t.id)}</code>)</li>" for t in plan.tests) + "</ol>")
     for n, t in enumerate(plan.tests, 1):
         body.append(f"<h2>{n}. {esc(t.name)} <small>(<code>{esc(t.id)}</code>)</small></h2>")
@@ -118,9 +119,11 @@ def plan_html(plan: Plan) -> str:
     return page(plan.title, [b for b in body if b])
 
 
-def plan_markdown(plan: Plan) -> str:
+def plan_markdown(plan: Plan, trace=()) -> str:
     t_, c_ = md_text, md_code
     out = [f"# {t_(plan.title)}", ""]
+    if trace:
+        out += [f"- {t_(k)}: {t_(v)}" for k, v in trace] + [""]
     if plan.site:
         out += [t_(plan.site), ""]
     if plan.notes:

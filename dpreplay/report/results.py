@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from dpreplay.report import figures as F
-from dpreplay.report.html import esc, fig_tag, page, table
+from dpreplay.provenance import generated, of_run
+from dpreplay.report.html import esc, fig_tag, page, table, trace_table
 from dpreplay.report.metrics import METRICS, level, run_metrics, worst
 
 GENERIC = ("sk_r50_m", "sk_r95_m", "sk_max_m", "heading_error_rms_deg", "depth_error_rms_m", "drift_rate_m_per_min",
@@ -65,6 +66,7 @@ def _run_section(run, ev, compare=None, truth=None, anchor: str = "") -> list[st
     nav = run.streams.get(run.primary)
     out = [f"<h2 id=\"{esc(anchor)}\">{esc(ev['file'])}: {esc(ev['test_name'] or 'no test in the plan')} "
            f"<span class=\"{esc(ev['verdict'])}\">[{esc(ev['verdict'])}]</span></h2>"]
+    out.append(trace_table(of_run(run)))
     if not ev["test"]:
         out.append("<p>No test of the plan is given for this Run (<code>--test</code>, or <code>test</code> in the "
                    "rig file): no verdict; the generic metrics and figures below describe it.</p>")
@@ -112,7 +114,8 @@ CONVENTIONS = ("<p class=\"conventions\"><b>Plot conventions.</b> Time t in seco
 
 
 def results_html(runs, names, plan, summ: dict, capability=None, compares=None, truths=None) -> str:
-    body = [f"<p>Plan: {esc(plan.title)}. Overall verdict: <span class=\"{esc(summ['overall'])}\"><b>{esc(summ['overall'])}</b></span></p>"]
+    body = [trace_table(generated(f"; plan {plan.title}"))]
+    body += [f"<p>Plan: {esc(plan.title)}. Overall verdict: <span class=\"{esc(summ['overall'])}\"><b>{esc(summ['overall'])}</b></span></p>"]
     body.append(table([(r["file"], r["test"] or "-", r["verdict"]) for r in summ["runs"]], ["run", "test", "verdict"], level_col=2))
     anchors = [f"run-{i + 1}" for i in range(len(runs))]
     toc = [f"<li><a href=\"#{a}\">{esc(r['file'])}: {esc(r['test_name'] or 'no test')} [{esc(r['verdict'])}]</a></li>"
@@ -133,12 +136,12 @@ class ResultsJob:
     """The results report as stages, each (label, step) so a progress bar can show
     them: every Run obtained (``sources``: Runs, or callables that load one) and
     replayed with ``settings`` (cfg, model, ctrl) if it was not; every Run replayed
-    again with ``compare`` ((label, cfg, model, ctrl)) when given; the verdicts
+    again with ``compare`` ((label, cfg, model, ctrl, applied)) when given; the verdicts
     against the plan; the DP capability; the figures and the page. ``run()`` does
     them all; afterwards ``summary`` and ``html`` hold the answer."""
 
     def __init__(self, sources: list, names: list, plan, test_id, settings: tuple, compare: tuple | None = None,
-                 truths: list | None = None):
+                 truths: list | None = None, applied: dict | None = None):
         from dpreplay.control.capability import capability
         from dpreplay.replay import replay
 
@@ -147,10 +150,10 @@ class ResultsJob:
 
         def get(src):
             r = src() if callable(src) else src
-            self.runs.append(r if "estimates" in r.streams else replay(r, cfg, model, control=ctrl))
+            self.runs.append(r if "estimates" in r.streams else replay(r, cfg, model, control=ctrl, applied=applied))
 
         def again(i):
-            self.compares.append(replay(self.runs[i], compare[1], compare[2], control=compare[3]))
+            self.compares.append(replay(self.runs[i], compare[1], compare[2], control=compare[3], applied=compare[4]))
 
         def judge():
             self.summary = summary(self.runs, names, plan, test_id)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpreplay.control.params import DP
-from dpreplay.report.html import esc, fig_tag, page, table
+from dpreplay.report.html import esc, fig_tag, page, table, trace_table
 from dpreplay.report.metrics import METRICS
 
 _UNITS_SHOWN = {"m": ("m", 1.0), "deg": ("deg", 1.0), "-": ("%", 100.0)}
@@ -114,11 +114,13 @@ def forcing_plot(table):
     return fig
 
 
-def whatif_html(summary: dict, dive, own, cand, forcing_table, title: str) -> str:
-    """The self-contained comparison page."""
+def whatif_html(summary: dict, dive, own, cand, forcing_table, title: str, trace=()) -> str:
+    """The self-contained comparison page; ``trace``: the traceability rows
+    (``provenance``) printed first."""
     con = summary["consistency"]
     changed = {**summary.get("changed", {}), **summary.get("changed_estimators", {}), **summary.get("changed_vehicle", {})}
-    body = [
+    body = [trace_table(trace)] if trace else []
+    body += [
         "<p>The dive flown again in closed-loop simulation: the plant driven by the disturbance the dive's estimators "
         "recovered (smoothed bias forces and current, the moments from the measured rates), with the pilot inputs "
         "and modes the dive had and sensor noise of the dive's own size. <b>Own settings</b> is the check that plant "

@@ -34,13 +34,16 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
         res = run_scenario(sc, plant or model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg,
                            duration_s=duration_s, spec_name=spec_name)
         signals = TAU_NAMES + ("psi",)
+    from dpreplay.provenance import applied
+
     return save_result(res, sc, output, rate_hz=rate_hz, latitude_deg=latitude_deg, spec_name=spec_name,
-                       signals=signals, run_out=run_out, seed=seed, variant=est.variant)
+                       signals=signals, run_out=run_out, seed=seed, variant=est.variant, applied=applied(configs, sets))
 
 
 def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, spec_name: str, signals, run_out=None,
-                seed: int = 0, variant: str = "corrected") -> dict:
-    """Write a SimResult: log, truth, PLC trace, rig file, and optionally the ingested Run."""
+                seed: int = 0, variant: str = "corrected", applied: dict | None = None) -> dict:
+    """Write a SimResult: log, truth, PLC trace, rig file, and optionally the ingested Run
+    (``applied``: the config files and --set values the simulation ran with, recorded in it)."""
     from dpreplay.config import rig_from_dict
     from dpreplay.sim.scenarios import rig_toml
 
@@ -60,7 +63,7 @@ def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, sp
         rig = rig_from_dict(tomllib.loads(rig_text), paths["rig"])
         run = ingest_files([paths["log"], paths["plc"]], rig)
         run = run.with_meta(simulation={"scenario": sc.name, "test": sc.test, "seed": seed, "variant": variant,
-                                        "truth": os.path.basename(paths["truth"])})
+                                        "truth": os.path.basename(paths["truth"]), "applied": applied})
         save_run(run, run_out)
         paths["run"] = run_out
     return paths
