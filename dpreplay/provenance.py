@@ -47,7 +47,7 @@ def _span(run) -> tuple[str | None, str | None, float | None]:
     if not s:
         return None, None, t1 - t0
     base = _dt.datetime.fromisoformat(s)
-    fmt = lambda t: (base + _dt.timedelta(seconds=round(t))).isoformat()  # noqa: E731  (to the nearest second)
+    fmt = lambda t: (base + _dt.timedelta(seconds=t + 0.5)).replace(microsecond=0).isoformat()  # noqa: E731  (nearest s)
     return fmt(t0), fmt(t1), t1 - t0
 
 

@@ -1,6 +1,7 @@
 """Reports: metrics against hand-computed values, pass/fail on simulated trials,
 a golden JSON summary, HTML figures and escaping, Rerun read-back."""
 
+import dataclasses
 import json
 import os
 
@@ -257,3 +258,32 @@ def test_every_metric_has_a_unit_and_a_definition_and_plans_name_only_known_ones
     assert all(c.metric in M.METRICS for t in default_plan().tests for c in t.criteria)
     with pytest.raises(ConfigError, match="unknown metric 'sk_r96_m'"):
         plan_from_dict({"test": [{"id": "a", "name": "b", "criteria": [{"metric": "sk_r96_m", "limit": 1}]}]}, "p.toml")
+
+
+def test_a_run_without_dp_is_drawn_and_judged_as_what_it_is():
+    """No control stream (a DVL file alone): no setpoint in the caption, no drift or
+    return figure (unless its test asks for one), a note in the empty mode panel."""
+    from dpreplay.report import figures as F
+
+    r = constructed_run()
+    bare = dataclasses.replace(r, streams={k: v for k, v in r.streams.items() if k != "control"})
+    assert "setpoint" in F.ne_caption(r.streams["control"]) and "no setpoint" in F.ne_caption(None)
+    m = M.run_metrics(bare)
+    assert not set(M.STATION) & set(m) and set(M.STATION) <= set(M.run_metrics(r))
+    assert "drift_rate_m_per_min" in M.run_metrics(bare, wanted=["drift_rate_m_per_min"])
+    fig = F.timelines_plot(bare.streams["dvl_lock"], None)
+    assert any("no control stream" in t.get_text() for t in fig.axes[1].texts)
+
+
+def test_a_wide_sigma_band_does_not_flatten_the_estimate():
+    """band_limits: the estimate's own range (0.5-99.5 % after start-up, 15 % pad)
+    widened by the band's median half-width only when that is no wider than it."""
+    from dpreplay.report.figures import band_limits
+
+    x = np.linspace(0.0, 1.0, 1001)
+    lim, peak = band_limits(x, np.full_like(x, 0.1))  # 2 sigma 0.2 m: inside the range, kept
+    lo, hi = np.percentile(x[100:], [0.5, 99.5])
+    pad = 0.15 * (hi - lo)
+    assert lim == pytest.approx((lo - pad - 0.2, hi + pad + 0.2)) and peak == pytest.approx(0.2)
+    lim, peak = band_limits(x, np.full_like(x, 115.0))  # 2 sigma 230 m after an outage: the frame stays on x
+    assert lim == pytest.approx((lo - pad, hi + pad)) and peak == pytest.approx(230.0)

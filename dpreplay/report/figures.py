@@ -68,18 +68,33 @@ def _thin(n: int, most: int = 4000) -> slice:
     return slice(None, None, max(1, n // most))
 
 
+def setpoint(ctl) -> tuple[float, float] | None:
+    """The last DP setpoint (N_d, E_d) of a control stream, None when it never flew DP."""
+    from dpreplay.control.params import DP
+
+    if ctl is None or not (ctl["mode"] == DP).any():
+        return None
+    dp = ctl[ctl["mode"] == DP]
+    return float(dp.N_d.iloc[-1]), float(dp.E_d.iloc[-1])
+
+
+def ne_caption(ctl, radius: float = 0.2) -> str:
+    if setpoint(ctl) is None:
+        return ("North-East track of the estimate (no setpoint: the Run has no DP control stream, or it never "
+                "flew DP)")
+    return f"North-East track, the last DP setpoint and the {radius} m circle"
+
+
 def ne_plot(est, ctl, truth=None, radius: float = 0.2):
-    """North-East track with the setpoint and the station-keeping circle."""
+    """North-East track with the setpoint and the station-keeping circle (where the Run flew DP)."""
     fig, ax = plt.subplots(figsize=(5.2, 5.0))
     s = _thin(len(est))
     ax.plot(est.E_hat.to_numpy()[s], est.N_hat.to_numpy()[s], lw=1, label="estimate")
     if truth is not None:
         ax.plot(truth.E.to_numpy()[s], truth.N.to_numpy()[s], lw=0.8, ls=":", label="truth")
-    from dpreplay.control.params import DP
-
-    if ctl is not None and (ctl["mode"] == DP).any():
-        dp = ctl[ctl["mode"] == DP]
-        n0, e0 = float(dp.N_d.iloc[-1]), float(dp.E_d.iloc[-1])
+    sp = setpoint(ctl)
+    if sp is not None:
+        n0, e0 = sp
         ax.plot([e0], [n0], "k+", ms=12, label="setpoint")
         a = np.linspace(0, 2 * np.pi, 200)
         ax.plot(e0 + radius * np.sin(a), n0 + radius * np.cos(a), "k--", lw=0.8, label=f"{radius} m")
@@ -91,8 +106,27 @@ def ne_plot(est, ctl, truth=None, radius: float = 0.2):
     return fig
 
 
+def band_limits(x: np.ndarray, sd: np.ndarray) -> tuple[tuple[float, float] | None, float]:
+    """Axis limits for an estimate and its +-2 sigma band: the estimate's range after
+    the start-up, widened by the band's median half-width when that is no wider
+    than the range (a band of hundreds of metres after an outage would flatten the
+    estimate to a line); and the band's largest half-width, to name it when it
+    leaves the frame."""
+    lim = _after_startup(x)
+    w = 2 * sd[np.isfinite(sd)]
+    peak = float(w.max()) if len(w) else 0.0
+    if lim is None:
+        return None, peak
+    lo, hi = lim
+    med = float(np.median(w)) if len(w) else 0.0
+    if med <= hi - lo:
+        lo, hi = lo - med, hi + med
+    return (lo, hi), peak
+
+
 def estimates_plot(est, nav):
-    """Estimates with +-2 sigma bands next to the raw measurements."""
+    """Estimates with +-2 sigma bands next to the raw measurements; the axes follow
+    the estimate, and a band that leaves the frame says how far it reaches."""
     fig, axs = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
     s = _thin(len(est))
     t = est.t.to_numpy()[s]
@@ -103,7 +137,13 @@ def estimates_plot(est, nav):
             sn = _thin(len(nav))
             ax.plot(nav.t.to_numpy()[sn], nav[raw].to_numpy()[sn], ".", ms=1.5, color="0.6", label=f"measured {raw}")
         ax.plot(t, x, lw=1, label="estimate")
-        ax.fill_between(t, x - 2 * sd, x + 2 * sd, alpha=0.25, label="+-2 sigma")
+        lim, peak = band_limits(x, sd)
+        off = lim is not None and (np.nanmax(x + 2 * sd) > lim[1] or np.nanmin(x - 2 * sd) < lim[0])
+        unit = lab[lab.index("[") + 1:-1]
+        ax.fill_between(t, x - 2 * sd, x + 2 * sd, alpha=0.25,
+                        label=f"+-2 sigma\n(reaches +-{peak:.3g} {unit},\noff the frame)" if off else "+-2 sigma")
+        if lim is not None:
+            ax.set_ylim(*lim)
         ax.set_ylabel(lab)
         _legend(ax)
     axs[-1].set_xlabel("t [s]")
@@ -149,6 +189,10 @@ def timelines_plot(lock, ctl):
     axs[0].set_title("DVL logic (state)", fontsize=9)
     if ctl is not None:
         axs[1].step(ctl.t, ctl["mode"], where="post")
+    else:
+        axs[1].text(0.5, 0.5, "no control stream: the Run has no DP information (a PLC trace with the mode);\n"
+                    "replay --control hold gives a counterfactual", transform=axs[1].transAxes, ha="center",
+                    va="center", fontsize=8, color="0.35")
     axs[1].set_yticks(range(len(MODES)), MODES, fontsize=7)
     axs[1].set_title("control mode (what the controller flew)", fontsize=9)
     axs[1].set_xlabel("t [s]")

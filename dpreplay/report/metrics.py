@@ -118,8 +118,14 @@ def _col(df, c):
     return df[c].to_numpy(float) if df is not None and c in df.columns else None
 
 
-def run_metrics(run, windows: dict | None = None) -> dict:
-    """Every metric the Run allows (a replayed Run: estimates, control, dvl_lock)."""
+STATION = ("drift_max_m", "drift_rate_m_per_min", "return_to_start_m")  # of a vehicle meant to stay or come back
+
+
+def run_metrics(run, windows: dict | None = None, wanted=()) -> dict:
+    """Every metric the Run allows (a replayed Run: estimates, control, dvl_lock).
+    The drift and return figures (``STATION``) only for a Run with a control
+    stream or whose test asks for them (``wanted``): an instrument's log alone
+    (an AUV's DVL file) does not say that it was meant to hold station."""
     windows = windows or {}
     est, ctl, lock = run.streams.get("estimates"), run.streams.get("control"), run.streams.get("dvl_lock")
     inn = run.streams.get("innovations")
@@ -130,9 +136,10 @@ def run_metrics(run, windows: dict | None = None) -> dict:
     t = est["t"].to_numpy(float)
     N, E, D = _col(est, "N_hat"), _col(est, "E_hat"), _col(est, "D_hat")
     m["duration_s"] = float(t[-1] - t[0]) if len(t) > 1 else 0.0
-    dr = drift(t, N, E)
-    m["drift_max_m"], m["drift_rate_m_per_min"] = dr["max"], dr["rate_per_min"]
-    m["return_to_start_m"] = return_to_start(t, N, E)
+    if ctl is not None or set(STATION) & set(wanted):
+        dr = drift(t, N, E)
+        m["drift_max_m"], m["drift_rate_m_per_min"] = dr["max"], dr["rate_per_min"]
+        m["return_to_start_m"] = return_to_start(t, N, E)
     counterfactual = bool(run.meta.get("replay", {}).get("control", {}).get("counterfactual"))
     if ctl is not None and len(ctl) == len(est):
         mode = ctl["mode"].to_numpy()

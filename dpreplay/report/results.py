@@ -35,7 +35,7 @@ def test_of(run, plan, override: str | None = None):
 def evaluate_run(run, plan, name: str, override: str | None = None) -> dict:
     test = test_of(run, plan, override)
     windows = {c.metric: c.window_s for c in (test.criteria if test else ()) if c.window_s}
-    m = run_metrics(run, windows)
+    m = run_metrics(run, windows, [c.metric for c in (test.criteria if test else ())])
     crit = []
     for c in (test.criteria if test else ()):
         v = m.get(c.metric)
@@ -87,7 +87,7 @@ def _run_section(run, ev, compare=None, truth=None, anchor: str = "") -> list[st
                    + table(gen, ["metric", "value", "unit", "definition"]))
     if est is None:
         return out
-    out.append(fig_tag(F.ne_plot(est, ctl, truth), "North-East track, setpoint and the 0.2 m circle"))
+    out.append(fig_tag(F.ne_plot(est, ctl, truth), F.ne_caption(ctl)))
     out.append(fig_tag(F.estimates_plot(est, nav), "estimates with +-2 sigma bands and raw measurements"))
     if "innovations" in run.streams:
         out.append(fig_tag(F.innovations_plot(run.streams["innovations"]), "innovations with +-2 sqrt(S) and NIS with its chi-square bounds"))
