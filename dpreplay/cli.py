@@ -14,6 +14,7 @@ import click
 import numpy as np
 
 from dpreplay import __version__
+from dpreplay.progress import Progress
 from dpreplay.bounds import Bound
 from dpreplay.errors import DpreplayError
 from dpreplay.io.files import is_temporary, remove_pending
@@ -113,13 +114,14 @@ COMPILING = {"ingest", "replay", "tune", "simulate", "report", "capability", "wh
 
 
 def _compile_notice(ctx) -> None:
-    """A line at a terminal when the kernels will be compiled (a cold numba cache)."""
+    """A line on stderr when the kernels will be compiled (a cold numba cache), at a
+    terminal or not: in CI or a script the first command is otherwise silent for minutes."""
     from dpreplay import _cache
 
     args = list(getattr(ctx, "_protected_args", None) or getattr(ctx, "protected_args", None) or []) + list(ctx.args)
-    if args and args[0] in COMPILING and sys.stderr.isatty() and _cache.cold():
-        click.echo("dpreplay: compiling the filters and the controller (first run after an install or an upgrade, "
-                   "about a minute; later runs start at once)", err=True)
+    if args and args[0] in COMPILING and _cache.cold():
+        click.echo("dpreplay: compiling the filters and the controller into numba's cache (first run after an install "
+                   "or an upgrade: one to four minutes on two cores; later runs start at once)", err=True)
 
 
 class _Group(click.Group):
@@ -200,9 +202,8 @@ def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
     if fmt and format_spec:
         raise click.UsageError("give --format or --format-spec, not both")
     cfg = rig_with(load_rig(rig), rate_hz=rate, latitude_deg=latitude, fmt=fmt, format_spec=format_spec)
-    show = sys.stderr.isatty() and not as_json
-    with click.progressbar(length=len(raw), label="parsing", file=sys.stderr, hidden=not show) as bar:
-        run = ingest_files(list(raw), cfg, progress=lambda _p: bar.update(1))
+    with Progress("parsing", len(raw), quiet=as_json) as bar:
+        run = ingest_files(list(raw), cfg, progress=lambda p: bar.update(1, os.path.basename(p)))
     save_run(run, output)
     s = summarize(run)
     if as_json:
@@ -969,18 +970,8 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
         raise click.UsageError(f"--plant takes vehicle fragments ([vehicle]); {', '.join(plants)} also has "
                                f"{', '.join(sorted(extra))}: give those with --config")
     r = _load(run, load_run)
-    show = sys.stderr.isatty() and not as_json
-    done = {"n": 0}
-
-    def progress(case):
-        done["n"] += 1
-        if show:
-            sys.stderr.write(f"\rflying the dive again: {done['n']} / {2 * draws} simulations ({case})   ")
-            sys.stderr.flush()
-
-    w = do_whatif(r, layers, where, vehicle, tuple(failed), draws, seed, progress)
-    if show:
-        sys.stderr.write("\n")
+    with Progress("flying the dive again (simulations)", 2 * draws, quiet=as_json) as bar:
+        w = do_whatif(r, layers, where, vehicle, tuple(failed), draws, seed, lambda case: bar.update(1, case))
     save_run(w.run, output)
     if report_path:
         from dpreplay.io.files import atomic_output
@@ -995,15 +986,18 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
     if as_json:
         click.echo(_dumps({"output": output, "report": report_path, **w.summary}))
     else:
-        from dpreplay.report.whatif import criteria_rows
+        from dpreplay.report.whatif import consistency_text, criteria_rows
 
         click.echo(f"wrote {output}" + (f" and {report_path}" if report_path else ""))
         click.echo(f"own settings against the dive: {con['level']}  (" + ", ".join(
-            f"{k} {_fmt(v['relative_error'], '.0f', 100)}% off" for k, v in con.items() if isinstance(v, dict)) +
-            "; pass within 10%, warn within 25%)")
-        click.echo(f"  {'criterion':28s} {'as flown':>10s} {'own':>24s} {'candidate':>24s}  change")
-        for name, _, a, o, c, ch in criteria_rows(w.summary):
-            click.echo(f"  {name:28s} {a:>10s} {o:>24s} {c:>24s}  {ch}")
+            f"{k} {consistency_text(v)}" for k, v in con.items() if isinstance(v, dict)) +
+            "; pass within 10% (shares within 0.05), warn within 25% (0.15))")
+        rows = [("criterion", "as flown", "own", "candidate", "change")]
+        rows += [(name, a, o, c, ch) for name, _, a, o, c, ch in criteria_rows(w.summary)]
+        wide = [max(len(str(r[i])) for r in rows) for i in range(5)]  # every column as wide as its widest cell
+        for r in rows:
+            click.echo("  " + f"{r[0]:<{wide[0]}s}  " + "  ".join(f"{str(x):>{wide[i + 1]}s}" for i, x in enumerate(r[1:4]))
+                       + f"  {r[4]}")
     if con["level"] == "fail":
         click.echo("dpreplay: the dive's own settings do not reproduce the dive: plant or forcing is off, "
                    "the candidate's figures are not to be trusted (see the report)", err=True)
@@ -1179,15 +1173,12 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
         raise click.UsageError(f"give one --truth per Run ({len(runs)} Runs, {len(truths)} truths)")
     tr = [_read_csv(p) for p in truths] if truths else None
     hold = [_load(p, load_run, raw=False, **_recorded_streams(p)) for p in holdout]
-    show = sys.stderr.isatty() and not as_json
     done = {}
+    bar = Progress(f"fitting {target} (evaluations)", quiet=as_json)
 
     def progress(what):  # the optimisers give no length: a line that counts the evaluations as they happen
         done[what] = done.get(what, 0) + 1
-        if show:
-            n = ", ".join(f"{k} {v}" for k, v in done.items())
-            sys.stderr.write(f"\rfitting {target}: evaluations {n}   ")
-            sys.stderr.flush()
+        bar.update(1, ", ".join(f"{k} {v}" for k, v in done.items()))
 
     if scheduler:
         if target != "damping" or not runs:
@@ -1199,8 +1190,7 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
                           max_evaluations, progress, client)
     else:
         res = do_tune(target, runs, tables, cfg, ctrl, model, tr, hold, seed, max_evaluations, progress)
-    if show and done:
-        sys.stderr.write("\n")
+    bar.close()
     from dpreplay.tune import fragment_header
 
     header = fragment_header(res, f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}")
@@ -1305,6 +1295,8 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
     A cluster: `dask scheduler` on one machine, `dask worker tcp://HOST:8786` on
     the others (dpreplay installed), then --scheduler tcp://HOST:8786 (docs/fleet.md).
     """
+    import pandas as pd
+
     from dpreplay.config import replay_settings
     from dpreplay.fleet import dask_client, fleet_frame, read_manifest, run_fleet
     from dpreplay.io.files import atomic_output
@@ -1323,22 +1315,21 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
         raise click.UsageError(f"{outdir}: exists and is not a folder")
     os.makedirs(outdir, exist_ok=True)
     _not_an_input(os.path.join(outdir, "fleet.html"), manifest)
-    show = sys.stderr.isatty() and not as_json
     counts = {"done": 0, "skipped": 0, "failed": 0}
     with dask_client(scheduler, workers) as client:
         if not as_json:
             click.echo(f"{len(dives)} dives on {scheduler}; Dask dashboard: {client.dashboard_link}", err=True)
-        with click.progressbar(length=len(dives), label="dives", file=sys.stderr, hidden=not show,
-                               item_show_func=lambda _x: ", ".join(f"{k} {v}" for k, v in counts.items())) as bar:
+        with Progress("dives", len(dives), quiet=as_json) as bar:
             def progress(row):
                 counts[row["status"]] += 1
-                bar.update(1)
+                bar.update(1, ", ".join(f"{k} {v}" for k, v in counts.items()))
 
             rows = run_fleet(dives, os.path.abspath(outdir), client, configs, sets, force, progress, targets)
     df = fleet_frame(rows)
     trends = fleet_trends(df)
     with atomic_output(os.path.join(outdir, "fleet.parquet")) as fh:
-        df.astype({c: "string" for c in df.columns if df[c].dtype == object}).to_parquet(fh, index=False)
+        typed = df.assign(date=pd.to_datetime(df["date"], errors="coerce"))  # a date, not text, for a reader's filters
+        typed.astype({c: "string" for c in typed.columns if typed[c].dtype == object}).to_parquet(fh, index=False)
     with atomic_output(os.path.join(outdir, "fleet.html")) as fh:
         fh.write(fleet_html(df, trends, generated() + of_files([manifest], "manifest")
                             + of_settings(applied(configs, sets), "settings for every dive")).encode())
@@ -1443,11 +1434,11 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
     job = ResultsJob([lambda p=p: _load(p, load_run, raw=False) for p in runs], [os.path.basename(p) for p in runs],
                      plan, test_id, (*replay_settings(), control_settings()), compare,
                      [pd.read_csv(t) for t in truths] if truths else None, applied())
-    show = sys.stderr.isatty() and json_out != "-"
-    with click.progressbar(job.stages, label="report", file=sys.stderr, hidden=not show,
-                           item_show_func=lambda st: st[0] if st else "") as bar:
-        for _label, step in bar:
+    with Progress("report (stages)", len(job.stages), quiet=json_out == "-") as bar:
+        for label, step in job.stages:
+            bar.update(0, label)
             step()
+            bar.update(1)
     summ, html = job.summary, job.html
     _write_document(output, html)
     if json_out:

@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 from dpreplay.errors import ConfigError
-from dpreplay.provenance import applied, file_sha256, tool
+from dpreplay.provenance import applied, file_sha256, now_utc, tool
 
 @dataclass(frozen=True)
 class Dive:
@@ -323,7 +323,9 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
         summ = {"plan": plan.title, "overall": ev["verdict"], "runs": [ev]}
         with atomic_output(os.path.join(folder, "report.html")) as fh:
             fh.write(results_html([out], [f"{dive.id}/run.mcap"], plan, summ).encode())
-        row.update(status="done", stage=None, error=None, seconds=round(time.perf_counter() - t0, 3))
+        row.update(status="done", stage=None, error=None, seconds=round(time.perf_counter() - t0, 3),
+                   done_utc=now_utc(), dpreplay=f"{key['version']} ({key['code']})",
+                   inputs_sha256=json.dumps({os.path.basename(f): h for f, h in key["inputs"].items()}, sort_keys=True))
         _write_json(stamp, {"key": key, "status": "done", "row": row})
         return row
     except Exception as e:  # noqa: BLE001 - a dive's failure is data for the fleet table, not the batch's end

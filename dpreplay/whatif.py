@@ -31,9 +31,13 @@ from dpreplay.run import Run, empty_run
 CRITERIA = ("sk_r50_m", "sk_r95_m", "sk_max_m", "heading_error_rms_deg", "heading_error_max_deg", "depth_error_rms_m",
             "saturation_share", "thrust_used_share")
 #: the consistency check: the dive's own settings flown on the recovered forcing give the dive's
-#: figures within (pass, warn) relative error
+#: figures within (pass, warn) relative error, and its shares (of samples saturated, of the thrust
+#: limits used) within (pass, warn) absolute difference: a share near 0 has no relative error, and a
+#: dive replayed with other thrusters than it flew (0 saturated against 0.9995) must not pass
 CONSISTENCY = ("sk_r95_m", "heading_error_rms_deg")
 CONSISTENCY_BANDS = (0.10, 0.25)
+CONSISTENCY_SHARES = ("saturation_share", "thrust_used_share")
+SHARE_BANDS = (0.05, 0.15)
 SIM_DT = 0.02  # s, plant step (the TOGS processor's 50 Hz)
 MOMENT_LOW_PASS_S = 1.0  # s, the window the measured angular accelerations are averaged over
 #: the disturbance smoother's bias process noise, per the dive's: the smoothed mean of a disturbance is
@@ -292,15 +296,21 @@ def consistency(flown: dict, own: dict) -> dict:
     flown again, give its figures within ``CONSISTENCY_BANDS``."""
     from dpreplay.report.metrics import worst
 
+    def band(e, bands):
+        return "pass" if e <= bands[0] else "warn" if e <= bands[1] else "fail"
+
     out = {}
     for k in CONSISTENCY:
         a, b = flown.get(k), own.get(k, {}).get("median")
         if a is None or b is None or not a > 0:
             out[k] = {"relative_error": None, "level": "n/a"}
             continue
-        e = abs(b - a) / a
-        lv = "pass" if e <= CONSISTENCY_BANDS[0] else "warn" if e <= CONSISTENCY_BANDS[1] else "fail"
-        out[k] = {"relative_error": e, "level": lv}
+        out[k] = {"relative_error": abs(b - a) / a, "level": band(abs(b - a) / a, CONSISTENCY_BANDS)}
+    for k in CONSISTENCY_SHARES:
+        a, b = flown.get(k), own.get(k, {}).get("median")
+        if a is None or b is None:
+            continue  # the dive does not give it (no thruster limits): nothing to compare
+        out[k] = {"difference": abs(b - a), "level": band(abs(b - a), SHARE_BANDS)}
     out["level"] = worst(v["level"] for v in out.values())
     return out
 

@@ -156,3 +156,25 @@ def _every_run_file_is_read_back(monkeypatch):
         check_run_file(path)
 
     monkeypatch.setattr(m, "save_run", save_and_check)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_compiled(tmp_path_factory):
+    """On a cold numba cache (a fresh clone, an edited source) the kernels are
+    compiled before the first test, as ``.ci/run`` does: a cold cache makes every
+    command print its compile notice, which a test reading --json from the
+    output would take for part of the answer."""
+    from dpreplay import _cache
+
+    if not _cache.cold():
+        return
+    from click.testing import CliRunner
+
+    from dpreplay.cli import main
+
+    d = tmp_path_factory.mktemp("warm")
+    rdi = os.path.join(ROOT, "datasets", "real-dvl", "RDI_withBT.000")
+    for args in (["simulate", "station_keeping_seabed", "-o", d / "sk.log", "--run", d / "sk.mcap", "--seed", "1",
+                  "--duration", "20"], ["replay", d / "sk.mcap", "-o", d / "skr.mcap"],
+                 ["ingest", rdi, "-o", d / "rdi.mcap"], ["replay", d / "rdi.mcap", "-o", d / "rdir.mcap", "--smooth"]):
+        CliRunner().invoke(main, [str(a) for a in args])

@@ -3,6 +3,7 @@ each dive's outputs are those of ingest + replay on it alone; a broken dive is
 reported and the others go on; a second batch skips what is up to date."""
 
 import hashlib
+import json
 import os
 
 import numpy as np
@@ -32,6 +33,10 @@ def test_batch_on_a_local_cluster_equals_each_dive_alone_and_isolates_the_broken
     assert df["status"].tolist() == ["done", "done", "done", "failed"]
     bad = df.iloc[3]
     assert bad["stage"] == "ingest" and "no navigation stream" in bad["error"]
+    assert str(df["date"].dtype).startswith("datetime64") and df["dpreplay"][:3].notna().all()
+    first = read_manifest(manifest)[0]
+    assert json.loads(df.loc[0, "inputs_sha256"]) == {os.path.basename(f): hashlib.sha256(open(f, "rb").read()).hexdigest()
+                                                     for f in (*first.files, first.rig)}
     assert "failed dive-004 at ingest" in r.output
     # every good dive: the bytes ingest + replay write when run on it alone
     for dive in read_manifest(manifest)[:3]:
@@ -52,8 +57,11 @@ def test_batch_on_a_local_cluster_equals_each_dive_alone_and_isolates_the_broken
         for extra, want in (([], (3, 0, 1)), (["--force"], (0, 3, 1))):
             r = CliRunner().invoke(main, ["batch", manifest, "-o", str(out), "--scheduler", cluster.scheduler_address,
                                           "--json", *extra])
-            s = __import__("json").loads(r.stdout)
+            s = json.loads(r.stdout)
             assert (s["skipped"], s["done"], s["failed"]) == want, r.output
+            again = pd.read_parquet(out / "fleet.parquet")
+            if not extra:  # a skipped dive keeps the record of the batch that made its outputs
+                assert again["done_utc"][:3].tolist() == df["done_utc"][:3].tolist()
 
 
 def test_manifests_toml_csv_and_folders(fleet, tmp_path):
@@ -94,6 +102,33 @@ def test_a_drift_over_the_fleets_dates_is_a_significant_trend_with_its_sign():
                        "metric.sk_r95_m": 0.03 - 0.002 * days / 30 + noise})
     t = [x for x in fleet_trends(df) if x["quantity"] == "metric.sk_r95_m"][0]
     assert t["significant"] and t["slope_per_30_days"] < 0
+    from dpreplay.report.fleet import fleet_html, line_band
+
+    html = fleet_html(df.assign(test="x", verdict="pass", stage="", error=""), [t])
+    assert html.count("<figcaption>metric.sk_r95_m over date: dives, the least-squares line per vehicle") == 1
+
+
+def test_the_trend_band_is_the_mean_responses_confidence_interval():
+    """At the mean date the band's half-width is t(0.975, n-2) s / sqrt(n), and it
+    widens as sqrt(1/n + (x - x_bar)^2 / Sxx) away from it (closed form, against
+    scipy's linregress for the line)."""
+    from scipy import stats
+
+    from dpreplay.report.fleet import line_band
+
+    rng = np.random.default_rng(11)
+    x = np.sort(rng.uniform(0, 300, 30))
+    y = 2.0 + 0.01 * x + rng.normal(0, 0.5, 30)
+    r = stats.linregress(x, y)
+    s = np.sqrt(np.sum((y - r.intercept - r.slope * x) ** 2) / 28)
+    at = np.array([x.mean(), x.max()])
+    line, lo, hi = line_band(x, y, at)
+    assert line == pytest.approx(r.intercept + r.slope * at)
+    tq = stats.t.ppf(0.975, 28)
+    assert (hi - line)[0] == pytest.approx(tq * s / np.sqrt(30))
+    sxx = np.sum((x - x.mean()) ** 2)
+    assert (hi - line)[1] == pytest.approx(tq * s * np.sqrt(1 / 30 + (x.max() - x.mean()) ** 2 / sxx))
+    assert (line - lo) == pytest.approx(hi - line)
 
 
 def test_a_damping_drift_in_a_simulated_fleet_is_a_significant_trend_of_the_fitted_damping(tmp_path):

@@ -201,3 +201,22 @@ def test_tune_controller_on_a_dive_flies_its_own_disturbance_and_improves_it(tmp
     assert w.exit_code == 0, w.output
     c = json.loads(w.output)["criteria"]["sk_r95_m"]
     assert c["candidate"]["median"] < c["own"]["median"]
+
+
+def test_consistency_judges_the_shares_by_their_difference():
+    """A dive saturated 99.95 % of the time, flown again with thrusters that never
+    saturate, is not explained by its own settings, whatever its footprint."""
+    from dpreplay.whatif import consistency
+
+    med = lambda v: {"median": v}  # noqa: E731
+    flown = {"sk_r95_m": 0.1, "heading_error_rms_deg": 1.0, "saturation_share": 0.9995, "thrust_used_share": 0.97}
+    own = {"sk_r95_m": med(0.105), "heading_error_rms_deg": med(1.02), "saturation_share": med(0.0),
+           "thrust_used_share": med(0.2)}
+    c = consistency(flown, own)
+    assert c["sk_r95_m"]["level"] == "pass" and c["saturation_share"] == {"difference": 0.9995, "level": "fail"}
+    assert c["level"] == "fail"
+    flown["saturation_share"] = 0.0
+    own.update(saturation_share=med(0.04), thrust_used_share=med(0.85))  # 0.04 and 0.12 apart: pass and warn
+    c = consistency(flown, own)
+    assert (c["saturation_share"]["level"], c["thrust_used_share"]["level"], c["level"]) == ("pass", "warn", "warn")
+    assert "thrust_used_share" not in consistency({"sk_r95_m": 0.1}, {"sk_r95_m": med(0.1)})  # not given: not judged

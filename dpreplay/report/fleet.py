@@ -62,6 +62,57 @@ def fleet_trends(df: pd.DataFrame, columns=None) -> list[dict]:
     return out
 
 
+def line_band(days: np.ndarray, y: np.ndarray, at: np.ndarray, level: float = 0.95):
+    """The least-squares line of y over days at ``at`` and the ``level`` confidence
+    band of the line (mean response: s sqrt(1/n + (x - x_bar)^2 / Sxx), t with n - 2
+    degrees of freedom)."""
+    from scipy import stats
+
+    ok = np.isfinite(days) & np.isfinite(y)
+    x, y = days[ok], y[ok]
+    n = len(x)
+    b, a = np.polyfit(x, y, 1)
+    s = np.sqrt(np.sum((y - (a + b * x)) ** 2) / (n - 2))
+    half = stats.t.ppf(0.5 + level / 2, n - 2) * s * np.sqrt(1 / n + (at - x.mean()) ** 2 / np.sum((x - x.mean()) ** 2))
+    line = a + b * at
+    return line, line - half, line + half
+
+
+def _trend_figure(ok: pd.DataFrame, c: str, found: dict):
+    """One quantity over date: each dive a marker, per vehicle the fitted line and
+    its 95 % band, the slope and p in the legend; a dive whose residual from its
+    vehicle's line (or its value, without a line) is beyond ``OUTLIER_Z`` robust z
+    is named (a trend is not an outlier)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 2.8))
+    for veh, g in ok.groupby(ok["vehicle"].fillna("(no vehicle)")):
+        y = pd.to_numeric(g[c], errors="coerce").to_numpy(float)
+        d = g["days"].to_numpy(float)
+        when = pd.to_datetime(g["date"], errors="coerce")
+        pts = ax.plot(when, y, "o", ms=4, label=f"{veh}: dives")[0]
+        t = found.get(veh)
+        resid = y
+        if t is not None:
+            at = np.linspace(np.nanmin(d), np.nanmax(d), 50)
+            line, lo, hi = line_band(d, y, at)
+            dates = pd.Timestamp("1970-01-01") + pd.to_timedelta(at, unit="D")
+            ax.plot(dates, line, "-", color=pts.get_color(), lw=1,
+                    label=f"{veh}: {t['slope_per_30_days']:+.3g} / 30 days, p {t['p_value']:.2g}")
+            ax.fill_between(dates, lo, hi, color=pts.get_color(), alpha=0.15)
+            resid = y - line_band(d, y, d)[0]
+        z = robust_z(resid)
+        for w, v, dive, zz in zip(when, y, g["id"], z):
+            if len(g) >= MIN_FOR_OUTLIERS and abs(zz) > OUTLIER_Z:
+                ax.annotate(str(dive), (w, v), textcoords="offset points", xytext=(4, 4), fontsize=7, color="r")
+    ax.set_ylabel(c, fontsize=8)
+    ax.set_xlabel("dive date")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, borderaxespad=0.0)
+    fig.autofmt_xdate()
+    fig.tight_layout()
+    return fig
+
+
 def _dist_figure(df: pd.DataFrame, c: str):
     import matplotlib.pyplot as plt
 
@@ -71,8 +122,10 @@ def _dist_figure(df: pd.DataFrame, c: str):
     ok = np.isfinite(x)
     ax.hist(x[ok], bins=min(30, max(5, ok.sum() // 3)), color="0.75")
     out = ok & (np.abs(z) > OUTLIER_Z) & (ok.sum() >= MIN_FOR_OUTLIERS)
-    for v in x[out]:
+    for v, dive in zip(x[out], df["id"].to_numpy()[out]):
         ax.axvline(v, color="r", lw=0.8)
+        ax.annotate(str(dive), (v, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -10),
+                    textcoords="offset points", fontsize=7, color="r", rotation=90, va="top")
     ax.set_xlabel(c)
     ax.set_ylabel("dives")
     ax.yaxis.set_major_locator(plt.MaxNLocator(integer=True))  # a count of dives: no ticks at half a dive
@@ -96,6 +149,12 @@ def fleet_html(df: pd.DataFrame, trends: list[dict], trace=()) -> str:
                 "the vehicle file's) or station-keeping footprint rising over months, a failing thruster as "
                 "thrust gain (fit.thrust_gain) dropping and saturation rising.</p>")
     if trends:
+        ok = df[df["status"].isin(["done", "skipped"])].copy()
+        ok["days"] = (pd.to_datetime(ok["date"], errors="coerce") - pd.Timestamp("1970-01-01")).dt.days
+        for c in dict.fromkeys(t["quantity"] for t in trends):
+            found = {t["vehicle"]: t for t in trends if t["quantity"] == c}
+            body.append(fig_tag(_trend_figure(ok, c, found), f"{c} over date: dives, the least-squares line per "
+                                "vehicle and its 95 % confidence band; outliers named"))
         body.append(table([(t["vehicle"], t["quantity"], t["n"], t["slope_per_30_days"], t["stderr_per_30_days"],
                             t["p_value"], "yes" if t["significant"] else "no") for t in trends],
                           ["vehicle", "quantity", "dives", "slope / 30 days", "std. error", "p", "significant"]))

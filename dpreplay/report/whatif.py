@@ -114,6 +114,13 @@ def forcing_plot(table):
     return fig
 
 
+def consistency_text(v: dict) -> str:
+    """One consistency figure: a relative error in %, or a share's absolute difference."""
+    if "difference" in v:
+        return f"{v['difference']:.3f} apart (share)"
+    return _cell(v["relative_error"], 100) + " %" if v["relative_error"] is not None else "n/a"
+
+
 def whatif_html(summary: dict, dive, own, cand, forcing_table, title: str, trace=()) -> str:
     """The self-contained comparison page; ``trace``: the traceability rows
     (``provenance``) printed first."""
@@ -127,11 +134,11 @@ def whatif_html(summary: dict, dive, own, cand, forcing_table, title: str, trace
         "and forcing explain the dive; <b>candidate</b> is the what-if. Every figure of the two simulated columns is "
         f"the median over {summary['draws']} noise draw(s), with the range in brackets.</p>",
         "<h2>Does the plant explain the dive?</h2>",
-        table([(k, _cell(v["relative_error"], 100) + " %" if v["relative_error"] is not None else "n/a", v["level"])
-               for k, v in con.items() if isinstance(v, dict)],
+        table([(k, consistency_text(v), v["level"]) for k, v in con.items() if isinstance(v, dict)],
               ["criterion", "own settings against the dive", "level"], level_col=2),
-        f"<p>Overall: <span class=\"{esc(con['level'])}\">{esc(con['level'])}</span> (pass within "
-        "10 %, warn within 25 %). A fail means the candidate's figures are not to be trusted either: the plant "
+        f"<p>Overall: <span class=\"{esc(con['level'])}\">{esc(con['level'])}</span> (footprint and heading: "
+        "pass within 10 %, warn within 25 %; the shares of samples saturated and of the thrust limits used: pass "
+        "within 0.05, warn within 0.15). A fail means the candidate's figures are not to be trusted either: the plant "
         "model (damping, thruster map) or the recovered disturbance is off; fit them with <code>dpreplay tune</code> "
         "and give the fragments with <code>--plant</code>.</p>",
         "<h2>Criteria</h2>",
