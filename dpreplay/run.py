@@ -32,6 +32,16 @@ class Source:
         return Source(id, path, kind, hashlib.sha256(data).hexdigest(), len(data), stats, data)
 
 
+def navigation_stream(rows: dict) -> str | None:
+    """Of streams (name -> rows), the one the estimators run on: TOGSNAV, else PD0,
+    one with samples before an empty one; else the first stream."""
+    nav = [n for n in ("togsnav", "pd0") if n in rows]
+    with_rows = [n for n in nav if rows[n]]
+    if with_rows or nav:
+        return (with_rows or nav)[0]
+    return next(iter(rows), None)
+
+
 @dataclass(frozen=True)
 class Run:
     streams: dict  # name -> DataFrame with "t" and signals
@@ -49,11 +59,7 @@ class Run:
     def primary(self) -> str | None:
         """The stream the estimators run on: the navigation stream (TOGSNAV, else
         PD0) that has samples; an empty one is passed over for one that has them."""
-        nav = [n for n in ("togsnav", "pd0") if n in self.streams]
-        with_rows = [n for n in nav if len(self.streams[n])]
-        if with_rows or nav:
-            return (with_rows or nav)[0]
-        return next(iter(self.streams), None)
+        return navigation_stream({n: len(df) for n, df in self.streams.items()})
 
     # -------------------------------------------------------------- derivation
     def with_stream(self, name: str, table: pd.DataFrame, flags: pd.DataFrame | None = None) -> "Run":

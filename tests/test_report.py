@@ -11,6 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from dpreplay.cli import main
+from conftest import REAL_DVL
 from dpreplay.report import metrics as M
 from dpreplay.report.plan import default_plan, plan_html, plan_markdown
 from dpreplay.report.results import evaluate_run, results_html, summary
@@ -206,10 +207,56 @@ def test_cli_report_plan_results_and_export(trial_runs, tmp_path):
     with open(p, "rb") as fh:
         topics = {c.topic for c in make_reader(fh).get_summary().channels.values()}
     assert "/vehicle/pose" in topics
-    layout = json.load(open(os.path.join(os.path.dirname(__file__), "..", "docs", "foxglove-layout.json")))
+    res = r.invoke(main, ["layout", p, "-o", str(tmp_path / "layout.json")])
+    assert res.exit_code == 0, res.output
+    layout = json.load(open(tmp_path / "layout.json"))
+    assert len(layout["configById"]) == 10  # a replayed trial with its controller: every panel has something to draw
+    assert_layout_refers_to(layout, p)
+
+
+def assert_layout_refers_to(layout, path):
+    """Every topic and field the layout names is in the Run file (its channels, and
+    the fields of each stream's message layout), and every panel of the mosaic is configured."""
+    from mcap.reader import make_reader
+
+    from dpreplay.io.mcapio import summary
+
+    with open(path, "rb") as fh:
+        topics = {c.topic for c in make_reader(fh).get_summary().channels.values()}
+    fields = {f"/{n}": {f for f, _, _ in st["layout"]} for n, st in summary(path)["streams"].items()}
+    named = []
     for v in layout["configById"].values():
-        for path in v.get("paths", []):
-            assert path["value"].split(".")[0] in topics
+        named += [p["value"] for p in v.get("paths", [])] + list(v.get("topics", {})) + (
+            [v["topicPath"]] if "topicPath" in v else [])
+    assert named
+    for value in named:
+        topic, _, field = value.partition(".")
+        assert topic in topics, value
+        assert not field or field in fields[topic], value
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
+
+
+def test_the_layout_of_a_pd0_run_names_only_what_it_holds(tmp_path):
+    """A DVL file alone, not replayed: the navigation plots on /pd0, no estimate,
+    control, thruster or 3D panel (nothing to draw), and the mosaic closed over the gaps."""
+    from dpreplay.export.layout import layout_for, template
+
+    p = str(tmp_path / "rdi.mcap")
+    assert CliRunner().invoke(main, ["ingest", os.path.join(REAL_DVL, "RDI_withBT.000"), "-o", p]).exit_code == 0
+    res = CliRunner().invoke(main, ["layout", p, "-o", "-"])
+    assert res.exit_code == 0, res.output
+    layout = json.loads(res.stdout)
+    assert sorted(layout["configById"]) == ["Plot!depth", "Plot!heading", "Plot!velocity"]
+    assert [q["value"] for q in layout["configById"]["Plot!velocity"]["paths"]] == ["/pd0.u_bt", "/pd0.v_bt"]
+    assert_layout_refers_to(layout, p)
+    six = layout_for({"/control": {"t_ns", *(f"thrust_{i}" for i in (10, 2, 1))}}, None)  # thrusters in their order
+    assert [q["value"] for q in six["configById"]["Plot!thrusters"]["paths"]] == [
+        "/control.thrust_1", "/control.thrust_2", "/control.thrust_10"]
+    assert len(template()["configById"]) == 10
 
 
 def _chromium():

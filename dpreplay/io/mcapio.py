@@ -34,7 +34,7 @@ from dpreplay.errors import InputError
 from dpreplay.io.files import atomic_output
 from dpreplay.io.mcapfile import DamagedFile, McapReader, McapWriter
 from dpreplay.parsers.base import nanoseconds, seconds
-from dpreplay.run import Run, Source, stream_stats
+from dpreplay.run import Run, Source, navigation_stream, stream_stats
 from dpreplay.signals import signal
 
 FORMAT_VERSION = "2"
@@ -426,3 +426,17 @@ def summary(path: str) -> dict:
             "streams": {k[16:]: {"rows": int(v["rows"]), "layout": json.loads(v["layout"]), "clock": json.loads(v["clock"]),
                                  "stats": json.loads(v["stats"]) if "stats" in v else None}
                         for k, v in md.items() if k.startswith("dpreplay.stream.")}}
+
+
+def topic_fields(path: str) -> tuple[dict, str | None]:
+    """Each topic of a Run file with its message fields (from the metadata, nothing
+    decoded; /vehicle/pose and /events by their channels) and the Run's navigation
+    stream (the one the estimators ran on)."""
+    with McapReader(path, verify=False) as r:
+        channels = set(r.topics())
+    s = summary(path)
+    out = {t: set() for t in channels}
+    for name, st in s["streams"].items():
+        if f"/{name}" in out:
+            out[f"/{name}"] = {f for f, _, _ in st["layout"]}
+    return out, navigation_stream({n: st["rows"] for n, st in s["streams"].items()})
