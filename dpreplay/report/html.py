@@ -17,7 +17,7 @@ figure{margin:1em 0}figcaption{font-size:.9em;color:#555}.note{border:1px dashed
 code{background:#f5f5f5;padding:0 .2em}figure img{max-width:100%;height:auto}nav ol{margin:.3em 0}
 .conventions{font-size:.9em;color:#444}table.trace{font-size:.85em}table.trace th{font-weight:600;white-space:nowrap}table.trace td{word-break:break-all}
 @page{size:A4;margin:14mm}
-@media print{body{margin:0;max-width:none}figure,table,tr{break-inside:avoid}h2{break-after:avoid}nav a{color:#222}}"""
+@media print{body{margin:0;max-width:none}figure,tr{break-inside:avoid}h2{break-after:avoid}nav a{color:#222}figure img{max-height:11.5cm;width:auto}figcaption{break-before:avoid}}"""
 
 
 def esc(x) -> str:
