@@ -62,6 +62,31 @@ class Output(click.Path):
 
 
 RUN_OUT = Output(".mcap", what="a Run")
+
+
+def json_option(what: str):
+    """--json [FILE], the same on every command: alone (or ``-``) the answer as one
+    JSON object on standard output instead of the text; with FILE.json the text as
+    usual and the JSON written to the file."""
+    return click.option("--json", "as_json", is_flag=False, flag_value="-", default=None, metavar="[FILE]",
+                        type=Output(".json", what="a JSON answer", stdout=True),
+                        help=f"{what.rstrip('.')}: --json alone on standard output instead of the text, "
+                             "--json FILE.json into that file as well.")
+
+
+def _json(as_json: str | None, obj, **kw) -> bool:
+    """Give the JSON answer where --json says; True when it replaced the text."""
+    if as_json is None:
+        return False
+    text = _dumps(obj, **kw)
+    if as_json == "-":
+        click.echo(text)
+        return True
+    from dpreplay.io.files import atomic_output
+
+    with atomic_output(as_json) as fh:
+        fh.write((text + "\n").encode())
+    return False
 RATE = Number(Bound(lo=0.0, lo_open=True, hi=10_000.0, unit="Hz"))
 LATITUDE = Number(Bound(lo=-90.0, hi=90.0, unit="degrees"))
 SEED = click.IntRange(0, 2 ** 32 - 1)
@@ -183,7 +208,7 @@ NOMINAL_RATE = click.option("--rate", type=RATE, help="Nominal output rate in Hz
 @click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), help="A built-in string format (default: found from the content).")
 @NOMINAL_RATE
 @click.option("--latitude", type=LATITUDE, help="Site latitude in degrees for the UNESCO pressure-to-depth formula.")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@json_option("Print the summary as JSON.")
 def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
     """Parse raw logs of one dive into a Run.
 
@@ -202,17 +227,15 @@ def ingest(raw, output, rig, format_spec, fmt, rate, latitude, as_json):
     if fmt and format_spec:
         raise click.UsageError("give --format or --format-spec, not both")
     cfg = rig_with(load_rig(rig), rate_hz=rate, latitude_deg=latitude, fmt=fmt, format_spec=format_spec)
-    with Progress("parsing", len(raw), quiet=as_json) as bar:
+    with Progress("parsing", len(raw), quiet=as_json == "-") as bar:
         run = ingest_files(list(raw), cfg, progress=lambda p: bar.update(1, os.path.basename(p)))
     save_run(run, output)
     s = summarize(run)
-    if as_json:
-        click.echo(_dumps(s))
-    else:
+    if not _json(as_json, s):
         click.echo(f"wrote {output}")
         _print_counts(s)
     if s["lines_accepted"] == 0:
-        click.echo(f"dpreplay: no line of {', '.join(raw)} was accepted ({'see the reasons above' if not as_json else 'rejected_by_reason'}); "
+        click.echo(f"dpreplay: no line of {', '.join(raw)} was accepted ({'see the reasons above' if as_json != '-' else 'rejected_by_reason'}); "
                    f"{output} holds the raw bytes and the rejections only", err=True)
         sys.exit(1)
 
@@ -276,7 +299,7 @@ def _host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
                    "its gate for this long (judged on each pass of the estimators).")
 @click.option("--alarm-wild", type=click.IntRange(1, 1_000_000), default=5, show_default=True,
               help="Alarm when a signal has had this many wild points (signal checks) in the last minute.")
-@click.option("--json", "as_json", is_flag=True, help="Print the end summary as JSON (status lines still go to stderr).")
+@json_option("Print the end summary as JSON (status lines still go to stderr).")
 def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, rig, format_spec, fmt, rate, latitude,
          configs, sets, fox_port,
          rerun_to, rerun_serve, causal, bind_host, alarm_no_data, alarm_stale, alarm_gated, alarm_wild, as_json):
@@ -414,12 +437,10 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
     s = summarize(out)
     for n in notes:
         click.echo(f"dpreplay live: note: {n}", err=True)
-    if as_json:
-        click.echo(_dumps({"record": record, "capture": capture, **done, "notes": notes,
+    if not _json(as_json, {"record": record, "capture": capture, **done, "notes": notes,
                            "events": [{"t_unix": t, "kind": k, "detail": d} for t, k, d in done["events"]],
                            "lines_accepted": s["lines_accepted"],
-                           "lines_rejected": s["lines_rejected"], "rejected_by_reason": s["rejected_by_reason"]}))
-    else:
+                           "lines_rejected": s["lines_rejected"], "rejected_by_reason": s["rejected_by_reason"]}):
         click.echo(f"wrote {record} and {capture}: {done['lines']} {done['unit']} in {done['seconds']:.1f} s")
         _print_counts(s)
 
@@ -517,7 +538,7 @@ def _print_pd0(src: dict) -> None:
 
 @main.command(context_settings=CONTEXT)
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object (lines_total, lines_accepted, lines_rejected, rejected_by_reason, streams, ...).")
+@json_option("Print one JSON object (lines_total, lines_accepted, lines_rejected, rejected_by_reason, streams, ...).")
 @_salvage
 def info(run, as_json):
     """Sources, time span, rates, signals, bottom lock and parser statistics of a Run."""
@@ -534,8 +555,7 @@ def info(run, as_json):
             stats = None
     r = _load(run, load_run, raw=False, **({"streams": []} if stats is not None else {}))
     s = summarize(r, stats)
-    if as_json:
-        click.echo(_dumps(s))
+    if _json(as_json, s):
         return
     click.echo(f"{run}: start {s['start_time_utc'] or 'unknown (no timestamps)'}")
     for note in s.get("salvaged_from", []):
@@ -804,7 +824,7 @@ def formats():
               help="With --fleet: the plant's damping grows by this share from the first dive to the last (fouling: 0.15).")
 @click.option("--thruster-loss", metavar="N:SHARE:DATE",
               help="With --fleet: thruster N gives 1 - SHARE of its thrust from DATE on (5:0.3:2026-03-01).")
-@click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
+@json_option("Print what was written as JSON.")
 def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, configs, sets, variant, list_, fleet,
              no_broken, vehicles, damping_drift, thruster_loss, as_json):
     """Simulate a sea-trial scenario and write what the TOGSNAV would have logged.
@@ -845,10 +865,11 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
         path = write_fleet(fleet, output, seed=seed, duration_s=duration or (None if scenario else 60.0), broken=not no_broken,
                            scenarios=(scenario,) if scenario else FLEET_SCENARIOS,
                            vehicles=tuple(f"rov-{chr(97 + i)}" for i in range(vehicles)), drift=drift)
-        click.echo(_dumps({"manifest": path, "dives": fleet}) if as_json else f"wrote {fleet} dives and {path}")
+        if not _json(as_json, {"manifest": path, "dives": fleet}):
+            click.echo(f"wrote {fleet} dives and {path}")
         return
-    if list_ and as_json:
-        click.echo(_dumps([{"name": s.name, "test": s.test, "description": s.description} for s in SCENARIOS.values()]))
+    if list_ and _json(as_json, [{"name": s.name, "test": s.test, "description": s.description}
+                                 for s in SCENARIOS.values()]):
         return
     if list_ or scenario is None:
         for s in SCENARIOS.values():
@@ -869,8 +890,7 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
     written = write_simulation(SCENARIOS[scenario], output, seed=seed, duration_s=duration, rate_hz=rate,
                                latitude_deg=latitude, spec_name=fmt, configs=configs, sets=sets, run_out=run_out,
                                variant=variant)
-    if as_json:
-        click.echo(_dumps(written))
+    if _json(as_json, written):
         return
     for k, v in written.items():
         click.echo(f"{k}: {v}")
@@ -908,7 +928,7 @@ def _thruster_loss(text: str | None) -> dict:
                    "pilot inputs, or a rig with dp_vehicle = true); hold: always, holding station where the log "
                    "starts (a counterfactual without DP information); off: estimators only.")
 @click.option("--no-control", is_flag=True, help="Same as --control off.")
-@click.option("--json", "as_json", is_flag=True, help="Print the diagnostics as JSON.")
+@json_option("Print the diagnostics as JSON.")
 @_salvage
 def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no_control, as_json):
     """Run the thesis' DP system offline on a Run: estimators, then controller.
@@ -945,9 +965,8 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
     out = do_replay(r, cfg, model, smooth=smooth, control=ctrl, control_mode=control_mode, applied=applied(configs, sets))
     save_run(out, output)
     d = out.meta["replay"].get("diagnostics", {})
-    if as_json:
-        click.echo(_dumps({"output": output, "variant": cfg.variant, "diagnostics": d,
-                           "control": out.meta["replay"].get("control")}))
+    if _json(as_json, {"output": output, "variant": cfg.variant, "diagnostics": d,
+                       "control": out.meta["replay"].get("control")}):
         return
     click.echo(f"wrote {output} ({cfg.variant}{', smoothed' if smooth else ''})")
     click.echo("  " + model_line(d))
@@ -968,7 +987,7 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
 @click.option("--draws", type=click.IntRange(1, 1000), default=1, show_default=True, help="Noise draws per simulation: the figures are the median, with the range.")
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the noise draws.")
 @click.option("--report", "report_path", type=Output(".html", what="a report"), help="Write the comparison report (self-contained HTML).")
-@click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
+@json_option("Print the comparison as JSON.")
 @_salvage
 def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path, as_json):
     """What other settings would have done on this dive: a counterfactual replay.
@@ -1008,7 +1027,7 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
         raise click.UsageError(f"--plant takes vehicle fragments ([vehicle]); {', '.join(plants)} also has "
                                f"{', '.join(sorted(extra))}: give those with --config")
     r = _load(run, load_run)
-    with Progress("flying the dive again (simulations)", 2 * draws, quiet=as_json) as bar:
+    with Progress("flying the dive again (simulations)", 2 * draws, quiet=as_json == "-") as bar:
         w = do_whatif(r, layers, where, vehicle, tuple(failed), draws, seed, lambda case: bar.update(1, case))
     save_run(w.run, output)
     if report_path:
@@ -1021,9 +1040,7 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
                      + (of_settings(applied(plants), "plant") if plants else []))
             fh.write(whatif_html(w.summary, r, w.own_run, w.run, w.forcing.table, f"What if: {run}", trace).encode())
     con = w.summary["consistency"]
-    if as_json:
-        click.echo(_dumps({"output": output, "report": report_path, **w.summary}))
-    else:
+    if not _json(as_json, {"output": output, "report": report_path, **w.summary}):
         from dpreplay.report.whatif import consistency_text, criteria_rows
 
         click.echo(f"wrote {output}" + (f" and {report_path}" if report_path else ""))
@@ -1099,7 +1116,7 @@ def _print_diagnostics(d: dict) -> None:
 @click.option("--directions", type=click.IntRange(8, 3600), default=360, show_default=True, help="Number of directions.")
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Vehicle/config TOML (damping, thrusters).")
 @click.option("--set", "sets", multiple=True, help="Override a value, e.g. --set vehicle.thrusters.tau_max=1500.")
-@click.option("--json", "as_json", is_flag=True, help="Print the limits per direction as JSON.")
+@json_option("Print the limits per direction as JSON.")
 def capability(output, failed, directions, configs, sets, as_json):
     """The DP capability polar plot: the largest current held, per direction.
 
@@ -1126,8 +1143,7 @@ def capability(output, failed, directions, configs, sets, as_json):
         from dpreplay.report.figures import capability_polar, save
 
         save(capability_polar(cases, f"DP capability, {model.name}"), output)
-    if as_json:
-        click.echo(_dumps({k: v.as_dict() for k, v in cases.items()}))
+    if _json(as_json, {k: v.as_dict() for k, v in cases.items()}):
         return
     for k, v in cases.items():
         i = int(np.argmin(v.v_max))
@@ -1154,7 +1170,7 @@ def capability(output, failed, directions, configs, sets, as_json):
                                   "LocalCluster on this machine; tcp://HOST:8786: a running scheduler whose workers "
                                   "read the Run files themselves). Default: in this process.")
 @click.option("--workers", type=click.IntRange(1, 512), help="Worker processes of --scheduler local [one per core].")
-@click.option("--json", "as_json", is_flag=True, help="Print the fit summary as JSON.")
+@json_option("Print the fit summary as JSON.")
 @_salvage
 def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, max_evaluations, report_path, scheduler,
          workers, as_json):
@@ -1212,7 +1228,7 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
     tr = [_read_csv(p) for p in truths] if truths else None
     hold = [_load(p, load_run, raw=False, **_recorded_streams(p)) for p in holdout]
     done = {}
-    bar = Progress(f"fitting {target} (evaluations)", quiet=as_json)
+    bar = Progress(f"fitting {target} (evaluations)", quiet=as_json == "-")
 
     def progress(what):  # the optimisers give no length: a line that counts the evaluations as they happen
         done[what] = done.get(what, 0) + 1
@@ -1241,10 +1257,8 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
         with atomic_output(report_path) as fh:
             fh.write(fit_report(res, list(inputs), generated() + of_files(list(inputs))
                                 + of_settings(applied(configs, sets))).encode())
-    if as_json:
-        click.echo(_dumps({"target": target, "output": output, "converged": res.converged,
-                           "warnings": res.warnings, "fragment": res.fragment, "summary": res.summary}))
-    else:
+    if not _json(as_json, {"target": target, "output": output, "converged": res.converged,
+                           "warnings": res.warnings, "fragment": res.fragment, "summary": res.summary}):
         click.echo(f"wrote {output}" + (f" and {report_path}" if report_path else ""))
         _print_fit(res)
     if not res.converged:
@@ -1306,7 +1320,7 @@ def _print_fit(res) -> None:
 @click.option("--tune", "tune_targets", default="", metavar="ekf,damping",
               help="Fit these per dive (tune --target): fragments OUTDIR/<dive id>/tune-<target>.toml, the values "
                    "and their uncertainties in the fleet table, and their trends over date.")
-@click.option("--json", "as_json", is_flag=True, help="Print the fleet summary as JSON.")
+@json_option("Print the fleet summary as JSON.")
 def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targets, as_json):
     """A fleet's dives on Dask: per dive ingest -> replay -> metrics -> report,
     then the fleet table and report.
@@ -1355,9 +1369,9 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
     _not_an_input(os.path.join(outdir, "fleet.html"), manifest)
     counts = {"done": 0, "skipped": 0, "failed": 0}
     with dask_client(scheduler, workers) as client:
-        if not as_json:
+        if as_json != "-":
             click.echo(f"{len(dives)} dives on {scheduler}; Dask dashboard: {client.dashboard_link}", err=True)
-        with Progress("dives", len(dives), quiet=as_json) as bar:
+        with Progress("dives", len(dives), quiet=as_json == "-") as bar:
             def progress(row):
                 counts[row["status"]] += 1
                 bar.update(1, ", ".join(f"{k} {v}" for k, v in counts.items()))
@@ -1372,10 +1386,8 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
         fh.write(fleet_html(df, trends, generated() + of_files([manifest], "manifest")
                             + of_settings(applied(configs, sets), "settings for every dive")).encode())
     failed = df[df["status"] == "failed"]
-    if as_json:
-        click.echo(_dumps({"dives": len(df), **counts, "failed_dives": failed[["id", "stage", "error"]].to_dict("records"),
-                           "trends": trends}))
-    else:
+    if not _json(as_json, {"dives": len(df), **counts, "failed_dives": failed[["id", "stage", "error"]].to_dict("records"),
+                           "trends": trends}):
         click.echo(f"wrote {outdir}/fleet.parquet and fleet.html: {counts['done']} done, {counts['skipped']} up to date, "
                    f"{counts['failed']} failed")
         for r in failed.itertuples():
@@ -1444,9 +1456,9 @@ def _plan(path):
 @click.option("--test", "test_id", help="Which plan test the Runs are (default: from each Run's metadata).")
 @click.option("--compare", "compare_cfg", type=click.Path(exists=True, dir_okay=False), help="A config fragment: replay each Run with it too and plot both.")
 @click.option("--truth", "truths", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Truth CSV per Run (simulations): drawn in the North-East plot.")
-@click.option("--json", "json_out", type=Output(".json", what="a summary", stdout=True), help="Also write the summary of every metric as JSON ('-' for standard output).")
+@json_option("The summary of every metric")
 @_salvage
-def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_out):
+def report_results(runs, output, plan_file, test_id, compare_cfg, truths, as_json):
     """Results of Runs against a test plan: per test the metrics with pass /
     warn / fail, the generic station-keeping and estimator metrics, figures
     (North-East with the 0.2 m circle, estimates with +-2 sigma, innovations
@@ -1454,12 +1466,11 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
     the overall verdict. Runs that have not been replayed are replayed first
     (corrected variant). Exit status 0 whatever the verdict; read --json."""
     _not_an_input(output, *runs, plan_file, compare_cfg, *truths)
-    _not_an_input(json_out, *runs, plan_file, compare_cfg, *truths)
+    _not_an_input(as_json, *runs, plan_file, compare_cfg, *truths)
     _printable(output)
     import pandas as pd
 
     from dpreplay.config import control_settings, replay_settings
-    from dpreplay.io.files import atomic_output
     from dpreplay.io.mcapio import load_run
     from dpreplay.provenance import applied
     from dpreplay.report.results import ResultsJob
@@ -1472,21 +1483,14 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, json_o
     job = ResultsJob([lambda p=p: _load(p, load_run, raw=False) for p in runs], [os.path.basename(p) for p in runs],
                      plan, test_id, (*replay_settings(), control_settings()), compare,
                      [pd.read_csv(t) for t in truths] if truths else None, applied())
-    with Progress("report (stages)", len(job.stages), quiet=json_out == "-") as bar:
+    with Progress("report (stages)", len(job.stages), quiet=as_json == "-") as bar:
         for label, step in job.stages:
             bar.update(0, label)
             step()
             bar.update(1)
     summ, html = job.summary, job.html
     _write_document(output, html)
-    if json_out:
-        text = _dumps(summ, sort_keys=True)
-        if json_out == "-":
-            click.echo(text)
-        else:
-            with atomic_output(json_out) as fh:
-                fh.write((text + "\n").encode())
-    if json_out != "-":
+    if not _json(as_json, summ, sort_keys=True):
         click.echo(f"wrote {output}: overall {summ['overall']}")
         for r in summ["runs"]:
             click.echo(f"  {r['file']}: {r['test'] or 'no test'} -> {r['verdict']}")

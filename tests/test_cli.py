@@ -157,7 +157,7 @@ def test_every_output_is_named_for_what_it_holds(tmp_path):
              (["report", "plan", "-o", tmp_path / "p.txt"], "a plan is written as .html, .md or .pdf"),
              (["report", "results", run_, "-o", tmp_path / "r.md"], "a report is written as .html or .pdf"),
              (["report", "results", run_, "-o", tmp_path / "r.html", "--json", tmp_path / "s.txt"],
-              "a summary is written as .json"),
+              "a JSON answer is written as .json"),
              (["live", "--follow", rdi, "--record", tmp_path / "l.pd0"], "a Run is written as .mcap")]
     for args, said in cases:
         r = CliRunner().invoke(main, [str(a) for a in args])
@@ -210,3 +210,31 @@ def test_info_names_a_derived_streams_clock(tmp_path):
     assert r.exit_code == 0, r.output
     out = run("info", str(tmp_path / "b.mcap")).output
     assert "(None)" not in out and "stream estimates:" in out and "(derived: the times of the stream" in out
+
+
+def test_json_is_the_same_option_on_every_command(tmp_path):
+    """--json alone: the answer on standard output instead of the text; --json
+    FILE.json: the text as usual and the same answer in the file; another name is
+    refused (exit 2) before any work."""
+    import click
+
+    from dpreplay import cli as C
+
+    run_ = str(tmp_path / "a.mcap")
+    assert run("ingest", os.path.join(REAL_DVL, "RDI_withBT.000"), "-o", run_).exit_code == 0
+    alone = run("info", run_, "--json")
+    answer = json.loads(alone.stdout)
+    to_file = run("info", run_, "--json", tmp_path / "info.json")
+    assert to_file.exit_code == 0 and "start" in to_file.stdout and not to_file.stdout.lstrip().startswith("{")
+    assert json.loads((tmp_path / "info.json").read_text()) == answer
+    bad = run("info", run_, "--json", tmp_path / "info.txt")
+    assert bad.exit_code == 2 and "JSON answer is written as .json" in bad.output
+    cap = run("capability", "-o", tmp_path / "cap.png", "--json", tmp_path / "cap.json", "--directions", "8")
+    assert cap.exit_code == 0, cap.output
+    assert json.loads((tmp_path / "cap.json").read_text()) and "m/s at" in cap.stdout  # the text and the file
+    commands = [c for c in C.main.commands.values() if not isinstance(c, click.Group)] + list(C.report.commands.values())
+    for c in commands:
+        opts = [o for o in c.params if "--json" in getattr(o, "opts", ())]
+        for o in opts:
+            assert o.flag_value == "-" and not o.is_flag and o.metavar == "[FILE]", c.name
+    assert sum(1 for c in commands if any("--json" in getattr(o, "opts", ()) for o in c.params)) == 10
