@@ -144,7 +144,7 @@ def _compile_notice(ctx) -> None:
     from dpreplay import _cache
 
     args = list(getattr(ctx, "_protected_args", None) or getattr(ctx, "protected_args", None) or []) + list(ctx.args)
-    if args and args[0] in COMPILING and _cache.cold():
+    if args and args[0] in COMPILING and args[:2] != ["report", "plan"] and _cache.cold():
         click.echo("dpreplay: compiling the filters and the controller into numba's cache (first run after an install "
                    "or an upgrade: one to four minutes on two cores; later runs start at once)", err=True)
 
@@ -1030,17 +1030,19 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
     with Progress("flying the dive again (simulations)", 2 * draws, quiet=as_json == "-") as bar:
         w = do_whatif(r, layers, where, vehicle, tuple(failed), draws, seed, lambda case: bar.update(1, case))
     save_run(w.run, output)
+    from dpreplay.provenance import applied, generated, of_run, of_settings
+
+    trace = dict(generated() + of_run(r) + of_settings(applied(configs, sets), "candidate")
+                 + (of_settings(applied(plants), "plant") if plants else []))
     if report_path:
         from dpreplay.io.files import atomic_output
-        from dpreplay.provenance import applied, generated, of_run, of_settings
         from dpreplay.report.whatif import whatif_html
 
         with atomic_output(report_path) as fh:
-            trace = (generated() + of_run(r) + of_settings(applied(configs, sets), "candidate")
-                     + (of_settings(applied(plants), "plant") if plants else []))
-            fh.write(whatif_html(w.summary, r, w.own_run, w.run, w.forcing.table, f"What if: {run}", trace).encode())
+            fh.write(whatif_html(w.summary, r, w.own_run, w.run, w.forcing.table, f"What if: {run}",
+                                 trace.items()).encode())
     con = w.summary["consistency"]
-    if not _json(as_json, {"output": output, "report": report_path, **w.summary}):
+    if not _json(as_json, {"output": output, "report": report_path, **w.summary, "trace": trace}):
         from dpreplay.report.whatif import consistency_text, criteria_rows
 
         click.echo(f"wrote {output}" + (f" and {report_path}" if report_path else ""))
@@ -1250,15 +1252,16 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
     header = fragment_header(res, f"dpreplay tune --target {target}\ninputs: {', '.join(inputs) or '(simulation)'}")
     with atomic_output(output) as fh:
         fh.write(to_toml(res.fragment, header).encode())
+    from dpreplay.provenance import applied, generated, of_files, of_settings
+
+    trace = dict(generated() + of_files(list(inputs)) + of_settings(applied(configs, sets)))
     if report_path:
-        from dpreplay.provenance import applied, generated, of_files, of_settings
         from dpreplay.report.fit import fit_report
 
         with atomic_output(report_path) as fh:
-            fh.write(fit_report(res, list(inputs), generated() + of_files(list(inputs))
-                                + of_settings(applied(configs, sets))).encode())
+            fh.write(fit_report(res, list(inputs), trace.items()).encode())
     if not _json(as_json, {"target": target, "output": output, "converged": res.converged,
-                           "warnings": res.warnings, "fragment": res.fragment, "summary": res.summary}):
+                           "warnings": res.warnings, "fragment": res.fragment, "summary": res.summary, "trace": trace}):
         click.echo(f"wrote {output}" + (f" and {report_path}" if report_path else ""))
         _print_fit(res)
     if not res.converged:
@@ -1382,12 +1385,12 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
     with atomic_output(os.path.join(outdir, "fleet.parquet")) as fh:
         typed = df.assign(date=pd.to_datetime(df["date"], errors="coerce"))  # a date, not text, for a reader's filters
         typed.astype({c: "string" for c in typed.columns if typed[c].dtype == object}).to_parquet(fh, index=False)
+    trace = dict(generated() + of_files([manifest], "manifest") + of_settings(applied(configs, sets), "settings for every dive"))
     with atomic_output(os.path.join(outdir, "fleet.html")) as fh:
-        fh.write(fleet_html(df, trends, generated() + of_files([manifest], "manifest")
-                            + of_settings(applied(configs, sets), "settings for every dive")).encode())
+        fh.write(fleet_html(df, trends, trace.items()).encode())
     failed = df[df["status"] == "failed"]
     if not _json(as_json, {"dives": len(df), **counts, "failed_dives": failed[["id", "stage", "error"]].to_dict("records"),
-                           "trends": trends}):
+                           "trends": trends, "trace": trace}):
         click.echo(f"wrote {outdir}/fleet.parquet and fleet.html: {counts['done']} done, {counts['skipped']} up to date, "
                    f"{counts['failed']} failed")
         for r in failed.itertuples():

@@ -103,7 +103,40 @@ def of_settings(a: dict | None, label: str = "settings applied") -> list[tuple[s
     return [(label, _settings(a))]
 
 
+def git_describe() -> str | None:
+    """``git describe --always --dirty`` of the clone dpreplay runs from; None when installed."""
+    import subprocess
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    if not os.path.exists(os.path.join(os.path.dirname(here), ".git")):
+        return None
+    try:
+        out = subprocess.run(["git", "-C", here, "describe", "--always", "--dirty", "--tags"], capture_output=True,
+                             text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() or None
+
+
+def command_line(argv=None) -> str:
+    """The dpreplay command that is running, as typed (quoted where needed)."""
+    import shlex
+    import sys
+
+    argv = list(sys.argv if argv is None else argv)
+    ours = argv and (os.path.basename(argv[0]) == "dpreplay" or argv[0].endswith(os.path.join("dpreplay", "__main__.py")))
+    if not ours:
+        return "not recorded (called from Python, not the dpreplay command)"
+    return shlex.join(["dpreplay", *argv[1:]])
+
+
 def generated(extra: str = "") -> list[tuple[str, str]]:
-    """The report's own row: when and by which dpreplay it was written."""
+    """The report's own rows: when, by which dpreplay (and its git commit when run
+    from a clone) and by what command line it was written."""
     t = tool()
-    return [("report written", f"{now_utc()} by dpreplay {t['version']} (source {t['code']}){extra}")]
+    git = git_describe()
+    return [("report written", f"{now_utc()} by dpreplay {t['version']} (source {t['code']}"
+                               f"{', git ' + git if git else ''}){extra}"),
+            ("command", command_line())]

@@ -8,6 +8,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import html
+import json
 import re
 
 from click.testing import CliRunner
@@ -47,9 +48,12 @@ def test_a_results_report_names_the_dive_its_files_and_every_setting(tmp_path):
     frag.write_text("[estimators.lock]\nuptime_s = 5\n")
     r = cli("replay", run, "-o", replayed, "--config", frag, "--set", "estimators.horizontal.model=kinematic")
     assert r.exit_code == 0, r.output
-    r = cli("report", "results", replayed, "-o", tmp_path / "rep.html")
+    r = cli("report", "results", replayed, "-o", tmp_path / "rep.html", "--json", tmp_path / "rep.json")
     assert r.exit_code == 0, r.output
     page, dive = traces((tmp_path / "rep.html").read_text())
+    summary = json.loads((tmp_path / "rep.json").read_text())
+    assert summary["trace"] == page and summary["runs"][0]["trace"] == dive  # the page and its JSON say the same
+    assert page["command"].startswith("not recorded (called from Python")  # CliRunner, not the dpreplay command
     stamps = [float(line.split()[0]) for line in log.read_text().splitlines()]
     assert dive["dive (UTC)"] == f"{utc(stamps[0])} to {utc(stamps[-1])}, {stamps[-1] - stamps[0]:.0f} s"
     assert dive["site, operator"] == "Sirevaag <dock 3>, IKM Subsea"  # escaped on the page, the text as given
@@ -94,3 +98,11 @@ def test_a_rig_site_that_is_not_text_is_refused_with_its_key(tmp_path):
     rig.write_text("[rig]\nsite = 3\n")
     r = cli("ingest", "datasets/real-dvl/RDI_withBT.000", "--rig", rig, "-o", tmp_path / "a.mcap")
     assert r.exit_code == 2 and "rig.site" in r.output and "rig.toml" in r.output
+
+
+def test_the_command_line_is_recorded_as_typed():
+    from dpreplay.provenance import command_line
+
+    assert command_line(["/usr/bin/dpreplay", "replay", "a b.mcap", "-o", "o.mcap"]) == "dpreplay replay 'a b.mcap' -o o.mcap"
+    assert command_line(["/x/dpreplay/__main__.py", "info", "r.mcap"]) == "dpreplay info r.mcap"  # python -m dpreplay
+    assert command_line(["/x/pytest/__main__.py", "-q"]).startswith("not recorded")

@@ -66,7 +66,7 @@ def _run_section(run, ev, compare=None, truth=None, anchor: str = "") -> list[st
     nav = run.streams.get(run.primary)
     out = [f"<h2 id=\"{esc(anchor)}\">{esc(ev['file'])}: {esc(ev['test_name'] or 'no test in the plan')} "
            f"<span class=\"{esc(ev['verdict'])}\">[{esc(ev['verdict'])}]</span></h2>"]
-    out.append(trace_table(of_run(run)))
+    out.append(trace_table(ev["trace"].items() if "trace" in ev else of_run(run)))
     if not ev["test"]:
         out.append("<p>No test of the plan is given for this Run (<code>--test</code>, or <code>test</code> in the "
                    "rig file): no verdict; the generic metrics and figures below describe it.</p>")
@@ -114,7 +114,7 @@ CONVENTIONS = ("<p class=\"conventions\"><b>Plot conventions.</b> Time t in seco
 
 
 def results_html(runs, names, plan, summ: dict, capability=None, compares=None, truths=None) -> str:
-    body = [trace_table(generated(f"; plan {plan.title}"))]
+    body = [trace_table(summ["trace"].items() if "trace" in summ else generated(f"; plan {plan.title}"))]
     body += [f"<p>Plan: {esc(plan.title)}. Overall verdict: <span class=\"{esc(summ['overall'])}\"><b>{esc(summ['overall'])}</b></span></p>"]
     body.append(table([(r["file"], r["test"] or "-", r["verdict"]) for r in summ["runs"]], ["run", "test", "verdict"], level_col=2))
     anchors = [f"run-{i + 1}" for i in range(len(runs))]
@@ -155,8 +155,11 @@ class ResultsJob:
         def again(i):
             self.compares.append(replay(self.runs[i], compare[1], compare[2], control=compare[3], applied=compare[4]))
 
-        def judge():
+        def judge():  # the verdicts, and the traceability rows the page and its JSON share
             self.summary = summary(self.runs, names, plan, test_id)
+            self.summary["trace"] = dict(generated(f"; plan {plan.title}"))
+            for r, ev in zip(self.runs, self.summary["runs"]):
+                ev["trace"] = dict(of_run(r))
 
         def page_():
             cap = {"all thrusters": capability(model, 180)}
