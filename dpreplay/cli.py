@@ -953,16 +953,23 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
     """
     _not_an_input(output, run, *configs)
     sets = sets + CAUSAL_SET if causal else sets
-    from dpreplay.config import control_settings, replay_settings
+    from dpreplay.config import replay_settings, run_settings
     from dpreplay.io.mcapio import load_run, save_run
     from dpreplay.provenance import applied
-    from dpreplay.replay import replay as do_replay
+    from dpreplay.replay import recorded_settings, replay as do_replay
 
-    cfg, model = replay_settings(configs, sets, variant)
+    cfg, model = replay_settings(configs, sets, variant)  # a wrong setting is refused before the Run is read
     control_mode = "off" if no_control else control_mode
-    ctrl = None if control_mode == "off" else control_settings(configs, sets, variant)
     r = _load(run, load_run, **_recorded_streams(run))
-    out = do_replay(r, cfg, model, smooth=smooth, control=ctrl, control_mode=control_mode, applied=applied(configs, sets))
+    recorded = recorded_settings(r)
+    cfg, model, ctrl = run_settings(recorded, configs, sets, variant)
+    if control_mode == "off":
+        ctrl = None
+    if recorded and as_json != "-":
+        click.echo(f"settings: the simulation's, recorded in the Run ({_dumps(recorded)}), then --config and --set",
+                   err=True)
+    out = do_replay(r, cfg, model, smooth=smooth, control=ctrl, control_mode=control_mode,
+                    applied=applied(configs, sets, recorded))
     save_run(out, output)
     d = out.meta["replay"].get("diagnostics", {})
     if _json(as_json, {"output": output, "variant": cfg.variant, "diagnostics": d,

@@ -40,8 +40,9 @@ from dpreplay.parsers.togsnav import TogsnavOptions
 class RigConfig:
     name: str = "unnamed rig"
     vehicle: str = "merlin-wr200"
-    site: str | None = None  # where the dive was (reports print it)
-    operator: str | None = None  # who flew it, or the contractor (reports print it)
+    site: str | None = None  # [dive]: where the dive was (reports print it)
+    operator: str | None = None  # [dive]: who flew it, or the contractor
+    remarks: str | None = None  # [dive]: anything a reader of the report should know
     latitude_deg: float | None = None
     test: str | None = None  # which ch. 8 test the dive is (reports use it)
     format: str | None = None
@@ -278,11 +279,15 @@ def _clock_limits(d: dict, where: str, base):
     return out
 
 
+DIVE_KEYS = ("site", "operator", "remarks")  # the [dive] table: what the reports print about the dive
+
+
 def rig_from_dict(d: dict, where: str) -> RigConfig:
-    _check(d, {"rig", "togsnav", "plc", "dvl"}, where, "")
+    _check(d, {"rig", "dive", "togsnav", "plc", "dvl"}, where, "")
     rig = table(d, "rig", where)
-    _check(rig, {"name", "vehicle", "site", "operator", "latitude_deg", "test", "pressure_tare_dbar", "dp_vehicle"}, where,
-           "rig.")
+    _check(rig, {"name", "vehicle", "latitude_deg", "test", "pressure_tare_dbar", "dp_vehicle"}, where, "rig.")
+    dive = table(d, "dive", where)
+    _check(dive, set(DIVE_KEYS), where, "dive.")
     dvl = dvl_options(table(d, "dvl", where), where)
     tog = table(d, "togsnav", where)
     _check(tog, set(_TOGSNAV_TYPES) - {"latitude_deg"} | {"format", "format_spec"} | _CLOCK_KEYS, where, "togsnav.")
@@ -310,8 +315,7 @@ def rig_from_dict(d: dict, where: str) -> RigConfig:
     return RigConfig(
         name=_typed(rig.get("name", "unnamed rig"), str, where, "rig.name"),
         vehicle=_typed(rig.get("vehicle", "merlin-wr200"), str, where, "rig.vehicle"),
-        site=_typed(rig["site"], str, where, "rig.site") if "site" in rig else None,
-        operator=_typed(rig["operator"], str, where, "rig.operator") if "operator" in rig else None,
+        **{k: _typed(dive[k], str, where, f"dive.{k}") for k in DIVE_KEYS if k in dive},
         latitude_deg=lat,
         test=_typed(rig["test"], str, where, "rig.test") if "test" in rig else None,
         format=_typed(tog["format"], str, where, "togsnav.format") if "format" in tog else None,
@@ -737,6 +741,16 @@ def control_config(d: dict, where: str, variant: str | None = None, base_overrid
     if base_overrides:
         base = replace(base, **base_overrides)
     return _from_dataclass(type(base), table(d, "control", where), where, "control.", base, {"mode": MODES})
+
+
+def run_settings(recorded: dict | None, config_paths=(), sets=(), variant: str | None = None):
+    """(EstimatorConfig, VehicleModel, ControlConfig) of the settings a Run recorded
+    (a simulation's: ``replay.recorded_settings``) with config files and --set on top."""
+    d, where = layered(config_paths, sets)
+    if recorded:
+        d, where = _merge(recorded, d), f"the Run's recorded settings + {where}"
+    cfg, model = replay_settings_from(d, where, variant)
+    return cfg, model, control_config(d, where, variant)
 
 
 def control_settings(config_paths=(), sets=(), variant: str | None = None, base_overrides: dict | None = None):

@@ -25,11 +25,18 @@ def file_sha256(path: str) -> str:
         return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
-def applied(configs=(), sets=()) -> dict:
-    """The settings a command applied on top of the defaults, in order: config
-    files by name and sha256, then the --set values as typed."""
-    return {"configs": [{"file": os.path.basename(p), "sha256": file_sha256(p)} for p in configs],
-            "sets": [str(s) for s in sets]}
+def applied(configs=(), sets=(), recorded: dict | None = None) -> dict:
+    """The settings a command applied on top of the defaults, in order: those the
+    Run recorded (``recorded``: a simulation's), config files by name and sha256,
+    then the --set values as typed; and ``values``, all of them merged (what a
+    later whatif takes as the dive's own)."""
+    from dpreplay.config import _merge, layered
+
+    out = {"configs": [{"file": os.path.basename(p), "sha256": file_sha256(p)} for p in configs],
+           "sets": [str(s) for s in sets], "values": _merge(dict(recorded or {}), layered(configs, sets)[0])}
+    if recorded:
+        out["recorded"] = True
+    return out
 
 
 def now_utc() -> str:
@@ -60,7 +67,8 @@ def _by(d: dict | None) -> str:
 def _settings(a: dict | None) -> str:
     if a is None:
         return "not recorded"
-    parts = [f"{c['file']} (sha256 {str(c['sha256'])[:12]})" for c in a.get("configs", [])]
+    parts = ["the settings the Run recorded (its simulation's)"] if a.get("recorded") else []
+    parts += [f"{c['file']} (sha256 {str(c['sha256'])[:12]})" for c in a.get("configs", [])]
     parts += [f"--set {s}" for s in a.get("sets", [])]
     return "; ".join(parts) or "the defaults"
 
@@ -75,7 +83,8 @@ def of_run(run) -> list[tuple[str, str]]:
                        + (f", {length:.0f} s" if length is not None else "")),
         ("rig, vehicle", f"{rig.get('name', 'unnamed rig')}, {run.meta.get('vehicle') or rig.get('vehicle', '-')}"),
         ("site, operator", f"{rig.get('site') or 'not given'}, {rig.get('operator') or 'not given'}"
-                           + ("" if rig.get("site") and rig.get("operator") else " (the rig file's [rig] site, operator)")),
+                           + ("" if rig.get("site") and rig.get("operator") else " (the rig file's [dive] site, operator)")),
+        *([("remarks", rig["remarks"])] if rig.get("remarks") else []),
         ("test", str(run.meta.get("test") or rig.get("test") or "none given")),
     ]
     for s in run.sources:

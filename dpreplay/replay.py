@@ -89,6 +89,12 @@ def runs_control(run: Run, inputs: pd.DataFrame, how: str) -> bool:
     return has_dp_information(inputs) or bool(run.meta.get("rig", {}).get("dp_vehicle"))
 
 
+def recorded_settings(run: Run) -> dict:
+    """The config values a Run says it was made with on top of the defaults (a
+    simulation's vehicle, control and estimator settings), {} for a logged dive."""
+    return dict((run.meta.get("simulation") or {}).get("settings") or {})
+
+
 def replay(run: Run, cfg: EstimatorConfig, model: VehicleModel, smooth: bool = False, control=None,
            control_mode: str = "auto", applied: dict | None = None) -> Run:
     """Estimators (and, with a ControlConfig, controller and allocation, see

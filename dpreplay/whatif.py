@@ -81,8 +81,11 @@ def dive_layers(run: Run) -> dict:
                          "record): run `dpreplay replay RUN -o REPLAYED.mcap` on a Run with a PLC trace "
                          "(or --control hold) first")
     out = {"estimators": _lists(rp["config"]), "control": _lists(rp["control"]["config"])}
+    vehicle = ((rp.get("applied") or {}).get("values") or {}).get("vehicle")
+    if vehicle:  # the vehicle values the replay applied (a simulation's thrusters, a fitted damping)
+        out["vehicle"] = _lists(vehicle)
     if rp.get("outfits"):  # the record names the vehicle by its title, not its file: the vehicle comes from the layers
-        out["vehicle"] = {"outfits": list(rp["outfits"])}
+        out["vehicle"] = {**out.get("vehicle", {}), "outfits": list(rp["outfits"])}
     return out
 
 

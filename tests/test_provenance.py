@@ -41,7 +41,7 @@ def test_a_results_report_names_the_dive_its_files_and_every_setting(tmp_path):
     log = tmp_path / "sk.log"
     assert cli("simulate", "station_keeping_seabed", "-o", log, "--seed", 2, "--duration", 30).exit_code == 0
     rig = tmp_path / "sk.rig.toml"
-    rig.write_text(rig.read_text().replace("[rig]\n", '[rig]\nsite = "Sirevaag <dock 3>"\noperator = "IKM Subsea"\n', 1))
+    rig.write_text(rig.read_text() + '\n[dive]\nsite = "Sirevaag <dock 3>"\noperator = "IKM Subsea"\nremarks = "tether snagged at 12:04"\n')
     run, replayed = tmp_path / "sk.mcap", tmp_path / "r.mcap"
     assert cli("ingest", log, tmp_path / "sk.plc.csv", "--rig", rig, "-o", run).exit_code == 0
     frag = tmp_path / "frag.toml"
@@ -57,6 +57,7 @@ def test_a_results_report_names_the_dive_its_files_and_every_setting(tmp_path):
     stamps = [float(line.split()[0]) for line in log.read_text().splitlines()]
     assert dive["dive (UTC)"] == f"{utc(stamps[0])} to {utc(stamps[-1])}, {stamps[-1] - stamps[0]:.0f} s"
     assert dive["site, operator"] == "Sirevaag <dock 3>, IKM Subsea"  # escaped on the page, the text as given
+    assert dive["remarks"] == "tether snagged at 12:04"
     assert dive["input s1"] == f"sk.log (togsnav, {log.stat().st_size} bytes, sha256 {sha(log)})"
     assert dive["input s2"].endswith(f"sha256 {sha(tmp_path / 'sk.plc.csv')})")
     assert dive["settings applied"] == f"frag.toml (sha256 {sha(frag)[:12]}); --set estimators.horizontal.model=kinematic"
@@ -95,9 +96,9 @@ def test_the_plan_the_fit_and_the_fleet_reports_carry_their_inputs(tmp_path):
 
 def test_a_rig_site_that_is_not_text_is_refused_with_its_key(tmp_path):
     rig = tmp_path / "rig.toml"
-    rig.write_text("[rig]\nsite = 3\n")
+    rig.write_text("[dive]\nsite = 3\n")
     r = cli("ingest", "datasets/real-dvl/RDI_withBT.000", "--rig", rig, "-o", tmp_path / "a.mcap")
-    assert r.exit_code == 2 and "rig.site" in r.output and "rig.toml" in r.output
+    assert r.exit_code == 2 and "dive.site" in r.output and "rig.toml" in r.output
 
 
 def test_the_command_line_is_recorded_as_typed():
@@ -106,3 +107,27 @@ def test_the_command_line_is_recorded_as_typed():
     assert command_line(["/usr/bin/dpreplay", "replay", "a b.mcap", "-o", "o.mcap"]) == "dpreplay replay 'a b.mcap' -o o.mcap"
     assert command_line(["/x/dpreplay/__main__.py", "info", "r.mcap"]) == "dpreplay info r.mcap"  # python -m dpreplay
     assert command_line(["/x/pytest/__main__.py", "-q"]).startswith("not recorded")
+
+
+def test_a_simulation_s_settings_go_with_its_run_into_replay_and_whatif(tmp_path):
+    """simulate --set vehicle.thrusters.tau_max=40: the settings file beside the log,
+    named in the rig file, recorded in the Run; replay starts from them (the
+    controller saturates as the PLC trace did), and whatif takes them as the dive's own."""
+    from dpreplay.io.mcapio import load_run
+    from dpreplay.whatif import dive_layers
+
+    log, sim = tmp_path / "sk.log", tmp_path / "sk.mcap"
+    r = cli("simulate", "station_keeping_seabed", "-o", log, "--run", sim, "--seed", 4, "--duration", 30,
+            "--set", "vehicle.thrusters.tau_max=40")
+    assert r.exit_code == 0, r.output
+    assert "tau_max = 40" in (tmp_path / "sk.settings.toml").read_text()
+    assert "sk.settings.toml" in (tmp_path / "sk.rig.toml").read_text()
+    assert load_run(str(sim), raw=False).meta["simulation"]["settings"] == {"vehicle": {"thrusters": {"tau_max": 40}}}
+    r = cli("replay", sim, "-o", tmp_path / "r.mcap", "--json")
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert d["control"]["saturated_share"] > 0.9  # 40 N thrusters against the current, as flown
+    out = load_run(str(tmp_path / "r.mcap"), raw=False)
+    assert out.meta["replay"]["applied"]["recorded"] and dive_layers(out)["vehicle"]["thrusters"]["tau_max"] == 40
+    r = cli("replay", sim, "-o", tmp_path / "r2.mcap", "--json", "--set", "vehicle.thrusters.tau_max=1500")
+    assert json.loads(r.stdout)["control"]["saturated_share"] < 0.1  # --set on top of the recorded settings

@@ -142,15 +142,24 @@ class ResultsJob:
 
     def __init__(self, sources: list, names: list, plan, test_id, settings: tuple, compare: tuple | None = None,
                  truths: list | None = None, applied: dict | None = None):
+        from dpreplay.config import run_settings
         from dpreplay.control.capability import capability
-        from dpreplay.replay import replay
+        from dpreplay.provenance import applied as applied_
+        from dpreplay.replay import recorded_settings, replay
 
         cfg, model, ctrl = settings
         self.runs, self.compares, self.summary, self.html = [], [], None, None
 
         def get(src):
             r = src() if callable(src) else src
-            self.runs.append(r if "estimates" in r.streams else replay(r, cfg, model, control=ctrl, applied=applied))
+            rec = recorded_settings(r)
+            if "estimates" in r.streams:
+                self.runs.append(r)
+            elif rec:  # a simulation replayed with what it flew (its vehicle, gains), not the defaults
+                c, m, k = run_settings(rec)
+                self.runs.append(replay(r, c, m, control=k, applied=applied_(recorded=rec)))
+            else:
+                self.runs.append(replay(r, cfg, model, control=ctrl, applied=applied))
 
         def again(i):
             self.compares.append(replay(self.runs[i], compare[1], compare[2], control=compare[3], applied=compare[4]))

@@ -34,17 +34,22 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
         res = run_scenario(sc, plant or model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg,
                            duration_s=duration_s, spec_name=spec_name)
         signals = TAU_NAMES + ("psi",)
+    from dpreplay.config import layered
     from dpreplay.provenance import applied
 
     return save_result(res, sc, output, rate_hz=rate_hz, latitude_deg=latitude_deg, spec_name=spec_name,
-                       signals=signals, run_out=run_out, seed=seed, variant=est.variant, applied=applied(configs, sets))
+                       signals=signals, run_out=run_out, seed=seed, variant=est.variant, applied=applied(configs, sets),
+                       settings=layered(configs, sets)[0])
 
 
 def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, spec_name: str, signals, run_out=None,
-                seed: int = 0, variant: str = "corrected", applied: dict | None = None) -> dict:
-    """Write a SimResult: log, truth, PLC trace, rig file, and optionally the ingested Run
-    (``applied``: the config files and --set values the simulation ran with, recorded in it)."""
-    from dpreplay.config import rig_from_dict
+                seed: int = 0, variant: str = "corrected", applied: dict | None = None, settings: dict | None = None) -> dict:
+    """Write a SimResult: log, truth, PLC trace, rig file, and optionally the ingested Run.
+    ``settings``: the config values the simulation flew with on top of the defaults
+    (vehicle, control, estimators), written beside the log as ``<stem>.settings.toml``
+    (the rig file names it) and recorded in the Run, whose replay starts from them;
+    ``applied``: the config files and --set values they came from."""
+    from dpreplay.config import rig_from_dict, to_toml
     from dpreplay.sim.scenarios import rig_toml
 
     stem = output[:-4] if output.endswith((".log", ".txt")) else output
@@ -53,6 +58,12 @@ def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, sp
     _write_text(paths["truth"], res.truth.to_csv(index=False, float_format="%.9g"))
     _write_text(paths["plc"], f"# simulated PLC data trace, scenario {sc.name}, seed {seed}\n" + res.plc.to_csv(index=False))
     rig_text = rig_toml(sc, rate_hz, latitude_deg, spec_name, signals)
+    if settings:
+        paths["settings"] = f"{stem}.settings.toml"
+        _write_text(paths["settings"], to_toml(settings, f"the settings dpreplay simulate {sc.name} flew with (on top of "
+                                                         "the defaults): replay --config this file to use them again"))
+        rig_text = (f"# flown with the settings in {os.path.basename(paths['settings'])} (vehicle, control, "
+                    "estimators); a Run made by simulate --run records them\n" + rig_text)
     _write_text(paths["rig"], rig_text)
     if run_out:
         import tomllib
@@ -63,7 +74,8 @@ def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, sp
         rig = rig_from_dict(tomllib.loads(rig_text), paths["rig"])
         run = ingest_files([paths["log"], paths["plc"]], rig)
         run = run.with_meta(simulation={"scenario": sc.name, "test": sc.test, "seed": seed, "variant": variant,
-                                        "truth": os.path.basename(paths["truth"]), "applied": applied})
+                                        "truth": os.path.basename(paths["truth"]), "applied": applied,
+                                        "settings": settings or {}})
         save_run(run, run_out)
         paths["run"] = run_out
     return paths
