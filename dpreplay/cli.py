@@ -1327,11 +1327,13 @@ def _print_fit(res) -> None:
               help="Config TOML or tune fragment for every dive's replay; several are applied in order.")
 @click.option("--set", "sets", multiple=True, help="Override a config value for every dive.")
 @click.option("--force", is_flag=True, help="Redo dives whose outputs are up to date.")
+@click.option("--no-reports", is_flag=True, help="No report.html per dive (the fleet table and fleet.html are written): "
+              "drawing a short dive's figures takes longer than replaying it.")
 @click.option("--tune", "tune_targets", default="", metavar="ekf,damping",
               help="Fit these per dive (tune --target): fragments OUTDIR/<dive id>/tune-<target>.toml, the values "
                    "and their uncertainties in the fleet table, and their trends over date.")
 @json_option("Print the fleet summary as JSON.")
-def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targets, as_json):
+def batch(manifest, outdir, scheduler, workers, configs, sets, force, no_reports, tune_targets, as_json):
     """A fleet's dives on Dask: per dive ingest -> replay -> metrics -> report,
     then the fleet table and report.
 
@@ -1386,7 +1388,8 @@ def batch(manifest, outdir, scheduler, workers, configs, sets, force, tune_targe
                 counts[row["status"]] += 1
                 bar.update(1, ", ".join(f"{k} {v}" for k, v in counts.items()))
 
-            rows = run_fleet(dives, os.path.abspath(outdir), client, configs, sets, force, progress, targets)
+            rows = run_fleet(dives, os.path.abspath(outdir), client, configs, sets, force, progress, targets,
+                             reports=not no_reports)
     df = fleet_frame(rows)
     trends = fleet_trends(df)
     with atomic_output(os.path.join(outdir, "fleet.parquet")) as fh:

@@ -268,9 +268,11 @@ def _tune(target: str, run, cfg, ctrl, model, folder: str) -> dict:
     return row
 
 
-def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, tune=()) -> dict:
+def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, tune=(), reports: bool = True) -> dict:
     """One dive, start to end, into ``outdir/<id>/``: the fleet table's row with
-    ``status`` done, skipped (outputs up to date) or failed (``stage``, ``error``)."""
+    ``status`` done, skipped (outputs up to date) or failed (``stage``, ``error``);
+    ``reports=False`` leaves out the dive's report.html (its figures are most of a
+    short dive's time)."""
     from dpreplay.config import control_settings, load_rig, replay_settings
 
     import time
@@ -279,7 +281,8 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
     stage = "read"
     t0 = time.perf_counter()
     try:
-        settings = {"configs": {p: file_sha256(p) for p in configs}, "sets": list(sets), "tune": list(tune)}
+        settings = {"configs": {p: file_sha256(p) for p in configs}, "sets": list(sets), "tune": list(tune),
+                    **({} if reports else {"reports": False})}
         files = fetch(dive.files, os.path.join(folder, "inputs"))
         key = dive_key(dive, settings, files)
         stamp = os.path.join(folder, "dive.json")
@@ -317,12 +320,14 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
         for target in tune:
             stage = f"tune {target}"
             row.update(_tune(target, out, cfg, ctrl, model, folder))
-        stage = "report"
-        from dpreplay.io.files import atomic_output
+        row["report"] = "report.html" if reports else None
+        if reports:
+            stage = "report"
+            from dpreplay.io.files import atomic_output
 
-        summ = {"plan": plan.title, "overall": ev["verdict"], "runs": [ev]}
-        with atomic_output(os.path.join(folder, "report.html")) as fh:
-            fh.write(results_html([out], [f"{dive.id}/run.mcap"], plan, summ).encode())
+            summ = {"plan": plan.title, "overall": ev["verdict"], "runs": [ev]}
+            with atomic_output(os.path.join(folder, "report.html")) as fh:
+                fh.write(results_html([out], [f"{dive.id}/run.mcap"], plan, summ).encode())
         row.update(status="done", stage=None, error=None, seconds=round(time.perf_counter() - t0, 3),
                    done_utc=now_utc(), dpreplay=f"{key['version']} ({key['code']})",
                    inputs_sha256=json.dumps({os.path.basename(f): h for f, h in key["inputs"].items()}, sort_keys=True))
@@ -401,12 +406,12 @@ def dask_client(scheduler: str = "local", workers: int | None = None):
 
 
 def run_fleet(dives: list, outdir: str, client, configs=(), sets=(), force: bool = False, progress=None,
-              tune=()) -> list[dict]:
+              tune=(), reports: bool = True) -> list[dict]:
     """Every dive as one task on ``client``; rows in manifest order. ``progress(row)`` per finished dive."""
     from distributed import as_completed
 
     futures = client.map(run_dive, dives, outdir=outdir, configs=tuple(configs), sets=tuple(sets), force=force,
-                         tune=tuple(tune), pure=False, key=[f"dive-{d.id}" for d in dives])
+                         tune=tuple(tune), reports=reports, pure=False, key=[f"dive-{d.id}" for d in dives])
     rows = {}
     for fut in as_completed(futures):
         row = fut.result()

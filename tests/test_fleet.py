@@ -147,7 +147,7 @@ def test_a_damping_drift_in_a_simulated_fleet_is_a_significant_trend_of_the_fitt
                         vehicles=(veh,), drift=drift, prefix=veh)
         dives += read_manifest(m)
     with dask_client("local", 2) as client:
-        rows = run_fleet(dives, str(tmp_path / "out"), client, tune=("damping",))
+        rows = run_fleet(dives, str(tmp_path / "out"), client, tune=("damping",), reports=False)  # reports: tested above
     df = pd.DataFrame(rows)
     assert (df["status"] == "done").all() and df["fit.damping.scale"].notna().all()
     assert (tmp_path / "out" / "rov-a-001" / "tune-damping.toml").exists()
@@ -157,7 +157,9 @@ def test_a_damping_drift_in_a_simulated_fleet_is_a_significant_trend_of_the_fitt
     a0 = df[df.vehicle == "rov-a"]["fit.damping.scale"].iloc[0]
     assert t["rov-a"]["slope_per_30_days"] * weeks / a0 == pytest.approx(0.15, abs=0.08)
     assert not t["rov-b"]["significant"]
-    assert "fit.damping.scale" in fleet_html(df, list(t.values()))
+    html = fleet_html(df, list(t.values()))
+    assert "fit.damping.scale" in html and "report.html" not in html  # none written, none linked
+    assert not (tmp_path / "out" / "rov-a-001" / "report.html").exists()
 
 
 def test_url_inputs_are_read_with_fsspec(tmp_path):

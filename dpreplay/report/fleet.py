@@ -174,7 +174,9 @@ def fleet_html(df: pd.DataFrame, trends: list[dict], trace=()) -> str:
         body.append("<p>The same in every dive (not drawn): " + ", ".join(constant) + ".</p>")
     rows = []
     for r in df.itertuples():
-        link = f'<a href="{esc(r.id)}/report.html">{esc(r.id)}</a>' if r.status != "failed" else esc(r.id)
+        rep = getattr(r, "report", "report.html")  # batch --no-reports: none to link
+        link = (f'<a href="{esc(r.id)}/{esc(rep)}">{esc(r.id)}</a>' if r.status != "failed" and isinstance(rep, str)
+                else esc(r.id))
         rows.append((link, *("-" if pd.isna(v) else v for v in (r.date, r.vehicle, r.test, r.verdict, r.status))))
     body.append("<h2>Dives</h2>" + table(rows, ["dive", "date", "vehicle", "test", "verdict", "status"], level_col=4,
                                          html_col=0))
