@@ -268,6 +268,24 @@ def _tune(target: str, run, cfg, ctrl, model, folder: str) -> dict:
     return row
 
 
+def _stamp(path: str) -> dict:
+    """A dive's dive.json, {} when there is none (or it cannot be read: the dive is redone)."""
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return {}
+
+
+def _failed_history(path: str, stage: str, msg: str) -> list:
+    """A failure appended to the dive's history (its last good outputs and key kept)."""
+    old = _stamp(path)
+    history = old.get("history", []) + [{"at": now_utc(), "status": "failed", "stage": stage, "error": msg}]
+    if os.path.isdir(os.path.dirname(path)):
+        _write_json(path, {**old, "history": history})
+    return history
+
+
 def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, tune=(), reports: bool = True) -> dict:
     """One dive, start to end, into ``outdir/<id>/``: the fleet table's row with
     ``status`` done, skipped (outputs up to date) or failed (``stage``, ``error``);
@@ -286,11 +304,11 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
         files = fetch(dive.files, os.path.join(folder, "inputs"))
         key = dive_key(dive, settings, files)
         stamp = os.path.join(folder, "dive.json")
-        if not force and os.path.exists(stamp):
-            with open(stamp) as fh:
-                old = json.load(fh)
-            if old.get("key") == key and old.get("status") == "done":
-                return {**old["row"], "status": "skipped"}
+        old = _stamp(stamp)
+        if not force and old.get("key") == key and old.get("status") == "done":
+            history = old.get("history", []) + [{"at": now_utc(), "status": "skipped"}]
+            _write_json(stamp, {**old, "history": history})
+            return {**old["row"], "status": "skipped", "history": json.dumps(history)}
         os.makedirs(folder, exist_ok=True)
         from dpreplay.ingest import ingest_files
         from dpreplay.io.mcapio import save_run
@@ -331,15 +349,17 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
         row.update(status="done", stage=None, error=None, seconds=round(time.perf_counter() - t0, 3),
                    done_utc=now_utc(), dpreplay=f"{key['version']} ({key['code']})",
                    inputs_sha256=json.dumps({os.path.basename(f): h for f, h in key["inputs"].items()}, sort_keys=True))
-        _write_json(stamp, {"key": key, "status": "done", "row": row})
-        return row
+        history = old.get("history", []) + [{"at": row["done_utc"], "status": "done"}]
+        _write_json(stamp, {"key": key, "status": "done", "row": row, "history": history})
+        return {**row, "history": json.dumps(history)}
     except Exception as e:  # noqa: BLE001 - a dive's failure is data for the fleet table, not the batch's end
         from dpreplay.errors import DpreplayError
 
         said = str(e) if isinstance(e, (DpreplayError, ValueError)) else f"{type(e).__name__}: {e}"
         msg = " ".join(said.split())[:500]
+        history = _failed_history(os.path.join(folder, "dive.json"), stage, msg)
         return {"id": dive.id, "date": dive.date, "vehicle": dive.vehicle, "test": dive.test, "verdict": "n/a",
-                "status": "failed", "stage": stage, "error": msg}
+                "status": "failed", "stage": stage, "error": msg, "history": json.dumps(history)}
     finally:
         release_memory()
 

@@ -34,7 +34,7 @@ CRITERIA = ("sk_r50_m", "sk_r95_m", "sk_max_m", "heading_error_rms_deg", "headin
 #: figures within (pass, warn) relative error, and its shares (of samples saturated, of the thrust
 #: limits used) within (pass, warn) absolute difference: a share near 0 has no relative error, and a
 #: dive replayed with other thrusters than it flew (0 saturated against 0.9995) must not pass
-CONSISTENCY = ("sk_r95_m", "heading_error_rms_deg")
+CONSISTENCY = ("sk_r50_m", "sk_r95_m", "sk_max_m", "heading_error_rms_deg", "heading_error_max_deg", "depth_error_rms_m")
 CONSISTENCY_BANDS = (0.10, 0.25)
 CONSISTENCY_SHARES = ("saturation_share", "thrust_used_share")
 SHARE_BANDS = (0.05, 0.15)

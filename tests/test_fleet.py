@@ -62,6 +62,8 @@ def test_batch_on_a_local_cluster_equals_each_dive_alone_and_isolates_the_broken
             again = pd.read_parquet(out / "fleet.parquet")
             if not extra:  # a skipped dive keeps the record of the batch that made its outputs
                 assert again["done_utc"][:3].tolist() == df["done_utc"][:3].tolist()
+    history = [[h["status"] for h in json.loads(x)] for x in again["history"]]
+    assert history == [["done", "skipped", "done"]] * 3 + [["failed"] * 3]  # every batch, in order
 
 
 def test_manifests_toml_csv_and_folders(fleet, tmp_path):

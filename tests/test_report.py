@@ -320,6 +320,9 @@ def test_a_run_without_dp_is_drawn_and_judged_as_what_it_is():
     assert "drift_rate_m_per_min" in M.run_metrics(bare, wanted=["drift_rate_m_per_min"])
     fig = F.timelines_plot(bare.streams["dvl_lock"], None)
     assert any("no control stream" in t.get_text() for t in fig.axes[1].texts)
+    html = results_html([bare], ["bare.mcap"], default_plan(), summary([bare], ["bare.mcap"], default_plan()))
+    assert "No force or thruster figure: the Run has no control stream" in html
+    assert "No innovation figure" in html and "North-East track of the estimate (no setpoint" in html
 
 
 def test_a_wide_sigma_band_does_not_flatten_the_estimate():

@@ -86,13 +86,21 @@ def _run_section(run, ev, compare=None, truth=None, anchor: str = "") -> list[st
         out.append("<p><b>Generic metrics</b> (no limit: they describe the Run)</p>"
                    + table(gen, ["metric", "value", "unit", "definition"]))
     if est is None:
+        out.append("<p class=\"note-line\">No figure: the Run has no estimates (nothing the estimators could run "
+                   "on; <code>dpreplay info</code> says what it holds).</p>")
         return out
     out.append(fig_tag(F.ne_plot(est, ctl, truth), F.ne_caption(ctl)))
     out.append(fig_tag(F.estimates_plot(est, nav), "estimates with +-2 sigma bands and raw measurements"))
-    if "innovations" in run.streams:
+    if "innovations" not in run.streams:
+        out.append("<p class=\"note-line\">No innovation figure: the Run has no innovations stream.</p>")
+    else:
         out.append(fig_tag(F.innovations_plot(run.streams["innovations"]), "innovations with +-2 sqrt(S) and NIS with its chi-square bounds"))
     if "dvl_lock" in run.streams:
         out.append(fig_tag(F.timelines_plot(run.streams["dvl_lock"], ctl), "DVL logic and control mode"))
+    if ctl is None:
+        out.append("<p class=\"note-line\">No force or thruster figure: the Run has no control stream (it carries no "
+                   "DP information: a PLC trace with the mode or the pilot inputs, or a rig with <code>dp_vehicle = "
+                   "true</code>); <code>replay --control hold</code> draws a counterfactual.</p>")
     if ctl is not None:
         logged = run.streams.get("plc")
         about = run.meta.get("replay", {}).get("control", {})

@@ -136,7 +136,7 @@ def whatif_html(summary: dict, dive, own, cand, forcing_table, title: str, trace
         "<h2>Does the plant explain the dive?</h2>",
         table([(k, consistency_text(v), v["level"]) for k, v in con.items() if isinstance(v, dict)],
               ["criterion", "own settings against the dive", "level"], level_col=2),
-        f"<p>Overall: <span class=\"{esc(con['level'])}\">{esc(con['level'])}</span> (footprint and heading: "
+        f"<p>Overall: <span class=\"{esc(con['level'])}\">{esc(con['level'])}</span> (footprint, heading and depth: "
         "pass within 10 %, warn within 25 %; the shares of samples saturated and of the thrust limits used: pass "
         "within 0.05, warn within 0.15). A fail means the candidate's figures are not to be trusted either: the plant "
         "model (damping, thruster map) or the recovered disturbance is off; fit them with <code>dpreplay tune</code> "
