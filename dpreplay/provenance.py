@@ -113,20 +113,24 @@ def of_settings(a: dict | None, label: str = "settings applied") -> list[tuple[s
 
 
 def git_describe() -> str | None:
-    """``git describe --always --dirty`` of the clone dpreplay runs from; None when installed."""
+    """``git describe --always --tags`` of the clone dpreplay runs from, ``-dirty``
+    when the package's own sources differ from it (a report written into the clone
+    does not make it dirty); None when installed."""
     import subprocess
 
     here = os.path.dirname(os.path.abspath(__file__))
     if not os.path.exists(os.path.join(os.path.dirname(here), ".git")):
         return None
     try:
-        out = subprocess.run(["git", "-C", here, "describe", "--always", "--dirty", "--tags"], capture_output=True,
-                             text=True, timeout=10)
+        out = subprocess.run(["git", "-C", here, "describe", "--always", "--tags"], capture_output=True, text=True,
+                             timeout=10)
+        changed = subprocess.run(["git", "-C", here, "status", "--porcelain", "--untracked-files=no", "--", "."],
+                                 capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
-    if out.returncode != 0:
+    if out.returncode != 0 or not out.stdout.strip():
         return None
-    return out.stdout.strip() or None
+    return out.stdout.strip() + ("-dirty" if changed.returncode == 0 and changed.stdout.strip() else "")
 
 
 def command_line(argv=None) -> str:
