@@ -966,7 +966,7 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
     if control_mode == "off":
         ctrl = None
     if recorded and as_json != "-":
-        click.echo(f"settings: the simulation's, recorded in the Run ({_dumps(recorded)}), then --config and --set",
+        click.echo(f"settings: the simulation's, recorded in the Run ({json.dumps(recorded)}), then --config and --set",
                    err=True)
     out = do_replay(r, cfg, model, smooth=smooth, control=ctrl, control_mode=control_mode,
                     applied=applied(configs, sets, recorded))
