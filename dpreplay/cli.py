@@ -887,9 +887,12 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
     _not_an_input(run_out, *configs)
     from dpreplay.sim.io import write_simulation
 
-    written = write_simulation(SCENARIOS[scenario], output, seed=seed, duration_s=duration, rate_hz=rate,
-                               latitude_deg=latitude, spec_name=fmt, configs=configs, sets=sets, run_out=run_out,
-                               variant=variant)
+    with Progress("simulate", 1, quiet=as_json == "-") as bar:  # one step: the line says what runs and how long it took
+        bar.update(0, f"{scenario}: {SCENARIOS[scenario].test}")
+        written = write_simulation(SCENARIOS[scenario], output, seed=seed, duration_s=duration, rate_hz=rate,
+                                   latitude_deg=latitude, spec_name=fmt, configs=configs, sets=sets, run_out=run_out,
+                                   variant=variant)
+        bar.update(1, "written")
     if _json(as_json, written):
         return
     for k, v in written.items():
@@ -960,7 +963,10 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
 
     cfg, model = replay_settings(configs, sets, variant)  # a wrong setting is refused before the Run is read
     control_mode = "off" if no_control else control_mode
+    bar = Progress("replay (stages)", 3, quiet=as_json == "-")
+    bar.update(0, "reading the Run")
     r = _load(run, load_run, **_recorded_streams(run))
+    bar.update(1, "estimators" + (", smoother" if smooth else "") + (", controller" if control_mode != "off" else ""))
     recorded = recorded_settings(r)
     cfg, model, ctrl = run_settings(recorded, configs, sets, variant)
     if control_mode == "off":
@@ -970,7 +976,10 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
                    err=True)
     out = do_replay(r, cfg, model, smooth=smooth, control=ctrl, control_mode=control_mode,
                     applied=applied(configs, sets, recorded))
+    bar.update(1, f"writing {output}")
     save_run(out, output)
+    bar.update(1, "done")
+    bar.close()
     d = out.meta["replay"].get("diagnostics", {})
     if _json(as_json, {"output": output, "variant": cfg.variant, "diagnostics": d,
                        "control": out.meta["replay"].get("control")}):

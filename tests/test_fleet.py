@@ -108,6 +108,7 @@ def test_a_drift_over_the_fleets_dates_is_a_significant_trend_with_its_sign():
 
     html = fleet_html(df.assign(test="x", verdict="pass", stage="", error=""), [t])
     assert html.count("<figcaption>metric.sk_r95_m over date: dives, the least-squares line per vehicle") == 1
+    assert all(f'href="d{i}/report.html"' in html for i in range(52))  # every dive's point opens its report
 
 
 def test_the_trend_band_is_the_mean_responses_confidence_interval():

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from dpreplay.report.html import esc, fig_tag, page, table, trace_table
+from dpreplay.report.html import esc, fig_svg, fig_tag, page, table, trace_table
 
 TRENDS = ("metric.sk_r95_m", "metric.heading_error_rms_deg", "metric.depth_error_rms_m", "metric.dvl_availability",
           "metric.saturation_share", "diag.bottom_track.nis_outside_share", "diag.depth.nis_outside_share")
@@ -90,16 +90,18 @@ def _trend_figure(ok: pd.DataFrame, c: str, found: dict):
         y = pd.to_numeric(g[c], errors="coerce").to_numpy(float)
         d = g["days"].to_numpy(float)
         when = pd.to_datetime(g["date"], errors="coerce")
-        pts = ax.plot(when, y, "o", ms=4, label=f"{veh}: dives")[0]
+        pages = g["report"] if "report" in g else pd.Series("report.html", index=g.index)
+        urls = [f"{i}/{p}" if isinstance(p, str) else None for i, p in zip(g["id"], pages)]
+        pts = ax.scatter(when, y, s=16, label=f"{veh}: dives (each links to its report)", urls=urls)
         t = found.get(veh)
         resid = y
         if t is not None:
             at = np.linspace(np.nanmin(d), np.nanmax(d), 50)
             line, lo, hi = line_band(d, y, at)
             dates = pd.Timestamp("1970-01-01") + pd.to_timedelta(at, unit="D")
-            ax.plot(dates, line, "-", color=pts.get_color(), lw=1,
+            ax.plot(dates, line, "-", color=pts.get_facecolor()[0], lw=1,
                     label=f"{veh}: {t['slope_per_30_days']:+.3g} / 30 days, p {t['p_value']:.2g}")
-            ax.fill_between(dates, lo, hi, color=pts.get_color(), alpha=0.15)
+            ax.fill_between(dates, lo, hi, color=pts.get_facecolor()[0], alpha=0.15)
             resid = y - line_band(d, y, d)[0]
         z = robust_z(resid)
         for w, v, dive, zz in zip(when, y, g["id"], z):
@@ -153,8 +155,8 @@ def fleet_html(df: pd.DataFrame, trends: list[dict], trace=()) -> str:
         ok["days"] = (pd.to_datetime(ok["date"], errors="coerce") - pd.Timestamp("1970-01-01")).dt.days
         for c in dict.fromkeys(t["quantity"] for t in trends):
             found = {t["vehicle"]: t for t in trends if t["quantity"] == c}
-            body.append(fig_tag(_trend_figure(ok, c, found), f"{c} over date: dives, the least-squares line per "
-                                "vehicle and its 95 % confidence band; outliers named"))
+            body.append(fig_svg(_trend_figure(ok, c, found), f"{c} over date: dives, the least-squares line per "
+                                "vehicle and its 95 % confidence band; outliers named; a dive's point opens its report"))
         body.append(table([(t["vehicle"], t["quantity"], t["n"], t["slope_per_30_days"], t["stderr_per_30_days"],
                             t["p_value"], "yes" if t["significant"] else "no") for t in trends],
                           ["vehicle", "quantity", "dives", "slope / 30 days", "std. error", "p", "significant"]))

@@ -14,7 +14,7 @@ h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ccc;padding-bott
 table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:left;font-size:.92em}
 th{background:#f3f3f3}.pass{background:#d9f2d9}.warn{background:#fff2cc}.fail{background:#f8d0d0}.n\\/a{color:#888}
 figure{margin:1em 0}figcaption{font-size:.9em;color:#555}.note{border:1px dashed #999;min-height:4em;padding:.4em}
-code{background:#f5f5f5;padding:0 .2em}figure img{max-width:100%;height:auto}nav ol{margin:.3em 0}
+code{background:#f5f5f5;padding:0 .2em}figure img,figure svg{max-width:100%;height:auto}nav ol{margin:.3em 0}
 .conventions{font-size:.9em;color:#444}table.trace{font-size:.85em}table.trace th{font-weight:600;white-space:nowrap}table.trace td{word-break:break-all}
 @page{size:A4;margin:14mm}
 @media print{body{margin:0;max-width:none}figure,tr{break-inside:avoid}h2{break-after:avoid}nav a{color:#222}figure img{max-height:11.5cm;width:auto}figcaption{break-before:avoid}}"""
@@ -61,6 +61,19 @@ def fig_tag(fig, caption: str = "", alt: str = "") -> str:
     data = base64.b64encode(buf.getvalue()).decode()
     cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
     return f'<figure><img alt="{esc(alt or caption)}" src="data:image/png;base64,{data}">{cap}</figure>'
+
+
+def fig_svg(fig, caption: str = "") -> str:
+    """A figure inline as SVG: what its artists link to (``urls``) can be clicked."""
+    import matplotlib.pyplot as plt
+
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg")
+    plt.close(fig)
+    svg = buf.getvalue()
+    svg = svg[svg.index("<svg"):]  # the XML prologue and doctype are not HTML
+    cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
+    return f'<figure class="svg">{svg}{cap}</figure>'
 
 
 def table(rows, header=None, level_col: int | None = None, html_col: int | None = None) -> str:
