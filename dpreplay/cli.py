@@ -15,6 +15,7 @@ import numpy as np
 
 from dpreplay import __version__
 from dpreplay.progress import Progress
+from dpreplay.text import dumps
 from dpreplay.bounds import Bound
 from dpreplay.errors import DpreplayError
 from dpreplay.io.files import is_temporary, remove_pending
@@ -78,7 +79,7 @@ def _json(as_json: str | None, obj, **kw) -> bool:
     """Give the JSON answer where --json says; True when it replaced the text."""
     if as_json is None:
         return False
-    text = _dumps(obj, **kw)
+    text = dumps(obj, **kw)
     if as_json == "-":
         click.echo(text)
         return True
@@ -1283,30 +1284,6 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
     if not res.converged:
         click.echo(f"dpreplay: the {target} fit did not converge; the fragment is the best point found", err=True)
         sys.exit(1)
-
-
-def _strict(o):
-    """JSON-ready: NaN and infinities become null (``allow_nan=False`` then holds)."""
-    if isinstance(o, dict):
-        return {k: _strict(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_strict(v) for v in o]
-    if hasattr(o, "tolist") and not isinstance(o, str):
-        return _strict(o.tolist())
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
-
-
-def _json_default(o):
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    return str(o)
-
-
-def _dumps(obj, **kw) -> str:
-    """Strict JSON for --json and report files: null for what is not a number, never NaN."""
-    return json.dumps(_strict(obj), indent=2, default=_json_default, allow_nan=False, **kw)
 
 
 def _read_csv(path):

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from dpreplay.errors import ConfigError
 from dpreplay.provenance import applied, file_sha256, now_utc, tool
+from dpreplay.text import dumps, strict
 
 @dataclass(frozen=True)
 class Dive:
@@ -196,25 +197,20 @@ def _write_json(path: str, obj) -> None:
     from dpreplay.io.files import atomic_output
 
     with atomic_output(path) as fh:
-        fh.write(json.dumps(obj, indent=2, sort_keys=True, allow_nan=False, default=str).encode())
-
-
-def _strict(v):
-    """None for a float that is not finite (the fleet table is strict JSON)."""
-    return None if isinstance(v, float) and not (abs(v) < float("inf")) else v
+        fh.write(dumps(obj, sort_keys=True).encode())
 
 
 def dive_row(dive: Dive, run, ev: dict) -> dict:
     """The dive's line of the fleet table: ids, the report's metrics and criteria levels, diagnostics."""
     row = {"id": dive.id, "date": dive.date, "vehicle": dive.vehicle, "test": ev.get("test"), "verdict": ev["verdict"]}
-    row.update({f"metric.{k}": _strict(v) for k, v in ev["metrics"].items()})
+    row.update({f"metric.{k}": strict(v) for k, v in ev["metrics"].items()})
     row.update({f"level.{c['metric']}": c["level"] for c in ev["criteria"]})
     diag = run.meta.get("replay", {}).get("diagnostics", {})
     for s in ("bottom_track", "water_track", "depth", "altitude"):
         d = diag.get(s) or {}
         row[f"diag.{s}.updates"] = d.get("updates", 0)
-        row[f"diag.{s}.nis_outside_share"] = _strict(d.get("nis_outside_share"))
-        row[f"diag.{s}.gate_rejected_share"] = _strict(d.get("gate_rejected_share"))
+        row[f"diag.{s}.nis_outside_share"] = strict(d.get("nis_outside_share"))
+        row[f"diag.{s}.gate_rejected_share"] = strict(d.get("gate_rejected_share"))
     row["diag.overall"] = diag.get("overall", "n/a")
     return row
 
@@ -242,7 +238,7 @@ def fit_row(target: str, res, model) -> dict:
                 if p.get("identifiable"):
                     row[f"fit.ekf.{which}.{name}"] = p["value"]
                     row[f"fit.ekf.{which}.{name}_log10_std"] = p.get("log10_std")
-    return {k: _strict(v) for k, v in row.items()}
+    return {k: strict(v) for k, v in row.items()}
 
 
 def _tune(target: str, run, cfg, ctrl, model, folder: str) -> dict:

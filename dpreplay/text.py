@@ -1,7 +1,8 @@
-"""Figures as the terminal shows them."""
+"""Figures as the terminal shows them, and JSON as a script reads it."""
 
 from __future__ import annotations
 
+import json
 import math
 
 
@@ -10,3 +11,28 @@ def figure(x, spec: str, scale: float = 1.0) -> str:
     if x is None or not math.isfinite(x):
         return "n/a"
     return format(scale * x, spec)
+
+
+def strict(o):
+    """JSON-ready: NaN and infinities become null (``allow_nan=False`` then holds);
+    arrays and numpy scalars become lists and numbers."""
+    if isinstance(o, dict):
+        return {k: strict(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [strict(v) for v in o]
+    if hasattr(o, "tolist") and not isinstance(o, str):
+        return strict(o.tolist())
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def _default(o):
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    return str(o)
+
+
+def dumps(obj, **kw) -> str:
+    """Strict JSON for --json, report and fleet files: null for what is not a number, never NaN."""
+    return json.dumps(strict(obj), indent=2, default=_default, allow_nan=False, **kw)

@@ -104,7 +104,7 @@ def test_a_drift_over_the_fleets_dates_is_a_significant_trend_with_its_sign():
                        "metric.sk_r95_m": 0.03 - 0.002 * days / 30 + noise})
     t = [x for x in fleet_trends(df) if x["quantity"] == "metric.sk_r95_m"][0]
     assert t["significant"] and t["slope_per_30_days"] < 0
-    from dpreplay.report.fleet import fleet_html, line_band
+    from dpreplay.report.fleet import fleet_html
 
     html = fleet_html(df.assign(test="x", verdict="pass", stage="", error=""), [t])
     assert html.count("<figcaption>metric.sk_r95_m over date: dives, the least-squares line per vehicle") == 1

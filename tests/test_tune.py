@@ -360,9 +360,9 @@ def test_a_joint_damping_fit_lists_each_run_and_the_one_that_disagrees(tmp_path,
     assert r.exit_code in (0, 1), r.output
     dask = json.loads(r.output[:r.output.rindex("}") + 1])
     assert dask["fragment"] == json.loads(json.dumps(res.fragment))
-    from dpreplay.cli import _dumps
+    from dpreplay.text import dumps
 
-    assert dask["summary"]["per_run"] == json.loads(_dumps(res.summary["per_run"]))
+    assert dask["summary"]["per_run"] == json.loads(dumps(res.summary["per_run"]))
     r = CliRunner().invoke(main, ["tune", paths[0], "--target", "ekf", "-o", str(tmp_path / "e.toml"), "--scheduler", "local"])
     assert r.exit_code == 2 and "joint damping fit" in r.output
 
