@@ -165,7 +165,7 @@ def forcing(run: Run, est, plant) -> Forcing:
     from dpreplay.estimators.stack import run_stack
     from dpreplay.model.dynamics import pack
     from dpreplay.replay import estimator_inputs, hold_onto, resolution_of, signal_on
-    from dpreplay.sim.disturbance import low_pass, plant_disturbance, rate_of
+    from dpreplay.sim.disturbance import moving_average, plant_disturbance, rate_of
 
     inputs = estimator_inputs(run)
     if len(inputs) < 10:
@@ -198,11 +198,11 @@ def forcing(run: Run, est, plant) -> Forcing:
     tau = np.column_stack([hold_onto(tg, tn, _or_zero(signal_on(run, tn, f"tau_{d}"), len(tn))) for d in "XYZKMN"])
     tau = np.nan_to_num(tau)
     win = int(round(MOMENT_LOW_PASS_S / h))
-    pqr_dot = np.column_stack([low_pass(rate_of(tg, pqr[:, i]), win) for i in range(3)])
+    pqr_dot = np.column_stack([moving_average(rate_of(tg, pqr[:, i]), win) for i in range(3)])
     ext = plant_disturbance(XH, XV, ang["phi"], ang["theta"], ang["psi"], pqr, pqr_dot, tau,
                             horizontal_model(plant, est.variant), vertical_model(plant, est.variant, est.vertical.phi_bias), pack(plant))
     for i in (3, 4, 5):
-        ext[:, i] = low_pass(ext[:, i], win)
+        ext[:, i] = moving_average(ext[:, i], win)
     ext = np.nan_to_num(ext)
     dt_sim = h / sub
     ts = tg[0] + np.arange(n * sub) * dt_sim

@@ -13,7 +13,7 @@ from dpreplay.cli import main
 from dpreplay.config import control_settings, replay_settings
 from dpreplay.io.mcapio import load_run, save_run
 from dpreplay.replay import replay
-from dpreplay.sim.disturbance import innovation_noise_std, low_pass, white_noise_std
+from dpreplay.sim.disturbance import innovation_noise_std, moving_average, white_noise_std
 from dpreplay.sim.io import trial_run
 from dpreplay.sim.trials import TRIALS
 from dpreplay.whatif import CRITERIA, criteria, cycle_grid, whatif
@@ -124,7 +124,7 @@ def test_noise_estimators_against_closed_forms():
     nu = rng.normal(0.0, np.sqrt(2e-5 + 1e-5), 20000)
     assert innovation_noise_std(nu, np.full(len(nu), 2e-5 + 4e-5), 4e-5) == pytest.approx(np.sqrt(1e-5), rel=0.05)
     assert np.isnan(innovation_noise_std(nu[:3], np.ones(3), 1.0))
-    assert np.allclose(low_pass(np.ones(11), 5), 1.0) and low_pass(np.arange(5.0), 3)[2] == 2.0
+    assert np.allclose(moving_average(np.ones(11), 5), 1.0) and moving_average(np.arange(5.0), 3)[2] == 2.0
 
 
 def test_cycle_grid_keeps_regular_times_and_evens_out_irregular_ones():

@@ -18,9 +18,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from dpreplay.control.controller import controller_inputs
 from dpreplay.estimators.ekf import f_horizontal, f_vertical
 from dpreplay.model.dynamics import hydro_force, mass
-from dpreplay.model.kinematics import to_level
 
 
 @njit(cache=True)
@@ -32,15 +32,11 @@ def plant_disturbance(XH, XV, phi, theta, psi, pqr, pqr_dot, tau, hm, vm, p):
     n = XH.shape[0]
     out = np.zeros((n, 6))
     xd, xdv = np.zeros(8), np.zeros(4)
-    eta, nu, nu_c = np.zeros(6), np.zeros(6), np.zeros(6)
+    eta, eta_dot, nu, nu_c = np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6)
     for k in range(n):
         f_horizontal(XH[k], psi[k], pqr[k, 2], tau[k, 0], tau[k, 1], hm, xd)
         f_vertical(XV[k], tau[k, 2], vm, xdv)
-        c, s = np.cos(psi[k]), np.sin(psi[k])
-        eta[0], eta[1], eta[2], eta[3], eta[4], eta[5] = XH[k, 0], XH[k, 2], XV[k, 0], phi[k], theta[k], psi[k]
-        nu[0], nu[1], nu[2] = XH[k, 1], XH[k, 3], XV[k, 1]  # body-seabed ~ body at small roll and pitch
-        nu[3], nu[4], nu[5] = pqr[k, 0], pqr[k, 1], pqr[k, 2]
-        nu_c[0], nu_c[1] = to_level(c, s, XH[k, 4], XH[k, 5])  # R_z^T [N_c, E_c]
+        controller_inputs(XH[k], XV[k], phi[k], theta[k], psi[k], pqr[k], eta, eta_dot, nu, nu_c)  # Table 7, exact
         F = hydro_force(eta, nu, nu_c, p)
         out[k, 0] = mass(p, 0, 0) * xd[1] - tau[k, 0] - F[0]
         out[k, 1] = mass(p, 1, 1) * xd[3] - tau[k, 1] - F[1]
@@ -53,7 +49,7 @@ def plant_disturbance(XH, XV, phi, theta, psi, pqr, pqr_dot, tau, hm, vm, p):
     return out
 
 
-def low_pass(x: np.ndarray, window: int) -> np.ndarray:
+def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     """Centred moving average over ``window`` samples (odd), the ends on the samples there are."""
     w = max(1, int(window) | 1)
     if w == 1 or len(x) < 2:
