@@ -173,15 +173,12 @@ def test_ekf_fit_converges_without_a_plc_trace_and_improves_a_held_out_log(tmp_p
     assert s["nll_per_update_after"] < s["nll_per_update_before"]
 
 
-def test_ekf_fit_is_deterministic_whatever_the_thread_count(tmp_path_factory, merlin, monkeypatch):
-    import dpreplay.tune.ekf as ekf
-
+def test_ekf_fit_is_deterministic_whatever_the_thread_count(tmp_path_factory, merlin):
     cfg, model = merlin
     run, truth, _ = simulated(tmp_path_factory, "tour", seed=1, duration=180)  # long enough to turn, short to fit
     out = []
     for threads in (1, 2):
-        monkeypatch.setattr(ekf, "THREADS", threads)
-        out.append(tune("ekf", [run], [], cfg, ControlConfig(), model, truths=[truth]).fragment)
+        out.append(tune("ekf", [run], [], cfg, ControlConfig(), model, truths=[truth], threads=threads).fragment)
     assert out[0] == out[1]
 
 

@@ -23,7 +23,6 @@ from dpreplay.estimators.diagnostics import LIMITS
 from dpreplay.tune import FitResult
 
 BOUNDS = (-9.0, 7.0)  # log10
-THREADS: int | None = None  # filter runs in parallel (None: one per core); the answer does not depend on it
 FLAT = 0.5  # NLL change over one decade below this: not identifiable
 TOL_NLL = 0.01  # the search stops when a step improves the NLL by less (a likelihood ratio of 1.01)
 COARSE_MIN = 12000  # samples over all Runs from which a first search runs on excerpts of the logs
@@ -130,7 +129,13 @@ def _search(fun, theta0, pool, curv_f0, tol: float):
     return np.clip(theta0 + s * res.x, lo, hi), res
 
 
-def fit_filter(runs_args: list, quants: list, truth_fun=None, progress=None, staged: bool = True) -> dict:
+def _workers(threads: int | None) -> int:
+    """Filter passes run in parallel (None: one per core); the answer does not depend on it."""
+    return threads or os.cpu_count() or 1
+
+
+def fit_filter(runs_args: list, quants: list, truth_fun=None, progress=None, staged: bool = True,
+               threads: int | None = None) -> dict:
     """Minimise the NLL (or ``truth_fun(theta, groups)``) over the log10 values of
     the filter's fit groups, from the configured values (deterministic: no random
     start; the objective is a pure function of theta, so thread timing cannot
@@ -158,7 +163,7 @@ def fit_filter(runs_args: list, quants: list, truth_fun=None, progress=None, sta
         return g
     fun = counted(objective)
     n = sum(len(a.t) for a in runs_args)
-    with ThreadPoolExecutor(max_workers=THREADS or os.cpu_count() or 1) as pool:  # the filters release the GIL
+    with ThreadPoolExecutor(max_workers=_workers(threads)) as pool:  # the filters release the GIL
         start = pool.submit(fun, theta0)  # the objective at the configured values, for the record
         if not staged:
             x, best = _search(fun, theta0, pool, (np.ones(len(theta0)), start.result()), 1e-8 * abs(start.result()))
@@ -272,14 +277,14 @@ def _ungated(args):
     return args._replace(opts=o._replace(gate2=np.full(len(o.gate2), np.inf), r_window=np.zeros(len(o.r_window))))
 
 
-def _nis_summary(prepared: list) -> dict:
+def _nis_summary(prepared: list, threads: int | None = None) -> dict:
     """NIS consistency per measurement group of the filters in ``prepared``
     (``FilterInputs``, gates off), and the number of likelihood terms; the passes
     in parallel."""
     from scipy.stats import chi2
 
     jobs = [(which, getattr(p, which)) for which in ("horizontal", "vertical") for p in prepared]
-    with ThreadPoolExecutor(max_workers=THREADS or os.cpu_count() or 1) as pool:
+    with ThreadPoolExecutor(max_workers=_workers(threads)) as pool:
         outs = list(pool.map(lambda j: _run(_ungated(j[1])), jobs))
     out, terms = {}, 0
     for which in ("horizontal", "vertical"):
@@ -342,7 +347,7 @@ def _quant(args, cfg_params, decl) -> np.ndarray:
 
 
 def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: list | None = None, seed: int = 0,
-            resolutions: list | None = None, progress=None, staged: bool = True) -> FitResult:
+            resolutions: list | None = None, progress=None, staged: bool = True, threads: int | None = None) -> FitResult:
     """inputs_list: estimator-input tables (``replay.estimator_inputs``) of the Runs
     to fit on; ``holdout`` tables are only scored (cross-validation);
     ``truths``: per fitted Run, dict of truth arrays on its time base (N, E, u_s, v_s, D, D_dot);
@@ -360,7 +365,7 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
         quants = [_quant(a, getattr(cfg, which), decl) for a in args]
         no_tau[which] = not np.any([np.any(a.u != 0) for a in args])
         tf = _truth_objective(args, truths, quants, which)[0] if truths else None
-        fits[which] = fit_filter(args, quants, tf, progress, staged)
+        fits[which] = fit_filter(args, quants, tf, progress, staged, threads)
     kinematic = all(a.opts.kinematic for a in args_of["horizontal"])
     fitted = _apply(cfg, fits["horizontal"], fits["vertical"], no_tau, kinematic)
     for which, fit in fits.items():
@@ -376,10 +381,10 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
                 warnings.append(f"{which} {name}: at the lower bound 1e{p['log10']:.0f} of the search: "
                                 "indistinguishable from zero in these data")
     pairs = list(zip(inputs_list, res))
-    nis_before, n_up = _nis_summary(prepared)
+    nis_before, n_up = _nis_summary(prepared, threads)
     summary = {"runs": len(inputs_list), "seed": seed,
                **{w: {k: v for k, v in f.items() if k not in ("groups", "theta", "theta0")} for w, f in fits.items()},
-               "nis_before": nis_before, "nis_after": _nis_summary([prepare(df, fitted, model, r) for df, r in pairs])[0]}
+               "nis_before": nis_before, "nis_after": _nis_summary([prepare(df, fitted, model, r) for df, r in pairs], threads)[0]}
     if not truths:
         summary["nll_per_update"] = {"before": sum(f["objective_start"] for f in fits.values()) / max(n_up, 1),
                                      "after": sum(f["objective"] for f in fits.values()) / max(n_up, 1)}
@@ -394,7 +399,7 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
     if holdout:
         hp = [prepare(df, cfg, model) for df in holdout]
         hp2 = [prepare(df, fitted, model) for df in holdout]
-        n_up = _nis_summary(hp)[1]  # the objective of the fit, gates off
+        n_up = _nis_summary(hp, threads)[1]  # the objective of the fit, gates off
         before = sum(_ll(_run(_ungated(a))) for p in hp for a in (p.horizontal, p.vertical))
         after = sum(_ll(_run(_ungated(a))) for p in hp2 for a in (p.horizontal, p.vertical))
         summary["holdout"] = {"runs": len(holdout), "nll_per_update_before": before / max(n_up, 1),

@@ -35,11 +35,12 @@ def dynamics_of(run, cfg, model) -> pd.DataFrame:
 
 
 def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, holdout=None, seed: int = 0,
-         max_evaluations: int = MAX_EVALUATIONS, progress=None, client=None) -> FitResult:
+         max_evaluations: int = MAX_EVALUATIONS, progress=None, client=None, threads: int | None = None) -> FitResult:
     """``progress(what)``: called once per evaluation of an objective (a pass of the
     filters, a closed-loop simulation), from any thread. ``client``: a Dask client
     the per-Run work of a joint damping fit is spread over (``runs`` may then be
-    paths of Run files, read by the workers)."""
+    paths of Run files, read by the workers). ``threads``: filter passes of an EKF
+    fit in parallel (None: one per core; the answer does not depend on it)."""
     if target == "ekf":
         from dpreplay.replay import estimator_inputs
         from dpreplay.tune.ekf import fit_ekf
@@ -53,7 +54,7 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
         _something_measured(inputs, ("u_bt", "v_bt", "u_wt", "v_wt", "depth", "altitude"), "Q and R")
         tr = [truth_on(df, t) for df, t in zip(inputs, truths)] if truths else None
         return fit_ekf(inputs, cfg, model, tr, [estimator_inputs(r) for r in holdout or []], seed,
-                       [resolution_of(r) for r in runs], progress)
+                       [resolution_of(r) for r in runs], progress, threads=threads)
     if target == "damping":
         from dpreplay.tune.damping import damping_fragment, fit_log_dynamics, fit_tow_tank
 
