@@ -15,12 +15,12 @@ import numpy as np
 import pandas as pd
 
 from dpreplay.config import RigConfig, as_dict
-from dpreplay.errors import InputError, UsageError
+from dpreplay.errors import ConfigError, InputError, UsageError
 from dpreplay.io.files import not_a_file
 from dpreplay.parsers.base import ParseResult, nanoseconds, seconds
 from dpreplay.parsers.pd0 import ensemble_bytes, parse_pd0
 from dpreplay.parsers.plc import MIN_ALIGN_SAMPLES, align_offset, parse_plc
-from dpreplay.parsers.spec import BUILTIN, builtin_spec, load_spec_file
+from dpreplay.parsers.spec import BUILTIN, Spec, builtin_spec, spec_from_text
 from dpreplay.parsers.togsnav import detect_specs, parse_togsnav, sentence_bytes
 from dpreplay.provenance import tool
 from dpreplay.run import Run, Source, stream_stats
@@ -136,6 +136,21 @@ def _shift(df: pd.DataFrame, dt_ns: int) -> pd.DataFrame:
     out = df.copy()
     out["t"] = seconds(nanoseconds(out["t"].to_numpy()) + int(dt_ns))
     return out
+
+
+def load_spec_file(path: str) -> Spec:
+    """A --format-spec file (one spec line, # comments), every way it can be wrong named."""
+    why = not_a_file(path)
+    if why:
+        raise ConfigError(why, path)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+    except OSError as e:
+        raise ConfigError(f"cannot read format spec: {e.strerror}", path) from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"is not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset {e.start})", path) from None
+    return spec_from_text(text, path, path)
 
 
 def ingest_files(paths: list[str], rig: RigConfig, progress=None, plc_offset_s: float | None = None) -> Run:

@@ -174,7 +174,7 @@ def test_rerun_recording_reads_back_with_the_expected_entities(trial_runs, tmp_p
 
 
 def test_quaternion_matches_the_rotation_matrix():
-    from dpreplay.export.rerun import quaternion_xyzw
+    from dpreplay.model.kinematics import quaternion_xyzw
     from dpreplay.model.kinematics import R_b_n
 
     rng = np.random.default_rng(9)

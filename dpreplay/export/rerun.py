@@ -9,19 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from dpreplay.model.kinematics import quaternion_xyzw
+
 BOX_HALF = (1.3, 0.85, 0.8)  # m, roughly the frame of Merlin WR200 (Table 1: 2.6 x 1.7 x 1.6)
-
-
-def quaternion_xyzw(phi, theta, psi) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of R_b^n = R_z(psi) R_y(theta) R_x(phi)."""
-    cf, sf = np.cos(phi / 2), np.sin(phi / 2)
-    ct, st = np.cos(theta / 2), np.sin(theta / 2)
-    cp, sp = np.cos(psi / 2), np.sin(psi / 2)
-    w = cf * ct * cp + sf * st * sp
-    x = sf * ct * cp - cf * st * sp
-    y = cf * st * cp + sf * ct * sp
-    z = cf * ct * sp - sf * st * cp
-    return np.column_stack([x, y, z, w])
 
 
 def _series(rec, rr, path, t, values):

@@ -157,7 +157,7 @@ def _pose_columns(run: Run, lt: np.ndarray) -> dict | None:
     nav = run.streams.get(run.primary) if run.primary else None
     if est is None or nav is None or len(est) != len(nav) or len(est) == 0:
         return None
-    from dpreplay.export.rerun import quaternion_xyzw
+    from dpreplay.model.kinematics import quaternion_xyzw
 
     att = [np.nan_to_num(nav[c].to_numpy(float)) if c in nav else np.zeros(len(nav)) for c in ("phi", "theta", "psi")]
     q = quaternion_xyzw(*att)

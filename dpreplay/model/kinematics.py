@@ -111,3 +111,15 @@ def body_seabed_velocity(psi, N_dot, E_dot):
     """[u_s, v_s] = R_z(psi)^T [N_dot, E_dot] (eq. 3.9), vectorised."""
     c, s = np.cos(psi), np.sin(psi)
     return c * N_dot + s * E_dot, -s * N_dot + c * E_dot
+
+
+def quaternion_xyzw(phi, theta, psi) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of R_b^n = R_z(psi) R_y(theta) R_x(phi)."""
+    cf, sf = np.cos(phi / 2), np.sin(phi / 2)
+    ct, st = np.cos(theta / 2), np.sin(theta / 2)
+    cp, sp = np.cos(psi / 2), np.sin(psi / 2)
+    w = cf * ct * cp + sf * st * sp
+    x = sf * ct * cp - cf * st * sp
+    y = cf * st * cp + sf * ct * sp
+    z = cf * ct * sp - sf * st * cp
+    return np.column_stack([x, y, z, w])

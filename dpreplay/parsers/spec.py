@@ -285,23 +285,12 @@ def builtin_spec(name: str) -> Spec:
     if name not in BUILTIN:
         raise ConfigError(f"unknown format '{name}' (built in: {', '.join(BUILTIN)})", "--format")
     text = resources.files("dpreplay.data").joinpath("specs", BUILTIN[name]).read_text()
+    return spec_from_text(text, name)
+
+
+def spec_from_text(text: str, name: str, where: str | None = None) -> Spec:
+    """The spec of a spec file's text: its one line that is not blank or a # comment."""
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    return parse_spec(lines[0], name)
-
-
-def load_spec_file(path: str) -> Spec:
-    from dpreplay.io.files import not_a_file
-
-    why = not_a_file(path)
-    if why:
-        raise ConfigError(why, path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            lines = [ln for ln in fh.read().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    except OSError as e:
-        raise ConfigError(f"cannot read format spec: {e.strerror}", path) from None
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"is not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset {e.start})", path) from None
     if len(lines) != 1:
-        raise ConfigError(f"a spec file holds one spec line (found {len(lines)})", path)
-    return parse_spec(lines[0], name=path, where=path)
+        raise ConfigError(f"a spec file holds one spec line (found {len(lines)})", where or name)
+    return parse_spec(lines[0], name=name, where=where)

@@ -8,21 +8,12 @@ import numpy as np
 import pandas as pd
 
 from dpreplay.report.html import esc, fig_svg, fig_tag, page, table, trace_table
+from dpreplay.robust import robust_z
 
 TRENDS = ("metric.sk_r95_m", "metric.heading_error_rms_deg", "metric.depth_error_rms_m", "metric.dvl_availability",
           "metric.saturation_share", "diag.bottom_track.nis_outside_share", "diag.depth.nis_outside_share")
 OUTLIER_Z = 3.5  # robust z (median and MAD) beyond which a dive is flagged
 MIN_FOR_OUTLIERS = 8  # fewer dives: no outlier is flagged (a median and a MAD of a handful say little)
-
-
-def robust_z(x: np.ndarray) -> np.ndarray:
-    """(x - median) / (1.4826 MAD); 0 where the spread is nil."""
-    x = np.asarray(x, float)
-    med = np.nanmedian(x)
-    mad = 1.4826 * np.nanmedian(np.abs(x - med))
-    if not np.isfinite(mad) or mad == 0:
-        return np.zeros_like(x)
-    return (x - med) / mad
 
 
 def trend(days: np.ndarray, y: np.ndarray) -> dict | None:

@@ -106,7 +106,7 @@ def per_run_damping(tables: list, joint: dict, model) -> list[dict]:
     about four times on simulated speed steps, because the disturbance is slow and
     the closed loop answers it). With ``MIN_RUNS_TO_COMPARE`` Runs or more, a Run
     beyond ``DISAGREES_Z`` disagrees (fouled, another outfit, a bad log)."""
-    from dpreplay.report.fleet import robust_z
+    from dpreplay.robust import robust_z
     from dpreplay.tune.damping import damping_scale, fit_log_dynamics
 
     own = [damping_scale(fit_log_dynamics(t, model, fit_gain=True).summary, model) for t in tables]
