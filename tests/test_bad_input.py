@@ -702,3 +702,23 @@ def test_the_plausible_range_and_the_jump_limit_come_from_the_rig():
     assert rig.togsnav.clock == ClockLimits(946_684_800 * 10 ** 9, 1_893_456_000 * 10 ** 9, 3600.0, 1.0)
     with pytest.raises(ConfigError, match="plausible_from"):
         rig_from_dict({"togsnav": {"plausible_from": "2200-01-01"}}, "rig.toml")
+
+
+def test_an_index_that_points_past_the_end_is_a_damaged_file(tmp_path, small_run):
+    """The summary's metadata index with its offset bit-flipped beyond the file (the
+    --long campaign's find): upgrade and info read the index without the summary CRC
+    first, and say the Run is damaged (exit 1), never a struct.error traceback."""
+    import struct
+
+    from dpreplay.io.mcapfile import McapReader
+
+    data = bytearray(small_run.read_bytes())
+    with McapReader(str(small_run)) as r:
+        off = r.summary.metadata[0].offset
+    at = data.rindex(struct.pack("<Q", off))  # the index record, in the summary near the end
+    data[at:at + 8] = struct.pack("<Q", off + 4 * len(data))
+    (tmp_path / "in.mcap").write_bytes(bytes(data))
+    for cmd in (["upgrade", tmp_path / "in.mcap", "-o", tmp_path / "u.mcap"], ["info", tmp_path / "in.mcap"]):
+        r = cli(*cmd)
+        assert r.exit_code == 1 and "damaged" in r.output, (cmd, r.output)
+        assert r.exception is None or isinstance(r.exception, SystemExit), r.exception

@@ -49,6 +49,16 @@ class NotMcap(DamagedFile):
     """The file is not MCAP at all (the user gave the wrong file)."""
 
 
+def _unpack(fmt: str, buf, pos: int) -> tuple:
+    """struct.unpack_from for the reader: a length or offset that points past the end
+    of the file (or of a chunk) is a damaged file, not a struct.error."""
+    try:
+        return struct.unpack_from(fmt, buf, pos)
+    except struct.error:
+        raise DamagedFile(f"a record at byte {pos} runs past the end of its section (a damaged offset or "
+                          "length)") from None
+
+
 def record_dtype(payload: np.dtype) -> np.dtype:
     """Packed Message record + payload of one fixed-size message."""
     return np.dtype(MESSAGE_HEADER + [(n, payload.fields[n][0]) for n in payload.names])
@@ -290,7 +300,7 @@ class McapReader:
         if mm[-8:] != MAGIC:
             raise DamagedFile("no MCAP magic at the end (truncated)")
         foot = size - 8 - 29
-        op, length, s_start, o_start, crc = struct.unpack_from("<BQQQI", mm, foot)
+        op, length, s_start, o_start, crc = _unpack("<BQQQI", mm, foot)
         if op != Opcode.FOOTER or length != 20 or not (0 < s_start <= o_start <= foot):
             raise DamagedFile("the footer is damaged")
         if verify and zlib.crc32(mm[s_start:foot + 25]) != crc:
@@ -312,7 +322,7 @@ class McapReader:
     def _records(self, a: int, b: int):
         pos = a
         while pos < b:
-            op, length = struct.unpack_from("<BQ", self.mm, pos)
+            op, length = _unpack("<BQ", self.mm, pos)
             yield op, pos, self.mm[pos + 9:pos + 9 + length]
             pos += 9 + length
 
@@ -346,7 +356,7 @@ class McapReader:
 
     def verify_data_section(self) -> None:
         de = self.summary.data_end
-        op, length, crc = struct.unpack_from("<BQI", self.mm, de)
+        op, length, crc = _unpack("<BQI", self.mm, de)
         if op != Opcode.DATA_END or length != 4:
             raise DamagedFile("no DataEnd record before the summary")
         if crc and zlib.crc32(self.mm[:de]) != crc:
@@ -358,7 +368,7 @@ class McapReader:
     def metadata(self) -> dict:
         out = {}
         for m in self.summary.metadata:
-            op, length = struct.unpack_from("<BQ", self.mm, m.offset)
+            op, length = _unpack("<BQ", self.mm, m.offset)
             if op != Opcode.METADATA:
                 raise DamagedFile(f"metadata {m.name!r}: the index points at no metadata record")
             try:
@@ -372,14 +382,14 @@ class McapReader:
         for a in self.summary.attachments:
             if a.name == name:
                 mm, pos = self.mm, a.offset
-                op, length = struct.unpack_from("<BQ", mm, pos)
+                op, length = _unpack("<BQ", mm, pos)
                 body = mm[pos + 9:pos + 9 + length]
-                nl = struct.unpack_from("<I", body, 16)[0]
-                ml = struct.unpack_from("<I", body, 20 + nl)[0]
+                nl = _unpack("<I", body, 16)[0]
+                ml = _unpack("<I", body, 20 + nl)[0]
                 at = 24 + nl + ml
-                dl = struct.unpack_from("<Q", body, at)[0]
+                dl = _unpack("<Q", body, at)[0]
                 data = body[at + 8:at + 8 + dl]
-                crc = struct.unpack_from("<I", body, at + 8 + dl)[0]
+                crc = _unpack("<I", body, at + 8 + dl)[0]
                 if verify and crc and zlib.crc32(body[:at + 8 + dl]) != crc:
                     raise DamagedFile(f"attachment {name!r}: CRC mismatch")
                 return bytes(data)
@@ -403,12 +413,12 @@ class McapReader:
 
     def _chunk(self, ci, cid: int, verify: bool):
         pos = ci.chunk_start_offset
-        op, length = struct.unpack_from("<BQ", self.mm, pos)
+        op, length = _unpack("<BQ", self.mm, pos)
         if op != Opcode.CHUNK:
             raise DamagedFile(f"chunk at byte {pos}: not a chunk record")
-        t0, t1, usize, ucrc, cl = struct.unpack_from("<QQQII", self.mm, pos + 9)
+        t0, t1, usize, ucrc, cl = _unpack("<QQQII", self.mm, pos + 9)
         comp = bytes(self.mm[pos + 41:pos + 41 + cl]).decode()
-        dl = struct.unpack_from("<Q", self.mm, pos + 41 + cl)[0]
+        dl = _unpack("<Q", self.mm, pos + 41 + cl)[0]
         data = self.mm[pos + 49 + cl:pos + 49 + cl + dl]
         try:
             recs = _decompress(comp, data, usize)
@@ -458,9 +468,9 @@ class McapReader:
         for recs in self.chunk_records(cid, verify, on_damage):
             pos = 0
             while pos < len(recs):
-                op, length = struct.unpack_from("<BQ", recs, pos)
+                op, length = _unpack("<BQ", recs, pos)
                 if op == Opcode.MESSAGE:
-                    ch, _, lt, _ = struct.unpack_from("<HIQQ", recs, pos + 9)
+                    ch, _, lt, _ = _unpack("<HIQQ", recs, pos + 9)
                     if ch == cid:
                         out.append((lt, bytes(recs[pos + 31:pos + 9 + length])))
                 pos += 9 + length
