@@ -7,12 +7,14 @@ hash of all its sources: new code, new directory. A user's NUMBA_CACHE_DIR wins.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from pathlib import Path
 
 
-def source_hash() -> str:
+@functools.cache
+def source_hash() -> str:  # once per process: ingest, replay and every fleet dive's key ask for it
     h = hashlib.sha256()
     root = Path(__file__).parent
     for p in sorted(root.rglob("*.py")):

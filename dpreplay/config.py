@@ -743,12 +743,18 @@ def control_config(d: dict, where: str, variant: str | None = None, base_overrid
     return _from_dataclass(type(base), table(d, "control", where), where, "control.", base, {"mode": MODES})
 
 
-def run_settings(recorded: dict | None, config_paths=(), sets=(), variant: str | None = None):
-    """(EstimatorConfig, VehicleModel, ControlConfig) of the settings a Run recorded
-    (a simulation's: ``replay.recorded_settings``) with config files and --set on top."""
+def over_recorded(recorded: dict | None, config_paths=(), sets=()) -> tuple[dict, str]:
+    """``layered`` on top of the settings a Run recorded (a simulation's:
+    ``replay.recorded_settings``), and where it came from."""
     d, where = layered(config_paths, sets)
     if recorded:
         d, where = _merge(recorded, d), f"the Run's recorded settings + {where}"
+    return d, where
+
+
+def run_settings(recorded: dict | None, config_paths=(), sets=(), variant: str | None = None):
+    """(EstimatorConfig, VehicleModel, ControlConfig) of ``over_recorded``."""
+    d, where = over_recorded(recorded, config_paths, sets)
     cfg, model = replay_settings_from(d, where, variant)
     return cfg, model, control_config(d, where, variant)
 

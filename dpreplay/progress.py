@@ -46,7 +46,10 @@ class Progress:
         if self.bar is not None:
             if text is not None:
                 self.bar.set_postfix_str(text, refresh=False)
-            self.bar.update(n) if n else self.bar.refresh()
+            if n:
+                self.bar.update(n)
+            else:
+                self.bar.refresh()
         elif self.last is None or self.clock() - self.last >= self.every_s:
             self._write()
 

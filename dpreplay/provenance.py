@@ -30,10 +30,10 @@ def applied(configs=(), sets=(), recorded: dict | None = None) -> dict:
     Run recorded (``recorded``: a simulation's), config files by name and sha256,
     then the --set values as typed; and ``values``, all of them merged (what a
     later whatif takes as the dive's own)."""
-    from dpreplay.config import _merge, layered
+    from dpreplay.config import over_recorded
 
     out = {"configs": [{"file": os.path.basename(p), "sha256": file_sha256(p)} for p in configs],
-           "sets": [str(s) for s in sets], "values": _merge(dict(recorded or {}), layered(configs, sets)[0])}
+           "sets": [str(s) for s in sets], "values": over_recorded(recorded, configs, sets)[0]}
     if recorded:
         out["recorded"] = True
     return out
@@ -60,7 +60,7 @@ def _span(run) -> tuple[str | None, str | None, float | None]:
 
 def _by(d: dict | None) -> str:
     if not d:
-        return "not recorded (made by a dpreplay older than 0.1.0's provenance record)"
+        return "not recorded (a Run made before dpreplay recorded it)"
     return f"dpreplay {d.get('version')} (source {d.get('code')})"
 
 

@@ -7,7 +7,6 @@ Pure: topics and fields in, the layout's JSON object out."""
 
 from __future__ import annotations
 
-import copy
 import json
 import re
 from importlib import resources
@@ -65,5 +64,5 @@ def layout_for(topics: dict[str, set[str]], nav: str | None) -> dict:
                 del cfg[key]
         elif "topicPath" in panel and not _has(topics, panel["topicPath"]):
             del cfg[key]
-    out["layout"] = _prune(copy.deepcopy(out["layout"]), set(cfg))
+    out["layout"] = _prune(out["layout"], set(cfg))
     return out

@@ -416,13 +416,13 @@ def _source_bytes(r: McapReader, sid: str, m: dict, verify: bool):
 
 
 def summary(path: str) -> dict:
-    """What a Run holds, from its metadata alone (nothing decoded): meta, streams, sources."""
+    """What a Run holds, from its metadata alone (nothing decoded): meta, streams, its channels' topics."""
     with McapReader(path, verify=False) as r:
-        md = r.metadata()
+        md, topics = r.metadata(), sorted(r.topics())
     top = md.get("dpreplay.run")
     if top is None:
         raise FormatError(f"{path}: not a dpreplay Run")
-    return {"format_version": top.get("format_version", "1"), "meta": json.loads(top["json"]),
+    return {"format_version": top.get("format_version", "1"), "meta": json.loads(top["json"]), "topics": topics,
             "streams": {k[16:]: {"rows": int(v["rows"]), "layout": json.loads(v["layout"]), "clock": json.loads(v["clock"]),
                                  "stats": json.loads(v["stats"]) if "stats" in v else None}
                         for k, v in md.items() if k.startswith("dpreplay.stream.")}}
@@ -432,10 +432,8 @@ def topic_fields(path: str) -> tuple[dict, str | None]:
     """Each topic of a Run file with its message fields (from the metadata, nothing
     decoded; /vehicle/pose and /events by their channels) and the Run's navigation
     stream (the one the estimators ran on)."""
-    with McapReader(path, verify=False) as r:
-        channels = set(r.topics())
     s = summary(path)
-    out = {t: set() for t in channels}
+    out = {t: set() for t in s["topics"]}
     for name, st in s["streams"].items():
         if f"/{name}" in out:
             out[f"/{name}"] = {f for f, _, _ in st["layout"]}

@@ -35,14 +35,20 @@ def fitted_columns(df: pd.DataFrame) -> list[str]:
             and pd.to_numeric(df[c], errors="coerce").notna().any()]
 
 
+def dated(df: pd.DataFrame) -> pd.DataFrame:
+    """The dives with outputs (done or skipped), with ``days``: their date in days since 1970."""
+    ok = df[df["status"].isin(["done", "skipped"])].copy()
+    ok["days"] = (pd.to_datetime(ok["date"], errors="coerce") - pd.Timestamp("1970-01-01")).dt.days
+    return ok
+
+
 def fleet_trends(df: pd.DataFrame, columns=None) -> list[dict]:
     """Trends of ``columns`` (default: ``TRENDS`` and the fitted values) over the
     dives' dates, per vehicle (done or skipped dives)."""
     columns = tuple(TRENDS) + tuple(fitted_columns(df)) if columns is None else columns
-    ok = df[df["status"].isin(["done", "skipped"])].copy()
-    if "date" not in ok or ok["date"].isna().all():
+    if "date" not in df or df["date"].isna().all():
         return []
-    ok["days"] = (pd.to_datetime(ok["date"], errors="coerce") - pd.Timestamp("1970-01-01")).dt.days
+    ok = dated(df)
     out = []
     for veh, g in ok.groupby(ok["vehicle"].fillna("(no vehicle)")):
         for c in columns:
@@ -53,20 +59,29 @@ def fleet_trends(df: pd.DataFrame, columns=None) -> list[dict]:
     return out
 
 
-def line_band(days: np.ndarray, y: np.ndarray, at: np.ndarray, level: float = 0.95):
-    """The least-squares line of y over days at ``at`` and the ``level`` confidence
-    band of the line (mean response: s sqrt(1/n + (x - x_bar)^2 / Sxx), t with n - 2
-    degrees of freedom)."""
+def line_fit(days: np.ndarray, y: np.ndarray, level: float = 0.95):
+    """The least-squares line of y over days (scipy's linregress, as ``trend``) as a
+    function of the day: (line, lower, upper), the ``level`` confidence band of the
+    mean response, t(n - 2) s sqrt(1/n + (x - x_bar)^2 / Sxx)."""
     from scipy import stats
 
     ok = np.isfinite(days) & np.isfinite(y)
-    x, y = days[ok], y[ok]
+    x, yy = days[ok], y[ok]
     n = len(x)
-    b, a = np.polyfit(x, y, 1)
-    s = np.sqrt(np.sum((y - (a + b * x)) ** 2) / (n - 2))
-    half = stats.t.ppf(0.5 + level / 2, n - 2) * s * np.sqrt(1 / n + (at - x.mean()) ** 2 / np.sum((x - x.mean()) ** 2))
-    line = a + b * at
-    return line, line - half, line + half
+    r = stats.linregress(x, yy)
+    s = np.sqrt(np.sum((yy - (r.intercept + r.slope * x)) ** 2) / (n - 2))
+    tq, xbar, sxx = stats.t.ppf(0.5 + level / 2, n - 2), x.mean(), np.sum((x - x.mean()) ** 2)
+
+    def at(d):
+        line = r.intercept + r.slope * np.asarray(d, float)
+        half = tq * s * np.sqrt(1 / n + (d - xbar) ** 2 / sxx)
+        return line, line - half, line + half
+    return at
+
+
+def line_band(days: np.ndarray, y: np.ndarray, at: np.ndarray, level: float = 0.95):
+    """``line_fit`` evaluated at ``at``."""
+    return line_fit(days, y, level)(at)
 
 
 def _trend_figure(ok: pd.DataFrame, c: str, found: dict):
@@ -88,12 +103,13 @@ def _trend_figure(ok: pd.DataFrame, c: str, found: dict):
         resid = y
         if t is not None:
             at = np.linspace(np.nanmin(d), np.nanmax(d), 50)
-            line, lo, hi = line_band(d, y, at)
+            fit = line_fit(d, y)
+            line, lo, hi = fit(at)
             dates = pd.Timestamp("1970-01-01") + pd.to_timedelta(at, unit="D")
             ax.plot(dates, line, "-", color=pts.get_facecolor()[0], lw=1,
                     label=f"{veh}: {t['slope_per_30_days']:+.3g} / 30 days, p {t['p_value']:.2g}")
             ax.fill_between(dates, lo, hi, color=pts.get_facecolor()[0], alpha=0.15)
-            resid = y - line_band(d, y, d)[0]
+            resid = y - fit(d)[0]
         z = robust_z(resid)
         for w, v, dive, zz in zip(when, y, g["id"], z):
             if len(g) >= MIN_FOR_OUTLIERS and abs(zz) > OUTLIER_Z:
@@ -142,8 +158,7 @@ def fleet_html(df: pd.DataFrame, trends: list[dict], trace=()) -> str:
                 "the vehicle file's) or station-keeping footprint rising over months, a failing thruster as "
                 "thrust gain (fit.thrust_gain) dropping and saturation rising.</p>")
     if trends:
-        ok = df[df["status"].isin(["done", "skipped"])].copy()
-        ok["days"] = (pd.to_datetime(ok["date"], errors="coerce") - pd.Timestamp("1970-01-01")).dt.days
+        ok = dated(df)
         for c in dict.fromkeys(t["quantity"] for t in trends):
             found = {t["vehicle"]: t for t in trends if t["quantity"] == c}
             body.append(fig_svg(_trend_figure(ok, c, found), f"{c} over date: dives, the least-squares line per "

@@ -59,8 +59,7 @@ def fig_tag(fig, caption: str = "", alt: str = "") -> str:
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     data = base64.b64encode(buf.getvalue()).decode()
-    cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
-    return f'<figure><img alt="{esc(alt or caption)}" src="data:image/png;base64,{data}">{cap}</figure>'
+    return _figure(f'<img alt="{esc(alt or caption)}" src="data:image/png;base64,{data}">', caption)
 
 
 def fig_svg(fig, caption: str = "") -> str:
@@ -71,9 +70,12 @@ def fig_svg(fig, caption: str = "") -> str:
     fig.savefig(buf, format="svg")
     plt.close(fig)
     svg = buf.getvalue()
-    svg = svg[svg.index("<svg"):]  # the XML prologue and doctype are not HTML
+    return _figure(svg[svg.index("<svg"):], caption)  # the XML prologue and doctype are not HTML
+
+
+def _figure(inner: str, caption: str) -> str:
     cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
-    return f'<figure class="svg">{svg}{cap}</figure>'
+    return f"<figure>{inner}{cap}</figure>"
 
 
 def table(rows, header=None, level_col: int | None = None, html_col: int | None = None) -> str:
