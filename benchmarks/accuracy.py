@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pandas as pd
 
-from dpreplay.run import DVL_REPORT
+from dpreplay.estimators.ping import DVL_REPORT
 
 #: the sensors of the simulated logs: not the filter's defaults
 LOG_SENSORS = dict(bt_mm_s=5.0, wt_mm_s=60.0, dropout_per_s=0.03, dropout_mean_s=1.5, heading_deg=0.05)

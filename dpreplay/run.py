@@ -16,6 +16,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pandas as pd
 
+from dpreplay.estimators.checks import FROZEN_SIGNALS, CheckParams, frozen, unit_alive
+from dpreplay.estimators.ping import DVL_REPORT, DVL_SIGNALS, ping_interval
+
 
 @dataclass(frozen=True)
 class Source:
@@ -139,41 +142,12 @@ def frozen_shares(df: pd.DataFrame) -> dict:
     """Per signal the checks freeze-test (``checks.FROZEN_SIGNALS``): the share of
     samples the estimators' checks call frozen (hung at one value while the
     sensor unit shows no life)."""
-    from dpreplay.estimators.checks import FROZEN_SIGNALS, CheckParams, frozen, unit_alive
-
     if len(df) < 2:
         return {}
     t = np.maximum.accumulate(df["t"].to_numpy(float))
     fs = CheckParams().frozen_s
     return {c: float(frozen(t, df[c].to_numpy(float), fs, unit_alive(df, c)).mean())
             for c in FROZEN_SIGNALS if c in df.columns and df[c].dtype != bool}
-
-
-DVL_SIGNALS = ("u_bt", "v_bt", "u_wt", "v_wt", "altitude")  # what one DVL ensemble gives (its ping)
-DVL_REPORT = DVL_SIGNALS + ("bottom_lock",)  # a sample the DVL reported in, with or without a valid value
-
-
-PING_READINGS = 20  # the ping interval is judged on the first readings: the same for a log and any longer one
-
-
-def dvl_readings(values: np.ndarray) -> np.ndarray:
-    """Samples that carry a DVL reading: any of ``values``' columns (``DVL_REPORT``:
-    a value, or the lock flag of an ensemble without bottom) finite."""
-    v = np.asarray(values, float)
-    return np.isfinite(v.reshape(len(v), -1)).any(axis=1)
-
-
-def ping_interval(t: np.ndarray, values: np.ndarray) -> float:
-    """The DVL's ping interval (s): the median time between the first
-    ``PING_READINGS`` + 1 samples that carry a DVL reading (``dvl_readings``), so a
-    live stream knows it as soon as they have come and replay of the whole log
-    finds the same; NaN with fewer than two. A string that repeats the last
-    ensemble between pings counts each repeat: the interval is then never longer
-    than the DVL's, nor the limits built on it."""
-    tp = np.asarray(t, float)[dvl_readings(values)][:PING_READINGS + 1]
-    d = np.diff(tp)
-    d = d[d > 0]
-    return float(np.median(d)) if len(d) else float("nan")
 
 
 def lock_stats(t: np.ndarray, lock: np.ndarray) -> dict:

@@ -184,6 +184,3 @@ def signal(name: str) -> Signal:
         return Signal(name, "1", "-", "checks", f"signal-check code of {base[6:]} (Invalid: 0 valid, 9 wild, 10 frozen, 11 unstable)", "int64")
     return CATALOGUE.get(base) or Signal(name, "", "-", "other", "uncatalogued signal")
 
-
-def group_of(name: str) -> str:
-    return signal(name).group

@@ -26,8 +26,9 @@ import pandas as pd
 
 from dpreplay.errors import UsageError
 from dpreplay.run import Run, empty_run
+from dpreplay.verdict import level, worst
 
-#: the criteria the comparison shows (names of ``report.metrics.METRICS``)
+#: the criteria the comparison shows (names of ``metrics.METRICS``)
 CRITERIA = ("sk_r50_m", "sk_r95_m", "sk_max_m", "heading_error_rms_deg", "heading_error_max_deg", "depth_error_rms_m",
             "saturation_share", "thrust_used_share")
 #: the consistency check: the dive's own settings flown on the recovered forcing give the dive's
@@ -280,7 +281,7 @@ def counterfactual_run(dive: Run, f: Forcing, out, s: Settings, meta: dict) -> R
 
 def criteria(run: Run) -> dict:
     """The comparison's criteria of one (replayed) Run, None where the Run does not give them."""
-    from dpreplay.report.metrics import run_metrics
+    from dpreplay.metrics import run_metrics
 
     m = run_metrics(run)
     return {k: m.get(k) for k in CRITERIA}
@@ -297,10 +298,8 @@ def spread(values: list) -> dict:
 def consistency(flown: dict, own: dict) -> dict:
     """Whether the plant and the forcing explain the dive: the dive's own settings,
     flown again, give its figures within ``CONSISTENCY_BANDS``."""
-    from dpreplay.report.metrics import worst
-
     def band(e, bands):
-        return "pass" if e <= bands[0] else "warn" if e <= bands[1] else "fail"
+        return level(e, bands[0], bands[1])
 
     out = {}
     for k in CONSISTENCY:

@@ -199,7 +199,7 @@ def test_after_a_600_s_hole_sigma_is_the_dives_own_speed_integrated():
 
 def test_lock_limits_are_never_shorter_than_a_few_pings():
     from dpreplay.estimators.params import LockParams, relative_lock
-    from dpreplay.run import ping_interval
+    from dpreplay.estimators.ping import ping_interval
 
     t = np.arange(0, 200, 0.1)
     v = np.where(np.isclose(np.mod(t + 1e-6, 5.0), 0, atol=0.02), 0.1, np.nan)

@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 
 from dpreplay.config import replay_settings
-from dpreplay.control.allocation import allocate, pseudo_inverse
+from dpreplay.control.allocation import pseudo_inverse
 from dpreplay.control.controller import N_DIAG, REF_X, controller_step, initial_memory
 from dpreplay.control.params import ControlConfig, pack_control
-from dpreplay.control.reference import low_pass, velocity_reference
+from dpreplay.control.reference import low_pass
 from dpreplay.model.dynamics import pack
 from dpreplay.model.thrusters import configuration_matrix
+from oracles import allocate, velocity_reference
 
 
 @pytest.fixture(scope="module")

@@ -691,16 +691,6 @@ def test_as_flown_at_10_hz_adds_h_squared_q_per_step_as_table_5(merlin):
     assert out.Pd[10, 6] - out.Pd[0, 6] == pytest.approx(10 * 0.1 ** 2 * 100.0, rel=1e-9)
 
 
-def test_heading_rate_across_the_wrap_and_repeated_timestamps():
-    from dpreplay.estimators.stack import heading_rate
-
-    t = np.array([0.0, 0.1, 0.2, 0.2, 0.3, 0.4])
-    psi = np.mod(6.2 + 0.5 * t, 2 * np.pi)  # crosses 2 pi -> 0
-    r = heading_rate(t, psi)
-    assert r[0] == 0.0 and r[3] == 0.0  # the first sample and the repeated timestamp
-    assert np.allclose(np.delete(r, [0, 3]), 0.5)
-
-
 def test_state_names_come_from_the_declaration():
     assert HORIZONTAL.columns()[:2] == ("N_hat", "u_s_hat")
     assert [g.name for g in HORIZONTAL.groups] == ["bottom_track", "water_track"]
@@ -748,7 +738,7 @@ import sys
 import numpy as np
 import pandas as pd
 from dpreplay.config import control_settings, replay_settings
-from dpreplay.control.reference import velocity_reference
+from dpreplay.control.reference import velocity_reference_step
 from dpreplay.control.stack import run_control
 from dpreplay.estimators.checks import medians_at, running_median
 from dpreplay.estimators.params import horizontal_model, vertical_model
@@ -772,7 +762,11 @@ ctl, _ = run_control(inputs, estimates, np.full(n, 2), control_settings(), model
 out.update({f"control.{c}": ctl[c].to_numpy(float) for c in ctl.columns})
 res = run_scenario(SCENARIOS["tour"], model, seed=1, duration_s=8.0)
 out.update({f"plant.{c}": res.truth[c].to_numpy(float) for c in ("N", "E", "D", "psi", "u", "v", "w", "r")})
-out["ref"] = np.concatenate(velocity_reference(np.full(n, 0.5), 0.1, 1.0, 0.9, 0.1))
+nu, a, ref = 0.0, 0.0, []
+for k in range(n):
+    nu, a = velocity_reference_step(nu, a, 0.5, 0.1, 1.0, 0.9, 0.1)
+    ref.append((nu, a))
+out["ref"] = np.array(ref).ravel()
 XH = estimates[["N_hat", "u_s_hat", "E_hat", "v_s_hat", "N_c_hat", "E_c_hat", "b_X_hat", "b_Y_hat"]].to_numpy()
 XV = estimates[["D_hat", "D_dot_hat", "A_hat", "b_Z_hat"]].to_numpy()
 pqr = rng.normal(0, 0.01, (n, 3))

@@ -12,7 +12,8 @@ from click.testing import CliRunner
 
 from dpreplay.cli import main
 from conftest import REAL_DVL
-from dpreplay.report import metrics as M
+from dpreplay import metrics as M
+from dpreplay.verdict import level
 from dpreplay.report.plan import default_plan, plan_html, plan_markdown
 from dpreplay.report.results import evaluate_run, results_html, summary
 from dpreplay.run import empty_run
@@ -46,7 +47,7 @@ def test_footprint_and_friends_by_hand():
     (float("nan"), 0.2, None, "<=", "n/a"), (0.3, 0.2, None, "<=", "fail"),
 ])
 def test_levels(value, limit, warn, cmp, expected):
-    assert M.level(value, limit, warn, cmp) == expected
+    assert level(value, limit, warn, cmp) == expected
 
 
 def constructed_run(name="constructed"):

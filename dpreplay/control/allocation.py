@@ -8,21 +8,10 @@ A failed thruster's column is removed and the others re-allocated."""
 from __future__ import annotations
 
 from collections import namedtuple
-from dataclasses import dataclass
-
 import numpy as np
 
 #: what ``controller.allocate_step`` takes: T^+, T, each thruster's limit and the thruster map
 AllocSetup = namedtuple("AllocSetup", ["Tp", "T", "tau_max", "map_kind", "map_a", "map_b", "tab_F", "tab_f", "tab_n"])
-
-
-@dataclass(frozen=True)
-class Allocation:
-    tau_u: np.ndarray  # (n, r) thruster forces, N
-    achieved: np.ndarray  # (n, 6) T tau_u
-    residual: np.ndarray  # (n, 6) commanded minus achievable generalized force
-    saturated: np.ndarray  # (n, r) bool: the thruster sits at its limit
-    scale: np.ndarray  # (n,) the factor of 3.36 (1 when feasible)
 
 
 #: a thruster at this share of its limit or above is saturated: one threshold for the allocation, replay,
@@ -87,16 +76,3 @@ def alloc_setup(model, ctrl) -> AllocSetup:
     T = configuration_matrix(tp)
     Tp = pseudo_inverse(T, *mask_and_weights(ctrl.available, ctrl.weights, T.shape[1]))
     return AllocSetup(Tp, T, limits(tp), *map_args(tp))
-
-
-def allocate(tau: np.ndarray, T: np.ndarray, tau_max, available=None, weights=None) -> Allocation:
-    """Allocate generalized forces tau (n, 6) or (6,) to the thrusters; ``tau_max``
-    one limit or one per thruster."""
-    tau = np.atleast_2d(np.asarray(tau, float))
-    Tp = pseudo_inverse(T, available, weights)
-    u = tau @ Tp.T  # eq. 3.34
-    ratio = np.max(np.abs(u) / np.broadcast_to(np.asarray(tau_max, float), (T.shape[1],)), axis=1)
-    scale = np.where(ratio > 1.0, 1.0 / np.where(ratio > 0, ratio, 1.0), 1.0)  # eq. 3.36
-    u = u * scale[:, None]
-    achieved = u @ T.T
-    return Allocation(u, achieved, tau - achieved, saturated(u, tau_max), scale)

@@ -25,19 +25,6 @@ def velocity_reference_step(nu_d, a_d, r, h, omega, zeta, acc_max):
 
 
 @njit(cache=True)
-def velocity_reference(r, h, omega, zeta, acc_max, nu0=0.0, a0=0.0):
-    """5.8 over a command series (one sample per step h): (nu_d, nu_d_dot) per sample,
-    each before the step is taken; the kernel the controller runs (``controller_step``)."""
-    n = r.shape[0]
-    nu, a = nu0, a0
-    NU, A = np.empty(n), np.empty(n)
-    for k in range(n):
-        NU[k], A[k] = nu, a
-        nu, a = velocity_reference_step(nu, a, r[k], h, omega, zeta, acc_max)
-    return NU, A
-
-
-@njit(cache=True)
 def low_pass(r, h, T, x0=0.0):
     """First-order low-pass x_dot = (r - x) / T (roll and pitch knobs), exact discretisation."""
     n = r.shape[0]

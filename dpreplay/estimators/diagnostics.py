@@ -17,6 +17,8 @@ import numpy as np
 from dpreplay.estimators.declare import chi2_isf
 from dpreplay.estimators.ekf import ACCEPTED, READMITTED, REJECTED, RESET, SKIPPED
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED, UNSUITABLE
+from dpreplay import verdict
+from dpreplay.verdict import worst
 
 #: name -> (pass if <=, warn if <=, what it is); a figure above the second is a fail
 LIMITS = {
@@ -39,10 +41,9 @@ def _num(v):
 
 
 def level(name: str, value) -> str:
-    if value is None or not np.isfinite(value):
-        return "n/a"
+    """The level of diagnostic figure ``name`` (its ``LIMITS``)."""
     p, w, _ = LIMITS[name]
-    return "pass" if value <= p else ("warn" if value <= w else "fail")
+    return verdict.level(value, p, w)
 
 
 def band(name: str) -> dict:
@@ -178,14 +179,6 @@ def measurement_summary(t, innov_cols: dict, nis: np.ndarray, dof: int, flags: n
     return out
 
 
-_ORDER = {"n/a": 0, "pass": 1, "warn": 2, "fail": 3}
-
-
-def worst(levels) -> str:
-    levels = [x for x in levels if x != "n/a"]
-    return max(levels, key=_ORDER.get) if levels else "n/a"
-
-
 SENSORS = ("bottom_track", "water_track", "depth", "altitude")
 
 
@@ -208,7 +201,3 @@ def overall(diag: dict) -> str:
     """The worst level of the figures of every sensor that was measured."""
     return worst(lv for _, lv in figure_levels(diag))
 
-
-def limits_table() -> dict:
-    """Every limit with its meaning (reports print it)."""
-    return {k: band(k) for k in LIMITS}

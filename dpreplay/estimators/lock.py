@@ -1,4 +1,4 @@
-"""DVL bottom-lock and suitability logic of thesis 5.3.4 / Figure 5.3, on time
+"""DVL bottom-lock and suitability logic of thesis 5.4.1 / Figure 5.3, on time
 stamps: every limit is in seconds whatever the sample rate.
 
 States (``dvl_state``, the table ``DVL_STATES``):

@@ -23,13 +23,12 @@ from dpreplay.estimators.params import (EstimatorConfig, LockParams, horizontal_
                                         vertical_model)
 from dpreplay.model.kinematics import body_to_level_log
 from dpreplay.model.params import VehicleModel
-from dpreplay.run import DVL_REPORT, PING_READINGS, dvl_readings, ping_interval
+from dpreplay.estimators.ping import DVL_REPORT, PING_READINGS, dvl_readings, ping_interval
 from dpreplay.signals import Invalid
 
 H_STATES = HORIZONTAL.columns()
 V_STATES = VERTICAL.columns()
 H_MEAS = HORIZONTAL.meas_names
-V_MEAS = VERTICAL.meas_names
 CHECKED = ("psi", "phi", "theta", "depth", "u_bt", "v_bt", "u_wt", "v_wt", "altitude", "acc_x", "acc_y", "acc_z")
 INPUTS = ("psi", "u_bt", "v_bt", "u_wt", "v_wt", "depth", "altitude", "bottom_lock", "tau_X", "tau_Y", "tau_Z")
 
@@ -60,23 +59,9 @@ class FilterInputs:
     t_unsuitable: np.ndarray  # instants the DVL logic became unsuitable between samples
     codes: pd.DataFrame
     findings: pd.DataFrame
-    ping_s: float = float("nan")  # the DVL's ping interval found in the data (``run.ping_interval``)
+    ping_s: float = float("nan")  # the DVL's ping interval found in the data (``ping.ping_interval``)
     lock: LockParams | None = None  # the lock limits that ran (``params.relative_lock``)
     ping_final: bool = True  # the ping interval cannot change as the log grows (its readings have all come)
-
-
-def heading_rate(t: np.ndarray, psi: np.ndarray) -> np.ndarray:
-    """psi_dot over each interval, as the filters use it (eq. 3.9): the wrapped
-    heading change from the previous sample divided by the time step, 0 at the
-    first sample and across repeated timestamps; a NaN heading is held."""
-    t = np.asarray(t, float)
-    psi = pd.Series(np.asarray(psi, float)).ffill().fillna(0.0).to_numpy()
-    rate = np.zeros(len(t))
-    if len(t) > 1:
-        dt = np.diff(t)
-        d = np.angle(np.exp(1j * np.diff(psi)))
-        rate[1:] = np.where(dt > 0, d / np.where(dt > 0, dt, 1.0), 0.0)
-    return rate
 
 
 def held(x: np.ndarray) -> np.ndarray:
@@ -336,7 +321,7 @@ class StackStepper:
     checks every sample again as ``run_stack`` does: the first change is kept in
     ``diverged`` (time, input), never hidden. ``has_tau``: fixed for the run, as a
     live stream cannot know it later. No row is stepped before the DVL's ping
-    interval is known (its first ``run.PING_READINGS`` readings, ``PING_WAIT_S`` at
+    interval is known (its first ``ping.PING_READINGS`` readings, ``PING_WAIT_S`` at
     most), since the lock limits follow it."""
 
     def __init__(self, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
@@ -366,7 +351,7 @@ class StackStepper:
         self._final = int(np.searchsorted(tt, tt[-1] - settle_s(self.cfg.checks))) if len(t) else 0
         k1 = int(np.searchsorted(tt, upto_t, side="right")) if len(t) else 0
         if not (whole or fi.ping_final) and len(t) and tt[-1] - tt[0] < PING_WAIT_S:
-            k1 = self.k  # the lock limits wait for the DVL's ping interval (``run.PING_READINGS``)
+            k1 = self.k  # the lock limits wait for the DVL's ping interval (``ping.PING_READINGS``)
         k1 = max(k1, self.k)
         self._check(fi)
         if k1 == self.k:
@@ -433,9 +418,6 @@ class StackStepper:
                          args.u[sl], out, k0 - lo, k1 - lo, False)
         return out._replace(**{f: getattr(out, f)[k0 - lo:] for f in ("x", "Pd", "innov", "S", "nis", "flag", "ll",
                                                                           "event")})
-
-
-GATE_CODES = dict(enumerate(FLAG_NAMES))
 
 
 def innovation_flags(inn: pd.DataFrame) -> pd.DataFrame:

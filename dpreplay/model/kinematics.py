@@ -107,12 +107,6 @@ def heading_error(psi: float, psi_d: float, as_flown: bool = False) -> float:
     return wrap_pi(e)
 
 
-def body_seabed_velocity(psi, N_dot, E_dot):
-    """[u_s, v_s] = R_z(psi)^T [N_dot, E_dot] (eq. 3.9), vectorised."""
-    c, s = np.cos(psi), np.sin(psi)
-    return c * N_dot + s * E_dot, -s * N_dot + c * E_dot
-
-
 def quaternion_xyzw(phi, theta, psi) -> np.ndarray:
     """Unit quaternion (x, y, z, w) of R_b^n = R_z(psi) R_y(theta) R_x(phi)."""
     cf, sf = np.cos(phi / 2), np.sin(phi / 2)

@@ -88,10 +88,6 @@ class VehicleModel:
     def __hash__(self):  # arrays are not hashable; models are compared by value only in tests
         return id(self)
 
-    @property
-    def M_inv(self) -> np.ndarray:
-        return np.linalg.inv(self.M)
-
 
 def _skew(a) -> np.ndarray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from dpreplay.errors import ConfigError
 from dpreplay.report.html import esc, md_code, md_text, page, trace_table
-from dpreplay.report.metrics import METRICS
+from dpreplay.metrics import METRICS
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ _CRIT_KEYS = {"metric", "limit", "warn", "comparator", "window_s", "description"
 
 
 def plan_from_dict(d: dict, where: str) -> Plan:
-    from dpreplay.report.metrics import LEVELS
+    from dpreplay.verdict import LEVELS
 
     for k in d:
         if k not in ("plan", "test"):

@@ -9,7 +9,8 @@ import numpy as np
 from dpreplay.report import figures as F
 from dpreplay.provenance import generated, of_run
 from dpreplay.report.html import esc, fig_tag, page, table, trace_table
-from dpreplay.report.metrics import METRICS, level, run_metrics, worst
+from dpreplay.metrics import METRICS, run_metrics
+from dpreplay.verdict import level, worst
 
 GENERIC = ("sk_r50_m", "sk_r95_m", "sk_max_m", "heading_error_rms_deg", "depth_error_rms_m", "drift_rate_m_per_min",
            "mode_share_dp", "mode_share_auto_attitude_depth", "dvl_availability", "dvl_longest_outage_s",

@@ -8,7 +8,7 @@ import numpy as np
 
 from dpreplay.control.params import DP
 from dpreplay.report.html import esc, fig_tag, page, table, trace_table
-from dpreplay.report.metrics import METRICS
+from dpreplay.metrics import METRICS
 
 _UNITS_SHOWN = {"m": ("m", 1.0), "deg": ("deg", 1.0), "-": ("%", 100.0)}
 

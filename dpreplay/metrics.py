@@ -7,8 +7,6 @@ import numpy as np
 
 from dpreplay.control.params import DP, HOLDS_ATTITUDE, HOLDS_DEPTH, HOLDS_HEADING, MODES
 
-LEVELS = ("pass", "warn", "fail")
-
 #: every metric ``run_metrics`` gives: unit and definition (reports print them; plans are checked against it)
 METRICS = {
     "duration_s": ("s", "time span of the estimates"),
@@ -90,28 +88,6 @@ def overshoot(dN: np.ndarray, dE: np.ndarray) -> float:
     u = np.array([dN[k], dE[k]]) / r[k]
     after = -(dN[k:] * u[0] + dE[k:] * u[1])
     return float(max(np.nanmax(after), 0.0))
-
-
-def level(value, limit, warn=None, comparator: str = "<=") -> str:
-    """pass / warn / fail of a value against its limit (levels compare by rank)."""
-    if value is None or (isinstance(value, float) and not np.isfinite(value)):
-        return "n/a"
-    if isinstance(limit, str):
-        rank = {x: i for i, x in enumerate(LEVELS)}
-        if value not in rank:
-            return "n/a"
-        if rank[value] <= rank[limit]:
-            return "pass"
-        return "warn" if warn is not None and rank[value] <= rank[warn] else "fail"
-    ok = (lambda v, lim: v <= lim) if comparator == "<=" else (lambda v, lim: v >= lim)
-    if ok(value, limit):
-        return "pass"
-    return "warn" if warn is not None and ok(value, warn) else "fail"
-
-
-def worst(levels) -> str:
-    ls = [x for x in levels if x in LEVELS]
-    return max(ls, key=LEVELS.index) if ls else "n/a"
 
 
 def _col(df, c):
