@@ -9,6 +9,7 @@ import json
 import os
 import signal
 import sys
+import threading
 
 import click
 import numpy as np
@@ -94,11 +95,8 @@ SEED = click.IntRange(0, 2 ** 32 - 1)
 
 
 def _salvage(f):
-    """--salvage on a command that reads Runs (``_load`` reads the flag)."""
-    def keep(ctx, _param, value):
-        ctx.meta["dpreplay.salvage"] = value
-
-    return click.option("--salvage", is_flag=True, expose_value=False, callback=keep,
+    """--salvage on a command that reads Runs (its ``salvage`` argument, passed to ``_load``)."""
+    return click.option("--salvage", is_flag=True,
                         help="Read a damaged Run: keep what verifies (CRCs, sha256), leave out damaged chunks "
                              "and sources, and list what was left out.")(f)
 
@@ -126,6 +124,11 @@ def _os_error(e: OSError) -> tuple[str, int]:
     return f"{what}{(e.strerror or str(e)).lower()}", 1
 
 
+#: commands that end normally on Ctrl-C / SIGTERM (their output written): they poll ``_STOP``
+GRACEFUL = {"live"}
+_STOP = threading.Event()
+
+
 def _on_signal(signum, frame):
     """Ctrl-C (exit 130) or SIGTERM (143): remove the temporary outputs and exit at
     once. An exception would not do: raised inside a compiled callback (numba's
@@ -136,7 +139,16 @@ def _on_signal(signum, frame):
     os._exit(128 + signum)
 
 
+def _on_signal_graceful(_signum, _frame):
+    """Ctrl-C / SIGTERM in a ``GRACEFUL`` command: it stops and writes what it has."""
+    _STOP.set()
+
+
 COMPILING = {"ingest", "replay", "tune", "simulate", "report", "capability", "whatif", "live", "batch"}  # commands that run compiled kernels
+
+
+def _command_words(ctx) -> list[str]:
+    return list(getattr(ctx, "_protected_args", None) or getattr(ctx, "protected_args", None) or []) + list(ctx.args)
 
 
 def _compile_notice(ctx) -> None:
@@ -144,7 +156,7 @@ def _compile_notice(ctx) -> None:
     terminal or not: in CI or a script the first command is otherwise silent for minutes."""
     from dpreplay import _cache
 
-    args = list(getattr(ctx, "_protected_args", None) or getattr(ctx, "protected_args", None) or []) + list(ctx.args)
+    args = _command_words(ctx)
     if args and args[0] in COMPILING and args[:2] != ["report", "plan"] and _cache.cold():
         click.echo("dpreplay: compiling the filters and the controller into numba's cache (first run after an install "
                    "or an upgrade: one to four minutes on two cores; later runs start at once)", err=True)
@@ -153,10 +165,13 @@ def _compile_notice(ctx) -> None:
 class _Group(click.Group):
     def invoke(self, ctx):
         _compile_notice(ctx)
-        before = {}
+        words = _command_words(ctx)
+        handler = _on_signal_graceful if words and words[0] in GRACEFUL else _on_signal
+        _STOP.clear()
+        before = {}  # the one place signal handlers are set
         for sig in (signal.SIGINT, signal.SIGTERM):
             if signal.getsignal(sig) in (signal.SIG_DFL, signal.default_int_handler):
-                before[sig] = signal.signal(sig, _on_signal)
+                before[sig] = signal.signal(sig, handler)
         try:
             return super().invoke(ctx)
         except DpreplayError as e:
@@ -370,12 +385,6 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
         source = lv.Source("serial", (device, baud))
     else:
         source = lv.Source("follow", (follow,), {"idle_end_s": idle_end})
-    stop = {"now": False}
-
-    def on_signal(_sig, _frame):  # Ctrl-C ends a live run normally: the Run is written
-        stop["now"] = True
-
-    old = {sg: signal.signal(sg, on_signal) for sg in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stderr.isatty()
     last = {"t": 0.0}
 
@@ -412,7 +421,7 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
             def alarm(ev):
                 sys.stderr.write(("\n" if tty else "") + f"dpreplay live: ALARM {ev[1]} {ev[2]}\n")
 
-            done = lv.run_live(source, cap, rcfg, duration, show, stop=lambda: stop["now"], publisher=pub,
+            done = lv.run_live(source, cap, rcfg, duration, show, stop=_STOP.is_set, publisher=pub,
                                alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale, gated_s=alarm_gated,
                                                 wild_n=alarm_wild), on_alarm=alarm,
                                estimates=live_est)
@@ -420,8 +429,6 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
             cap.close()
             raise click.UsageError(f"the source cannot be read ({e}); what arrived is in {capture}")
     finally:
-        for sg, h in old.items():
-            signal.signal(sg, h)
         if pub is not None:
             pub.close()
     if tty:
@@ -541,20 +548,19 @@ def _print_pd0(src: dict) -> None:
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
 @json_option("Print one JSON object (lines_total, lines_accepted, lines_rejected, rejected_by_reason, streams, ...).")
 @_salvage
-def info(run, as_json):
+def info(run, as_json, salvage):
     """Sources, time span, rates, signals, bottom lock and parser statistics of a Run."""
     from dpreplay.ingest import summarize
     from dpreplay.io.mcapio import load_run, summary
 
-    ctx = click.get_current_context(silent=True)
     stats = None
-    if not (ctx and ctx.meta.get("dpreplay.salvage")):
+    if not salvage:
         try:  # a Run file records each stream's figures: nothing needs decoding
             st = summary(run)["streams"]
             stats = {n: v["stats"] for n, v in st.items()} if all(v.get("stats") for v in st.values()) else None
         except Exception:  # noqa: BLE001 - _load reports what is wrong with the file
             stats = None
-    r = _load(run, load_run, raw=False, **({"streams": []} if stats is not None else {}))
+    r = _load(run, load_run, salvage=salvage, raw=False, **({"streams": []} if stats is not None else {}))
     s = summarize(r, stats)
     if _json(as_json, s):
         return
@@ -587,7 +593,7 @@ def info(run, as_json):
 @click.argument("run", type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", type=RUN_OUT, required=True, help="The version-2 Run to write (not RUN itself).")
 @_salvage
-def upgrade(run, output):
+def upgrade(run, output, salvage):
     """Rewrite a Run file of an older format version (1: dpreplay 0.1) as the
     current one (docs/run-format.md). Every value, flag, event and source byte is
     carried over; the input is left as it was.
@@ -598,8 +604,8 @@ def upgrade(run, output):
     from dpreplay.io.mcapio import FORMAT_VERSION, format_version, load_run, save_run
 
     _not_an_input(output, run)
-    v = _load(run, lambda p, **_: format_version(p))
-    r = _load(run, load_run)
+    v = _load(run, lambda p, **_: format_version(p), salvage=salvage)
+    r = _load(run, load_run, salvage=salvage)
     save_run(r, output)
     click.echo(f"wrote {output}: format version {v} -> {FORMAT_VERSION}, {len(r.streams)} streams, {len(r.sources)} sources")
 
@@ -668,11 +674,9 @@ def _recorded_streams(path: str) -> dict:
     return {"streams": [n for n in s["streams"] if n not in DERIVED]}
 
 
-def _load(path, load_run, **kw):
+def _load(path, load_run, salvage=False, **kw):
     from dpreplay.io.mcapfile import DamagedFile, NotMcap
 
-    ctx = click.get_current_context(silent=True)
-    salvage = bool(ctx and ctx.meta.get("dpreplay.salvage"))
     try:
         run = load_run(path, salvage=salvage, **kw)
     except NotMcap:
@@ -704,7 +708,7 @@ def _load(path, load_run, **kw):
               "its schema metadata).")
 @click.option("--rerun", "rrd", type=Output(".rrd", what="a Rerun recording"), help="Write a Rerun recording (.rrd): 3D pose, track, setpoint, seabed, all series.")
 @_salvage
-def export(run, output, columns, align, on, flags, units, rrd):
+def export(run, output, columns, align, on, flags, units, rrd, salvage):
     """Write a Run as one table, one row per sample instant: t [s from the Run's
     start], time (UTC), the signals in SI units (angles in rad) with their dtypes
     kept; or a Rerun recording to scrub through:
@@ -724,7 +728,7 @@ def export(run, output, columns, align, on, flags, units, rrd):
         raise click.UsageError("give -o OUT.csv|OUT.parquet and/or --rerun OUT.rrd")
     cols = [c.strip() for c in columns.split(",") if c.strip()] if columns else None
     only, names = ({}, None) if rrd else _only(run, cols, on)
-    r = _load(run, load_run, raw=False, **only)
+    r = _load(run, load_run, salvage=salvage, raw=False, **only)
     if rrd:
         from dpreplay.export.rerun import write_rrd
 
@@ -934,7 +938,7 @@ def _thruster_loss(text: str | None) -> dict:
 @click.option("--no-control", is_flag=True, help="Same as --control off.")
 @json_option("Print the diagnostics as JSON.")
 @_salvage
-def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no_control, as_json):
+def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no_control, as_json, salvage):
     """Run the thesis' DP system offline on a Run: estimators, then controller.
 
     Signal checks (wild points, frozen and stuttering signals), the DVL lock
@@ -966,7 +970,7 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
     control_mode = "off" if no_control else control_mode
     bar = Progress("replay (stages)", 3, quiet=as_json == "-")
     bar.update(0, "reading the Run")
-    r = _load(run, load_run, **_recorded_streams(run))
+    r = _load(run, load_run, salvage=salvage, **_recorded_streams(run))
     bar.update(1, "estimators" + (", smoother" if smooth else "") + (", controller" if control_mode != "off" else ""))
     recorded = recorded_settings(r)
     cfg, model, ctrl = run_settings(recorded, configs, sets, variant)
@@ -1006,7 +1010,7 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
 @click.option("--report", "report_path", type=Output(".html", what="a report"), help="Write the comparison report (self-contained HTML).")
 @json_option("Print the comparison as JSON.")
 @_salvage
-def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path, as_json):
+def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path, as_json, salvage):
     """What other settings would have done on this dive: a counterfactual replay.
 
     RUN is a replayed dive with its PLC trace (commanded force, pilot inputs,
@@ -1043,7 +1047,7 @@ def whatif(run, output, configs, sets, plants, failed, draws, seed, report_path,
     if extra:
         raise click.UsageError(f"--plant takes vehicle fragments ([vehicle]); {', '.join(plants)} also has "
                                f"{', '.join(sorted(extra))}: give those with --config")
-    r = _load(run, load_run)
+    r = _load(run, load_run, salvage=salvage)
     with Progress("flying the dive again (simulations)", 2 * draws, quiet=as_json == "-") as bar:
         w = do_whatif(r, layers, where, vehicle, tuple(failed), draws, seed, lambda case: bar.update(1, case))
     save_run(w.run, output)
@@ -1192,7 +1196,7 @@ def capability(output, failed, directions, configs, sets, as_json):
 @json_option("Print the fit summary as JSON.")
 @_salvage
 def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, max_evaluations, report_path, scheduler,
-         workers, as_json):
+         workers, as_json, salvage):
     """Fit what the data can tell and write it as a config fragment.
 
     \b
@@ -1237,7 +1241,7 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
                 raise click.UsageError(f"{p} is not a dpreplay Run ({e})")
         runs = mcaps
     else:
-        runs = [_load(p, load_run, raw=False, **_recorded_streams(p)) for p in mcaps]
+        runs = [_load(p, load_run, salvage=salvage, raw=False, **_recorded_streams(p)) for p in mcaps]
     tables = [_read_csv(p) for p in inputs if p.lower().endswith(".csv")]
     other = [p for p in inputs if not p.lower().endswith((".mcap", ".csv"))]
     if other:
@@ -1245,7 +1249,7 @@ def tune(inputs, target, output, truths, holdout, configs, sets, variant, seed, 
     if truths and len(truths) != len(runs):
         raise click.UsageError(f"give one --truth per Run ({len(runs)} Runs, {len(truths)} truths)")
     tr = [_read_csv(p) for p in truths] if truths else None
-    hold = [_load(p, load_run, raw=False, **_recorded_streams(p)) for p in holdout]
+    hold = [_load(p, load_run, salvage=salvage, raw=False, **_recorded_streams(p)) for p in holdout]
     done = {}
     bar = Progress(f"fitting {target} (evaluations)", quiet=as_json == "-")
 
@@ -1457,7 +1461,7 @@ def _plan(path):
 @click.option("--truth", "truths", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Truth CSV per Run (simulations): drawn in the North-East plot.")
 @json_option("The summary of every metric")
 @_salvage
-def report_results(runs, output, plan_file, test_id, compare_cfg, truths, as_json):
+def report_results(runs, output, plan_file, test_id, compare_cfg, truths, as_json, salvage):
     """Results of Runs against a test plan: per test the metrics with pass /
     warn / fail, the generic station-keeping and estimator metrics, figures
     (North-East with the 0.2 m circle, estimates with +-2 sigma, innovations
@@ -1479,7 +1483,7 @@ def report_results(runs, output, plan_file, test_id, compare_cfg, truths, as_jso
         raise click.UsageError(f"--test {test_id}: not in the plan ({', '.join(t.id for t in plan.tests)})")
     compare = ((os.path.basename(compare_cfg), *replay_settings([compare_cfg]), control_settings([compare_cfg]),
                 applied([compare_cfg])) if compare_cfg else None)
-    job = ResultsJob([lambda p=p: _load(p, load_run, raw=False) for p in runs], [os.path.basename(p) for p in runs],
+    job = ResultsJob([lambda p=p: _load(p, load_run, salvage=salvage, raw=False) for p in runs], [os.path.basename(p) for p in runs],
                      plan, test_id, (*replay_settings(), control_settings()), compare,
                      [pd.read_csv(t) for t in truths] if truths else None, applied())
     with Progress("report (stages)", len(job.stages), quiet=as_json == "-") as bar:
