@@ -200,17 +200,24 @@ def _clear_row(row):
 # ------------------------------------------------------------------ models
 
 @njit(**KERNEL)
+def damping_horizontal(x, c, s, m):
+    """The surge and sway damping forces of 6.3 at heading (cos, sin) = (c, s): on the
+    velocity relative to the current (3.12) in the corrected variant, as printed in
+    6.3 (the damping of the velocity over ground minus that of the current) as flown."""
+    uc, vc = to_level(c, s, x[4], x[5])
+    if m.relative > 0.0:  # corrected: damping on relative velocity (3.12)
+        return (damping_axis(x[1] - uc, m.X_u, m.X_uu, m.X_uu_neg),
+                damping_axis(x[3] - vc, m.Y_v, m.Y_vv, m.Y_vv_neg))
+    return (damping_axis(x[1], m.X_u, m.X_uu, m.X_uu_neg) - damping_axis(uc, m.X_u, m.X_uu, m.X_uu_neg),  # 6.3
+            damping_axis(x[3], m.Y_v, m.Y_vv, m.Y_vv_neg) - damping_axis(vc, m.Y_v, m.Y_vv, m.Y_vv_neg))
+
+
+@njit(**KERNEL)
 def f_horizontal(x, psi, r, tau_x, tau_y, m, out):
     """x_dot = f(x) + B u of 6.1.1 (the variant is in the model m, ``params.HModel``)."""
     c, s = np.cos(psi), np.sin(psi)
-    u, v, Nc, Ec, bX, bY = x[1], x[3], x[4], x[5], x[6], x[7]
-    uc, vc = to_level(c, s, Nc, Ec)
-    if m.relative > 0.0:  # corrected: damping on relative velocity (3.12)
-        dX = damping_axis(u - uc, m.X_u, m.X_uu, m.X_uu_neg)
-        dY = damping_axis(v - vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
-    else:  # as printed in 6.3
-        dX = damping_axis(u, m.X_u, m.X_uu, m.X_uu_neg) - damping_axis(uc, m.X_u, m.X_uu, m.X_uu_neg)
-        dY = damping_axis(v, m.Y_v, m.Y_vv, m.Y_vv_neg) - damping_axis(vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
+    u, v, bX, bY = x[1], x[3], x[6], x[7]
+    dX, dY = damping_horizontal(x, c, s, m)
     out[0], out[2] = to_ned(c, s, u, v)  # 6.1
     out[1] = (-dX + bX) / m.m_u + tau_x / m.m_in + m.coupling * r * v  # 6.3
     out[3] = (-dY + bY) / m.m_v + tau_y / m.m_in - m.coupling * r * u
@@ -620,14 +627,7 @@ def equilibrium_bias(x, psi, tau_x, tau_y, m):
     """The bias that makes 6.3 stationary at the present velocity (u_dot = v_dot = 0
     with r = 0): what a velocity reset leaves behind, so the model carries the
     measured velocity instead of a stale force."""
-    c, s = np.cos(psi), np.sin(psi)
-    uc, vc = to_level(c, s, x[4], x[5])
-    if m.relative > 0.0:
-        dX = damping_axis(x[1] - uc, m.X_u, m.X_uu, m.X_uu_neg)
-        dY = damping_axis(x[3] - vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
-    else:
-        dX = damping_axis(x[1], m.X_u, m.X_uu, m.X_uu_neg) - damping_axis(uc, m.X_u, m.X_uu, m.X_uu_neg)
-        dY = damping_axis(x[3], m.Y_v, m.Y_vv, m.Y_vv_neg) - damping_axis(vc, m.Y_v, m.Y_vv, m.Y_vv_neg)
+    dX, dY = damping_horizontal(x, np.cos(psi), np.sin(psi), m)
     x[6] = dX - m.m_u * tau_x / m.m_in
     x[7] = dY - m.m_v * tau_y / m.m_in
 
