@@ -232,9 +232,33 @@ def test_json_is_the_same_option_on_every_command(tmp_path):
     cap = run("capability", "-o", tmp_path / "cap.png", "--json", tmp_path / "cap.json", "--directions", "8")
     assert cap.exit_code == 0, cap.output
     assert json.loads((tmp_path / "cap.json").read_text()) and "m/s at" in cap.stdout  # the text and the file
-    commands = [c for c in C.main.commands.values() if not isinstance(c, click.Group)] + list(C.report.commands.values())
+    ctx = click.Context(C.main)
+    top = [C.main.get_command(ctx, n) for n in C.main.list_commands(ctx)]
+    commands = [c for c in top if not isinstance(c, click.Group)] + [
+        s for g in top if isinstance(g, click.Group) for s in g.commands.values()]
     for c in commands:
         opts = [o for o in c.params if "--json" in getattr(o, "opts", ())]
         for o in opts:
             assert o.flag_value == "-" and not o.is_flag and o.metavar == "[FILE]", c.name
     assert sum(1 for c in commands if any("--json" in getattr(o, "opts", ()) for o in c.params)) == 10
+
+
+def test_every_command_is_in_the_registry_with_its_own_first_line():
+    """``dpreplay --help`` lists the commands from ``cli.COMMANDS`` without loading
+    their modules: each entry is its command's own short help, and each module of
+    dpreplay/commands/ is a command there."""
+    import click
+
+    import dpreplay.cli as C
+
+    ctx = click.Context(C.main)
+    for name, line in C.COMMANDS.items():
+        cmd = C.main.get_command(ctx, name)
+        assert cmd is not None and cmd.name == name.replace("_", "-")
+        assert line == cmd.get_short_help_str(limit=200), name
+    mods = {f[:-3] for f in os.listdir(os.path.join(os.path.dirname(C.__file__), "commands"))
+            if f.endswith(".py") and not f.startswith("_")}
+    assert mods == set(C.COMMANDS)
+    out = CliRunner().invoke(main, ["--help"])
+    assert out.exit_code == 0 and all(n in out.output for n in C.COMMANDS)
+    assert CliRunner().invoke(main, ["no-such-command"]).exit_code == 2

@@ -88,22 +88,17 @@ def test_clash_rule_and_unknown_names(tmp_path_factory, tmp_path):
     assert not os.path.exists(tmp_path / "x.csv")
 
 
-def test_export_columns_decodes_only_their_streams(tmp_path_factory, tmp_path, monkeypatch):
-    import dpreplay.io.mcapio as m
+def test_export_columns_decodes_only_their_streams(tmp_path_factory, tmp_path):
+    from dpreplay.export.table import load_arguments
 
     run, paths = _sk(tmp_path_factory)
-    seen = []
-    original = m.load_run
-
-    def spy(path, **kw):
-        seen.append(kw)
-        return original(path, **kw)
-
-    monkeypatch.setattr(m, "load_run", spy)
+    only, names = load_arguments(paths["run"], ["tau_X", "sync"], None)
+    assert only == {"streams": ["plc"], "columns": ["sync", "tau_X"]} and names["psi"] == ("togsnav", "psi")
+    assert load_arguments(paths["run"], None, None) == ({}, None)  # no --columns: everything
+    assert load_arguments(paths["run"], ["nope"], None) == ({}, None)  # sample_table names what is missing
     out = tmp_path / "x.csv"
     res = CliRunner().invoke(main, ["export", paths["run"], "-o", str(out), "--columns", "tau_X,sync"])
     assert res.exit_code == 0, res.output
-    assert seen[-1]["streams"] == ["plc"] and seen[-1]["columns"] == ["sync", "tau_X"] and seen[-1]["raw"] is False
     full, _ = sample_table(run, ["tau_X", "sync"])
     pd.testing.assert_frame_equal(pd.read_csv(out)[["tau_X", "sync"]], full[["tau_X", "sync"]].reset_index(drop=True),
                                   check_dtype=False)

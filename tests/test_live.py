@@ -435,7 +435,7 @@ def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, t
     from dpreplay.live import Alarms, Capture, LiveEstimates, follow_source, parse_lines, run_live
     from dpreplay.replay import estimator_inputs, resolution_of
 
-    from dpreplay.cli import CAUSAL_SET
+    from dpreplay.commands._options import CAUSAL_SET
 
     rig = load_rig(str(capture / "sk.rig.toml"))
     parse_lines((capture / "sk.log").read_bytes().splitlines()[:20], rig)

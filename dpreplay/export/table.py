@@ -26,8 +26,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from dpreplay.io.mcapio import summary
 from dpreplay.parsers.base import nanoseconds
-from dpreplay.run import Run
+from dpreplay.run import Run, empty_run
 from dpreplay.signals import Invalid, signal
 
 ALIGN = ("nearest", "hold", "none")
@@ -169,3 +170,26 @@ def write_csv(table: pd.DataFrame, notes: dict, fh, units: bool = False) -> None
     """CSV; with ``units`` the header names carry them, ``psi [rad]``."""
     out = table.rename(columns={c: f"{c} [{notes[c]['unit']}]" for c in table.columns if c in notes}) if units else table
     out.to_csv(fh, index=False)
+
+
+def load_arguments(path: str, cols, on) -> tuple[dict, dict | None]:
+    """load_run arguments that decode only the streams and columns ``cols`` name
+    (from the Run's metadata; everything for a version-1 file or no --columns),
+    and the export names of the whole Run (the clash rule sees every stream)."""
+    if not cols:
+        return {}, None
+    try:
+        s = summary(path)
+    except Exception:  # noqa: BLE001 - the loader reports what is wrong with the file
+        return {}, None
+    if s["format_version"] == "1" or not s["streams"]:
+        return {}, None
+    shell = empty_run(s["meta"])
+    for name, st in s["streams"].items():
+        shell = shell.with_stream(name, pd.DataFrame(columns=[c for _, c, _ in st["layout"] if not c.startswith("why:")]))
+    names = column_names(shell, on)
+    if any(c not in names for c in cols if c != "t") or (on and on not in shell.streams):
+        return {}, None  # sample_table names what is missing
+    picked = [names[c] for c in cols if c != "t"]
+    streams = list(dict.fromkeys([n for n, _ in picked] + ([on] if on else [])))
+    return {"streams": streams, "columns": sorted({c for _, c in picked})}, names

@@ -428,6 +428,17 @@ def summary(path: str) -> dict:
                         for k, v in md.items() if k.startswith("dpreplay.stream.")}}
 
 
+def recorded_stats(path: str) -> dict | None:
+    """Each stream's figures as the Run file records them (``stream_stats``), from
+    its metadata alone; None when a stream lacks them (an older file) or the
+    summary cannot be read (loading the Run then says what is wrong)."""
+    try:
+        st = summary(path)["streams"]
+    except Exception:  # noqa: BLE001 - the loader names what is wrong with the file
+        return None
+    return {n: v["stats"] for n, v in st.items()} if all(v.get("stats") for v in st.values()) else None
+
+
 def topic_fields(path: str) -> tuple[dict, str | None]:
     """Each topic of a Run file with its message fields (from the metadata, nothing
     decoded; /vehicle/pose and /events by their channels) and the Run's navigation
