@@ -30,6 +30,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from dpreplay.errors import DpreplayError
+
 _STAMP = re.compile(rb"^\s*[0-9]+(\.[0-9]*)?\s")  # a logger's leading unix-seconds stamp
 SYNC_EVERY_S = 1.0  # the capture is synced to disk at least this often: a crash loses at most this much
 
@@ -1055,9 +1057,9 @@ class LiveEstimates:
         t0 = time.monotonic()
         try:
             run = self._pass_run(final)
-            if run is None:
-                raise ValueError("no sample yet")
-        except Exception:  # noqa: BLE001 - nothing usable yet (no line accepted): try again later
+        except (DpreplayError, ValueError, OSError):  # nothing usable yet (no line accepted, a trace half
+            run = None  # written): try again later; a programming error is not caught here
+        if run is None:
             self.next_at = t0 + self.every_s
             return None
         inputs = estimator_inputs(run)

@@ -833,3 +833,23 @@ def test_a_source_that_cannot_be_opened_is_one_sentence_exit_2(tmp_path):
     s.close()  # a port nothing listens on
     r = CliRunner().invoke(main, ["live", "--tcp", f"127.0.0.1:{port}", "--record", str(tmp_path / "x.mcap")])
     assert r.exit_code == 2 and "the source cannot be read" in r.output and "Traceback" not in r.output
+
+
+def test_a_pass_retries_on_nothing_usable_yet_and_raises_a_programming_error(tmp_path, monkeypatch):
+    """A pass that finds nothing usable (no line accepted yet, a trace half written)
+    tries again later; any other exception is a defect and is raised, not taken
+    for "no estimates yet"."""
+    from dpreplay.config import RigConfig, replay_settings
+    from dpreplay.errors import InputError
+    from dpreplay.live import LiveEstimates
+
+    est, model = replay_settings()
+    le = LiveEstimates(str(tmp_path / "none.capture.log"), RigConfig(latitude_deg=58.5, format="ikm1"), est, model)
+    for why in (InputError("no line accepted"), ValueError("a half-written trace"), FileNotFoundError("not yet")):
+        monkeypatch.setattr(le, "_pass_run", lambda final, why=why: (_ for _ in ()).throw(why))
+        assert le.update() is None
+    monkeypatch.setattr(le, "_pass_run", lambda final: None)
+    assert le.update() is None
+    monkeypatch.setattr(le, "_pass_run", lambda final: (_ for _ in ()).throw(TypeError("a bug")))
+    with pytest.raises(TypeError, match="a bug"):
+        le.update()
