@@ -8,8 +8,4 @@ Library entry points:
     from dpreplay.replay import replay
 """
 
-from dpreplay._cache import configure as _configure_cache
-
-_configure_cache()  # before any module imports numba
-
 __version__ = "0.1.0"

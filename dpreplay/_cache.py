@@ -23,16 +23,23 @@ def source_hash() -> str:  # once per process: ingest, replay and every fleet di
     return h.hexdigest()[:16]
 
 
-def configure() -> None:
+def cache_dir() -> str:
+    """Where the kernels are cached: the user's NUMBA_CACHE_DIR, else a directory
+    of the user cache named by ``source_hash``."""
     if "NUMBA_CACHE_DIR" in os.environ:
-        return
+        return os.environ["NUMBA_CACHE_DIR"]
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    os.environ["NUMBA_CACHE_DIR"] = os.path.join(base, "dpreplay", "numba", source_hash())
+    return os.path.join(base, "dpreplay", "numba", source_hash())
+
+
+def configure() -> None:
+    """Point numba at ``cache_dir()``; must run before numba is imported (``_jit``)."""
+    os.environ["NUMBA_CACHE_DIR"] = cache_dir()
 
 
 def cold() -> bool:
     """No compiled kernel in the cache yet (first run after an install or upgrade)."""
-    d = os.environ.get("NUMBA_CACHE_DIR")
-    if not d or not os.path.isdir(d):
+    d = cache_dir()
+    if not os.path.isdir(d):
         return True
     return not any(f.endswith(".nbi") for _, _, files in os.walk(d) for f in files)

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from dpreplay.cli import main
 from dpreplay.config import replay_settings
 from dpreplay.control.capability import capability
-from dpreplay.control.controller import I_ETA, I_NU, N_DIAG, controller_step, initial_memory
+from dpreplay.control.controller import N_DIAG, controller_step, initial_memory
 from dpreplay.control.params import AS_FLOWN, ControlConfig, pack_control
 from dpreplay.model.dynamics import pack
 from dpreplay.sim.trials import TRIALS, run_trial
@@ -173,8 +173,8 @@ def test_anti_windup_keeps_integrals_inside_their_limits(err, mode):
     eta = np.array([err[0], err[1], 20 + err[2], 0.01 * err[3], 0.01 * err[4], 0.5 + 0.1 * err[5]])
     for _ in range(600):  # a minute with a large, constant error
         _step(cs, cp, p, eta, np.zeros(6), np.zeros(6), mode)
-    assert (np.abs(cs[I_ETA:I_ETA + 6]) <= np.array(cfg.eta_antiwindup) + 1e-12).all()
-    assert (np.abs(cs[I_NU:I_NU + 6]) <= np.array(cfg.nu_antiwindup) + 1e-12).all()
+    assert (np.abs(cs[0].I_eta) <= np.array(cfg.eta_antiwindup) + 1e-12).all()
+    assert (np.abs(cs[0].I_nu) <= np.array(cfg.nu_antiwindup) + 1e-12).all()
 
 
 def test_capability_closed_form(merlin):

@@ -5,7 +5,7 @@ import pytest
 
 from dpreplay.config import replay_settings
 from dpreplay.control.allocation import pseudo_inverse
-from dpreplay.control.controller import N_DIAG, REF_X, controller_step, initial_memory
+from dpreplay.control.controller import N_DIAG, controller_step, initial_memory
 from dpreplay.control.params import ControlConfig, pack_control
 from dpreplay.control.reference import low_pass
 from dpreplay.model.dynamics import pack
@@ -136,7 +136,7 @@ def test_the_controller_runs_the_reference_model_kernel():
     tau, diag = np.zeros(6), np.zeros(N_DIAG)
     z6 = np.zeros(6)
     for k in range(n):
-        got.append(cs[REF_X])
+        got.append(cs[0].ref_x[0])
         controller_step(cs, cp, p, h if k > 0 else 0.0, z6, z6, z6, z6, True, raw, 0, tau, diag)
     nu, _ = velocity_reference(np.full(n, 0.5), h, 1.0, 1.0, 0.1)
     assert np.array_equal(np.array(got)[1:], nu[:-1])

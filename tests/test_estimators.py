@@ -236,7 +236,7 @@ def test_linear_special_case_equals_a_linear_kalman_filter(merlin):
     t, psi, z, zok, tau = _synthetic(seed=8)
     psi = np.full_like(psi, 0.7)
     m = horizontal_model(merlin, "corrected")._replace(X_u=0.0, X_uu=0.0, X_uu_neg=0.0, Y_v=0.0, Y_vv=0.0,
-                                                        Y_vv_neg=0.0, coupling=0.0)
+                                                        Y_vv_neg=0.0, coupling=False)
     cfg = EstimatorConfig()
     o = _opts(HORIZONTAL, cfg, gate2=np.full(2, np.inf), wt_current_only=False, P0=np.ones(8))
     out, _ = horizontal_filter(t, psi, z, zok, tau, m, o, True)
@@ -266,7 +266,7 @@ def _cv_setup(merlin):
     """The horizontal filter as a constant-velocity model: position N integrates a
     random-walk velocity u (heading 0, no damping, no bias, no current)."""
     m = horizontal_model(merlin, "corrected")._replace(X_u=0.0, X_uu=0.0, X_uu_neg=0.0, Y_v=0.0, Y_vv=0.0,
-                                                        Y_vv_neg=0.0, coupling=0.0)
+                                                        Y_vv_neg=0.0, coupling=False)
     cfg = EstimatorConfig()
     q = np.array([3e-4, 2e-3, 3e-4, 2e-3, 0, 0, 0, 0])
     P0 = np.array([0.5, 0.04, 0.5, 0.04, 0, 0, 0, 0])

@@ -9,30 +9,28 @@ control law 5.29:
 
     tau = M (a^b + J^-1 a^n + a_F) + D(nu + nu_F - nu_c)(nu + nu_F - nu_c) + g(eta)
 
-Integral soft reset and anti-windup as app. D. Controller memory is one float
-vector (``N_CSTATE``) so a Run is replayed with no Python in the loop."""
+Integral soft reset and anti-windup as app. D. Parameters and memory are one
+record each (``params.CONTROL_PARAMS``, ``CONTROL_MEMORY``) so a Run is replayed
+with no Python in the loop."""
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from dpreplay._jit import njit
 from dpreplay.control.reference import velocity_reference_step
-from dpreplay.control.params import AUTO_ATTITUDE_DEPTH, AUTO_DEPTH, AUTO_HEADING, DP, SLICES
-from dpreplay.model.dynamics import _M, damping, restoring
+from dpreplay.control.params import AUTO_ATTITUDE_DEPTH, AUTO_DEPTH, AUTO_HEADING, DP
+from dpreplay.model.dynamics import damping, restoring
 from dpreplay.model.kinematics import heading_error, to_level, to_ned
 from dpreplay.model.thrusters import map_freq
 
-KP_ETA, KI_ETA, KD_ETA = SLICES["Kp_eta"][0], SLICES["Ki_eta"][0], SLICES["Kd_eta"][0]
-KP_NU, KI_NU = SLICES["Kp_nu"][0], SLICES["Ki_nu"][0]
-LIM_ETA, LIM_NU = SLICES["lim_eta"][0], SLICES["lim_nu"][0]
-OMEGA, ZETA, ACC, VTHR, ATHR = (SLICES[k][0] for k in ("omega", "zeta", "acc", "v_thr", "a_thr"))
-KNOB_T, RESET_RATE, RESET_ZERO = SLICES["knob_T"][0], SLICES["reset_rate"][0], SLICES["reset_zero"][0]
-WRAP_AS_FLOWN, USE_CURRENT, AS_FLOWN = SLICES["wrap_as_flown"][0], SLICES["use_current"][0], SLICES["as_flown"][0]
-
-# controller memory layout
-REF_X, REF_V, KNOB, ETA_D, LOCKED, I_ETA, I_NU, MODE_PREV, INIT, FIXED = 0, 4, 8, 10, 16, 22, 28, 34, 35, 36
-N_CSTATE = 42  # FIXED: a setpoint given for the first lock of each DOF (NaN: where the vehicle is)
+#: the controller's memory between cycles: the reference models' states per channel, the low-passed roll
+#: and pitch knobs, the setpoints and whether each DOF is locked (1 or 0: numba has no bool subarrays), the
+#: integrators, and the setpoints given for the first lock of each DOF (``fixed``; NaN: where the vehicle is)
+CONTROL_MEMORY = np.dtype([
+    ("ref_x", "f8", (4,)), ("ref_v", "f8", (4,)), ("knob", "f8", (2,)), ("eta_d", "f8", (6,)), ("locked", "u1", (6,)),
+    ("I_eta", "f8", (6,)), ("I_nu", "f8", (6,)), ("mode_prev", "i8"), ("started", "?"), ("fixed", "f8", (6,))],
+    align=True)
 # per-step diagnostics layout
 D_MODE, D_ETA_D, D_NU_D, D_ACTIVE = 0, 1, 7, 11
 N_DIAG = 15
@@ -49,13 +47,13 @@ def effective_mode(requested: int, suitable: bool) -> int:
 
 
 @njit(cache=True, inline="always")
-def _soft_reset(I, i, cp, dt, hard):
+def _soft_reset(I, i, prm, dt, hard):
     """App. D: I -= I * 0.5 * dt, zero below 0.01 (roll and pitch as flown: zeroed at once)."""
     if hard:
         I[i] = 0.0
         return
-    I[i] -= I[i] * cp[RESET_RATE] * dt
-    if abs(I[i]) < cp[RESET_ZERO]:
+    I[i] -= I[i] * prm.reset_rate * dt
+    if abs(I[i]) < prm.reset_zero:
         I[i] = 0.0
 
 
@@ -83,22 +81,24 @@ def _pi_antiwindup(I, i, P, inc, lim, as_flown):
 def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_req, tau, diag):
     """One PLC cycle. eta: estimated [N, E, D, phi, theta, psi]; eta_dot its rate;
     nu: body velocity [u, v, w, p, q, r]; nu_c: current in body axes; raw: pilot
-    [u_s_d, v_s_d, D_dot_d, phi_d, theta_d, psi_dot_d]; writes tau (6) and diag."""
-    as_flown = cp[AS_FLOWN] > 0.5
+    [u_s_d, v_s_d, D_dot_d, phi_d, theta_d, psi_dot_d]; writes tau (6) and diag.
+    cs: ``CONTROL_MEMORY`` (1 element, changed in place); cp: ``params.CONTROL_PARAMS``."""
+    mem, prm = cs[0], cp[0]
+    as_flown = prm.as_flown
     mode = effective_mode(mode_req, suitable)
-    if cs[INIT] == 0.0:
-        cs[KNOB], cs[KNOB + 1] = raw[3], raw[4]
-        cs[INIT] = 1.0
+    if not mem.started:
+        mem.knob[0], mem.knob[1] = raw[3], raw[4]
+        mem.started = True
     # -- reference models (5.8) on the raw stick input, and the knob low-pass
     r4 = (raw[0], raw[1], raw[2], raw[5])
     active = np.zeros(4, np.bool_)
     for c in range(4):
-        w, z = cp[OMEGA + c], cp[ZETA + c]
-        cs[REF_X + c], cs[REF_V + c] = velocity_reference_step(cs[REF_X + c], cs[REF_V + c], r4[c], dt, w, z, cp[ACC + c])
-        active[c] = abs(cs[REF_X + c]) > cp[VTHR + c] or abs(cs[REF_V + c]) > cp[ATHR + c]  # 5.6.4
-    lp = 1.0 - np.exp(-dt / cp[KNOB_T])
-    cs[KNOB] += lp * (raw[3] - cs[KNOB])
-    cs[KNOB + 1] += lp * (raw[4] - cs[KNOB + 1])
+        mem.ref_x[c], mem.ref_v[c] = velocity_reference_step(mem.ref_x[c], mem.ref_v[c], r4[c], dt, prm.omega[c],
+                                                             prm.zeta[c], prm.acc[c])
+        active[c] = abs(mem.ref_x[c]) > prm.v_thr[c] or abs(mem.ref_v[c]) > prm.a_thr[c]  # 5.6.4
+    lp = 1.0 - np.exp(-dt / prm.knob_T)
+    mem.knob[0] += lp * (raw[3] - mem.knob[0])
+    mem.knob[1] += lp * (raw[4] - mem.knob[1])
     # -- which DOF the mode holds, and which the pilot is moving
     hold = np.zeros(6, np.bool_)
     hold[0] = hold[1] = mode == DP
@@ -114,23 +114,22 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
     for i in range(6):
         if hold[i] and not moving[i]:
             if i == 3 or i == 4:
-                cs[ETA_D + i] = cs[KNOB + i - 3]
-            elif cs[LOCKED + i] == 0.0:
-                fixed = cs[FIXED + i]
-                cs[ETA_D + i] = fixed if fixed == fixed else eta[i]  # lock where the stick was released
-                cs[FIXED + i] = np.nan  # a given setpoint holds until the pilot moves the axis
-            cs[LOCKED + i] = 1.0
+                mem.eta_d[i] = mem.knob[i - 3]
+            elif not mem.locked[i]:
+                fixed = mem.fixed[i]
+                mem.eta_d[i] = fixed if fixed == fixed else eta[i]  # lock where the stick was released
+                mem.fixed[i] = np.nan  # a given setpoint holds until the pilot moves the axis
+            mem.locked[i] = 1
             if i == 5:
-                e = heading_error(eta[5], cs[ETA_D + 5], cp[WRAP_AS_FLOWN] > 0.5)
+                e = heading_error(eta[5], mem.eta_d[5], prm.wrap_as_flown)
             else:
-                e = eta[i] - cs[ETA_D + i]
-            PI = _pi_antiwindup(cs[I_ETA:I_ETA + 6], i, cp[KP_ETA + i] * e, cp[KI_ETA + i] * e * dt, cp[LIM_ETA + i],
-                                as_flown)
-            a_n[i] = -PI - cp[KD_ETA + i] * eta_dot[i]  # 5.20
+                e = eta[i] - mem.eta_d[i]
+            PI = _pi_antiwindup(mem.I_eta, i, prm.Kp_eta[i] * e, prm.Ki_eta[i] * e * dt, prm.lim_eta[i], as_flown)
+            a_n[i] = -PI - prm.Kd_eta[i] * eta_dot[i]  # 5.20
         else:
-            cs[LOCKED + i] = 0.0
-            cs[ETA_D + i] = eta[i]
-            _soft_reset(cs[I_ETA:I_ETA + 6], i, cp, dt, as_flown and (i == 3 or i == 4))
+            mem.locked[i] = 0
+            mem.eta_d[i] = eta[i]
+            _soft_reset(mem.I_eta, i, prm, dt, as_flown and (i == 3 or i == 4))
     # a = J^-1 a^n (5.18): R^T for the translation, T_Theta^-1 for the rotation
     cf, sf, ct, st, cp_, sp = np.cos(eta[3]), np.sin(eta[3]), np.cos(eta[4]), np.sin(eta[4]), np.cos(eta[5]), np.sin(eta[5])
     R = np.empty((3, 3))
@@ -149,10 +148,10 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
     # level frame -> body: (R_y(theta) R_x(phi))^T
     for i in range(3):
         Ry0, Ry1, Ry2 = (ct, 0.0, -st) if i == 0 else ((st * sf, cf, ct * sf) if i == 1 else (st * cf, -sf, ct * cf))
-        nu_d[i] = Ry0 * cs[REF_X] + Ry1 * cs[REF_X + 1] + Ry2 * cs[REF_X + 2]
-        nu_dd[i] = Ry0 * cs[REF_V] + Ry1 * cs[REF_V + 1] + Ry2 * cs[REF_V + 2]
-    nu_d[5] = cs[REF_X + 3] * ct * cf
-    nu_dd[5] = cs[REF_V + 3] * ct * cf
+        nu_d[i] = Ry0 * mem.ref_x[0] + Ry1 * mem.ref_x[1] + Ry2 * mem.ref_x[2]
+        nu_dd[i] = Ry0 * mem.ref_v[0] + Ry1 * mem.ref_v[1] + Ry2 * mem.ref_v[2]
+    nu_d[5] = mem.ref_x[3] * ct * cf
+    nu_dd[5] = mem.ref_v[3] * ct * cf
     # -- velocity PI with feed-forward (5.13) on the DOF the pilot moves and can be measured
     velctl = np.zeros(6, np.bool_)
     velctl[0] = velctl[1] = mode == DP and moving[0]
@@ -168,16 +167,16 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
     for j in range(6):
         if velctl[j]:
             e = nu[j] - nu_d[j]
-            PI = _pi_antiwindup(cs[I_NU:I_NU + 6], j, cp[KP_NU + j] * e, cp[KI_NU + j] * e * dt, cp[LIM_NU + j], as_flown)
+            PI = _pi_antiwindup(mem.I_nu, j, prm.Kp_nu[j] * e, prm.Ki_nu[j] * e * dt, prm.lim_nu[j], as_flown)
             a_b[j] = nu_dd[j] - PI  # 5.13
         else:
-            _soft_reset(cs[I_NU:I_NU + 6], j, cp, dt, False)
+            _soft_reset(mem.I_nu, j, prm, dt, False)
         if forced[j]:
             a_F[j] = nu_dd[j]
             nu_fb[j] = nu_d[j]  # nu_F, with the unmeasured nu set to zero (5.7.5)
         else:
             nu_fb[j] = nu[j]
-        if j < 3 and cp[USE_CURRENT] > 0.5:
+        if j < 3 and prm.use_current:
             nu_fb[j] -= nu_c[j]  # damping on the velocity relative to the water (5.21)
     # -- the control law 5.29
     d = damping(nu_fb, p)
@@ -185,17 +184,18 @@ def controller_step(cs, cp, p, dt, eta, eta_dot, nu, nu_c, suitable, raw, mode_r
     if not as_flown and not hold[3]:
         g[3] = 0.0  # corrected: a free roll/pitch keeps its natural righting moment
         g[4] = 0.0
+    M = p[0].M
     for i in range(6):
         s = 0.0
         for k in range(6):
-            s += p[_M + i * 6 + k] * (a_b[k] + a_J[k] + a_F[k])
+            s += M[i, k] * (a_b[k] + a_J[k] + a_F[k])
         tau[i] = s + d[i] + g[i]
-    cs[MODE_PREV] = mode
+    mem.mode_prev = mode
     diag[D_MODE] = mode
     for i in range(6):
-        diag[D_ETA_D + i] = cs[ETA_D + i]
+        diag[D_ETA_D + i] = mem.eta_d[i]
     for c in range(4):
-        diag[D_NU_D + c] = cs[REF_X + c]
+        diag[D_NU_D + c] = mem.ref_x[c]
         diag[D_ACTIVE + c] = 1.0 if active[c] else 0.0
 
 
@@ -282,7 +282,6 @@ def controller_inputs_log(XH, XV, phi, theta, psi, pqr):
 def initial_memory(cfg) -> np.ndarray:
     """Controller memory at the start, with the configured setpoints
     (``--set control.setpoint_N=...``) waiting for the first lock."""
-    cs = np.zeros(N_CSTATE)
-    for i, v in zip(range(6), (cfg.setpoint_N, cfg.setpoint_E, cfg.setpoint_D, np.nan, np.nan, np.radians(cfg.setpoint_psi_deg))):
-        cs[FIXED + i] = v
+    cs = np.zeros(1, CONTROL_MEMORY).view(np.recarray)  # by name in plain numpy (no JIT) too
+    cs[0]["fixed"] = (cfg.setpoint_N, cfg.setpoint_E, cfg.setpoint_D, np.nan, np.nan, np.radians(cfg.setpoint_psi_deg))
     return cs

@@ -66,16 +66,13 @@ def default_control(variant: str) -> ControlConfig:
     return AS_FLOWN if variant == "as-flown" else ControlConfig()
 
 
-# layout of the packed vector
-_LAYOUT = [("Kp_eta", 6), ("Ki_eta", 6), ("Kd_eta", 6), ("Kp_nu", 6), ("Ki_nu", 6), ("lim_eta", 6), ("lim_nu", 6),
-           ("omega", 4), ("zeta", 4), ("acc", 4), ("v_thr", 4), ("a_thr", 4), ("knob_T", 1), ("reset_rate", 1),
-           ("reset_zero", 1), ("wrap_as_flown", 1), ("use_current", 1), ("as_flown", 1)]
-SLICES = {}
-_o = 0
-for _n, _k in _LAYOUT:
-    SLICES[_n] = (_o, _o + _k)
-    _o += _k
-N_CPACK = _o
+#: the controller's parameters as the one record the compiled step takes (``pack_control``): gains per
+#: DOF [N, E, D, phi, theta, psi] or body axis, the reference models per channel [surge, sway, heave, yaw]
+CONTROL_PARAMS = np.dtype([
+    ("Kp_eta", "f8", (6,)), ("Ki_eta", "f8", (6,)), ("Kd_eta", "f8", (6,)), ("Kp_nu", "f8", (6,)), ("Ki_nu", "f8", (6,)),
+    ("lim_eta", "f8", (6,)), ("lim_nu", "f8", (6,)), ("omega", "f8", (4,)), ("zeta", "f8", (4,)), ("acc", "f8", (4,)),
+    ("v_thr", "f8", (4,)), ("a_thr", "f8", (4,)), ("knob_T", "f8"), ("reset_rate", "f8"), ("reset_zero", "f8"),
+    ("wrap_as_flown", "?"), ("use_current", "?"), ("as_flown", "?")], align=True)
 
 
 def gains(cfg: ControlConfig) -> dict:
@@ -86,14 +83,15 @@ def gains(cfg: ControlConfig) -> dict:
 
 
 def pack_control(cfg: ControlConfig) -> np.ndarray:
+    """``cfg`` as a 1-element ``CONTROL_PARAMS`` record array for the compiled step."""
     v = dict(gains(cfg))
     v.update(lim_eta=cfg.eta_antiwindup, lim_nu=cfg.nu_antiwindup, omega=cfg.ref_omega, zeta=cfg.ref_zeta,
              acc=cfg.ref_acc_max, v_thr=cfg.active_v, a_thr=cfg.active_a, knob_T=cfg.knob_T, reset_rate=cfg.reset_rate,
-             reset_zero=cfg.reset_zero, wrap_as_flown=float(cfg.heading_wrap_as_flown), use_current=float(cfg.use_current),
-             as_flown=float(cfg.variant == "as-flown"))
-    out = np.empty(N_CPACK)
-    for n, (a, b) in SLICES.items():
-        out[a:b] = np.asarray(v[n], float).ravel()
+             reset_zero=cfg.reset_zero, wrap_as_flown=bool(cfg.heading_wrap_as_flown), use_current=bool(cfg.use_current),
+             as_flown=cfg.variant == "as-flown")
+    out = np.zeros(1, CONTROL_PARAMS).view(np.recarray)  # a recarray: plain numpy (no JIT) reads it by name too
+    for name in CONTROL_PARAMS.names:
+        out[name][0] = v[name]
     return out
 
 

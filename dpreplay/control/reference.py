@@ -11,7 +11,8 @@ roll and pitch knobs pass a first-order low-pass filter."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from dpreplay._jit import njit
 
 
 @njit(cache=True, inline="always")

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from numba import njit
 
+from dpreplay._jit import njit
 from dpreplay.signals import Invalid
 
 ANGLES = ("psi",)

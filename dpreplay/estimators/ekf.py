@@ -45,8 +45,8 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
 
+from dpreplay._jit import njit
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
 from dpreplay.estimators.kalman import KERNEL, innovation_stats, joseph_update, propagate_P
 from dpreplay.model.dynamics import damping_axis, damping_axis_slope
@@ -205,7 +205,7 @@ def damping_horizontal(x, c, s, m):
     velocity relative to the current (3.12) in the corrected variant, as printed in
     6.3 (the damping of the velocity over ground minus that of the current) as flown."""
     uc, vc = to_level(c, s, x[4], x[5])
-    if m.relative > 0.0:  # corrected: damping on relative velocity (3.12)
+    if m.relative:  # corrected: damping on relative velocity (3.12)
         return (damping_axis(x[1] - uc, m.X_u, m.X_uu, m.X_uu_neg),
                 damping_axis(x[3] - vc, m.Y_v, m.Y_vv, m.Y_vv_neg))
     return (damping_axis(x[1], m.X_u, m.X_uu, m.X_uu_neg) - damping_axis(uc, m.X_u, m.X_uu, m.X_uu_neg),  # 6.3
@@ -219,8 +219,9 @@ def f_horizontal(x, psi, r, tau_x, tau_y, m, out):
     u, v, bX, bY = x[1], x[3], x[6], x[7]
     dX, dY = damping_horizontal(x, c, s, m)
     out[0], out[2] = to_ned(c, s, u, v)  # 6.1
-    out[1] = (-dX + bX) / m.m_u + tau_x / m.m_in + m.coupling * r * v  # 6.3
-    out[3] = (-dY + bY) / m.m_v + tau_y / m.m_in - m.coupling * r * u
+    rc = r if m.coupling else 0.0  # the r coupling of 6.3 (not in the as-flown model)
+    out[1] = (-dX + bX) / m.m_u + tau_x / m.m_in + rc * v  # 6.3
+    out[3] = (-dY + bY) / m.m_v + tau_y / m.m_in - rc * u
     for i in range(4, 8):
         out[i] = 0.0
 
@@ -236,7 +237,7 @@ def jac_horizontal(x, psi, r, m, F):
             F[i, j] = 0.0
     F[0, 1], F[0, 3] = c, -s
     F[2, 1], F[2, 3] = s, c
-    if m.relative > 0.0:
+    if m.relative:
         gu = damping_axis_slope(u - uc, m.X_u, m.X_uu, m.X_uu_neg) / m.m_u
         gv = damping_axis_slope(v - vc, m.Y_v, m.Y_vv, m.Y_vv_neg) / m.m_v
         F[1, 1] = -gu
@@ -252,8 +253,9 @@ def jac_horizontal(x, psi, r, m, F):
         F[1, 4], F[1, 5] = guc * c, guc * s
         F[3, 3] = -gv
         F[3, 4], F[3, 5] = -gvc * s, gvc * c
-    F[1, 3] = m.coupling * r
-    F[3, 1] = -m.coupling * r
+    rc = r if m.coupling else 0.0
+    F[1, 3] = rc
+    F[3, 1] = -rc
     F[1, 6] = 1.0 / m.m_u
     F[3, 7] = 1.0 / m.m_v
 
@@ -315,7 +317,7 @@ def jac_vertical(x, m, F):
             F[i, j] = 0.0
     F[0, 1] = 1.0
     F[1, 1] = -damping_axis_slope(x[1], m.Z_w, m.Z_ww, m.Z_ww_neg) / m.m_w
-    F[1, 3] = m.phi_bias / m.m_w  # 6.1.3 prints 0 here (phi_bias 0)
+    F[1, 3] = 1.0 / m.m_w if m.phi_bias else 0.0  # 6.1.3 prints 0 here (phi_bias false)
     F[2, 1] = -1.0
 
 

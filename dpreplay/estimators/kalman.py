@@ -13,7 +13,8 @@ dozen arrays) would otherwise spend ~0.3 us per call on reference counts."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from dpreplay._jit import njit
 
 #: options of every allocation-free kernel of the filters (no reference counting, see above)
 KERNEL = dict(cache=True, _nrt=False)

@@ -33,7 +33,8 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
+
+from dpreplay._jit import njit
 
 NO_LOCK, ACQUIRING, LOCKED, DEAD_RECKONING, UNSUITABLE = 0, 1, 2, 3, 4
 STATE_NAMES = ("no_lock", "acquiring", "locked", "dead_reckoning", "unsuitable")

@@ -167,6 +167,8 @@ def default_config(variant: str) -> EstimatorConfig:
 # ------------------------------------------------------- kernel containers
 
 #: the horizontal model of 6.1.1 for the compiled kernels (``ekf.f_horizontal``)
+#: (masses in kg, damping coefficients in N s/m and N s^2/m^2; ``relative``: damping on the velocity
+#: relative to the current (3.12), ``coupling``: the r terms of 6.3)
 HModel = namedtuple("HModel", ["m_u", "m_v", "m_in", "X_u", "X_uu", "X_uu_neg", "Y_v", "Y_vv", "Y_vv_neg",
                                "relative", "coupling"])
 #: the vertical model of 6.1.3
@@ -179,19 +181,26 @@ StepOptions = namedtuple("StepOptions", [
 
 
 def horizontal_model(model: VehicleModel, variant: str) -> HModel:
-    if variant == "as-flown":  # 6.1.1: M = 1.1 m, input tau / m, symmetric X|u|u, no r coupling
-        return HModel(1.1 * model.m, 1.1 * model.m, model.m, 0.0, model.D_q[0], model.D_q[0], 0.0, model.D_q[1],
-                      model.D_q[1], 0.0, 0.0)
-    return HModel(model.M[0, 0], model.M[1, 1], model.M[0, 0], model.D_l[0], model.D_q[0], model.D_q_neg[0],
-                  model.D_l[1], model.D_q[1], model.D_q_neg[1], 1.0, 1.0)
+    """The horizontal model of 6.1.1 for ``variant``: the corrected one (M from the
+    vehicle file, damping on the velocity relative to the current, the r coupling
+    of 6.3), or as flown (M = 1.1 m, input tau / m, symmetric X|u|u, no coupling)."""
+    if variant == "as-flown":
+        return HModel(m_u=1.1 * model.m, m_v=1.1 * model.m, m_in=model.m, X_u=0.0, X_uu=model.D_q[0],
+                      X_uu_neg=model.D_q[0], Y_v=0.0, Y_vv=model.D_q[1], Y_vv_neg=model.D_q[1], relative=False,
+                      coupling=False)
+    return HModel(m_u=model.M[0, 0], m_v=model.M[1, 1], m_in=model.M[0, 0], X_u=model.D_l[0], X_uu=model.D_q[0],
+                  X_uu_neg=model.D_q_neg[0], Y_v=model.D_l[1], Y_vv=model.D_q[1], Y_vv_neg=model.D_q_neg[1],
+                  relative=True, coupling=True)
 
 
 def vertical_model(model: VehicleModel, variant: str, phi_bias: bool = True) -> VModel:
-    """``phi_bias`` False: Phi(2,4) = 0 as 6.1.3 prints it (``VerticalParams.phi_bias``)."""
-    pb = 1.0 if phi_bias else 0.0
+    """The vertical model of 6.1.3; ``phi_bias`` False: Phi(2,4) = 0 as 6.1.3 prints it
+    (``VerticalParams.phi_bias``)."""
     if variant == "as-flown":  # 6.1.3
-        return VModel(1.1 * model.m, model.m, 0.0, model.D_q[2], model.D_q[2], pb)
-    return VModel(model.M[2, 2], model.M[2, 2], model.D_l[2], model.D_q[2], model.D_q_neg[2], pb)
+        return VModel(m_w=1.1 * model.m, m_in=model.m, Z_w=0.0, Z_ww=model.D_q[2], Z_ww_neg=model.D_q[2],
+                      phi_bias=bool(phi_bias))
+    return VModel(m_w=model.M[2, 2], m_in=model.M[2, 2], Z_w=model.D_l[2], Z_ww=model.D_q[2], Z_ww_neg=model.D_q_neg[2],
+                  phi_bias=bool(phi_bias))
 
 
 def _f(x) -> float:

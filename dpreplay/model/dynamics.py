@@ -2,32 +2,32 @@
 
 M nu_dot + C(nu) nu + D(nu_r) nu_r + g(eta) = tau      (3.14 with 3.12)
 
-Parameters travel as one flat float array (``pack``) so the kernels compile once
-for every vehicle."""
+Parameters travel as one record (``VEHICLE``, built by ``pack``) so the kernels
+compile once for every vehicle."""
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from dpreplay._jit import njit
 from dpreplay.model.kinematics import J
 from dpreplay.model.params import VehicleModel
 
-# layout of the packed parameter vector
-_D_Q, _D_QN, _D_L, _W, _B, _RG, _RB, _MINV, _M = 0, 6, 12, 18, 19, 20, 23, 26, 62
-N_PACK = 98
+#: a vehicle's model as the kernels take it: damping (linear, quadratic, quadratic astern, per DOF),
+#: weight and buoyancy (N), CG and CB (m from CO), M and its inverse (3.15)
+VEHICLE = np.dtype([("D_q", "f8", (6,)), ("D_q_neg", "f8", (6,)), ("D_l", "f8", (6,)), ("W", "f8"), ("B", "f8"),
+                    ("r_g", "f8", (3,)), ("r_b", "f8", (3,)), ("M_inv", "f8", (6, 6)), ("M", "f8", (6, 6))], align=True)
 
 
 def pack(model: VehicleModel) -> np.ndarray:
-    p = np.empty(N_PACK)
-    p[_D_Q:_D_Q + 6] = model.D_q
-    p[_D_QN:_D_QN + 6] = model.D_q_neg
-    p[_D_L:_D_L + 6] = model.D_l
-    p[_W], p[_B] = model.W, model.B
-    p[_RG:_RG + 3] = model.r_g
-    p[_RB:_RB + 3] = model.r_b
-    p[_MINV:_MINV + 36] = np.linalg.inv(model.M).ravel()
-    p[_M:_M + 36] = np.asarray(model.M, float).ravel()
+    """``model`` as a 1-element ``VEHICLE`` record array (a recarray: plain numpy reads it by name too)."""
+    p = np.zeros(1, VEHICLE).view(np.recarray)
+    v = p[0]
+    v.D_q, v.D_q_neg, v.D_l = model.D_q, model.D_q_neg, model.D_l
+    v.W, v.B = model.W, model.B
+    v.r_g, v.r_b = model.r_g, model.r_b
+    v.M_inv = np.linalg.inv(model.M)
+    v.M = np.asarray(model.M, float)
     return p
 
 
@@ -47,18 +47,20 @@ def damping_axis_slope(v, lin, quad, quad_neg):
 @njit(cache=True)
 def damping(nu_r: np.ndarray, p: np.ndarray) -> np.ndarray:
     """D(nu_r) nu_r: linear plus quadratic, surge asymmetric (3.22-3.23, app. C)."""
+    v = p[0]
     out = np.empty(6)
     for i in range(6):
-        out[i] = damping_axis(nu_r[i], p[_D_L + i], p[_D_Q + i], p[_D_QN + i])
+        out[i] = damping_axis(nu_r[i], v.D_l[i], v.D_q[i], v.D_q_neg[i])
     return out
 
 
 @njit(cache=True)
 def restoring(eta: np.ndarray, p: np.ndarray) -> np.ndarray:
     """g(eta), the general form 3.24 (CG and CB anywhere)."""
-    W, B = p[_W], p[_B]
-    xg, yg, zg = p[_RG], p[_RG + 1], p[_RG + 2]
-    xb, yb, zb = p[_RB], p[_RB + 1], p[_RB + 2]
+    v = p[0]
+    W, B = v.W, v.B
+    xg, yg, zg = v.r_g[0], v.r_g[1], v.r_g[2]
+    xb, yb, zb = v.r_b[0], v.r_b[1], v.r_b[2]
     sf, cf, st, ct = np.sin(eta[3]), np.cos(eta[3]), np.sin(eta[4]), np.cos(eta[4])
     g = np.empty(6)
     g[0] = (W - B) * st
@@ -75,11 +77,12 @@ def coriolis(nu: np.ndarray, p: np.ndarray) -> np.ndarray:
     """C(nu) nu with the translational mass isotropic (M11 = M22 = M33, 3.4):
     [m omega x v ; omega x (I omega)]. The thesis drops it (3.2, low speed); the
     simulated plant keeps it so that turning while moving is physical."""
-    m = p[_M]
+    M = p[0].M
+    m = M[0, 0]
     v0, v1, v2, w0, w1, w2 = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
     Iw = np.empty(3)
     for i in range(3):
-        Iw[i] = p[_M + (3 + i) * 6 + 3] * w0 + p[_M + (3 + i) * 6 + 4] * w1 + p[_M + (3 + i) * 6 + 5] * w2
+        Iw[i] = M[3 + i, 3] * w0 + M[3 + i, 4] * w1 + M[3 + i, 5] * w2
     out = np.empty(6)
     out[0] = m * (w1 * v2 - w2 * v1)
     out[1] = m * (w2 * v0 - w0 * v2)
@@ -99,17 +102,18 @@ def hydro_force(eta: np.ndarray, nu: np.ndarray, nu_c: np.ndarray, p: np.ndarray
 @njit(cache=True)
 def mass(p: np.ndarray, i: int, j: int) -> float:
     """M[i, j] of the packed model (rigid body plus added mass, 3.15)."""
-    return p[_M + i * 6 + j]
+    return p[0].M[i, j]
 
 
 @njit(cache=True)
 def nu_dot(eta: np.ndarray, nu: np.ndarray, nu_c: np.ndarray, tau: np.ndarray, p: np.ndarray) -> np.ndarray:
     """M^-1 (tau - C(nu) nu - D(nu_r) nu_r - g(eta)), nu_r = nu - nu_c (3.12, 3.14)."""
     rhs = tau + hydro_force(eta, nu, nu_c, p)
+    Mi = p[0].M_inv
     out = np.zeros(6)
     for i in range(6):
         for k in range(6):
-            out[i] += p[_MINV + i * 6 + k] * rhs[k]
+            out[i] += Mi[i, k] * rhs[k]
     return out
 
 

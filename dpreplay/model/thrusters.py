@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from dpreplay._jit import njit
 from dpreplay.model.params import ThrusterParams
 
 SINE, TABLE = 0, 1  # map kinds as the compiled kernels take them

@@ -11,7 +11,8 @@ and |k| <= 22 is exact IEEE division, i.e. the correctly rounded value that
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from dpreplay._jit import njit
 
 K_SKIP, K_NUM, K_HEX = 0, 1, 2
 P_NONE, P_UNIX, P_TEXT = 0, 1, 2

@@ -5,10 +5,10 @@ one compiled loop. The plant runs at 50 Hz, the DP cycle at the log rate."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from collections import namedtuple
 
+from dpreplay._jit import njit
 from dpreplay.control.controller import N_DIAG, allocate_step, controller_inputs, controller_step
 from dpreplay.estimators.ekf import NX_H, NX_V, horizontal_step, new_memory, new_state_h, new_state_v, vertical_step
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED, dvl_step, lock_memory

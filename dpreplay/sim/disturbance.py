@@ -16,8 +16,8 @@ rates (low-passed by the caller)."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from dpreplay._jit import njit
 from dpreplay.control.controller import controller_inputs
 from dpreplay.estimators.ekf import f_horizontal, f_vertical
 from dpreplay.model.dynamics import hydro_force, mass

@@ -7,8 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from dpreplay._jit import njit
 from dpreplay.model.dynamics import nu_dot, rk4_step
 from dpreplay.model.kinematics import to_level, wrap_pi
 from dpreplay.model.params import VehicleModel
