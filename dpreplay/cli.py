@@ -13,7 +13,7 @@ import sys
 
 import click
 
-from dpreplay import __version__
+from dpreplay import __version__, _cache
 from dpreplay.commands._options import CONTEXT, STOP
 from dpreplay.errors import DpreplayError
 from dpreplay.io.files import is_temporary, remove_pending
@@ -90,8 +90,6 @@ def _command_words(ctx) -> list[str]:
 def _compile_notice(ctx) -> None:
     """A line on stderr when the kernels will be compiled (a cold numba cache), at a
     terminal or not: in CI or a script the first command is otherwise silent for minutes."""
-    from dpreplay import _cache
-
     args = _command_words(ctx)
     if args and args[0] in COMPILING and args[:2] != ["report", "plan"] and _cache.cold():
         click.echo("dpreplay: compiling the filters and the controller into numba's cache (first run after an install "

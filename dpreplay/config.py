@@ -27,13 +27,22 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
+from fnmatch import fnmatchcase
+from importlib import resources
+
+import numpy as np
+import pandas as pd
 
 from dpreplay.bounds import Bound
+from dpreplay.control.params import MODES, default_control
 from dpreplay.errors import ConfigError
+from dpreplay.estimators.params import DISCRETIZATIONS, MODELS, VARIANTS, default_config
+from dpreplay.io.files import not_a_file
+from dpreplay.model.params import Thruster, Outfit, ThrusterParams, VehicleModel, units_from_arms, with_outfits
 from dpreplay.parsers.pd0 import Pd0Options, Screening
 from dpreplay.parsers.plc import ColumnMap, PlcMapping
-from dpreplay.signals import CATALOGUE
 from dpreplay.parsers.togsnav import TogsnavOptions
+from dpreplay.signals import CATALOGUE
 
 
 @dataclass(frozen=True)
@@ -55,8 +64,6 @@ class RigConfig:
 
 
 def load_toml(path: str) -> dict:
-    from dpreplay.io.files import not_a_file
-
     why = not_a_file(path)
     if why:
         raise ConfigError(why, path)
@@ -167,8 +174,6 @@ RULES: dict[str, Bound] = {
 
 
 def rule(key: str) -> Bound:
-    from fnmatch import fnmatchcase
-
     return next((b for pat, b in RULES.items() if fnmatchcase(key, pat)), FINITE)
 
 
@@ -188,8 +193,6 @@ def number(value, where: str, key: str | None, integer: bool = False, rule_key: 
 
 def numbers(value, where: str, key: str, n: int | None = None, shape: tuple | None = None):
     """A list (or nested list for ``shape``) of numbers, each checked against the key's rule."""
-    import numpy as np
-
     def flat(v):
         return [a for x in v for a in flat(x)] if isinstance(v, list) else [v]
 
@@ -254,8 +257,6 @@ def togsnav_options(d: dict, where: str, base: TogsnavOptions = TogsnavOptions()
 
 
 def _date_ns(v, where: str, key: str) -> int:
-    import pandas as pd
-
     try:
         t = pd.Timestamp(v)
     except (ValueError, TypeError, OverflowError):
@@ -483,8 +484,6 @@ def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict |
 
 
 def estimator_config(d: dict, where: str, variant: str | None = None):
-    from dpreplay.estimators.params import DISCRETIZATIONS, MODELS, VARIANTS, default_config
-
     est = table(d, "estimators", where)
     v = variant or est.get("variant", "corrected")
     if v not in VARIANTS:
@@ -504,8 +503,6 @@ def estimator_config(d: dict, where: str, variant: str | None = None):
 
 
 def _vehicle_file(name: str) -> tuple[dict, str]:
-    from importlib import resources
-
     if name.endswith(".toml"):
         return load_toml(name), name
     res = resources.files("dpreplay.data").joinpath("vehicles", f"{name}.toml")
@@ -522,8 +519,6 @@ UNIT_KEYS = {"name", "position", "direction", "tau_max", "map", "map_a", "map_b"
 def _check_map(p, where: str, prefix: str) -> None:
     """A thruster map (the vehicle's or a unit's own): sine with a, b > 0, or a table
     of increasing thrust and non-decreasing frequency."""
-    import numpy as np
-
     if p.map not in ("sine", "table"):
         raise ConfigError(f"must be one of sine, table, not {p.map!r}", where, f"{prefix}map")
     if len(p.table_thrust) != len(p.table_freq) or (p.map == "table" and len(p.table_thrust) < 2):
@@ -540,10 +535,6 @@ def thruster_units(units, where: str) -> tuple:
     signals are thrust_<name>, freq_<name>, and a rig file maps a PLC trace's
     columns to them), position (m) and direction of positive thrust (any length but
     0) in body axes at CO, and optionally its own limit (N) and thruster map."""
-    import numpy as np
-
-    from dpreplay.model.params import Thruster
-
     if not isinstance(units, list) or not units or not all(isinstance(u, dict) for u in units):
         raise ConfigError("must be one [[thrusters.units]] table per thruster", where, "thrusters.units")
     out = []
@@ -586,10 +577,6 @@ def thruster_units(units, where: str) -> tuple:
 
 def vehicle_from_dict(d: dict, where: str):
     """VehicleModel from the vehicle TOML layout (dpreplay/data/vehicles/merlin-wr200.toml)."""
-    import numpy as np
-
-    from dpreplay.model.params import Outfit, ThrusterParams, VehicleModel, units_from_arms
-
     _check(d, {"vehicle", "mass", "damping", "restoring", "thrusters", "outfits"}, where, "")
     kw = {}
     ms = table(d, "mass", where)
@@ -704,10 +691,6 @@ def replay_settings(config_paths=(), sets=(), variant: str | None = None):
 
 def replay_settings_from(d: dict, where: str, variant: str | None = None):
     """``replay_settings`` of one merged config dict (``where`` names its sources)."""
-    import numpy as np
-
-    from dpreplay.model.params import with_outfits
-
     _check(d, {"estimators", "vehicle", "rig", "togsnav", "plc", "control", "dvl"}, where, "")
     cfg = estimator_config(d, where, variant)
     control_config(d, where, variant)  # every table is checked, also the ones this command does not use
@@ -734,8 +717,6 @@ def replay_settings_from(d: dict, where: str, variant: str | None = None):
 
 def control_config(d: dict, where: str, variant: str | None = None, base_overrides: dict | None = None):
     """ControlConfig from the [control] table (a fragment changes only what it names)."""
-    from dpreplay.control.params import MODES, default_control
-
     name = variant or table(d, "estimators", where).get("variant", "corrected")
     base = default_control(name)
     if base_overrides:

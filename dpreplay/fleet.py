@@ -11,14 +11,30 @@ with its stage and message and retried by the next batch."""
 from __future__ import annotations
 
 import csv
+import ctypes
+import gc
 import json
 import os
+import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from dpreplay.errors import ConfigError
+import fsspec
+import pandas as pd
+
+from dpreplay.config import load_toml, to_toml, control_settings, load_rig, replay_settings
+from dpreplay.errors import ConfigError, DpreplayError, InputError
+from dpreplay.ingest import ingest_files
+from dpreplay.io.files import atomic_output
+from dpreplay.io.mcapio import save_run
 from dpreplay.provenance import applied, file_sha256, now_utc, tool
+from dpreplay.replay import replay
+from dpreplay.report.plan import default_plan
+from dpreplay.report.results import evaluate_run, results_html
 from dpreplay.text import dumps, strict
+from dpreplay.tune import fragment_header
+from dpreplay.tune.damping import damping_scale
+from dpreplay.tune.run import tune
 
 @dataclass(frozen=True)
 class Dive:
@@ -93,8 +109,6 @@ def _filesystem(url: str, where: str = ""):
     """The fsspec filesystem class of a URL, checked without connecting; a ConfigError
     naming the protocol when it is not one of ``REMOTE`` or its package is missing
     (s3:// needs s3fs, gs:// gcsfs, ...)."""
-    import fsspec
-
     proto = url.split("://", 1)[0].lower()
     if "::" in url or proto not in REMOTE:
         raise ConfigError(f"{url[:200]}: a dive's file is a path or a URL of one remote file "
@@ -110,11 +124,6 @@ def fetch(files, folder: str) -> tuple:
     """Local paths for a dive's files: URLs copied into ``folder`` (under their own
     names) with fsspec, local paths as they are. A URL that cannot be fetched is an
     ``InputError`` naming it and why."""
-    import fsspec
-
-    from dpreplay.errors import DpreplayError, InputError
-    from dpreplay.io.files import atomic_output
-
     out = []
     for f in files:
         if not is_url(f):
@@ -166,8 +175,6 @@ def read_manifest(path: str) -> list[Dive]:
         dives = [_dive({k: v for k, v in r.items() if v not in (None, "")}, f"{path}, line {i + 2}", base)
                  for i, r in enumerate(rows)]
     else:
-        from dpreplay.config import load_toml
-
         d = load_toml(path)
         if set(d) - {"dive"} or not isinstance(d.get("dive"), list):
             raise ConfigError("a manifest holds [[dive]] tables (id, files, rig, vehicle, test, date)", path)
@@ -194,8 +201,6 @@ def dive_key(dive: Dive, settings: dict, local: tuple | None = None) -> dict:
 
 
 def _write_json(path: str, obj) -> None:
-    from dpreplay.io.files import atomic_output
-
     with atomic_output(path) as fh:
         fh.write(dumps(obj, sort_keys=True).encode())
 
@@ -229,7 +234,6 @@ def fit_row(target: str, res, model) -> dict:
         for axis, g in s.get("thrust_gain", {}).items():
             if g.get("identifiable"):
                 row[f"fit.thrust_gain.{axis}"], row[f"fit.thrust_gain.{axis}_std"] = g["k"], g["k_std"]
-        from dpreplay.tune.damping import damping_scale
 
         row["fit.damping.scale"], row["fit.damping.scale_std"] = damping_scale(s, model)
     elif target == "ekf":
@@ -244,16 +248,10 @@ def fit_row(target: str, res, model) -> dict:
 def _tune(target: str, run, cfg, ctrl, model, folder: str) -> dict:
     """One fit of the dive, its fragment written next to its Run; a dive that cannot
     tell the parameters says so in its row (the fit is data, not a failure)."""
-    from dpreplay.config import to_toml
-    from dpreplay.errors import DpreplayError
-    from dpreplay.io.files import atomic_output
-    from dpreplay.tune.run import tune
-
     try:
         res = tune(target, [run], [], cfg, ctrl, model)
     except DpreplayError as e:
         return {f"fit.{target}.converged": False, f"fit.{target}.note": str(e)}
-    from dpreplay.tune import fragment_header
 
     head = fragment_header(res, f"dpreplay batch --tune {target}")
     with atomic_output(os.path.join(folder, f"tune-{target}.toml")) as fh:
@@ -287,10 +285,6 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
     ``status`` done, skipped (outputs up to date) or failed (``stage``, ``error``);
     ``reports=False`` leaves out the dive's report.html (its figures are most of a
     short dive's time)."""
-    from dpreplay.config import control_settings, load_rig, replay_settings
-
-    import time
-
     folder = os.path.join(outdir, dive.id)
     stage = "read"
     t0 = time.perf_counter()
@@ -306,9 +300,6 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
             _write_json(stamp, {**old, "history": history})
             return {**old["row"], "status": "skipped", "history": json.dumps(history)}
         os.makedirs(folder, exist_ok=True)
-        from dpreplay.ingest import ingest_files
-        from dpreplay.io.mcapio import save_run
-        from dpreplay.replay import replay
 
         stage = "ingest"
         rig = load_rig(dive.rig)
@@ -325,8 +316,6 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
         out = replay(run, cfg, model, control=ctrl, applied=applied(configs, sets))
         save_run(out, os.path.join(folder, "run.mcap"))
         stage = "metrics"
-        from dpreplay.report.plan import default_plan
-        from dpreplay.report.results import evaluate_run, results_html
 
         plan = default_plan()
         ev = evaluate_run(out, plan, "run.mcap", dive.test)
@@ -337,7 +326,6 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
         row["report"] = "report.html" if reports else None
         if reports:
             stage = "report"
-            from dpreplay.io.files import atomic_output
 
             summ = {"plan": plan.title, "overall": ev["verdict"], "runs": [ev]}
             with atomic_output(os.path.join(folder, "report.html")) as fh:
@@ -349,7 +337,6 @@ def run_dive(dive: Dive, outdir: str, configs=(), sets=(), force: bool = False, 
         _write_json(stamp, {"key": key, "status": "done", "row": row, "history": history})
         return {**row, "history": json.dumps(history)}
     except Exception as e:  # noqa: BLE001 - a dive's failure is data for the fleet table, not the batch's end
-        from dpreplay.errors import DpreplayError
 
         said = str(e) if isinstance(e, (DpreplayError, ValueError)) else f"{type(e).__name__}: {e}"
         msg = " ".join(said.split())[:500]
@@ -378,9 +365,6 @@ def release_memory() -> None:
     each dive's arrays (the save's threads have their own arenas): a worker grew
     about 3 MB per 10-minute dive, 1.26 GB after 200. A trim costs about 0.4 s,
     so it is done only when the growth is there."""
-    import ctypes
-    import gc
-
     now = _rss_mb()
     if not _BASE_RSS:
         _BASE_RSS.append(now)
@@ -398,7 +382,7 @@ def release_memory() -> None:
 
 def local_client(workers: int | None = None):
     """A distributed LocalCluster on this machine: one single-threaded worker process per core."""
-    from distributed import Client, LocalCluster
+    from distributed import Client, LocalCluster  # 0.5 s to import: only for work on Dask (tune imports this module)
 
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
@@ -438,8 +422,6 @@ def run_fleet(dives: list, outdir: str, client, configs=(), sets=(), force: bool
 
 
 def fleet_frame(rows: list):
-    import pandas as pd
-
     df = pd.DataFrame(rows)
     for c in ("stage", "error"):
         if c not in df:

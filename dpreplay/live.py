@@ -32,6 +32,10 @@ from dataclasses import dataclass, field
 
 from dpreplay.errors import DpreplayError
 
+# numpy, pandas and the rest of dpreplay are imported inside the functions that need them: the reader
+# process (``ProcessReader``, spawned) imports this module and must be stamping at once; this module
+# alone imports in 0.09 s, with ingest, replay and the estimators 1.1 s (2-core machine).
+
 _STAMP = re.compile(rb"^\s*[0-9]+(\.[0-9]*)?\s")  # a logger's leading unix-seconds stamp
 SYNC_EVERY_S = 1.0  # the capture is synced to disk at least this often: a crash loses at most this much
 
@@ -537,8 +541,10 @@ class Reader:
     def _take(self, now: float, chunk: bytes, lines: "Lines", pd0) -> None:
         """One piece, read at ``now``: appended and handed on."""
         if pd0 is not None:  # the capture is the stream itself; the records are its ensembles and rejects
+            from dpreplay.parsers.pd0 import Ensemble  # imported with the scanner: a text reader stays light
+
             recs = pd0.feed(chunk) if chunk else []
-            self.capture.add_raw(chunk, sum(r[0] == "ok" for r in recs))
+            self.capture.add_raw(chunk, sum(isinstance(r, Ensemble) for r in recs))
             self.items.put(("records", now, recs) if recs else ("tick", now, None))
         else:
             written = self.capture.add(lines.feed(chunk), now) if chunk else []
@@ -573,8 +579,10 @@ class Reader:
         for at, piece in held:  # too little to tell: lines
             self._take(at, piece, lines, None)
         if pd0 is not None:
+            from dpreplay.parsers.pd0 import Ensemble
+
             recs = pd0.close()
-            self.capture.add_raw(b"", sum(r[0] == "ok" for r in recs))
+            self.capture.add_raw(b"", sum(isinstance(r, Ensemble) for r in recs))
             if recs:
                 self.items.put(("records", now, recs))
         else:
@@ -599,6 +607,8 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     only while nothing arrives (a test gives a scripted one: the result is then
     the same on any machine)."""
     from collections import deque
+
+    from dpreplay.parsers.pd0 import Ensemble
 
     recent: deque = deque()  # (host time, stamped line) of the last window
     fresh: list = []  # stamped lines not yet published
@@ -629,7 +639,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             break
         pd0 = reader.kind is True
         written = got if what in ("lines", "records") else []
-        if what == "lines" or (what == "records" and any(r[0] == "ok" for r in written)):
+        if what == "lines" or (what == "records" and any(isinstance(r, Ensemble) for r in written)):
             t_last_line = now
         recent.extend((now, ln) for ln in written)
         if publisher is not None:
@@ -739,17 +749,17 @@ def paced_pd0(data: bytes, speed: float = 1.0, rate_hz: float = 10.0):
     between them, so a client gets the capture byte for byte."""
     import math
 
-    from dpreplay.parsers.pd0 import decode_ensemble, scan
+    from dpreplay.parsers.pd0 import Ensemble, decode_ensemble, scan
 
     prev = None
     for rec in scan(data):
-        if rec[0] != "ok":
-            yield 0.0, data[rec[1]:rec[1] + rec[2]]
+        if not isinstance(rec, Ensemble):
+            yield 0.0, data[rec.offset:rec.offset + rec.length]
             continue
-        t = (decode_ensemble(rec[2]).get("variable") or {}).get("time", math.nan)
+        t = (decode_ensemble(rec.data).get("variable") or {}).get("time", math.nan)
         delay = _delay(t if math.isfinite(t) else None, prev, speed, rate_hz)
         prev = t if math.isfinite(t) else prev
-        yield delay, rec[2]
+        yield delay, rec.data
 
 
 def serve(data: bytes, host: str = "127.0.0.1", port: int = 0, speed: float = 1.0, rate_hz: float = 10.0,
@@ -1064,7 +1074,9 @@ class LiveEstimates:
             return None
         inputs = estimator_inputs(run)
         tt = np.maximum.accumulate(inputs["t"].to_numpy(float)) if len(inputs) else np.zeros(0)
-        aligning = "plc" in run.streams and self.plc_offset_s is None and len(tt) and tt[-1] - tt[0] < ALIGN_MIN_S
+        # a trace is expected (--plc): nothing settles before its lag can be found, whether or not its first
+        # rows have come yet (a pass that ran before they had settled rows without the trace's tau)
+        aligning = bool(self.alongside) and self.plc_offset_s is None and len(tt) and tt[-1] - tt[0] < ALIGN_MIN_S
         if not len(inputs) or (aligning and not final):  # the PLC clock's lag is found by cross-correlation:
             self.next_at = t0 + self.every_s  # not from the first seconds
             return None
@@ -1338,7 +1350,7 @@ def parse_records(records: list, rig):
 
     if not records:
         return None
-    n = sum(len(r[2]) if r[0] == "ok" else r[2] for r in records)
+    n = sum(r.length for r in records)
     return records_to_result(records, n, "<live>", rig.dvl)
 
 

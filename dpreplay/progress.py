@@ -11,6 +11,8 @@ from __future__ import annotations
 import sys
 import time
 
+from tqdm import tqdm
+
 
 class Progress:
     def __init__(self, label: str, total: int | None = None, stream=None, every_s: float = 10.0,
@@ -22,8 +24,6 @@ class Progress:
         self.written, self.shown = False, None
         self.bar = None
         if self.tty and not quiet:
-            from tqdm import tqdm
-
             self.bar = tqdm(total=total, desc=label, file=self.stream, dynamic_ncols=True, leave=True)
 
     def line(self) -> str:

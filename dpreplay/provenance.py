@@ -6,17 +6,21 @@ the whole block at its top (``trace``), so a page can be traced to a dive."""
 
 from __future__ import annotations
 
-import datetime as _dt
 import hashlib
 import os
+import shlex
+import subprocess
+import sys
+
+import datetime as _dt
 
 from dpreplay import __version__
+from dpreplay._cache import source_hash
+from dpreplay.config import over_recorded
 
 
 def tool() -> dict:
     """The dpreplay that is running: version and the hash of its source files."""
-    from dpreplay._cache import source_hash
-
     return {"version": __version__, "code": source_hash()}
 
 
@@ -30,8 +34,6 @@ def applied(configs=(), sets=(), recorded: dict | None = None) -> dict:
     Run recorded (``recorded``: a simulation's), config files by name and sha256,
     then the --set values as typed; and ``values``, all of them merged (what a
     later whatif takes as the dive's own)."""
-    from dpreplay.config import over_recorded
-
     out = {"configs": [{"file": os.path.basename(p), "sha256": file_sha256(p)} for p in configs],
            "sets": [str(s) for s in sets], "values": over_recorded(recorded, configs, sets)[0]}
     if recorded:
@@ -116,8 +118,6 @@ def git_describe() -> str | None:
     """``git describe --always --tags`` of the clone dpreplay runs from, ``-dirty``
     when the package's own sources differ from it (a report written into the clone
     does not make it dirty); None when installed."""
-    import subprocess
-
     here = os.path.dirname(os.path.abspath(__file__))
     if not os.path.exists(os.path.join(os.path.dirname(here), ".git")):
         return None
@@ -135,9 +135,6 @@ def git_describe() -> str | None:
 
 def command_line(argv=None) -> str:
     """The dpreplay command that is running, as typed (quoted where needed)."""
-    import shlex
-    import sys
-
     argv = list(sys.argv if argv is None else argv)
     ours = argv and (os.path.basename(argv[0]) == "dpreplay" or argv[0].endswith(os.path.join("dpreplay", "__main__.py")))
     if not ours:

@@ -24,8 +24,23 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 import pandas as pd
 
+from dpreplay.config import _merge, control_config, estimator_config, replay_settings_from
+from dpreplay.control.allocation import failed_out, alloc_setup
+from dpreplay.control.controller import initial_memory
+from dpreplay.control.params import pack_control
+from dpreplay.control.stack import held_signal, pilot_and_mode
 from dpreplay.errors import UsageError
+from dpreplay.estimators.params import horizontal_model, vertical_model
+from dpreplay.estimators.stack import run_stack
+from dpreplay.metrics import run_metrics
+from dpreplay.model.dynamics import pack
+from dpreplay.replay import estimator_inputs, hold_onto, resolution_of, signal_on, replay
 from dpreplay.run import Run, empty_run
+from dpreplay.signals import Invalid
+from dpreplay.sim.closed_loop import (M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA, M_UBT, M_UWT, M_VBT, M_VWT, N_MEAS,
+    closed_loop)
+from dpreplay.sim.disturbance import innovation_noise_std, white_noise_std, moving_average, plant_disturbance, rate_of
+from dpreplay.sim.trials import estimator_setup, loop_plc
 from dpreplay.verdict import level, worst
 
 #: the criteria the comparison shows (names of ``metrics.METRICS``)
@@ -103,13 +118,10 @@ def settings_from(base: dict, vehicle: dict, layers: dict, where: str, failed=()
     """The dive's settings ``base`` with the vehicle as identified (``vehicle``:
     damping, thruster fragments) and the candidate ``layers`` on top; failed
     thrusters (1-based) taken out of the allocation."""
-    from dpreplay.config import _merge, control_config, estimator_config, replay_settings_from
-
     d = _merge(_merge(base, vehicle), layers)
     est = estimator_config(d, where)
     ctrl = control_config(d, where)
     _, model = replay_settings_from(d, where)
-    from dpreplay.control.allocation import failed_out
 
     ctrl = replace(ctrl, available=tuple(failed_out(ctrl, model, failed)))
     return Settings(est, ctrl, model, tuple(sorted(set(failed))))
@@ -131,8 +143,6 @@ def cycle_grid(t: np.ndarray) -> tuple[np.ndarray, float]:
 def noise_sigmas(inputs: pd.DataFrame, innovations: pd.DataFrame, est, resolution: dict) -> dict:
     """Per in-loop measurement: (std, how it was found). Filtered measurements from
     their innovations; attitude and rates from their second differences."""
-    from dpreplay.sim.disturbance import innovation_noise_std, white_noise_std
-
     out = {}
     r = {**est.horizontal.r, **est.vertical.r}
     for m in ("u_bt", "v_bt", "u_wt", "v_wt", "depth", "altitude"):
@@ -161,13 +171,6 @@ def disturbance_smoother(est):
 
 def forcing(run: Run, est, plant) -> Forcing:
     """The forcing of a replayed dive (see the module docstring), in the terms of ``plant``."""
-    from dpreplay.control.stack import held_signal, pilot_and_mode
-    from dpreplay.estimators.params import horizontal_model, vertical_model
-    from dpreplay.estimators.stack import run_stack
-    from dpreplay.model.dynamics import pack
-    from dpreplay.replay import estimator_inputs, hold_onto, resolution_of, signal_on
-    from dpreplay.sim.disturbance import moving_average, plant_disturbance, rate_of
-
     inputs = estimator_inputs(run)
     if len(inputs) < 10:
         raise UsageError("the Run has fewer than 10 navigation samples: nothing to fly again")
@@ -234,14 +237,6 @@ def _or_zero(x, n: int) -> np.ndarray:
 
 def fly(f: Forcing, s: Settings, seed: int, draw: int, resolution: dict):
     """One closed-loop draw: the outputs of ``sim.closed_loop.closed_loop``."""
-    from dpreplay.control.controller import initial_memory
-    from dpreplay.control.params import pack_control
-    from dpreplay.model.dynamics import pack
-    from dpreplay.sim.closed_loop import (M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA, M_UBT, M_UWT, M_VBT, M_VWT,
-                                          N_MEAS, closed_loop)
-    from dpreplay.control.allocation import alloc_setup
-    from dpreplay.sim.trials import estimator_setup
-
     cols = {M_PSI: "psi", M_PHI: "phi", M_THETA: "theta", M_P: "p", M_P + 1: "q", M_P + 2: "r", M_DEPTH: "depth",
             M_UBT: "u_bt", M_VBT: "v_bt", M_UWT: "u_wt", M_VWT: "v_wt", M_ALT: "altitude"}
     sig = np.array([f.sigma[cols[i]][0] for i in range(N_MEAS)])
@@ -256,11 +251,6 @@ def fly(f: Forcing, s: Settings, seed: int, draw: int, resolution: dict):
 def counterfactual_run(dive: Run, f: Forcing, out, s: Settings, meta: dict) -> Run:
     """The simulated TOGSNAV stream and PLC trace of one draw as a Run, replayed
     with the settings ``s`` like any dive."""
-    from dpreplay.replay import replay
-    from dpreplay.signals import Invalid
-    from dpreplay.sim.closed_loop import M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA, M_UBT, M_UWT, M_VBT, M_VWT
-    from dpreplay.sim.trials import loop_plc
-
     MEAS, LOCK, TAU, U, FREQ, DIAG = out.MEAS, out.LOCK, out.TAU, out.U, out.FREQ, out.DIAG
     nav = pd.DataFrame({"t": f.t, "psi": MEAS[:, M_PSI], "theta": MEAS[:, M_THETA], "phi": MEAS[:, M_PHI],
                         "p": MEAS[:, M_P], "q": MEAS[:, M_P + 1], "r": MEAS[:, M_P + 2], "depth": MEAS[:, M_DEPTH],
@@ -281,8 +271,6 @@ def counterfactual_run(dive: Run, f: Forcing, out, s: Settings, meta: dict) -> R
 
 def criteria(run: Run) -> dict:
     """The comparison's criteria of one (replayed) Run, None where the Run does not give them."""
-    from dpreplay.metrics import run_metrics
-
     m = run_metrics(run)
     return {k: m.get(k) for k in CRITERIA}
 
@@ -330,8 +318,6 @@ def whatif(dive: Run, layers: dict, where: str, vehicle: dict | None = None, fai
     """The dive flown again with its own settings and with ``layers`` on top of them
     (the candidate), ``draws`` noise draws each; ``vehicle``: the vehicle as
     identified (fragments of ``tune --target damping`` / ``thruster``), for both."""
-    from dpreplay.replay import resolution_of
-
     base = dive_layers(dive)
     vehicle = vehicle or {}
     own = settings_from(base, vehicle, {}, "the dive's replay record" + (" + plant" if vehicle else ""))

@@ -338,7 +338,7 @@ def test_random_bytes_around_real_ensembles(noise, where):
     r = parse_pd0(blob)
     assert_accounted(r, blob)
     items = list(scan(blob))
-    spans = sorted((x[1], x[1] + (len(x[2]) if x[0] == "ok" else x[2])) for x in items)
+    spans = sorted((x.offset, x.offset + x.length) for x in items)
     assert all(a[1] <= b[0] for a, b in zip(spans, spans[1:]))  # no byte counted twice
     assert sum(b - a for a, b in spans) == len(blob)  # and every byte once
 

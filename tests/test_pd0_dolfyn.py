@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 from conftest import REAL_DVL, read
-from dpreplay.parsers.pd0 import Pd0Options, Screening, parse_pd0, scan, decode_ensemble
+from dpreplay.parsers.pd0 import Ensemble, Pd0Options, Screening, parse_pd0, scan, decode_ensemble
 from dpreplay.parsers.rdi_coords import (RDI_TO_BODY, apply, beam_to_instrument, dvl_ned, gimbal_pitch,
                                          instrument_to_ship, rot_zyx)
 
@@ -156,7 +156,7 @@ def test_profile_velocities_beam_to_earth_as_dolfyn(dolfyn, name):
     up = ds.attrs["orientation"] == "up"
     data = read(os.path.join(REAL_DVL, name))
     per_ens = {d["variable"]["ensemble"]: d["fixed"]["up_looking"]
-               for d in (decode_ensemble(rec[2]) for rec in scan(data) if rec[0] == "ok") if "variable" in d}
+               for d in (decode_ensemble(rec.data) for rec in scan(data) if isinstance(rec, Ensemble)) if "variable" in d}
     same = np.array([per_ens.get(int(k), up) == up for k in ds["number"].values])
     phi, theta, psi = _attitude(ds)
     ncell, nt = b.shape[1], b.shape[2]

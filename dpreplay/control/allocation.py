@@ -8,7 +8,11 @@ A failed thruster's column is removed and the others re-allocated."""
 from __future__ import annotations
 
 from collections import namedtuple
+
 import numpy as np
+
+from dpreplay.errors import ConfigError, UsageError
+from dpreplay.model.thrusters import configuration_matrix, limits, map_args
 
 #: what ``controller.allocate_step`` takes: T^+, T, each thruster's limit and the thruster map
 AllocSetup = namedtuple("AllocSetup", ["Tp", "T", "tau_max", "map_kind", "map_a", "map_b", "tab_F", "tab_f", "tab_n"])
@@ -28,8 +32,6 @@ def saturated(u, tau_max):
 def mask_and_weights(available, weights, r: int) -> tuple[np.ndarray, np.ndarray]:
     """The control config's availability and weights for a vehicle with r thrusters
     (empty: all available, weight 1). Raises ConfigError when a list has another length."""
-    from dpreplay.errors import ConfigError
-
     out = []
     for name, v, default in (("available", available, True), ("weights", weights, 1.0)):
         if len(v) and len(v) != r:
@@ -42,8 +44,6 @@ def mask_and_weights(available, weights, r: int) -> tuple[np.ndarray, np.ndarray
 def failed_out(ctrl, model, failed) -> list[bool]:
     """The control config's availability with the ``failed`` thrusters (1-based, in
     the vehicle's order) taken out; UsageError for a thruster the vehicle has not."""
-    from dpreplay.errors import UsageError
-
     r = len(model.thrusters.units)
     bad = [i for i in failed if not 1 <= i <= r]
     if bad:
@@ -70,8 +70,6 @@ def alloc_setup(model, ctrl) -> AllocSetup:
     """Thrust allocation (3.31-3.34) of the vehicle's thrusters with the control
     config's availability and weights, and its thruster map, for ``allocate_step``
     (replay, the closed-loop simulation and whatif alike)."""
-    from dpreplay.model.thrusters import configuration_matrix, limits, map_args
-
     tp = model.thrusters
     T = configuration_matrix(tp)
     Tp = pseudo_inverse(T, *mask_and_weights(ctrl.available, ctrl.weights, T.shape[1]))

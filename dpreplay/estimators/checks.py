@@ -13,6 +13,7 @@ verdict is made from the past only and is final at once."""
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -345,8 +346,6 @@ def check_signals(df: pd.DataFrame, signals, params: CheckParams = CheckParams()
     """Apply the checks (signals side by side: the compiled parts release the GIL).
     Returns (cleaned table, codes table int8, findings table). ``unwrapped``: angles
     already unwrapped over a longer log, when ``df`` is a window of it."""
-    from concurrent.futures import ThreadPoolExecutor
-
     t = df["t"].to_numpy(float)
     tt = np.maximum.accumulate(t) if len(t) else t  # a stamp that went back: the windows keep to the latest
     names = [n for n in signals if n in df.columns]

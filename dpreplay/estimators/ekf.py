@@ -691,7 +691,7 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
     """One sample of the horizontal filter at time t (see the module docstring).
     ``mem``: ``new_memory()``; x, P: the state, changed in place; tau_x, tau_y:
     the force that acted since the previous sample (the last command, held);
-    row k of ``out`` gets the results."""
+    ``row`` gets this sample's results (``store_row`` copies them out)."""
     rec = mem[0]
     _clear_row(row)
     if psi == psi:
@@ -824,7 +824,7 @@ def horizontal_run(mem, x, P, ws, row, m, o, t, psi, z, zok, tau, out, k0, k1, s
     """Samples k0 .. k1 - 1 through ``horizontal_step`` into rows k0 .. k1 - 1 of
     ``out`` (resumable: ``live`` feeds it a few samples at a time with the same
     state, through the same compiled code). ``o``, ``ws``, ``row``: 1-element
-    record arrays (``options_record``, ``new_state``)."""
+    record arrays (``options_record``, ``new_state_h``)."""
     for k in range(k0, k1):
         j = k - 1 if k > 0 else k0
         horizontal_step(mem, x, P, ws[0], m, o[0], t[k], psi[k], tau[j, 0], tau[j, 1], z[k], zok[k], row[0], store)

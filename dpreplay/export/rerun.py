@@ -8,7 +8,11 @@ World frame: NED as x = North, y = East, z = Down (the viewer is told z is down)
 from __future__ import annotations
 
 import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
 
+from dpreplay.control.params import DP, MODES
+from dpreplay.estimators.lock import STATE_NAMES
 from dpreplay.model.kinematics import quaternion_xyzw
 
 BOX_HALF = (1.3, 0.85, 0.8)  # m, roughly the frame of Merlin WR200 (Table 1: 2.6 x 1.7 x 1.6)
@@ -40,8 +44,6 @@ def _changes(rec, rr, path: str, t: np.ndarray, code: np.ndarray, names: tuple, 
 
 
 def blueprint():
-    import rerun.blueprint as rrb
-
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(name="vehicle (NED)", origin="/world"),
@@ -62,8 +64,6 @@ def blueprint():
 
 def write_rrd(run, path: str, application_id: str = "dpreplay") -> list[str]:
     """Write ``run`` (replayed or not) to ``path``; returns the entity paths written."""
-    import rerun as rr
-
     rec = rr.RecordingStream(application_id)
     rec.save(path, default_blueprint=blueprint())
     nav = run.streams.get(run.primary)
@@ -83,8 +83,6 @@ def log_tables(rec, nav=None, est=None, ctl=None, lock=None, whole: bool = True,
     (the static track and seabed are drawn); ``live`` logs each batch of new rows
     with ``whole=False`` and the same ``last`` dict (the last coded states, so a
     change across batches is logged once). Returns the entity paths written."""
-    import rerun as rr
-
     written = []
     if whole:
         rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
@@ -127,7 +125,6 @@ def log_tables(rec, nav=None, est=None, ctl=None, lock=None, whole: bool = True,
     if ctl is not None and len(ctl):
         tc = ctl["t"].to_numpy(float)
         sp = np.column_stack([ctl[c].to_numpy(float) for c in ("N_d", "E_d", "D_d")])
-        from dpreplay.control.params import DP
 
         dp = ctl["mode"].to_numpy() == DP
         if dp.any():
@@ -139,12 +136,9 @@ def log_tables(rec, nav=None, est=None, ctl=None, lock=None, whole: bool = True,
             _series(rec, rr, f"/timeseries/control/{c}", tc, ctl[c].to_numpy(float))
         _series(rec, rr, "/timeseries/state/mode", tc, ctl["mode"].to_numpy(float))
         written.append("/timeseries/control/tau_X")
-        from dpreplay.control.params import MODES
 
         written += _changes(rec, rr, "/events/mode", tc, ctl["mode"].to_numpy(), MODES, last)
     if lock is not None and len(lock):
-        from dpreplay.estimators.lock import STATE_NAMES
-
         _series(rec, rr, "/timeseries/state/dvl_state", lock["t"].to_numpy(float), lock["dvl_state"].to_numpy(float))
         written.append("/timeseries/state/dvl_state")
         written += _changes(rec, rr, "/events/dvl_state", lock["t"].to_numpy(float), lock["dvl_state"].to_numpy(), STATE_NAMES,

@@ -23,8 +23,12 @@ stream has no sample at the row's instant or a NaN without a recorded reason.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from dpreplay.io.mcapio import summary
 from dpreplay.parsers.base import nanoseconds
@@ -154,11 +158,6 @@ def sample_table(run: Run, columns=None, align: str = "nearest", on: str | None 
 
 def write_parquet(table: pd.DataFrame, notes: dict, fh) -> None:
     """Parquet with each column's unit, frame, description and stream in its field metadata."""
-    import json
-
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     t = pa.Table.from_pandas(table, preserve_index=False)
     fields = [f.with_metadata({k: str(v) for k, v in notes.get(f.name, {}).items()}) for f in t.schema]
     meta = dict(t.schema.metadata or {})

@@ -32,7 +32,9 @@ import zstandard
 
 from dpreplay.errors import InputError
 from dpreplay.io.files import atomic_output
+from dpreplay.io.mcap_v1 import load_run_v1
 from dpreplay.io.mcapfile import DamagedFile, McapReader, McapWriter
+from dpreplay.model.kinematics import quaternion_xyzw
 from dpreplay.parsers.base import nanoseconds, seconds
 from dpreplay.run import Run, Source, navigation_stream, stream_stats
 from dpreplay.signals import signal
@@ -157,7 +159,6 @@ def _pose_columns(run: Run, lt: np.ndarray) -> dict | None:
     nav = run.streams.get(run.primary) if run.primary else None
     if est is None or nav is None or len(est) != len(nav) or len(est) == 0:
         return None
-    from dpreplay.model.kinematics import quaternion_xyzw
 
     att = [np.nan_to_num(nav[c].to_numpy(float)) if c in nav else np.zeros(len(nav)) for c in ("phi", "theta", "psi")]
     q = quaternion_xyzw(*att)
@@ -330,8 +331,6 @@ def _load(path, r, raw, streams, columns, verify, on_damage, notes) -> Run:
         if verify and "metadata_crc32" in top and str(metadata_crc(md)) != top["metadata_crc32"]:
             raise DamagedFile("the metadata records are damaged (their CRC does not match): nothing can be salvaged")
         if top.get("format_version", "1") == "1":
-            from dpreplay.io.mcap_v1 import load_run_v1
-
             return load_run_v1(path, raw=raw)
         if top["format_version"] != FORMAT_VERSION:
             raise FormatError(f"{path}: Run format version {top['format_version']}; this dpreplay reads versions 1 and "

@@ -23,6 +23,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -214,11 +215,35 @@ def _checksum_ok(buf, i: int, nbytes: int) -> bool:
     return got == (buf[i + nbytes] | (buf[i + nbytes + 1] << 8))
 
 
+class Ensemble(NamedTuple):
+    """A checksum-valid ensemble of the scanned bytes."""
+    offset: int
+    data: bytes
+
+    @property
+    def length(self) -> int:
+        return len(self.data)
+
+
+class Waves(NamedTuple):
+    """A waves packet (7979): valid, but not an ensemble; counted as rejected bytes."""
+    offset: int
+    length: int
+
+
+class Rejected(NamedTuple):
+    """Bytes that are no record: ``reason`` (garbage, bad_header, checksum_mismatch,
+    truncated_ensemble) and a detail."""
+    offset: int
+    length: int
+    reason: str
+    detail: str = ""
+
+
 class Pd0Scanner:
     """Incremental PD0 scanner. ``feed(bytes)`` returns the records that are
-    certain so far, ``close()`` the rest; records are ("ok", offset, bytes),
-    ("waves", offset, length) and ("reject", offset, length, reason, detail),
-    with offsets counted from the first byte fed. Feeding a file in any pieces
+    certain so far, ``close()`` the rest; records are ``Ensemble``, ``Waves`` and
+    ``Rejected``, with offsets counted from the first byte fed. Feeding a file in any pieces
     gives the same records as feeding it whole."""
 
     def __init__(self):
@@ -230,7 +255,7 @@ class Pd0Scanner:
 
     def _flush_bad(self, upto: int, out: list) -> None:
         if self.bad_start is not None and upto > self.bad_start:
-            out.append(("reject", self.bad_start, upto - self.bad_start, self.bad_reason, ""))
+            out.append(Rejected(self.bad_start, upto - self.bad_start, self.bad_reason))
         self.bad_start = None
 
     def _mark_bad(self, at: int, reason: str) -> None:
@@ -277,7 +302,7 @@ class Pd0Scanner:
                     self._flush_bad(self.base + i, out)
                     left = n - i
                     want = f"header says {nbytes + 2} bytes, " if nbytes > 0 else ""
-                    out.append(("reject", self.base + i, left, "truncated_ensemble", f"{want}{left} left"))
+                    out.append(Rejected(self.base + i, left, "truncated_ensemble", f"{want}{left} left"))
                     self.pos = n
                     break
                 self._mark_bad(self.base + self.pos, "garbage" if i > self.pos else "bad_header")
@@ -291,9 +316,9 @@ class Pd0Scanner:
                 self._mark_bad(self.base + self.pos, "garbage")
             self._flush_bad(self.base + i, out)
             if kind == "ok":
-                out.append(("ok", self.base + i, bytes(buf[i:i + nbytes + 2])))
+                out.append(Ensemble(self.base + i, bytes(buf[i:i + nbytes + 2])))
             else:
-                out.append(("waves", self.base + i, nbytes + 2))
+                out.append(Waves(self.base + i, nbytes + 2))
             self.pos = i + nbytes + 2
         if final:
             self._flush_bad(self.base + n, out)
@@ -504,26 +529,23 @@ def records_to_result(records, n_bytes: int, source: str, opts: Pd0Options | Non
     last_fixed: dict = dict(fixed or {})
     fixed_per_row = []
     for item in records:
-        if item[0] == "ok":
-            _, off, ens = item
-            d = decode_ensemble(ens)
-            bytes_ok += len(ens)
+        if isinstance(item, Ensemble):
+            d = decode_ensemble(item.data)
+            bytes_ok += item.length
             if "fixed" in d:
                 last_fixed = d["fixed"]
             fixed_per_row.append(d.get("fixed") or last_fixed)
-            rows.append((off, d))
-        elif item[0] == "waves":
-            _, off, length = item
-            rej_pos.append(off)
+            rows.append((item.offset, d))
+        elif isinstance(item, Waves):
+            rej_pos.append(item.offset)
             rej_reason.append("waves_packet")
-            rej_detail.append(f"{length} bytes")
-            waves_bytes += length
+            rej_detail.append(f"{item.length} bytes")
+            waves_bytes += item.length
             n_waves += 1
         else:
-            _, off, length, reason, detail = item
-            rej_pos.append(off)
-            rej_reason.append(reason)
-            rej_detail.append(f"{length} bytes" + (f"; {detail}" if detail else ""))
+            rej_pos.append(item.offset)
+            rej_reason.append(item.reason)
+            rej_detail.append(f"{item.length} bytes" + (f"; {item.detail}" if item.detail else ""))
     rej = rejections_frame(rej_pos, rej_reason, rej_detail)
     recs = [r for _, r in rows]
     n = len(recs)

@@ -19,15 +19,16 @@ in blocks so that temporary memory stays bounded.
 from __future__ import annotations
 
 import re
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 import pandas as pd
 
-from dpreplay.parsers.fastscan import MAX_UNIX_S, NO_TIME, scan, spec_tables
-from dpreplay.parsers.clock import ClockLimits, check_stamps, stamp_report
 from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame, seconds, tick_ns
+from dpreplay.parsers.clock import ClockLimits, check_stamps, stamp_report
+from dpreplay.parsers.fastscan import MAX_UNIX_S, NO_TIME, scan, spec_tables
 from dpreplay.parsers.spec import Spec
 from dpreplay.seawater import depth_from_pressure
 from dpreplay.signals import Invalid
@@ -254,8 +255,6 @@ def decode_fields(spec: Spec, raw, opts: TogsnavOptions):
     """Printed numbers -> (signals in SI, Invalid codes). ``raw``: a 2-D array with
     one column per value field (NaN where empty), or a table with columns f<i>.
     Fields are independent and numpy releases the GIL: two at a time."""
-    from concurrent.futures import ThreadPoolExecutor
-
     cols = [raw[:, j] if isinstance(raw, np.ndarray) else raw[f"f{i}"].to_numpy(dtype=float)
             for j, (i, _) in enumerate(spec.value_fields)]
     with ThreadPoolExecutor(max_workers=2) as pool:
@@ -339,8 +338,6 @@ def derive_depth(out: dict, flags: dict, latitude: float, tare: float = 0.0) -> 
 def _scan_blocks(data: bytes, specs: Sequence[Spec], block_bytes: int):
     """Run the compiled scan block by block (split at newlines), two blocks at a
     time (the scan releases the GIL); line indices are global."""
-    from concurrent.futures import ThreadPoolExecutor
-
     tabs = spec_tables(specs)
     spans = list(_blocks(data, block_bytes))
 

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import os
+
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from scipy.stats import chi2  # noqa: E402
+
+from dpreplay.control.params import DP, MODES  # noqa: E402
+from dpreplay.estimators.lock import STATE_NAMES  # noqa: E402
+from dpreplay.io.files import atomic_output  # noqa: E402
 
 
 CAPABILITY_ANGLES = ("angle: where the current comes from, relative to the vehicle, clockwise as a compass "
@@ -38,10 +45,6 @@ def capability_polar(caps: dict, title: str = "DP capability"):
 
 def save(fig, path: str) -> None:
     """Write a figure atomically (format from the extension)."""
-    import os
-
-    from dpreplay.io.files import atomic_output
-
     ext = os.path.splitext(path)[1].lstrip(".").lower() or "png"
     with atomic_output(path) as fh:
         fig.savefig(fh, format=ext, dpi=110)
@@ -70,8 +73,6 @@ def _thin(n: int, most: int = 4000) -> slice:
 
 def setpoint(ctl) -> tuple[float, float] | None:
     """The last DP setpoint (N_d, E_d) of a control stream, None when it never flew DP."""
-    from dpreplay.control.params import DP
-
     if ctl is None or not (ctl["mode"] == DP).any():
         return None
     dp = ctl[ctl["mode"] == DP]
@@ -152,8 +153,6 @@ def estimates_plot(est, nav):
 
 
 def innovations_plot(inn):
-    from scipy.stats import chi2
-
     fig, axs = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
     s = _thin(len(inn))
     t = inn.t.to_numpy()[s]
@@ -180,9 +179,6 @@ def innovations_plot(inn):
 
 
 def timelines_plot(lock, ctl):
-    from dpreplay.control.params import MODES
-    from dpreplay.estimators.lock import STATE_NAMES
-
     fig, axs = plt.subplots(2, 1, figsize=(9, 3.6), sharex=True)
     axs[0].step(lock.t, lock.dvl_state, where="post")
     axs[0].set_yticks(range(len(STATE_NAMES)), STATE_NAMES, fontsize=7)

@@ -7,6 +7,7 @@ import numpy as np
 
 from dpreplay.report.figures import plt
 from dpreplay.report.html import esc, fig_tag, flat, page, table, trace_table
+from dpreplay.tune.thruster import sine_thrust, square_map
 
 
 def _damping_figs(summary) -> list[str]:
@@ -36,7 +37,6 @@ def _damping_figs(summary) -> list[str]:
 def _thruster_figs(summary) -> list[str]:
     if "f" not in summary:
         return []
-    from dpreplay.tune.thruster import sine_thrust, square_map
 
     f, F = np.array(summary["f"]), np.array(summary["F"])
     fit = summary["fits"].get("positive") or summary["fits"]["negative"]

@@ -4,8 +4,10 @@ their significance. Pure: the fleet table in, HTML text out."""
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from dpreplay.report.html import esc, fig_svg, fig_tag, page, table, trace_table
 from dpreplay.robust import robust_z
@@ -19,8 +21,6 @@ MIN_FOR_OUTLIERS = 8  # fewer dives: no outlier is flagged (a median and a MAD o
 def trend(days: np.ndarray, y: np.ndarray) -> dict | None:
     """Least-squares line of y over days: slope per 30 days, its standard error and
     the two-sided p-value of no trend (t test, n - 2 degrees of freedom)."""
-    from scipy import stats
-
     ok = np.isfinite(days) & np.isfinite(y)
     if ok.sum() < 4 or np.ptp(days[ok]) == 0 or np.ptp(y[ok]) == 0:  # no spread in time, or a constant: no trend to test
         return None
@@ -63,8 +63,6 @@ def line_fit(days: np.ndarray, y: np.ndarray, level: float = 0.95):
     """The least-squares line of y over days (scipy's linregress, as ``trend``) as a
     function of the day: (line, lower, upper), the ``level`` confidence band of the
     mean response, t(n - 2) s sqrt(1/n + (x - x_bar)^2 / Sxx)."""
-    from scipy import stats
-
     ok = np.isfinite(days) & np.isfinite(y)
     x, yy = days[ok], y[ok]
     n = len(x)
@@ -89,8 +87,6 @@ def _trend_figure(ok: pd.DataFrame, c: str, found: dict):
     its 95 % band, the slope and p in the legend; a dive whose residual from its
     vehicle's line (or its value, without a line) is beyond ``OUTLIER_Z`` robust z
     is named (a trend is not an outlier)."""
-    import matplotlib.pyplot as plt
-
     fig, ax = plt.subplots(figsize=(9, 2.8))
     for veh, g in ok.groupby(ok["vehicle"].fillna("(no vehicle)")):
         y = pd.to_numeric(g[c], errors="coerce").to_numpy(float)
@@ -123,8 +119,6 @@ def _trend_figure(ok: pd.DataFrame, c: str, found: dict):
 
 
 def _dist_figure(df: pd.DataFrame, c: str):
-    import matplotlib.pyplot as plt
-
     x = pd.to_numeric(df[c], errors="coerce").to_numpy(float)
     z = robust_z(x)
     fig, ax = plt.subplots(figsize=(9, 2.4))

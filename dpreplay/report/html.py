@@ -9,6 +9,8 @@ import html
 import io
 import re
 
+import matplotlib.pyplot as plt
+
 CSS = """body{font-family:system-ui,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222}
 h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.6em}
 table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:left;font-size:.92em}
@@ -53,8 +55,6 @@ def md_code(x) -> str:
 
 
 def fig_tag(fig, caption: str = "", alt: str = "") -> str:
-    import matplotlib.pyplot as plt
-
     buf = io.BytesIO()  # every figure lays itself out (tight_layout): one draw, not bbox_inches="tight"'s second
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
@@ -64,8 +64,6 @@ def fig_tag(fig, caption: str = "", alt: str = "") -> str:
 
 def fig_svg(fig, caption: str = "") -> str:
     """A figure inline as SVG: what its artists link to (``urls``) can be clicked."""
-    import matplotlib.pyplot as plt
-
     buf = io.StringIO()
     fig.savefig(buf, format="svg")
     plt.close(fig)

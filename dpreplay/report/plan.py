@@ -3,11 +3,14 @@ document a team takes to sea (HTML or Markdown)."""
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass, field
+from importlib import resources
 
 from dpreplay.errors import ConfigError
-from dpreplay.report.html import esc, md_code, md_text, page, trace_table
 from dpreplay.metrics import METRICS
+from dpreplay.report.html import esc, md_code, md_text, page, trace_table
+from dpreplay.verdict import LEVELS
 
 
 @dataclass(frozen=True)
@@ -56,8 +59,6 @@ _CRIT_KEYS = {"metric", "limit", "warn", "comparator", "window_s", "description"
 
 
 def plan_from_dict(d: dict, where: str) -> Plan:
-    from dpreplay.verdict import LEVELS
-
     for k in d:
         if k not in ("plan", "test"):
             raise ConfigError("unknown key (allowed: plan, test)", where, k)
@@ -90,9 +91,6 @@ def plan_from_dict(d: dict, where: str) -> Plan:
 
 
 def default_plan() -> Plan:
-    import tomllib
-    from importlib import resources
-
     text = resources.files("dpreplay.data").joinpath("plans", "ch8.toml").read_text()
     return plan_from_dict(tomllib.loads(text), "<built-in ch. 8 plan>")
 

@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from dpreplay.report import figures as F
-from dpreplay.provenance import generated, of_run
-from dpreplay.report.html import esc, fig_tag, page, table, trace_table
+from dpreplay.config import run_settings
+from dpreplay.control.capability import capability
 from dpreplay.metrics import METRICS, run_metrics
+from dpreplay.provenance import generated, of_run, applied as applied_
+from dpreplay.replay import recorded_settings, replay
+from dpreplay.report import figures as F
+from dpreplay.report.html import esc, fig_tag, page, table, trace_table
 from dpreplay.verdict import level, worst
 
 GENERIC = ("sk_r50_m", "sk_r95_m", "sk_max_m", "heading_error_rms_deg", "depth_error_rms_m", "drift_rate_m_per_min",
@@ -151,11 +154,6 @@ class ResultsJob:
 
     def __init__(self, sources: list, names: list, plan, test_id, settings: tuple, compare: tuple | None = None,
                  truths: list | None = None, applied: dict | None = None):
-        from dpreplay.config import run_settings
-        from dpreplay.control.capability import capability
-        from dpreplay.provenance import applied as applied_
-        from dpreplay.replay import recorded_settings, replay
-
         cfg, model, ctrl = settings
         self.runs, self.compares, self.summary, self.html = [], [], None, None
 

@@ -7,8 +7,9 @@ from __future__ import annotations
 import numpy as np
 
 from dpreplay.control.params import DP
-from dpreplay.report.html import esc, fig_tag, page, table, trace_table
 from dpreplay.metrics import METRICS
+from dpreplay.report.figures import plt, _legend
+from dpreplay.report.html import esc, fig_tag, page, table, trace_table
 
 _UNITS_SHOWN = {"m": ("m", 1.0), "deg": ("deg", 1.0), "-": ("%", 100.0)}
 
@@ -45,8 +46,6 @@ def criteria_rows(summary: dict) -> list:
 
 def footprint_plot(cases: dict):
     """Horizontal error from the setpoint in DP, one cloud per case (name -> Run)."""
-    from dpreplay.report.figures import plt, _legend
-
     fig, ax = plt.subplots(figsize=(5.6, 5.0))
     for name, run in cases.items():
         est, ctl = run.streams.get("estimates"), run.streams.get("control")
@@ -67,8 +66,6 @@ def footprint_plot(cases: dict):
 
 def errors_plot(cases: dict):
     """Horizontal distance from the setpoint and heading error over time, per case."""
-    from dpreplay.report.figures import _legend, plt
-
     fig, axs = plt.subplots(2, 1, figsize=(9, 5.2), sharex=True)
     for name, run in cases.items():
         est, ctl, nav = run.streams.get("estimates"), run.streams.get("control"), run.streams.get(run.primary)
@@ -92,8 +89,6 @@ def errors_plot(cases: dict):
 
 def forcing_plot(table):
     """The recovered forcing: external forces and moments (body) and the current."""
-    from dpreplay.report.figures import _legend, plt
-
     fig, axs = plt.subplots(3, 1, figsize=(9, 6.4), sharex=True)
     t = table.t.to_numpy()
     for c in ("ext_X", "ext_Y", "ext_Z"):

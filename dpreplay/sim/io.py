@@ -3,9 +3,19 @@
 from __future__ import annotations
 
 import os
+import tomllib
 from dataclasses import dataclass, replace
 
+import pandas as pd
+
+from dpreplay.config import control_settings, replay_settings, layered, rig_from_dict, to_toml, _toml_value
+from dpreplay.ingest import ingest_files
 from dpreplay.io.files import atomic_output
+from dpreplay.io.mcapio import save_run, load_run
+from dpreplay.model.thrusters import configuration_matrix
+from dpreplay.provenance import applied
+from dpreplay.sim.scenarios import TAU_NAMES, run_scenario, rig_toml, SCENARIOS
+from dpreplay.sim.trials import Trial, plc_signals, run_trial, TRIALS
 
 
 def _write_text(path: str, text: str) -> None:
@@ -20,10 +30,6 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
     TOGSNAV log, the PLC trace, the truth and the rig file that ingests them.
     ``plant``: the true vehicle when it differs from the model (a drifted one);
     ``thrust_gain``: per thruster, the thrust it gives per commanded thrust."""
-    from dpreplay.config import control_settings, replay_settings
-    from dpreplay.sim.scenarios import TAU_NAMES, run_scenario
-    from dpreplay.sim.trials import Trial, plc_signals, run_trial
-
     est, model = replay_settings(configs, sets, variant)
     if isinstance(sc, Trial):
         ctrl = control_settings(configs, sets, variant, base_overrides=sc.control)
@@ -34,8 +40,6 @@ def write_simulation(sc, output: str, *, seed: int, duration_s, rate_hz: float, 
         res = run_scenario(sc, plant or model, seed=seed, rate_hz=rate_hz, latitude_deg=latitude_deg,
                            duration_s=duration_s, spec_name=spec_name)
         signals = TAU_NAMES + ("psi",)
-    from dpreplay.config import layered
-    from dpreplay.provenance import applied
 
     return save_result(res, sc, output, rate_hz=rate_hz, latitude_deg=latitude_deg, spec_name=spec_name,
                        signals=signals, run_out=run_out, seed=seed, variant=est.variant, applied=applied(configs, sets),
@@ -49,9 +53,6 @@ def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, sp
     (vehicle, control, estimators), written beside the log as ``<stem>.settings.toml``
     (the rig file names it) and recorded in the Run, whose replay starts from them;
     ``applied``: the config files and --set values they came from."""
-    from dpreplay.config import rig_from_dict, to_toml
-    from dpreplay.sim.scenarios import rig_toml
-
     stem = output[:-4] if output.endswith((".log", ".txt")) else output
     paths = {"log": output, "truth": f"{stem}.truth.csv", "plc": f"{stem}.plc.csv", "rig": f"{stem}.rig.toml"}
     _write_text(paths["log"], "\n".join(res.lines) + "\n")
@@ -66,11 +67,6 @@ def save_result(res, sc, output: str, *, rate_hz: float, latitude_deg: float, sp
                     "estimators); a Run made by simulate --run records them\n" + rig_text)
     _write_text(paths["rig"], rig_text)
     if run_out:
-        import tomllib
-
-        from dpreplay.ingest import ingest_files
-        from dpreplay.io.mcapio import save_run
-
         rig = rig_from_dict(tomllib.loads(rig_text), paths["rig"])
         run = ingest_files([paths["log"], paths["plc"]], rig)
         run = run.with_meta(simulation={"scenario": sc.name, "test": sc.test, "seed": seed, "variant": variant,
@@ -111,9 +107,6 @@ class PlantDrift:
 def all_scenarios() -> dict:
     """Every scenario ``simulate`` knows by name: the open-loop ones (flown on the
     true state) and the ch. 8 trials (closed loop)."""
-    from dpreplay.sim.scenarios import SCENARIOS
-    from dpreplay.sim.trials import TRIALS
-
     return {**SCENARIOS, **TRIALS}
 
 
@@ -125,11 +118,6 @@ def write_fleet(n: int, outdir: str, *, seed: int, duration_s: float | None = 60
     as ``drift`` says (the manifest notes the true values per dive); with ``broken``
     the last dive's log is line noise (a batch must report it and go on). The
     manifest's path is returned."""
-    import pandas as pd
-
-    from dpreplay.config import _toml_value, replay_settings
-    from dpreplay.model.thrusters import configuration_matrix
-
     every = all_scenarios()
     _, model = replay_settings()
     lines = ["# a simulated fleet (dpreplay simulate --fleet): one [[dive]] per dive folder", ""]
@@ -163,9 +151,6 @@ def write_fleet(n: int, outdir: str, *, seed: int, duration_s: float | None = 60
 def trial_run(tr, folder: str, model, est, ctrl, seed: int = 0, name: str = "dive"):
     """A closed-loop trial flown with ``ctrl``, written to ``folder`` (log, PLC trace,
     truth, rig) and ingested from those files: the Run a dive with a PLC trace gives."""
-    from dpreplay.io.mcapio import load_run
-    from dpreplay.sim.trials import plc_signals, run_trial
-
     res = run_trial(tr, model, seed=seed, est=est, ctrl=ctrl)
     stem = os.path.join(folder, name)
     save_result(res, tr, f"{stem}.log", rate_hz=10.0, latitude_deg=58.5, spec_name="ikm1", signals=plc_signals(model),

@@ -16,26 +16,26 @@ from dpreplay.control.controller import initial_memory
 from dpreplay.control.params import ControlConfig, default_control, mode_code, pack_control
 from dpreplay.control.stack import PILOT
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
+from dpreplay.estimators.ekf import options_record
 from dpreplay.estimators.lock import lock_options
 from dpreplay.estimators.params import EstimatorConfig, horizontal_model, step_options, vertical_model
 from dpreplay.model.dynamics import pack
-from dpreplay.model.params import VehicleModel
+from dpreplay.model.params import VehicleModel, ThrusterParams
 from dpreplay.model.thrusters import signal_names
 from dpreplay.parsers.spec import builtin_spec
+from dpreplay.parsers.togsnav import TogsnavOptions, resolution
 from dpreplay.seawater import gravity, pressure_from_depth
 from dpreplay.sim.closed_loop import (M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA, M_UBT, M_UWT, M_VBT, M_VWT, N_MEAS,
-                                      EstimatorSetup, closed_loop)
+    EstimatorSetup, closed_loop)
 from dpreplay.sim.plant import gauss_markov_current
 from dpreplay.sim.scenarios import SIM_DT, T0_UNIX, TAU_NAMES, SimResult, plc_trace
-from dpreplay.sim.sensors import DVL_BAD, SensorModel, dropout_mask, render_lines
+from dpreplay.sim.sensors import DVL_BAD, SensorModel, dropout_mask, render_lines, specific_force
 
 
 
 def plc_signals(model: VehicleModel | None = None) -> tuple:
     """What a simulated PLC trace carries: tau, each thruster's force and frequency
     (the vehicle's thruster names), the mode, the pilot inputs and the heading."""
-    from dpreplay.model.params import ThrusterParams
-
     tp = model.thrusters if model is not None else ThrusterParams()
     return TAU_NAMES + tuple(signal_names(tp, "thrust")) + tuple(signal_names(tp, "freq")) + ("mode",) + PILOT + ("psi",)
 
@@ -164,11 +164,8 @@ def estimator_setup(est: EstimatorConfig, model: VehicleModel, spec_name: str = 
     """The estimators as the closed loop flies them: the commanded force is known to
     them, and R includes the print step of the string the sensors are quantised to
     (``res``, else that of the built-in spec ``spec_name``)."""
-    from dpreplay.parsers.togsnav import TogsnavOptions, resolution
-
     hp, vp = est.horizontal, est.vertical
     res = resolution(builtin_spec(spec_name), TogsnavOptions()) if res is None else res
-    from dpreplay.estimators.ekf import options_record
 
     return EstimatorSetup(horizontal_model(model, est.variant),
                           options_record(step_options(HORIZONTAL, hp, est, hp.use_tau, res)),
@@ -204,7 +201,6 @@ def _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur, rng, latitude_de
         "mode": DIAG[:, 0].astype(np.int64), "N_d": DIAG[:, 1], "E_d": DIAG[:, 2], "D_d": DIAG[:, 3],
         "phi_d": DIAG[:, 4], "theta_d": DIAG[:, 5], "psi_d": DIAG[:, 6],
     })
-    from dpreplay.sim.sensors import specific_force
 
     f = specific_force(truth, gravity(latitude_deg)) + rng.normal(0.0, 0.01, (len(t), 3))
     lk = LOCK

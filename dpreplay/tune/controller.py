@@ -16,11 +16,13 @@ import numpy as np
 from scipy.optimize import minimize
 
 from dpreplay.control.allocation import saturated
-from dpreplay.control.params import DP
-from dpreplay.sim.scenarios import plc_columns
+from dpreplay.control.params import DP, HOLDS_HEADING
 from dpreplay.model.thrusters import limits, signal_names
+from dpreplay.replay import resolution_of
+from dpreplay.sim.scenarios import plc_columns
 from dpreplay.sim.trials import TRIALS, plc_signals, run_trial
 from dpreplay.tune import FitResult
+from dpreplay.whatif import Settings, fly, forcing
 
 SCENARIOS = (("station_keeping_seabed", 120.0), ("heading_new", 90.0), ("forced_disturbance", 160.0))
 WEIGHTS = {"position": 1.0, "heading": 1.0, "effort": 0.1, "saturation": 10.0, "recovery": 1.0}
@@ -85,8 +87,6 @@ def loop_terms(out, tau_max) -> dict:
     """The cost terms of one closed-loop run (``sim.closed_loop`` outputs) from its
     truth: horizontal distance from the setpoint in DP, heading error where the
     heading is held (after 10 s), effort and saturation of the thrusters."""
-    from dpreplay.control.params import DP, HOLDS_HEADING
-
     X, U, DIAG = out.X, out.U, out.DIAG
     mode = DIAG[:, 0].astype(int)
     dp = mode == DP
@@ -107,9 +107,6 @@ def fit_controller_on_dives(base, runs: list, model, est, seed: int = 0, maxfev:
     ``fit_controller`` (without the tether-release term) on each dive's own
     recovered disturbance, pilot inputs and modes (``dpreplay.whatif``), one
     seeded noise draw (the same for every gain set: comparable)."""
-    from dpreplay.replay import resolution_of
-    from dpreplay.whatif import Settings, fly, forcing
-
     dives = [(forcing(r, est, model), resolution_of(r)) for r in runs]
     tau_max = limits(model.thrusters)
 

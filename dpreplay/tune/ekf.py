@@ -17,9 +17,11 @@ from dataclasses import replace
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.stats import chi2
 
 from dpreplay.estimators.declare import FILTERS
 from dpreplay.estimators.diagnostics import LIMITS
+from dpreplay.estimators.stack import run_filter, prepare
 from dpreplay.tune import FitResult
 
 BOUNDS = (-9.0, 7.0)  # log10
@@ -65,8 +67,6 @@ def _ll(out) -> float:
 
 
 def _run(args):
-    from dpreplay.estimators.stack import run_filter
-
     return run_filter(args)[0]
 
 
@@ -281,8 +281,6 @@ def _nis_summary(prepared: list, threads: int | None = None) -> dict:
     """NIS consistency per measurement group of the filters in ``prepared``
     (``FilterInputs``, gates off), and the number of likelihood terms; the passes
     in parallel."""
-    from scipy.stats import chi2
-
     jobs = [(which, getattr(p, which)) for which in ("horizontal", "vertical") for p in prepared]
     with ThreadPoolExecutor(max_workers=_workers(threads)) as pool:
         outs = list(pool.map(lambda j: _run(_ungated(j[1])), jobs))
@@ -352,8 +350,6 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
     to fit on; ``holdout`` tables are only scored (cross-validation);
     ``truths``: per fitted Run, dict of truth arrays on its time base (N, E, u_s, v_s, D, D_dot);
     ``resolutions``: per Run, the print step of its signals (``replay.resolution_of``)."""
-    from dpreplay.estimators.stack import prepare
-
     res = resolutions or [None] * len(inputs_list)
     prepared = [prepare(df, cfg, model, r) for df, r in zip(inputs_list, res)]
     fits, warnings, args_of = {}, [], {}

@@ -6,7 +6,16 @@ import numpy as np
 import pandas as pd
 
 from dpreplay.errors import InputError, UsageError
+from dpreplay.io.mcapio import load_run
+from dpreplay.model.thrusters import freq_from_thrust
+from dpreplay.replay import estimator_inputs, resolution_of
+from dpreplay.robust import robust_z
 from dpreplay.tune import MAX_EVALUATIONS, FitResult
+from dpreplay.tune.controller import fit_controller, fit_controller_on_dives
+from dpreplay.tune.damping import damping_fragment, fit_log_dynamics, fit_tow_tank, damping_scale
+from dpreplay.tune.ekf import fit_ekf
+from dpreplay.tune.inputs import dynamics_table, truth_on
+from dpreplay.tune.thruster import fit_pull_test
 
 
 def thruster_table(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -25,11 +34,7 @@ def thruster_table(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
 def dynamics_of(run, cfg, model) -> pd.DataFrame:
     """The dynamics table (``tune.inputs.dynamics_table``) of a Run, or of the Run file at a path
     (a Dask worker reads it itself)."""
-    from dpreplay.tune.inputs import dynamics_table
-
     if isinstance(run, str):
-        from dpreplay.io.mcapio import load_run
-
         run = load_run(run, raw=False)
     return dynamics_table(run, cfg, model)
 
@@ -42,13 +47,8 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
     paths of Run files, read by the workers). ``threads``: filter passes of an EKF
     fit in parallel (None: one per core; the answer does not depend on it)."""
     if target == "ekf":
-        from dpreplay.replay import estimator_inputs
-        from dpreplay.tune.ekf import fit_ekf
-        from dpreplay.tune.inputs import truth_on
-
         if not runs:
             raise UsageError("--target ekf needs Runs (.mcap)")
-        from dpreplay.replay import resolution_of
 
         inputs = [estimator_inputs(r) for r in runs]
         _something_measured(inputs, ("u_bt", "v_bt", "u_wt", "v_wt", "depth", "altitude"), "Q and R")
@@ -56,8 +56,6 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
         return fit_ekf(inputs, cfg, model, tr, [estimator_inputs(r) for r in holdout or []], seed,
                        [resolution_of(r) for r in runs], progress, threads=threads)
     if target == "damping":
-        from dpreplay.tune.damping import damping_fragment, fit_log_dynamics, fit_tow_tank
-
         if tables:
             res = fit_tow_tank(pd.concat(tables, ignore_index=True))
         elif runs:
@@ -66,8 +64,6 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
                        else [dynamics_of(r, cfg, model) for r in runs])
             res = fit_log_dynamics(pd.concat(per_run, ignore_index=True), model, fit_gain=True)
             if len(runs) > 1:
-                from dpreplay.tune.damping import damping_scale
-
                 res.summary["damping_scale"] = damping_scale(res.summary, model)[0]
                 res.summary["per_run"] = per_run_damping(per_run, res.summary, model)
         else:
@@ -80,15 +76,11 @@ def tune(target: str, runs: list, tables: list, cfg, ctrl, model, truths=None, h
         res.fragment = frag
         return res
     if target == "thruster":
-        from dpreplay.tune.thruster import fit_pull_test
-
         if not tables:
             raise UsageError("--target thruster needs a pull-test table (.csv)")
         f, F = thruster_table(pd.concat(tables, ignore_index=True))
         return fit_pull_test(f, F, model.thrusters.tau_max)
     if target == "controller":
-        from dpreplay.tune.controller import fit_controller, fit_controller_on_dives
-
         if runs:  # the dives' own disturbance, inputs and modes instead of the synthetic scenarios
             return fit_controller_on_dives(ctrl, runs, model, cfg, seed, max_evaluations, progress)
         return fit_controller(ctrl, model, seed, maxfev=max_evaluations, est=cfg, progress=progress)
@@ -106,9 +98,6 @@ def per_run_damping(tables: list, joint: dict, model) -> list[dict]:
     about four times on simulated speed steps, because the disturbance is slow and
     the closed loop answers it). With ``MIN_RUNS_TO_COMPARE`` Runs or more, a Run
     beyond ``DISAGREES_Z`` disagrees (fouled, another outfit, a bad log)."""
-    from dpreplay.robust import robust_z
-    from dpreplay.tune.damping import damping_scale, fit_log_dynamics
-
     own = [damping_scale(fit_log_dynamics(t, model, fit_gain=True).summary, model) for t in tables]
     sc = np.array([np.nan if s is None else s for s, _ in own])
     z = robust_z(sc) if np.isfinite(sc).sum() >= MIN_RUNS_TO_COMPARE else np.full(len(sc), np.nan)
@@ -126,8 +115,6 @@ def _something_measured(inputs: list, signals: tuple, what: str) -> None:
 
 def _scaled_map(model, k: float, n: int = 41) -> dict:
     """A table map that commands f(F / k): the frequency the old map gives for F / k."""
-    from dpreplay.model.thrusters import freq_from_thrust
-
     tp = model.thrusters
     F = np.linspace(0.0, tp.tau_max, n)
     f = freq_from_thrust(np.minimum(F / k, tp.tau_max), tp)
