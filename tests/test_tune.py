@@ -253,6 +253,9 @@ def test_controller_tuning_improves_the_cost_deterministically(merlin):
                     lambda_nu=(la["velocity"],) * 3 + base.lambda_nu[3:5] + (la["velocity"],))
     assert tuned.lambda_eta != base.lambda_eta  # the search moved
     assert evaluate(tuned, model, 0, None)["cost"] == pytest.approx(a.summary["after"]["cost"], rel=1e-9)
+    # and improved: the tuned gains cost less than the defaults, both evaluated independently
+    assert evaluate(tuned, model, 0, None)["cost"] < evaluate(base, model, 0, None)["cost"]
+    assert evaluate(base, model, 0, None)["cost"] == pytest.approx(a.summary["before"]["cost"], rel=1e-9)
 
 
 def test_cli_tune_writes_a_fragment_that_replay_takes(tmp_path, tmp_path_factory):
