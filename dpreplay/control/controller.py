@@ -18,8 +18,9 @@ from __future__ import annotations
 import numpy as np
 
 from dpreplay._jit import njit
-from dpreplay.control.reference import velocity_reference_step
 from dpreplay.control.params import AUTO_ATTITUDE_DEPTH, AUTO_DEPTH, AUTO_HEADING, DP
+from dpreplay.control.reference import velocity_reference_step
+from dpreplay.estimators.declare import S_D, S_DD, S_E, S_EC, S_N, S_NC, S_U, S_V
 from dpreplay.model.dynamics import damping, restoring
 from dpreplay.model.kinematics import heading_error, to_level, to_ned
 from dpreplay.model.thrusters import map_freq
@@ -253,15 +254,15 @@ def controller_inputs(xh, xv, phi, theta, psi, pqr, eta, eta_dot, nu, nu_c):
     xv = [D, D_dot, A, b_Z], attitude and body rates from the AHRS."""
     c, s = np.cos(psi), np.sin(psi)
     cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
-    eta[0], eta[1], eta[2], eta[3], eta[4], eta[5] = xh[0], xh[2], xv[0], phi, theta, psi
-    eta_dot[0], eta_dot[1] = to_ned(c, s, xh[1], xh[3])  # 6.1
-    eta_dot[2] = xv[1]
+    eta[0], eta[1], eta[2], eta[3], eta[4], eta[5] = xh[S_N], xh[S_E], xv[S_D], phi, theta, psi
+    eta_dot[0], eta_dot[1] = to_ned(c, s, xh[S_U], xh[S_V])  # 6.1
+    eta_dot[2] = xv[S_DD]
     tt = st / ct
     eta_dot[3] = pqr[0] + sf * tt * pqr[1] + cf * tt * pqr[2]  # T_Theta (5.1)
     eta_dot[4] = cf * pqr[1] - sf * pqr[2]
     eta_dot[5] = (sf * pqr[1] + cf * pqr[2]) / ct
-    uc, vc = to_level(c, s, xh[4], xh[5])
-    for i, (a, b, d) in enumerate(((xh[1], xh[3], xv[1]), (uc, vc, 0.0))):
+    uc, vc = to_level(c, s, xh[S_NC], xh[S_EC])
+    for i, (a, b, d) in enumerate(((xh[S_U], xh[S_V], xv[S_DD]), (uc, vc, 0.0))):
         out = nu if i == 0 else nu_c
         out[0] = ct * a - st * d  # (R_y(theta) R_x(phi))^T [level frame]
         out[1] = st * sf * a + cf * b + ct * sf * d

@@ -207,6 +207,14 @@ VERTICAL = FilterDecl(
 
 FILTERS = {"horizontal": HORIZONTAL, "vertical": VERTICAL}
 
+#: the indices the kernels use, from the declarations above: states S_*, measurement rows Z_* (reordering a
+#: declaration moves them; no kernel, the controller or the closed loop writes a number instead)
+S_N, S_U, S_E, S_V, S_NC, S_EC, S_BX, S_BY = (HORIZONTAL.state_index(s)
+                                              for s in ("N", "u_s", "E", "v_s", "N_c", "E_c", "b_X", "b_Y"))
+S_D, S_DD, S_A, S_BZ = (VERTICAL.state_index(s) for s in ("D", "D_dot", "A", "b_Z"))
+Z_UBT, Z_VBT, Z_UWT, Z_VWT = (HORIZONTAL.meas_index(m) for m in ("u_bt", "v_bt", "u_wt", "v_wt"))
+Z_DEPTH, Z_ALT = (VERTICAL.meas_index(m) for m in ("depth", "altitude"))
+
 
 def chi2_isf(p, dof):
     """The chi-square quantile exceeded with probability ``p`` (scipy.stats.chi2.isf)."""

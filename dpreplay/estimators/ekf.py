@@ -47,7 +47,8 @@ from collections import namedtuple
 import numpy as np
 
 from dpreplay._jit import njit
-from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
+from dpreplay.estimators.declare import (HORIZONTAL, S_A, S_BX, S_BY, S_BZ, S_D, S_DD, S_E, S_EC, S_N, S_NC, S_U, S_V,
+                                        VERTICAL, Z_UBT, Z_VBT)
 from dpreplay.estimators.kalman import KERNEL, innovation_stats, joseph_update, propagate_P
 from dpreplay.model.dynamics import damping_axis, damping_axis_slope
 from dpreplay.model.kinematics import to_level, to_ned, wrap_pi
@@ -204,25 +205,25 @@ def damping_horizontal(x, c, s, m):
     """The surge and sway damping forces of 6.3 at heading (cos, sin) = (c, s): on the
     velocity relative to the current (3.12) in the corrected variant, as printed in
     6.3 (the damping of the velocity over ground minus that of the current) as flown."""
-    uc, vc = to_level(c, s, x[4], x[5])
+    uc, vc = to_level(c, s, x[S_NC], x[S_EC])
     if m.relative:  # corrected: damping on relative velocity (3.12)
-        return (damping_axis(x[1] - uc, m.X_u, m.X_uu, m.X_uu_neg),
-                damping_axis(x[3] - vc, m.Y_v, m.Y_vv, m.Y_vv_neg))
-    return (damping_axis(x[1], m.X_u, m.X_uu, m.X_uu_neg) - damping_axis(uc, m.X_u, m.X_uu, m.X_uu_neg),  # 6.3
-            damping_axis(x[3], m.Y_v, m.Y_vv, m.Y_vv_neg) - damping_axis(vc, m.Y_v, m.Y_vv, m.Y_vv_neg))
+        return (damping_axis(x[S_U] - uc, m.X_u, m.X_uu, m.X_uu_neg),
+                damping_axis(x[S_V] - vc, m.Y_v, m.Y_vv, m.Y_vv_neg))
+    return (damping_axis(x[S_U], m.X_u, m.X_uu, m.X_uu_neg) - damping_axis(uc, m.X_u, m.X_uu, m.X_uu_neg),  # 6.3
+            damping_axis(x[S_V], m.Y_v, m.Y_vv, m.Y_vv_neg) - damping_axis(vc, m.Y_v, m.Y_vv, m.Y_vv_neg))
 
 
 @njit(**KERNEL)
 def f_horizontal(x, psi, r, tau_x, tau_y, m, out):
     """x_dot = f(x) + B u of 6.1.1 (the variant is in the model m, ``params.HModel``)."""
     c, s = np.cos(psi), np.sin(psi)
-    u, v, bX, bY = x[1], x[3], x[6], x[7]
+    u, v, bX, bY = x[S_U], x[S_V], x[S_BX], x[S_BY]
     dX, dY = damping_horizontal(x, c, s, m)
-    out[0], out[2] = to_ned(c, s, u, v)  # 6.1
+    out[S_N], out[S_E] = to_ned(c, s, u, v)  # 6.1
     rc = r if m.coupling else 0.0  # the r coupling of 6.3 (not in the as-flown model)
-    out[1] = (-dX + bX) / m.m_u + tau_x / m.m_in + rc * v  # 6.3
-    out[3] = (-dY + bY) / m.m_v + tau_y / m.m_in - rc * u
-    for i in range(4, 8):
+    out[S_U] = (-dX + bX) / m.m_u + tau_x / m.m_in + rc * v  # 6.3
+    out[S_V] = (-dY + bY) / m.m_v + tau_y / m.m_in - rc * u
+    for i in (S_NC, S_EC, S_BX, S_BY):  # current and bias: constant (6.3)
         out[i] = 0.0
 
 
@@ -230,34 +231,34 @@ def f_horizontal(x, psi, r, tau_x, tau_y, m, out):
 def jac_horizontal(x, psi, r, m, F):
     """df/dx of ``f_horizontal`` (the continuous Jacobian; Phi = I + h F, eq. 5.6)."""
     c, s = np.cos(psi), np.sin(psi)
-    u, v, Nc, Ec = x[1], x[3], x[4], x[5]
+    u, v, Nc, Ec = x[S_U], x[S_V], x[S_NC], x[S_EC]
     uc, vc = to_level(c, s, Nc, Ec)
     for i in range(8):
         for j in range(8):
             F[i, j] = 0.0
-    F[0, 1], F[0, 3] = c, -s
-    F[2, 1], F[2, 3] = s, c
+    F[S_N, S_U], F[S_N, S_V] = c, -s
+    F[S_E, S_U], F[S_E, S_V] = s, c
     if m.relative:
         gu = damping_axis_slope(u - uc, m.X_u, m.X_uu, m.X_uu_neg) / m.m_u
         gv = damping_axis_slope(v - vc, m.Y_v, m.Y_vv, m.Y_vv_neg) / m.m_v
-        F[1, 1] = -gu
-        F[1, 4], F[1, 5] = gu * c, gu * s  # d u_r / d N_c = -c, d u_r / d E_c = -s
-        F[3, 3] = -gv
-        F[3, 4], F[3, 5] = -gv * s, gv * c  # d v_r / d N_c = s, d v_r / d E_c = -c
+        F[S_U, S_U] = -gu
+        F[S_U, S_NC], F[S_U, S_EC] = gu * c, gu * s  # d u_r / d N_c = -c, d u_r / d E_c = -s
+        F[S_V, S_V] = -gv
+        F[S_V, S_NC], F[S_V, S_EC] = -gv * s, gv * c  # d v_r / d N_c = s, d v_r / d E_c = -c
     else:
         gu = damping_axis_slope(u, m.X_u, m.X_uu, m.X_uu_neg) / m.m_u
         gv = damping_axis_slope(v, m.Y_v, m.Y_vv, m.Y_vv_neg) / m.m_v
         guc = damping_axis_slope(uc, m.X_u, m.X_uu, m.X_uu_neg) / m.m_u
         gvc = damping_axis_slope(vc, m.Y_v, m.Y_vv, m.Y_vv_neg) / m.m_v
-        F[1, 1] = -gu
-        F[1, 4], F[1, 5] = guc * c, guc * s
-        F[3, 3] = -gv
-        F[3, 4], F[3, 5] = -gvc * s, gvc * c
+        F[S_U, S_U] = -gu
+        F[S_U, S_NC], F[S_U, S_EC] = guc * c, guc * s
+        F[S_V, S_V] = -gv
+        F[S_V, S_NC], F[S_V, S_EC] = -gvc * s, gvc * c
     rc = r if m.coupling else 0.0
-    F[1, 3] = rc
-    F[3, 1] = -rc
-    F[1, 6] = 1.0 / m.m_u
-    F[3, 7] = 1.0 / m.m_v
+    F[S_U, S_V] = rc
+    F[S_V, S_U] = -rc
+    F[S_U, S_BX] = 1.0 / m.m_u
+    F[S_V, S_BY] = 1.0 / m.m_v
 
 
 @njit(**KERNEL)
@@ -270,9 +271,9 @@ def f_coast(x, psi, r, tau_c, out):
     c, s = np.cos(psi), np.sin(psi)
     for i in range(8):
         out[i] = 0.0
-    out[0], out[2] = to_ned(c, s, x[1], x[3])
-    out[1] = -x[1] / tau_c + r * x[3]
-    out[3] = -x[3] / tau_c - r * x[1]
+    out[S_N], out[S_E] = to_ned(c, s, x[S_U], x[S_V])
+    out[S_U] = -x[S_U] / tau_c + r * x[S_V]
+    out[S_V] = -x[S_V] / tau_c - r * x[S_U]
 
 
 @njit(**KERNEL)
@@ -281,12 +282,12 @@ def jac_coast(psi, r, tau_c, F):
     for i in range(8):
         for j in range(8):
             F[i, j] = 0.0
-    F[0, 1], F[0, 3] = c, -s
-    F[2, 1], F[2, 3] = s, c
-    F[1, 1] = -1.0 / tau_c
-    F[3, 3] = -1.0 / tau_c
-    F[1, 3] = r
-    F[3, 1] = -r
+    F[S_N, S_U], F[S_N, S_V] = c, -s
+    F[S_E, S_U], F[S_E, S_V] = s, c
+    F[S_U, S_U] = -1.0 / tau_c
+    F[S_V, S_V] = -1.0 / tau_c
+    F[S_U, S_V] = r
+    F[S_V, S_U] = -r
 
 
 @njit(**KERNEL)
@@ -304,10 +305,10 @@ def H_horizontal(psi, H):
 
 @njit(**KERNEL)
 def f_vertical(x, tau_z, m, out):
-    out[0] = x[1]
-    out[1] = (-damping_axis(x[1], m.Z_w, m.Z_ww, m.Z_ww_neg) + x[3]) / m.m_w + tau_z / m.m_in  # 6.1.3
-    out[2] = -x[1]
-    out[3] = 0.0
+    out[S_D] = x[S_DD]
+    out[S_DD] = (-damping_axis(x[S_DD], m.Z_w, m.Z_ww, m.Z_ww_neg) + x[S_BZ]) / m.m_w + tau_z / m.m_in  # 6.1.3
+    out[S_A] = -x[S_DD]
+    out[S_BZ] = 0.0
 
 
 @njit(**KERNEL)
@@ -315,10 +316,10 @@ def jac_vertical(x, m, F):
     for i in range(4):
         for j in range(4):
             F[i, j] = 0.0
-    F[0, 1] = 1.0
-    F[1, 1] = -damping_axis_slope(x[1], m.Z_w, m.Z_ww, m.Z_ww_neg) / m.m_w
-    F[1, 3] = 1.0 / m.m_w if m.phi_bias else 0.0  # 6.1.3 prints 0 here (phi_bias false)
-    F[2, 1] = -1.0
+    F[S_D, S_DD] = 1.0
+    F[S_DD, S_DD] = -damping_axis_slope(x[S_DD], m.Z_w, m.Z_ww, m.Z_ww_neg) / m.m_w
+    F[S_DD, S_BZ] = 1.0 / m.m_w if m.phi_bias else 0.0  # 6.1.3 prints 0 here (phi_bias false)
+    F[S_A, S_DD] = -1.0
 
 
 @njit(**KERNEL)
@@ -618,8 +619,8 @@ def _finish(rec, x, P, t, row, store, ll_sum, any_ll):
 def _like_rejected(row, zok, rec):
     """The accepted measurement ending a rejection run is nearer the mean of the
     rejected ones than the prediction: the rejected ones were a real change."""
-    y0 = row.innov[0] if zok[0] else 0.0
-    y1 = row.innov[1] if zok[1] else 0.0
+    y0 = row.innov[Z_UBT] if zok[Z_UBT] else 0.0
+    y1 = row.innov[Z_VBT] if zok[Z_VBT] else 0.0
     a0, a1 = rec.rej_mean[0], rec.rej_mean[1]
     return (y0 - a0) ** 2 + (y1 - a1) ** 2 < y0 * y0 + y1 * y1
 
@@ -630,8 +631,8 @@ def equilibrium_bias(x, psi, tau_x, tau_y, m):
     with r = 0): what a velocity reset leaves behind, so the model carries the
     measured velocity instead of a stale force."""
     dX, dY = damping_horizontal(x, np.cos(psi), np.sin(psi), m)
-    x[6] = dX - m.m_u * tau_x / m.m_in
-    x[7] = dY - m.m_v * tau_y / m.m_in
+    x[S_BX] = dX - m.m_u * tau_x / m.m_in
+    x[S_BY] = dY - m.m_v * tau_y / m.m_in
 
 
 @njit(**KERNEL)
@@ -674,11 +675,11 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
             f_coast(x, psi, r, o.coast_tau_s, ws.xd)
             for i in range(nx):
                 ws.qc[i] = o.q[i]
-            ws.qc[1] += 2.0 * sig2 / o.coast_tau_s  # Gauss-Markov driving noise 2 sigma^2 / tau
-            ws.qc[3] += 2.0 * sig2 / o.coast_tau_s
+            ws.qc[S_U] += 2.0 * sig2 / o.coast_tau_s  # Gauss-Markov driving noise 2 sigma^2 / tau
+            ws.qc[S_V] += 2.0 * sig2 / o.coast_tau_s
             _euler_substep(x, P, ws.F, hs, ws.qc, o.taylor, ws, store)
-            P[0, 0] += 2.0 * sig2 * o.coast_tau_s * hs  # its integral: a random walk of density 2 sigma^2 tau
-            P[2, 2] += 2.0 * sig2 * o.coast_tau_s * hs
+            P[S_N, S_N] += 2.0 * sig2 * o.coast_tau_s * hs  # its integral: a random walk of density 2 sigma^2 tau
+            P[S_E, S_E] += 2.0 * sig2 * o.coast_tau_s * hs
             _decorrelate(P, o.kept)
         else:
             jac_horizontal(x, psi, r, m, ws.F)
@@ -711,13 +712,13 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
         if h > o.gap_s:
             c, s = np.cos(rec.psi_prev), np.sin(rec.psi_prev)
             dist = o.coast_tau_s * (1.0 - np.exp(-h / o.coast_tau_s))  # a Gauss-Markov velocity's travel
-            dN, dE = to_ned(c, s, x[1], x[3])
-            x[0] += dN * dist
-            x[2] += dE * dist
+            dN, dE = to_ned(c, s, x[S_U], x[S_V])
+            x[S_N] += dN * dist
+            x[S_E] += dE * dist
             _restart(x, P, o, h)
             sig2 = speed_envelope(rec, o)
-            P[0, 0] += 2.0 * sig2 * o.coast_tau_s * h
-            P[2, 2] += 2.0 * sig2 * o.coast_tau_s * h
+            P[S_N, S_N] += 2.0 * sig2 * o.coast_tau_s * h
+            P[S_E, S_E] += 2.0 * sig2 * o.coast_tau_s * h
             _decorrelate(P, o.kept)
             rec.n_gaps += 1
             ev |= EV_GAP
@@ -728,7 +729,7 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
             horizontal_predict(x, P, rec.psi_prev, dpsi, tau_x, tau_y, h, m, o, ws, store, coast,
                                speed_envelope(rec, o))
             if not coast:  # the velocity is known: the speed envelope
-                rec.v2_int += 0.5 * (x[1] * x[1] + x[3] * x[3]) * h
+                rec.v2_int += 0.5 * (x[S_U] * x[S_U] + x[S_V] * x[S_V]) * h
                 rec.v2_t += h
             if coast:
                 ev |= EV_COAST
@@ -748,18 +749,18 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
     force = bt_valid and ((not rec.seen[bt]) or t - rec.t_bt_seen > o.reset_after_s)
     soft = force and rec.seen[bt]
     h_bt = t - rec.t_bt_seen if rec.t_bt_seen > -np.inf else 0.0
-    u_prior, v_prior = x[1], x[3]
+    u_prior, v_prior = x[S_U], x[S_V]
     fb, ll1 = _update_group(x, P, z, zok, o, bt, ws, rec, t, row, force, store)
     if bt_valid:
         rec.t_bt_seen = t
     if fb == READMITTED and rec.rej_n > 0:  # the re-admitted sample's own interval is owed too (3.9)
-        dN, dE = to_ned(np.cos(psi), np.sin(psi), x[1] - u_prior, x[3] - v_prior)
+        dN, dE = to_ned(np.cos(psi), np.sin(psi), x[S_U] - u_prior, x[S_V] - v_prior)
         rec.debt[0] += dN * h_bt
         rec.debt[1] += dE * h_bt
     if fb == REJECTED:  # what the rejected velocity would have added to the position (3.9)
         c, s = np.cos(psi), np.sin(psi)
-        du = row.innov[0] if zok[0] else 0.0
-        dv = row.innov[1] if zok[1] else 0.0
+        du = row.innov[Z_UBT] if zok[Z_UBT] else 0.0
+        dv = row.innov[Z_VBT] if zok[Z_VBT] else 0.0
         dN, dE = to_ned(c, s, du, dv)
         rec.debt[0] += dN * h_bt
         rec.debt[1] += dE * h_bt
@@ -770,8 +771,8 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
         # the run of rejections is over: a real change (re-admitted, or the measurement that
         # ends it looks like the rejected ones, not like the prediction) -> the position catches up
         if fb == READMITTED or _like_rejected(row, zok, rec):
-            x[0] += rec.debt[0]
-            x[2] += rec.debt[1]
+            x[S_N] += rec.debt[0]
+            x[S_E] += rec.debt[1]
     if fb != REJECTED:
         rec.debt[0] = 0.0
         rec.debt[1] = 0.0
