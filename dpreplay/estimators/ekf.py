@@ -48,7 +48,7 @@ import numpy as np
 
 from dpreplay._jit import njit
 from dpreplay.estimators.declare import (HORIZONTAL, S_A, S_BX, S_BY, S_BZ, S_D, S_DD, S_E, S_EC, S_N, S_NC, S_U, S_V,
-                                        VERTICAL, Z_UBT, Z_VBT)
+                                        VERTICAL, Z_ALT, Z_DEPTH, Z_UBT, Z_UWT, Z_VBT, Z_VWT)
 from dpreplay.estimators.kalman import KERNEL, innovation_stats, joseph_update, propagate_P
 from dpreplay.model.dynamics import damping_axis, damping_axis_slope
 from dpreplay.model.kinematics import to_level, to_ned, wrap_pi
@@ -196,6 +196,45 @@ def _clear_row(row):
         row.flag[g] = 0
     row.ll = np.nan
     row.event = 0
+
+
+# ------------------------------------------------------------ measurements
+
+@njit(**KERNEL)
+def measurements_h(u_bt, v_bt, u_wt, v_wt, bottom, wt_on, z, zok):
+    """The horizontal filter's measurements of one sample (Table 5), for replay and
+    the closed loop alike: bottom track while the DVL has bottom and gives both
+    components, water track where used and measured; a row not valid is 0."""
+    z[Z_UBT], z[Z_VBT], z[Z_UWT], z[Z_VWT] = u_bt, v_bt, u_wt, v_wt
+    zok[Z_UBT] = zok[Z_VBT] = bottom and u_bt == u_bt and v_bt == v_bt
+    zok[Z_UWT] = wt_on and u_wt == u_wt
+    zok[Z_VWT] = wt_on and v_wt == v_wt
+    for j in range(z.shape[0]):
+        if not zok[j]:
+            z[j] = 0.0
+
+
+@njit(**KERNEL)
+def measurements_v(depth, altitude, z, zok):
+    """The vertical filter's measurements of one sample: depth and altitude where
+    measured (the closed loop gives NaN altitude without bottom); a row not valid is 0."""
+    z[Z_DEPTH], z[Z_ALT] = depth, altitude
+    for j in range(z.shape[0]):
+        zok[j] = z[j] == z[j]
+        if not zok[j]:
+            z[j] = 0.0
+
+
+@njit(cache=True)
+def measurements_log(u_bt, v_bt, u_wt, v_wt, bottom, wt_on, depth, altitude):
+    """``measurements_h`` and ``measurements_v`` over a log: (zh, zok_h, zv, zok_v)."""
+    n = u_bt.shape[0]
+    zh, zokh = np.zeros((n, NZ_H)), np.zeros((n, NZ_H), np.bool_)
+    zv, zokv = np.zeros((n, NZ_V)), np.zeros((n, NZ_V), np.bool_)
+    for k in range(n):
+        measurements_h(u_bt[k], v_bt[k], u_wt[k], v_wt[k], bottom[k], wt_on, zh[k], zokh[k])
+        measurements_v(depth[k], altitude[k], zv[k], zokv[k])
+    return zh, zokh, zv, zokv
 
 
 # ------------------------------------------------------------------ models

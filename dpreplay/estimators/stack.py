@@ -14,9 +14,9 @@ from dpreplay.estimators import diagnostics as dg
 from dpreplay.estimators.checks import ANGLES, check_signals, reach, settle_s, unwrap_finite
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL
 from dpreplay.estimators.ekf import (ACCEPTED, EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES, NONE, NX_H, NX_V, NZ_H,
-                                     NZ_V, READMITTED, REJECTED,
-                                     horizontal_filter, horizontal_run, new_memory, new_state_h, new_state_v,
-                                     options_record, outputs, vertical_filter, vertical_run)
+                                     NZ_V, READMITTED, REJECTED, horizontal_filter, horizontal_run, measurements_log,
+                                     new_memory, new_state_h, new_state_v, options_record, outputs, vertical_filter,
+                                     vertical_run)
 from dpreplay.estimators.kalman import rts_smooth
 from dpreplay.estimators.lock import SUITABLE, DEAD_RECKONING, dvl_logic, transitions
 from dpreplay.estimators.params import (EstimatorConfig, LockParams, horizontal_model, relative_lock, step_options,
@@ -28,7 +28,6 @@ from dpreplay.signals import Invalid
 
 H_STATES = HORIZONTAL.columns()
 V_STATES = VERTICAL.columns()
-H_MEAS = HORIZONTAL.meas_names
 CHECKED = ("psi", "phi", "theta", "depth", "u_bt", "v_bt", "u_wt", "v_wt", "altitude", "acc_x", "acc_y", "acc_z")
 INPUTS = ("psi", "u_bt", "v_bt", "u_wt", "v_wt", "depth", "altitude", "bottom_lock", "tau_X", "tau_Y", "tau_Z")
 
@@ -89,12 +88,12 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     state, t_uns = dvl_logic(t, lock, lp.uptime_s, lp.max_dropout_s, lp.stutter_window_s, lp.stutter_max_drops)
 
     hp, vp = cfg.horizontal, cfg.vertical
-    zh = np.column_stack([cc(c) for c in H_MEAS])
-    zok = np.column_stack([lock, lock, np.isfinite(zh[:, 2]) & hp.use_water_track, np.isfinite(zh[:, 3]) & hp.use_water_track])
+    zh, zok, zv, zvok = measurements_log(cc("u_bt"), cc("v_bt"), cc("u_wt"), cc("v_wt"), col("bottom_lock") > 0.5,
+                                         hp.use_water_track, cc("depth"), cc("altitude"))
     psi = cc("psi")
     if np.isfinite(psi).any():  # frozen (or wild) heading: a velocity cannot be put on the chart, none is used (6.1)
         zok &= np.isfinite(psi)[:, None]
-    zh = np.where(zok, zh, 0.0)
+        zh = np.where(zok, zh, 0.0)
     has_tau = force_seen(df) if has_tau is None else has_tau
     has_tau_h = hp.use_tau and has_tau[0]
     tau = np.column_stack([held(col(c)) for c in ("tau_X", "tau_Y", "tau_Z")])
@@ -104,9 +103,6 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     h = FilterArgs("horizontal", t, cc("psi"), zh, zok, tau_xy, horizontal_model(model, cfg.variant),
                    step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution, ping))
 
-    zv = np.column_stack([cc("depth"), cc("altitude")])
-    zvok = np.isfinite(zv)
-    zv = np.where(zvok, zv, 0.0)
     has_tau_v = vp.use_tau and has_tau[1]
     tau_z = tau[:, 2].copy() if has_tau_v else np.zeros(n)
     v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant, vp.phi_bias),

@@ -10,8 +10,8 @@ from collections import namedtuple
 
 from dpreplay._jit import njit
 from dpreplay.control.controller import N_DIAG, allocate_step, controller_inputs, controller_step
-from dpreplay.estimators.declare import Z_ALT, Z_DEPTH, Z_UBT, Z_UWT, Z_VBT, Z_VWT
-from dpreplay.estimators.ekf import NX_H, NX_V, horizontal_step, new_memory, new_state_h, new_state_v, vertical_step
+from dpreplay.estimators.ekf import (NX_H, NX_V, NZ_H, NZ_V, horizontal_step, measurements_h, measurements_v, new_memory,
+                                     new_state_h, new_state_v, vertical_step)
 from dpreplay.estimators.lock import DEAD_RECKONING, LOCKED, dvl_step, lock_memory
 from dpreplay.model.dynamics import rk4_step
 from dpreplay.model.kinematics import body_to_level, to_level
@@ -67,8 +67,8 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
     tau, u, freq, ach = np.zeros(6), np.zeros(r), np.zeros(r), np.zeros(6)
     tau_prev = np.zeros(6)
     eta, eta_dot, nu, nu_c = np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6)
-    zh, zokh = np.zeros(4), np.zeros(4, np.bool_)
-    zv, zokv = np.zeros(2), np.zeros(2, np.bool_)
+    zh, zokh = np.zeros(NZ_H), np.zeros(NZ_H, np.bool_)
+    zv, zokv = np.zeros(NZ_V), np.zeros(NZ_V, np.bool_)
     pqr = np.zeros(3)
     applied = np.zeros(6)
     for k in range(n):
@@ -102,16 +102,10 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
         # ---- DVL logic and the two EKF steps (Table 5), the force of the last cycle held
         st_k = dvl_step(mem, t, bottom, lk.uptime_s, lk.max_dropout_s, lk.stutter_window_s, lk.stutter_max_drops)
         STATE[k] = st_k
-        zh[Z_UBT], zh[Z_VBT], zh[Z_UWT], zh[Z_VWT] = m[M_UBT], m[M_VBT], m[M_UWT], m[M_VWT]
-        zokh[Z_UBT] = zokh[Z_VBT] = bottom
-        zokh[Z_UWT] = zokh[Z_VWT] = est.wt_on
-        for j in range(4):
-            if not zokh[j]:
-                zh[j] = 0.0
+        measurements_h(m[M_UBT], m[M_VBT], m[M_UWT], m[M_VWT], bottom, est.wt_on, zh, zokh)
         horizontal_step(memh, xh, Ph, wsh[0], est.hm, est.ho[0], t, m[M_PSI], tau_prev[0] * est.tau_on,
                         tau_prev[1] * est.tau_on, zh, zokh, rowh[0], False)
-        zv[Z_DEPTH], zv[Z_ALT] = m[M_DEPTH], m[M_ALT] if bottom else 0.0
-        zokv[Z_DEPTH], zokv[Z_ALT] = True, bottom
+        measurements_v(m[M_DEPTH], m[M_ALT] if bottom else np.nan, zv, zokv)
         vertical_step(memv, xv, Pv, wsv[0], est.vm, est.vo[0], t, tau_prev[2] * est.tau_on, zv, zokv, rowv[0], False)
         XH[k], XV[k] = xh, xv
         # ---- the DP controller and the allocation
