@@ -30,7 +30,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from dpreplay.errors import DpreplayError
+from dpreplay.errors import DpreplayError, UsageError
 
 # numpy, pandas and the rest of dpreplay are imported inside the functions that need them: the reader
 # process (``ProcessReader``, spawned) imports this module and must be stamping at once; this module
@@ -1294,6 +1294,73 @@ def sensor_text(sensors: dict) -> str:
     num = lambda x: "n/a" if x is None else f"{x:.2f}"  # noqa: E731
     parts = [f"{name} {pct(share)}/{num(nis)}" for name, (share, nis) in sensors.items()]
     return ("; gate rejected / NIS: " + ", ".join(parts)) if parts else ""
+
+
+def status_text(st, latest: dict | None) -> str:
+    """The status line: the stream's last minute (``Status.line``), then the latest
+    settled position, DVL state and each measurement group's gate figures."""
+    if not latest:
+        return st.line()
+    from dpreplay.estimators.lock import STATE_NAMES
+
+    return (st.line() + f" | N {latest['N']:.2f} E {latest['E']:.2f} D {latest['D']:.2f} m, "
+            f"DVL {STATE_NAMES[latest['dvl_state']]}" + sensor_text(latest["sensors"]))
+
+
+@dataclass
+class LiveResult:
+    run: object  # the Run: ingest + replay of the capture, with the live alarms in its events
+    done: dict  # what ``run_live`` counted (lines or records, seconds, events, ...)
+    notes: list  # where the live estimates and the recording's replay could differ, and why
+
+
+@dataclass
+class LiveSession:
+    """One live recording: ``source`` (a ``Source``, read by a ``ProcessReader``, or an
+    iterator of byte pieces) read into ``capture_path`` as it arrives, the
+    estimators stepped on as the samples settle, and at the end the Run that
+    ``ingest`` + ``replay`` make of the capture. ``clock``: host seconds that never
+    go back (default ``host_clock()``); a test gives a scripted one."""
+    source: object
+    capture_path: str
+    rig: object  # RigConfig
+    est: object  # EstimatorConfig
+    model: object  # VehicleModel
+    ctrl: object = None  # ControlConfig for the recording's replay
+    plc_files: tuple = ()  # PLC traces another logger writes beside the stream (--plc)
+    causal: bool = False  # the checks look back only: a sample settles at once
+    duration_s: float | None = None
+    alarms: object = None  # Alarms (default thresholds when None)
+    publisher: object = None  # Publishers (Foxglove, Rerun), or None
+    clock: object = None
+    applied: dict | None = None  # the configs and --set values, recorded in the Run
+    estimates: LiveEstimates = field(init=False)
+
+    def __post_init__(self):
+        # causal checks settle a sample at once: a pass every 0.1 s (or five times the last one's cost) hands it on
+        self.estimates = LiveEstimates(self.capture_path, self.rig, self.est, self.model,
+                                       every_s=0.1 if self.causal else 1.0, alongside=tuple(self.plc_files))
+
+    def record(self, on_status=None, on_alarm=None, stop=None) -> LiveResult:
+        """Read until the source ends, ``duration_s`` passes or ``stop()`` says so;
+        ``on_status(Status)`` about once a second, ``on_alarm((t, kind, detail))`` as
+        alarms are raised and cleared. A source that cannot be read is a
+        ``UsageError`` naming the capture, which keeps what arrived."""
+        from dpreplay.replay import replay
+
+        cap = Capture(self.capture_path)
+        try:
+            done = run_live(self.source, cap, self.rig, self.duration_s, on_status, stop=stop, publisher=self.publisher,
+                            alarms=self.alarms if self.alarms is not None else Alarms(), on_alarm=on_alarm,
+                            estimates=self.estimates, clock=self.clock)
+        except (OSError, ConnectionError) as e:
+            cap.close()
+            raise UsageError(f"the source cannot be read ({e}); what arrived is in {self.capture_path}") from None
+        run = self.estimates.run()  # with the PLC lag the live estimates used
+        notes = self.estimates.closing_notes(run)
+        out = with_alarm_events(replay(run, self.est, self.model, control=self.ctrl, applied=self.applied),
+                                done["events"])
+        return LiveResult(out, done, notes)
 
 
 def gated_for(innovations) -> dict:

@@ -853,3 +853,40 @@ def test_a_pass_retries_on_nothing_usable_yet_and_raises_a_programming_error(tmp
     monkeypatch.setattr(le, "_pass_run", lambda final: (_ for _ in ()).throw(TypeError("a bug")))
     with pytest.raises(TypeError, match="a bug"):
         le.update()
+
+
+def test_a_live_session_records_the_run_that_ingest_and_replay_make_of_its_capture(capture, tmp_path):
+    """``LiveSession`` on a scripted source and clock (no sockets, no sleeps): the
+    Run it returns is, stream for stream, ingest + replay of the capture it wrote,
+    with the alarms in the events; the status line shows the settled estimates."""
+    import pandas as pd
+
+    from dpreplay.config import control_settings, replay_settings
+    from dpreplay.ingest import ingest_files
+    from dpreplay.live import LiveSession, status_text
+    from dpreplay.replay import replay
+
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    est, model = replay_settings()
+    lines = (capture / "sk.log").read_bytes().splitlines(keepends=True)
+    clock = ScriptedClock()
+
+    def pieces():  # 10 lines a second of host time, the clock moved by the source itself
+        for k in range(0, len(lines), 10):
+            clock.t += 1.0
+            yield b"".join(lines[k:k + 10])
+
+    path = str(tmp_path / "s.capture.log")
+    statuses = []
+    session = LiveSession(pieces(), path, rig, est, model, control_settings(), clock=clock)
+    res = session.record(on_status=statuses.append)
+    again = replay(ingest_files([path], rig), est, model, control=control_settings())
+    assert set(res.run.streams) == set(again.streams)
+    for name in again.streams:
+        pd.testing.assert_frame_equal(res.run.streams[name], again.streams[name], check_exact=True)
+    assert res.done["lines"] == len(lines) and res.notes == []
+    last = session.estimates.latest  # the last pass's settled estimates, as the status line shows them
+    assert statuses and last is not None
+    text = status_text(statuses[-1], last)
+    assert text.startswith(statuses[-1].line()) and f"N {last['N']:.2f}" in text and "DVL " in text
+    assert status_text(statuses[-1], None) == statuses[-1].line()  # nothing settled yet: the stream's figures only

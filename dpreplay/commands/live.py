@@ -12,11 +12,9 @@ from dpreplay.commands._options import (CAUSAL, CAUSAL_SET, CONTEXT, FORMAT_SPEC
     NOMINAL_RATE, not_an_input, Number, RUN_OUT, STOP)
 from dpreplay.commands._output import emit_json, print_counts
 from dpreplay.config import control_settings, load_rig, replay_settings, rig_with
-from dpreplay.estimators.lock import STATE_NAMES
 from dpreplay.ingest import summarize
 from dpreplay.io.mcapio import save_run
 from dpreplay.provenance import applied
-from dpreplay.replay import replay as do_replay
 
 
 @click.command(context_settings=CONTEXT)
@@ -129,21 +127,6 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
         source = lv.Source("follow", (follow,), {"idle_end_s": idle_end})
     tty = sys.stderr.isatty()
     last = {"t": 0.0}
-
-    # causal checks settle a sample at once: a pass every 0.1 s (or five times the last one's cost) hands it on
-    live_est = lv.LiveEstimates(capture, rcfg, est, model, every_s=0.1 if causal else 1.0, alongside=plc_files)
-
-    def show(st):
-        e = live_est.latest
-        text = st.line() + (f" | N {e['N']:.2f} E {e['E']:.2f} D {e['D']:.2f} m, DVL {STATE_NAMES[e['dvl_state']]}"
-                            + lv.sensor_text(e["sensors"]) if e else "")
-        if tty:
-            sys.stderr.write("\r" + text[:240].ljust(120))
-            sys.stderr.flush()
-        elif st.t_host - last["t"] >= 10.0:
-            click.echo(text, err=True)
-            last["t"] = st.t_host
-
     pubs = []
     if fox_port is not None:
         pubs.append(lv.FoxglovePublisher(host=bind_host, port=fox_port))
@@ -155,28 +138,31 @@ def live(tcp, udp, device, baud, follow, idle_end, record, duration, plc_files, 
         click.echo(f"Rerun: open http://{bind_host}:{lv.WEB_VIEWER_PORT} (the web viewer, on the stream {pubs[-1].url})",
                    err=True)
     pub = lv.Publishers(pubs) if pubs else None
-    try:
-        cap = lv.Capture(capture)
-        try:
-            def alarm(ev):
-                sys.stderr.write(("\n" if tty else "") + f"dpreplay live: ALARM {ev[1]} {ev[2]}\n")
+    session = lv.LiveSession(source, capture, rcfg, est, model, ctrl, plc_files=plc_files, causal=causal,
+                             duration_s=duration, publisher=pub, applied=applied(configs, sets),
+                             alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale, gated_s=alarm_gated,
+                                              wild_n=alarm_wild))
 
-            done = lv.run_live(source, cap, rcfg, duration, show, stop=STOP.is_set, publisher=pub,
-                               alarms=lv.Alarms(no_data_s=alarm_no_data, stale_s=alarm_stale, gated_s=alarm_gated,
-                                                wild_n=alarm_wild), on_alarm=alarm,
-                               estimates=live_est)
-        except (OSError, ConnectionError) as e:
-            cap.close()
-            raise click.UsageError(f"the source cannot be read ({e}); what arrived is in {capture}")
+    def show(st):
+        text = lv.status_text(st, session.estimates.latest)
+        if tty:
+            sys.stderr.write("\r" + text[:240].ljust(120))
+            sys.stderr.flush()
+        elif st.t_host - last["t"] >= 10.0:
+            click.echo(text, err=True)
+            last["t"] = st.t_host
+
+    def alarm(ev):
+        sys.stderr.write(("\n" if tty else "") + f"dpreplay live: ALARM {ev[1]} {ev[2]}\n")
+
+    try:
+        res = session.record(show, alarm, stop=STOP.is_set)
     finally:
         if pub is not None:
             pub.close()
     if tty:
         sys.stderr.write("\n")
-
-    run = live_est.run()  # with the PLC lag the live estimates used
-    notes = live_est.closing_notes(run)
-    out = lv.with_alarm_events(do_replay(run, est, model, control=ctrl, applied=applied(configs, sets)), done["events"])
+    out, done, notes = res.run, res.done, res.notes
     save_run(out, record)
     s = summarize(out)
     for n in notes:
