@@ -26,9 +26,10 @@ from dpreplay.parsers.spec import builtin_spec
 from dpreplay.parsers.togsnav import TogsnavOptions, parse_togsnav
 
 
-def generate(n: int, seed: int = 1) -> bytes:
+def generate(n: int, seed: int = 1, t0: float = 1367057702.0) -> bytes:
+    """n timestamped $IKM1 lines at 10 Hz from Unix time t0."""
     rng = np.random.default_rng(seed)
-    t = 1367057702.0 + np.arange(n) * 0.1
+    t = t0 + np.arange(n) * 0.1
     hea = np.mod(200 + np.cumsum(rng.normal(0, 0.05, n)), 360)
     pit = rng.normal(1.0, 0.3, n)
     rol = rng.normal(-0.5, 0.3, n)
