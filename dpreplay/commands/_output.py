@@ -152,7 +152,6 @@ def printable(output: str) -> None:
 
 def write_document(output: str, html: str) -> None:
     """A report or plan as the extension says: .pdf printed by headless Chromium, else the text itself."""
-
     if output.lower().endswith(".pdf"):
         write_pdf(html, output)
         return

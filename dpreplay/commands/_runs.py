@@ -15,7 +15,6 @@ from dpreplay.replay import DERIVED
 def recorded_streams(path: str) -> dict:
     """load_run arguments for the recorded streams only: replay and tune recompute
     the derived ones (estimates, control, ...), so a replayed Run's are not decoded."""
-
     try:
         s = summary(path)
     except Exception:  # noqa: BLE001 - load reports what is wrong with the file
@@ -26,6 +25,9 @@ def recorded_streams(path: str) -> dict:
 
 
 def load(path, load_run, salvage=False, **kw):
+    """``load_run(path, salvage=..., **kw)`` as a command reads a Run: a file that is not
+    a Run is a usage error (exit 2), a damaged one exit 1 naming the damage, and
+    what ``--salvage`` left out is listed on stderr."""
     try:
         run = load_run(path, salvage=salvage, **kw)
     except NotMcap:

@@ -11,7 +11,6 @@ from dpreplay.parsers.spec import BUILTIN, builtin_spec, IDENTIFIERS, OPERATORS
 @click.command(context_settings=CONTEXT)
 def formats():
     """The built-in TOGSNAV string formats and the custom-string identifiers."""
-
     for name in BUILTIN:
         s = builtin_spec(name)
         click.echo(f"{name}: {s.n_fields} fields\n  {s.text}")

@@ -17,7 +17,6 @@ from dpreplay.io.mcapio import load_run, recorded_stats
 @salvage_option
 def info(run, as_json, salvage):
     """Sources, time span, rates, signals, bottom lock and parser statistics of a Run."""
-
     stats = None if salvage else recorded_stats(run)  # nothing decoded when the file records them
     r = load(run, load_run, salvage=salvage, raw=False, **({"streams": []} if stats is not None else {}))
     s = summarize(r, stats)
