@@ -10,6 +10,7 @@ import threading
 import click
 
 from dpreplay.bounds import Bound
+from dpreplay.parsers.spec import BUILTIN
 
 
 #: set by the CLI's signal handler in a command that ends gracefully on Ctrl-C (``cli.GRACEFUL``)
@@ -86,6 +87,11 @@ def salvage_option(f):
 
 FORMAT_SPEC = click.option("--format-spec", "format_spec", type=click.Path(exists=True, dir_okay=False),
                            help="File with a TOGSNAV custom-string spec, e.g. $X,%hea:f06.2%,...")
+
+
+def string_format(**kw):
+    """--format: one of the built-in TOGSNAV string formats (``parsers.spec.BUILTIN``)."""
+    return click.option("--format", "fmt", type=click.Choice(list(BUILTIN)), **kw)
 
 
 NOMINAL_RATE = click.option("--rate", type=RATE, help="Nominal output rate in Hz for lines without timestamps [10].")

@@ -7,7 +7,8 @@ import sys
 
 import click
 
-from dpreplay.commands._options import CONTEXT, FORMAT_SPEC, json_option, LATITUDE, NOMINAL_RATE, not_an_input, RUN_OUT
+from dpreplay.commands._options import (CONTEXT, FORMAT_SPEC, json_option, LATITUDE, NOMINAL_RATE, not_an_input,
+    RUN_OUT, string_format)
 from dpreplay.commands._output import emit_json, print_counts
 from dpreplay.config import load_rig, rig_with
 from dpreplay.ingest import ingest_files, summarize
@@ -20,7 +21,7 @@ from dpreplay.progress import Progress
 @click.option("-o", "--output", required=True, type=RUN_OUT, help="Run file to write (.mcap).")
 @click.option("--rig", type=click.Path(exists=True, dir_okay=False), help="Rig TOML: site latitude, string format, units, PLC mapping.")
 @FORMAT_SPEC
-@click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), help="A built-in string format (default: found from the content).")
+@string_format(help="A built-in string format (default: found from the content).")
 @NOMINAL_RATE
 @click.option("--latitude", type=LATITUDE, help="Site latitude in degrees for the UNESCO pressure-to-depth formula.")
 @json_option("Print the summary as JSON.")

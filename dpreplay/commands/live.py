@@ -9,7 +9,7 @@ import click
 from dpreplay import live as lv
 from dpreplay.bounds import Bound
 from dpreplay.commands._options import (CAUSAL, CAUSAL_SET, CONTEXT, FORMAT_SPEC, host_port, json_option, LATITUDE,
-    NOMINAL_RATE, not_an_input, Number, RUN_OUT, STOP)
+    NOMINAL_RATE, not_an_input, Number, RUN_OUT, STOP, string_format)
 from dpreplay.commands._output import emit_json, print_counts
 from dpreplay.config import control_settings, load_rig, replay_settings, rig_with
 from dpreplay.ingest import summarize
@@ -33,7 +33,7 @@ from dpreplay.provenance import applied
                    "with the capture at the end.")
 @click.option("--rig", type=click.Path(exists=True, dir_okay=False), help="Rig TOML, as for ingest.")
 @FORMAT_SPEC
-@click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), help="A built-in string format (default: found from the content).")
+@string_format(help="A built-in string format (default: found from the content).")
 @NOMINAL_RATE
 @click.option("--latitude", type=LATITUDE, help="Site latitude in degrees.")
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Config for the replay of the recording.")

@@ -8,7 +8,8 @@ import os
 import click
 
 from dpreplay.bounds import Bound
-from dpreplay.commands._options import CONTEXT, json_option, LATITUDE, not_an_input, Number, RATE, RUN_OUT, SEED
+from dpreplay.commands._options import (CONTEXT, json_option, LATITUDE, not_an_input, Number, RATE, RUN_OUT, SEED,
+    string_format)
 from dpreplay.commands._output import emit_json
 from dpreplay.progress import Progress
 from dpreplay.sim.io import all_scenarios, FLEET_SCENARIOS, PlantDrift, write_fleet, write_simulation
@@ -39,7 +40,7 @@ def _thruster_loss(text: str | None) -> dict:
 @click.option("--duration", type=Number(Bound(lo=0.0, lo_open=True, hi=30 * 86400.0, unit="s")), help="Seconds to simulate (default: the scenario's).")
 @click.option("--rate", type=RATE, default=10.0, show_default=True, help="Log rate in Hz.")
 @click.option("--latitude", type=LATITUDE, default=58.5, show_default=True, help="Site latitude (pressure from depth, gravity).")
-@click.option("--format", "fmt", type=click.Choice(["ikm1", "ikm1-fig41", "tgnav"]), default="ikm1", show_default=True)
+@string_format(default="ikm1", show_default=True)
 @click.option("--config", "configs", multiple=True, type=click.Path(exists=True, dir_okay=False), help="Vehicle/config TOML (the simulated plant).")
 @click.option("--set", "sets", multiple=True, help="Override a config value, e.g. --set vehicle.outfits='[\"skid\"]'.")
 @click.option("--variant", type=click.Choice(["corrected", "as-flown"]), help="Estimators and controller flown in closed loop (default corrected).")

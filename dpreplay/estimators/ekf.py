@@ -201,14 +201,16 @@ def _clear_row(row):
 # ------------------------------------------------------------ measurements
 
 @njit(**KERNEL)
-def measurements_h(u_bt, v_bt, u_wt, v_wt, bottom, wt_on, z, zok):
+def measurements_h(u_bt, v_bt, u_wt, v_wt, bottom, wt_on, psi_ok, z, zok):
     """The horizontal filter's measurements of one sample (Table 5), for replay and
     the closed loop alike: bottom track while the DVL has bottom and gives both
-    components, water track where used and measured; a row not valid is 0."""
+    components, water track where used and measured, neither without a valid
+    heading (``psi_ok``: a velocity cannot be put on the chart, 6.1); a row not
+    valid is 0."""
     z[Z_UBT], z[Z_VBT], z[Z_UWT], z[Z_VWT] = u_bt, v_bt, u_wt, v_wt
-    zok[Z_UBT] = zok[Z_VBT] = bottom and u_bt == u_bt and v_bt == v_bt
-    zok[Z_UWT] = wt_on and u_wt == u_wt
-    zok[Z_VWT] = wt_on and v_wt == v_wt
+    zok[Z_UBT] = zok[Z_VBT] = psi_ok and bottom and u_bt == u_bt and v_bt == v_bt
+    zok[Z_UWT] = psi_ok and wt_on and u_wt == u_wt
+    zok[Z_VWT] = psi_ok and wt_on and v_wt == v_wt
     for j in range(z.shape[0]):
         if not zok[j]:
             z[j] = 0.0
@@ -226,13 +228,13 @@ def measurements_v(depth, altitude, z, zok):
 
 
 @njit(cache=True)
-def measurements_log(u_bt, v_bt, u_wt, v_wt, bottom, wt_on, depth, altitude):
+def measurements_log(u_bt, v_bt, u_wt, v_wt, bottom, wt_on, psi_ok, depth, altitude):
     """``measurements_h`` and ``measurements_v`` over a log: (zh, zok_h, zv, zok_v)."""
     n = u_bt.shape[0]
     zh, zokh = np.zeros((n, NZ_H)), np.zeros((n, NZ_H), np.bool_)
     zv, zokv = np.zeros((n, NZ_V)), np.zeros((n, NZ_V), np.bool_)
     for k in range(n):
-        measurements_h(u_bt[k], v_bt[k], u_wt[k], v_wt[k], bottom[k], wt_on, zh[k], zokh[k])
+        measurements_h(u_bt[k], v_bt[k], u_wt[k], v_wt[k], bottom[k], wt_on, psi_ok[k], zh[k], zokh[k])
         measurements_v(depth[k], altitude[k], zv[k], zokv[k])
     return zh, zokh, zv, zokv
 
@@ -693,6 +695,14 @@ def speed_envelope(rec, o):
 
 
 @njit(**KERNEL)
+def _coast_position_noise(P, sig2, tau, h):
+    """The position variance h seconds of a Gauss-Markov velocity (variance sig2,
+    correlation time tau) add: its integral, a random walk of density 2 sigma^2 tau."""
+    P[S_N, S_N] += 2.0 * sig2 * tau * h
+    P[S_E, S_E] += 2.0 * sig2 * tau * h
+
+
+@njit(**KERNEL)
 def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast, sig2):
     """Propagate 6.1.1 over h seconds in sub-steps of at most h_max (eq. 5.5-5.7),
     the heading linear from psi0 to psi0 + dpsi through them; coasting: the
@@ -717,8 +727,7 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
             ws.qc[S_U] += 2.0 * sig2 / o.coast_tau_s  # Gauss-Markov driving noise 2 sigma^2 / tau
             ws.qc[S_V] += 2.0 * sig2 / o.coast_tau_s
             _euler_substep(x, P, ws.F, hs, ws.qc, o.taylor, ws, store)
-            P[S_N, S_N] += 2.0 * sig2 * o.coast_tau_s * hs  # its integral: a random walk of density 2 sigma^2 tau
-            P[S_E, S_E] += 2.0 * sig2 * o.coast_tau_s * hs
+            _coast_position_noise(P, sig2, o.coast_tau_s, hs)
             _decorrelate(P, o.kept)
         else:
             jac_horizontal(x, psi, r, m, ws.F)
@@ -756,8 +765,7 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
             x[S_E] += dE * dist
             _restart(x, P, o, h)
             sig2 = speed_envelope(rec, o)
-            P[S_N, S_N] += 2.0 * sig2 * o.coast_tau_s * h
-            P[S_E, S_E] += 2.0 * sig2 * o.coast_tau_s * h
+            _coast_position_noise(P, sig2, o.coast_tau_s, h)
             _decorrelate(P, o.kept)
             rec.n_gaps += 1
             ev |= EV_GAP

@@ -88,19 +88,18 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     state, t_uns = dvl_logic(t, lock, lp.uptime_s, lp.max_dropout_s, lp.stutter_window_s, lp.stutter_max_drops)
 
     hp, vp = cfg.horizontal, cfg.vertical
-    zh, zok, zv, zvok = measurements_log(cc("u_bt"), cc("v_bt"), cc("u_wt"), cc("v_wt"), col("bottom_lock") > 0.5,
-                                         hp.use_water_track, cc("depth"), cc("altitude"))
     psi = cc("psi")
-    if np.isfinite(psi).any():  # frozen (or wild) heading: a velocity cannot be put on the chart, none is used (6.1)
-        zok &= np.isfinite(psi)[:, None]
-        zh = np.where(zok, zh, 0.0)
+    # a frozen (or wild) heading invalidates the velocities of its samples; a log without any heading keeps them
+    psi_ok = np.isfinite(psi) if np.isfinite(psi).any() else np.ones(n, bool)
+    zh, zok, zv, zvok = measurements_log(cc("u_bt"), cc("v_bt"), cc("u_wt"), cc("v_wt"), col("bottom_lock") > 0.5,
+                                         hp.use_water_track, psi_ok, cc("depth"), cc("altitude"))
     has_tau = force_seen(df) if has_tau is None else has_tau
     has_tau_h = hp.use_tau and has_tau[0]
     tau = np.column_stack([held(col(c)) for c in ("tau_X", "tau_Y", "tau_Z")])
     if cfg.variant != "as-flown":  # corrected: the commanded body force in the level frame of 6.3 and 6.1.3
         tau = body_to_level_log(held(cc("phi")), held(cc("theta")), tau)
     tau_xy = tau[:, :2].copy() if has_tau_h else np.zeros((n, 2))
-    h = FilterArgs("horizontal", t, cc("psi"), zh, zok, tau_xy, horizontal_model(model, cfg.variant),
+    h = FilterArgs("horizontal", t, psi, zh, zok, tau_xy, horizontal_model(model, cfg.variant),
                    step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution, ping))
 
     has_tau_v = vp.use_tau and has_tau[1]

@@ -102,7 +102,7 @@ def closed_loop(x0, sub, dt_sim, current, ext, wave, raw, mode_req, lost, noise,
         # ---- DVL logic and the two EKF steps (Table 5), the force of the last cycle held
         st_k = dvl_step(mem, t, bottom, lk.uptime_s, lk.max_dropout_s, lk.stutter_window_s, lk.stutter_max_drops)
         STATE[k] = st_k
-        measurements_h(m[M_UBT], m[M_VBT], m[M_UWT], m[M_VWT], bottom, est.wt_on, zh, zokh)
+        measurements_h(m[M_UBT], m[M_VBT], m[M_UWT], m[M_VWT], bottom, est.wt_on, True, zh, zokh)  # the AHRS always measures
         horizontal_step(memh, xh, Ph, wsh[0], est.hm, est.ho[0], t, m[M_PSI], tau_prev[0] * est.tau_on,
                         tau_prev[1] * est.tau_on, zh, zokh, rowh[0], False)
         measurements_v(m[M_DEPTH], m[M_ALT] if bottom else np.nan, zv, zokv)
