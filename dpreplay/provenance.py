@@ -6,13 +6,12 @@ the whole block at its top (``trace``), so a page can be traced to a dive."""
 
 from __future__ import annotations
 
+import datetime as _dt
 import hashlib
 import os
 import shlex
 import subprocess
 import sys
-
-import datetime as _dt
 
 from dpreplay import __version__
 from dpreplay._cache import source_hash
