@@ -723,6 +723,39 @@ def test_rts_smoother_equals_filterpys_on_a_linear_model():
     assert np.abs(xs - xf).max() > 0.05  # it did smooth
 
 
+def test_the_smoother_in_stretches_is_the_whole_log_smoother_bit_for_bit(tmp_path_factory, merlin):
+    """``smoothed_states`` keeps x, P and Phi of one stretch at a time (its memory is
+    bounded by the stretch, not the log) and re-steps each stretch from a checkpoint:
+    on a simulated tour with a 40 s bottom-track outage and a 90 s hole
+    in the log (a gap restart: Phi keeps only the kept states), every stretch length gives the smoothed states and
+    standard deviations of one stored pass over the whole log held in memory
+    (``rts_smooth``), bit for bit, for both filters."""
+    from conftest import simulated
+
+    from dpreplay.estimators.kalman import rts_smooth
+    from dpreplay.estimators.stack import smoothed_states, smoother_args
+    from dpreplay.replay import estimator_inputs
+
+    run, _, _ = simulated(tmp_path_factory, "tour", seed=3, duration=300.0)
+    df = estimator_inputs(run)
+    t = df["t"].to_numpy()
+    df = df[(t < 150.0) | (t > 240.0)].reset_index(drop=True)  # a hole
+    out = (df["t"] > 60.0) & (df["t"] < 100.0)
+    df.loc[out, "bottom_lock"] = 0.0  # an outage
+    fi = prepare(df, EstimatorConfig(), merlin)
+    events = 0
+    for args in (fi.horizontal, fi.vertical):
+        sargs = smoother_args(args, run_filter(args)[0])
+        whole, _ = run_filter(sargs, store=True)
+        events |= int(np.bitwise_or.reduce(whole.event))
+        xs_ref, sd_ref = rts_smooth(whole.x, whole.Pf, whole.xp, whole.Pp, whole.Phi)
+        assert np.abs(xs_ref - whole.x).max() > 1e-3  # it smooths
+        for stretch in (1, 2, 7, 500, len(df) - 1, len(df), 10 * len(df)):
+            xs, sd = smoothed_states(sargs, stretch)
+            assert xs.tobytes() == xs_ref.tobytes() and sd.tobytes() == sd_ref.tobytes(), (args.decl, stretch)
+    assert events & ekf.EV_GAP
+
+
 def test_the_compiled_kernels_equal_their_python_source(tmp_path):
     """A subset of the kernels with numba switched off (NUMBA_DISABLE_JIT=1: the same
     functions run as plain Python) gives what the compiled kernels give: the signal
@@ -849,6 +882,57 @@ def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_p
     for c in stepper.codes.columns:  # the verdicts themselves (a removed frozen heading and a held one step alike)
         assert np.array_equal(stepper.codes[c].to_numpy(), ref.checks[f"check_{c}"].to_numpy()), c
     assert stepper.diverged is None
+
+
+@pytest.mark.parametrize("unit,pieces", [(True, (1, 40)), (False, (1, 600)), (True, (200, 1000))])
+def test_the_log_fed_in_pieces_gives_run_stacks_rows_bit_for_bit_in_bounded_memory(tmp_path_factory, unit, pieces):
+    """``WindowStepper``: the log fed in pieces of random sizes (one row at a time
+    too) gives ``run_stack``'s per-sample tables to the last bit (estimates,
+    innovations, DVL states, check codes), on the tour with its DVL outage, force
+    from the PLC trace, a 30 s frozen AHRS (with its unit, or alone), wild and noisy
+    depths, a stamp that goes back 30 s and a 90 s hole; and it never holds more
+    rows than the checks' reach and one piece (``checks.reach``: ~100 s back)."""
+    from conftest import simulated
+
+    from dpreplay.estimators.checks import MAD_WINDOWS, CheckParams
+    from dpreplay.estimators.stack import force_seen, run_stack
+    from dpreplay.estimators.window import WindowStepper
+    from dpreplay.replay import estimator_inputs, resolution_of
+
+    run, _, _ = simulated(tmp_path_factory, "tour", seed=2)
+    inputs = estimator_inputs(run)
+    t = inputs["t"].to_numpy()
+    inputs = inputs[(t < 500) & ((t < 420) | (t > 510))].reset_index(drop=True)
+    n = len(inputs)
+    for c in ("psi", "phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r"):
+        if c in inputs:
+            inputs.loc[1500:1800, c] = inputs[c].iloc[1500]  # the AHRS hangs for 30 s
+    wild = np.random.default_rng(5).choice(n, 6, replace=False)
+    inputs.loc[wild, "depth"] += 4.0
+    noisy = (inputs["t"] > 250) & (inputs["t"] < 330)
+    inputs.loc[noisy, "depth"] += np.random.default_rng(7).normal(0, 0.08, int(noisy.sum()))
+    inputs.loc[2500, "t"] -= 30.0  # a stamp from a clock that went back
+    if not unit:
+        inputs = inputs.drop(columns=[c for c in ("phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r")
+                                      if c in inputs])
+    est, model = replay_settings()
+    ref = run_stack(inputs, est, model, False, resolution_of(run))
+    assert set(ref.findings["kind"]) >= {"frozen", "wild_point"}
+    ws = WindowStepper(est, model, resolution_of(run), None, force_seen(inputs), True)
+    rng = np.random.default_rng(pieces[1])
+    got, i = [], 0
+    while i < n:
+        j = min(n, i + int(rng.integers(pieces[0], pieces[1] + 1)))
+        out = ws.feed(inputs.iloc[i:j], final=j == n)
+        got += [out] if out is not None else []
+        i = j
+    for k, want in enumerate((ref.estimates, ref.innovations, ref.dvl_lock, ref.checks)):
+        have = pd.concat([g[k] for g in got], ignore_index=True)
+        assert list(have.columns) == list(want.columns) and len(have) == n
+        for c in want.columns:
+            assert have[c].to_numpy().tobytes() == want[c].to_numpy().tobytes(), (k, c)
+    reach_rows = int(2.0 * (MAD_WINDOWS + 1) * CheckParams().wild_window_s * 10 + 1.0 * 10) + 60 * 10 * (not unit)
+    assert ws.held_rows <= reach_rows + 2 * pieces[1] < n, ws.held_rows
 
 
 def test_the_stepper_says_where_the_history_under_it_changed(tmp_path_factory):

@@ -168,11 +168,39 @@ MAD_WINDOWS = 50  # the robust spread is the median absolute deviation over this
 
 
 def unwrap_finite(x: np.ndarray) -> np.ndarray:
-    """An angle's finite values unwrapped (NaN kept where they are)."""
+    """An angle's finite values unwrapped (NaN kept where they are): ``np.unwrap``'s
+    values, bit for bit (``unwrap_on``)."""
+    return unwrap_on(x)[0]
+
+
+#: where an angle's unwrapping stands after some samples: the last finite raw
+#: value and the correction summed up to it (NaN, 0: before the first)
+UNWRAP_START = (float("nan"), 0.0)
+
+
+def unwrap_on(x: np.ndarray, at: tuple = UNWRAP_START) -> tuple[np.ndarray, tuple]:
+    """(``x``'s finite values unwrapped, where it stands after them), going on from
+    ``at``: unwrapping a log piece by piece gives what unwrapping it whole gives,
+    bit for bit, since the corrections are summed in the same order. The
+    corrections are ``np.unwrap``'s (period 2 pi): each difference brought into
+    [-pi, pi), +pi for a rise of exactly pi, none below pi."""
     v = np.array(x, float)
     ok = np.isfinite(v)
-    v[ok] = np.unwrap(v[ok])
-    return v
+    p = v[ok]
+    if not len(p):
+        return v, at
+    p0, c0 = at
+    dd = np.diff(np.concatenate([[p0 if p0 == p0 else p[0]], p]))
+    ddmod = np.mod(dd + np.pi, 2.0 * np.pi) - np.pi
+    np.copyto(ddmod, np.pi, where=(ddmod == -np.pi) & (dd > 0))
+    corr = ddmod - dd
+    np.copyto(corr, 0.0, where=np.abs(dd) < np.pi)
+    c = np.cumsum(np.concatenate([[c0], corr]))[1:]
+    up = p + c
+    if p0 != p0:
+        up[0] = p[0]  # the first value as it is (numpy keeps a -0.0)
+    v[ok] = up
+    return v, (float(p[-1]), float(c[-1]))
 
 
 def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int, k: float, floor: float,

@@ -867,7 +867,7 @@ def horizontal_filter(t, psi, z, zok, tau, m, o, store):
     return out, mem
 
 
-@njit(**KERNEL)
+@njit(nogil=True, **KERNEL)
 def horizontal_run(mem, x, P, ws, row, m, o, t, psi, z, zok, tau, out, k0, k1, store):
     """Samples k0 .. k1 - 1 through ``horizontal_step`` into rows k0 .. k1 - 1 of
     ``out`` (resumable: ``live`` feeds it a few samples at a time with the same
@@ -942,7 +942,7 @@ def vertical_filter(t, z, zok, tau_z, m, o, store):
     return out, mem
 
 
-@njit(**KERNEL)
+@njit(nogil=True, **KERNEL)
 def vertical_run(mem, x, P, ws, row, m, o, t, z, zok, tau_z, out, k0, k1, store):
     """Samples k0 .. k1 - 1 through ``vertical_step`` (resumable, as ``horizontal_run``)."""
     for k in range(k0, k1):

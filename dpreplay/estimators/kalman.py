@@ -193,22 +193,38 @@ def joseph_update(x, P, y, H, r, m, L, K, A, B, col, kmask, hc, hn, C):
             P[j, i] = s
 
 
-@njit(cache=True)
-def rts_smooth(xf, Pf, xp, Pp, Phi):
-    """Rauch-Tung-Striebel pass. xf, Pf: filtered (posterior) at k; xp[k], Pp[k]:
-    the prior at k propagated from k-1 with Phi[k] (row 0 unused). Returns the
-    smoothed x and the standard deviations. C_k = Pf_k Phi_{k+1}^T Pp_{k+1}^-1
-    (pseudo-inverse: states with zero variance, like the as-flown current, make
-    Pp singular)."""
+@njit(nogil=True, cache=True)
+def rts_pass(xf, Pf, xp, Pp, Phi, xs_end, Ps_end):
+    """The Rauch-Tung-Striebel recursion over one stretch of a filter run, from the
+    smoothed estimate (xs_end, Ps_end) of its last row back to its first. xf, Pf:
+    filtered (posterior) at k; xp[k], Pp[k]: the prior at k propagated from k-1
+    with Phi[k] (row 0 unused). C_k = Pf_k Phi_{k+1}^T Pp_{k+1}^-1 (pseudo-inverse:
+    states with zero variance, like the as-flown current, make Pp singular);
+    xs_k = xf_k + C_k (xs_{k+1} - xp_{k+1}); Ps_k = Pf_k + C_k (Ps_{k+1} - Pp_{k+1}) C_k^T.
+    Returns the smoothed x, its standard deviations and Ps of the first row (where
+    the stretch before this one ends). A whole log is one stretch ending at its
+    filtered estimate (``rts_smooth``); a stretch that a later one follows carries
+    that one's first row (``stack.smoothed_states``)."""
     n, d = xf.shape
-    xs = xf.copy()
-    Ps = Pf.copy()
+    xs = np.empty((n, d))
+    sd = np.empty((n, d))
+    Ps = Ps_end.copy()
+    xs[n - 1] = xs_end
+    for i in range(d):
+        sd[n - 1, i] = np.sqrt(max(Ps[i, i], 0.0))
     for k in range(n - 2, -1, -1):
         C = Pf[k] @ Phi[k + 1].T @ np.linalg.pinv(Pp[k + 1])
         xs[k] = xf[k] + C @ (xs[k + 1] - xp[k + 1])
-        Ps[k] = Pf[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.T
-    out = np.empty((n, d))
-    for k in range(n):
+        Ps = Pf[k] + C @ (Ps - Pp[k + 1]) @ C.T
         for i in range(d):
-            out[k, i] = np.sqrt(max(Ps[k, i, i], 0.0))
-    return xs, out
+            sd[k, i] = np.sqrt(max(Ps[i, i], 0.0))
+    return xs, sd, Ps
+
+
+@njit(nogil=True, cache=True)
+def rts_smooth(xf, Pf, xp, Pp, Phi):
+    """The RTS pass over a whole filter run held in memory (``rts_pass`` from the
+    last filtered estimate). Returns the smoothed x and the standard deviations."""
+    n = xf.shape[0]
+    xs, sd, _ = rts_pass(xf, Pf, xp, Pp, Phi, xf[n - 1].copy(), Pf[n - 1].copy())
+    return xs, sd

@@ -124,10 +124,16 @@ def dvl_step(mem, tk, lk, uptime_s, max_dropout_s, stutter_window_s, stutter_max
 def dvl_logic(t, lock, uptime_s, max_dropout_s, stutter_window_s, stutter_max_drops):
     """State per sample and the instant each sample's step passed through
     UNSUITABLE (NaN if it did not). ``lock``: bottom lock (bool array)."""
+    return dvl_logic_on(lock_memory(), t, lock, uptime_s, max_dropout_s, stutter_window_s, stutter_max_drops)
+
+
+@njit(cache=True)
+def dvl_logic_on(mem, t, lock, uptime_s, max_dropout_s, stutter_window_s, stutter_max_drops):
+    """``dvl_logic`` going on from the logic's memory ``mem`` (``lock_memory``,
+    updated): a log stepped piece by piece gives what it gives whole."""
     n = t.shape[0]
     state = np.empty(n, np.int8)
     t_uns = np.full(n, np.nan)
-    mem = lock_memory()
     for k in range(n):
         state[k] = dvl_step(mem, t[k], lock[k], uptime_s, max_dropout_s, stutter_window_s, stutter_max_drops)
         t_uns[k] = mem[0].t_unsuitable

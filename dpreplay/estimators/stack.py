@@ -17,9 +17,9 @@ from dpreplay.estimators.ekf import (ACCEPTED, EV_COAST, EV_GAP, EV_SOFT_RESET, 
                                      NZ_V, READMITTED, REJECTED, horizontal_filter, horizontal_run, measurements_log,
                                      new_memory, new_state_h, new_state_v, options_record, outputs, vertical_filter,
                                      vertical_run)
-from dpreplay.estimators.kalman import rts_smooth
+from dpreplay.estimators.kalman import rts_pass
 from dpreplay.estimators.instrument import BtNoise, bt_noise
-from dpreplay.estimators.lock import SUITABLE, DEAD_RECKONING, dvl_logic, transitions
+from dpreplay.estimators.lock import SUITABLE, DEAD_RECKONING, dvl_logic_on, lock_memory, transitions
 from dpreplay.estimators.params import (EstimatorConfig, LockParams, horizontal_model, relative_lock, step_options,
                                         vertical_model)
 from dpreplay.model.kinematics import body_to_level_log
@@ -34,6 +34,8 @@ INPUTS = ("psi", "u_bt", "v_bt", "u_wt", "v_wt", "depth", "altitude", "bottom_lo
 
 #: the arguments of one filter run: ``run_filter`` unpacks them by name
 FilterArgs = namedtuple("FilterArgs", ["decl", "t", "psi", "z", "zok", "u", "model", "opts"])
+#: what a filter carries from one stretch to the next
+_Carry = namedtuple("_Carry", ["mem", "x", "P", "ws", "row", "o"])
 
 
 @dataclass(frozen=True)
@@ -65,9 +67,79 @@ class FilterInputs:
     bt_noise: BtNoise | None = None  # bottom track's noise found in the log (``instrument.bt_noise``)
 
 
-def held(x: np.ndarray) -> np.ndarray:
-    """Causal zero-order hold of the last finite value; 0 before the first."""
-    return pd.Series(np.asarray(x, float)).ffill().fillna(0.0).to_numpy()
+def held(x: np.ndarray, last: float = float("nan")) -> np.ndarray:
+    """Causal zero-order hold of the last finite value (``last``: the one before
+    ``x``, for a piece of a log); 0 before the first."""
+    v = np.concatenate([[last], np.asarray(x, float)])
+    return pd.Series(v).ffill().fillna(0.0).to_numpy()[1:]
+
+
+#: the held inputs a piece of a log takes from the one before (``held``)
+HELD = ("tau_X", "tau_Y", "tau_Z", "phi", "theta")
+
+
+@dataclass(frozen=True)
+class LogFacts:
+    """What the filters' set-up takes from the log as a whole: the DVL's ping
+    interval and the lock limits built on it, bottom track's noise (all three
+    judged on its first readings), whether the filters get a force input, and
+    whether the log has a heading at all."""
+
+    ping_s: float
+    lock: LockParams
+    ping_final: bool
+    noise: BtNoise
+    has_tau: tuple[bool, bool]
+    heading: bool
+
+
+def log_facts(t, col, cc, cfg: EstimatorConfig, instrument: dict | None, has_tau: tuple[bool, bool],
+              heading: bool) -> LogFacts:
+    """``LogFacts`` from a log's first rows on (``col``/``cc``: raw and checked columns)."""
+    dvl = np.column_stack([col(c) for c in DVL_REPORT])
+    first = first_readings(dvl)  # what the ping interval and bottom track's noise are judged on
+    ping = ping_interval(t, dvl, first)
+    m = int(np.flatnonzero(first)[-1]) + 1 if first.any() else 0  # the rows up to the last of them
+    psi_ok = np.isfinite(cc("psi")[:m]) if heading else np.ones(m, bool)
+    zh, zok, _, _ = measurements_log(*(cc(c)[:m] for c in ("u_bt", "v_bt", "u_wt", "v_wt")), col("bottom_lock")[:m] > 0.5,
+                                     cfg.horizontal.use_water_track, psi_ok, cc("depth")[:m], cc("altitude")[:m])
+    inst = instrument or {}
+    sel = np.flatnonzero(first[:m] & zok[:, Z_UBT])  # bottom track among the first readings
+    noise = bt_noise(col("e_bt")[sel], zh[sel, Z_UBT], zh[sel, Z_VBT], inst.get("frequency_khz"), inst.get("bt_pings"))
+    return LogFacts(ping, relative_lock(cfg.lock, ping), int(first.sum()) > PING_READINGS, noise, tuple(has_tau),
+                    bool(heading))
+
+
+def filter_rows(t, col, cc, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None, facts: LogFacts,
+                lock_mem=None, held_at: dict | None = None):
+    """The DVL logic's states (and the instants it became unsuitable between
+    samples) and both filters' ``FilterArgs`` for rows whose checks are done;
+    ``lock_mem`` (``lock.lock_memory``) and ``held_at`` (the last finite value of
+    each ``HELD`` input) go on from the rows before, for a piece of a log."""
+    n = len(t)
+    lp, hp, vp = facts.lock, cfg.horizontal, cfg.vertical
+    lock = (col("bottom_lock") > 0.5) & np.isfinite(cc("u_bt")) & np.isfinite(cc("v_bt"))
+    state, t_uns = dvl_logic_on(lock_memory() if lock_mem is None else lock_mem, t, lock, lp.uptime_s,
+                                lp.max_dropout_s, lp.stutter_window_s, lp.stutter_max_drops)
+    psi = cc("psi")
+    # a frozen (or wild) heading invalidates the velocities of its samples; a log without any heading keeps them
+    psi_ok = np.isfinite(psi) if facts.heading else np.ones(n, bool)
+    zh, zok, zv, zvok = measurements_log(cc("u_bt"), cc("v_bt"), cc("u_wt"), cc("v_wt"), col("bottom_lock") > 0.5,
+                                         hp.use_water_track, psi_ok, cc("depth"), cc("altitude"))
+    at = held_at or {}
+    hold = lambda c, x: held(x, at.get(c, np.nan))  # noqa: E731
+    has_tau_h = hp.use_tau and facts.has_tau[0]
+    tau = np.column_stack([hold(c, col(c)) for c in ("tau_X", "tau_Y", "tau_Z")])
+    if cfg.variant != "as-flown":  # corrected: the commanded body force in the level frame of 6.3 and 6.1.3
+        tau = body_to_level_log(hold("phi", cc("phi")), hold("theta", cc("theta")), tau)
+    tau_xy = tau[:, :2].copy() if has_tau_h else np.zeros((n, 2))
+    h = FilterArgs("horizontal", t, psi, zh, zok, tau_xy, horizontal_model(model, cfg.variant),
+                   step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution, facts.ping_s, facts.noise.sigma))
+    has_tau_v = vp.use_tau and facts.has_tau[1]
+    tau_z = tau[:, 2].copy() if has_tau_v else np.zeros(n)
+    v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant, vp.phi_bias),
+                   step_options(VERTICAL, vp, cfg, has_tau_v, resolution, facts.ping_s))
+    return state, t_uns, h, v
 
 
 def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
@@ -86,37 +158,10 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     col = lambda c: df[c].to_numpy(float) if c in df.columns else np.full(n, np.nan)  # noqa: E731
     clean, codes, findings = checked or check_signals(df, [c for c in CHECKED if c in df.columns], cfg.checks)
     cc = lambda c: clean[c].to_numpy(float) if c in clean.columns else np.full(n, np.nan)  # noqa: E731
-    lock = (col("bottom_lock") > 0.5) & np.isfinite(cc("u_bt")) & np.isfinite(cc("v_bt"))
-    dvl = np.column_stack([col(c) for c in DVL_REPORT])
-    first = first_readings(dvl)  # what the ping interval and bottom track's noise are judged on
-    ping = ping_interval(t, dvl, first)
-    lp = relative_lock(cfg.lock, ping)
-    state, t_uns = dvl_logic(t, lock, lp.uptime_s, lp.max_dropout_s, lp.stutter_window_s, lp.stutter_max_drops)
-
-    hp, vp = cfg.horizontal, cfg.vertical
-    psi = cc("psi")
-    # a frozen (or wild) heading invalidates the velocities of its samples; a log without any heading keeps them
-    psi_ok = np.isfinite(psi) if np.isfinite(psi).any() else np.ones(n, bool)
-    zh, zok, zv, zvok = measurements_log(cc("u_bt"), cc("v_bt"), cc("u_wt"), cc("v_wt"), col("bottom_lock") > 0.5,
-                                         hp.use_water_track, psi_ok, cc("depth"), cc("altitude"))
-    inst = instrument or {}
-    sel = np.flatnonzero(first & zok[:, Z_UBT])  # bottom track among the first readings
-    noise = bt_noise(col("e_bt")[sel], zh[sel, Z_UBT], zh[sel, Z_VBT], inst.get("frequency_khz"), inst.get("bt_pings"))
-    has_tau = force_seen(df) if has_tau is None else has_tau
-    has_tau_h = hp.use_tau and has_tau[0]
-    tau = np.column_stack([held(col(c)) for c in ("tau_X", "tau_Y", "tau_Z")])
-    if cfg.variant != "as-flown":  # corrected: the commanded body force in the level frame of 6.3 and 6.1.3
-        tau = body_to_level_log(held(cc("phi")), held(cc("theta")), tau)
-    tau_xy = tau[:, :2].copy() if has_tau_h else np.zeros((n, 2))
-    h = FilterArgs("horizontal", t, psi, zh, zok, tau_xy, horizontal_model(model, cfg.variant),
-                   step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution, ping, noise.sigma))
-
-    has_tau_v = vp.use_tau and has_tau[1]
-    tau_z = tau[:, 2].copy() if has_tau_v else np.zeros(n)
-    v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant, vp.phi_bias),
-                   step_options(VERTICAL, vp, cfg, has_tau_v, resolution, ping))
-    return FilterInputs(h, v, state, t_uns, codes, findings, ping, lp,
-                        int(first.sum()) > PING_READINGS, noise)
+    facts = log_facts(t, col, cc, cfg, instrument, force_seen(df) if has_tau is None else has_tau,
+                      bool(np.isfinite(cc("psi")).any()))
+    state, t_uns, h, v = filter_rows(t, col, cc, cfg, model, resolution, facts)
+    return FilterInputs(h, v, state, t_uns, codes, findings, facts.ping_s, facts.lock, facts.ping_final, facts.noise)
 
 
 def force_seen(df: pd.DataFrame) -> tuple[bool, bool]:
@@ -169,6 +214,69 @@ def smoother_args(args: FilterArgs, out) -> FilterArgs:
     return args._replace(zok=zok, opts=o._replace(gate2=np.full_like(o.gate2, np.inf), reset_after_s=np.inf))
 
 
+#: samples per stretch of the smoother's passes: the horizontal filter's stored priors
+#: take 1.7 kB a sample, so a stretch holds ~14 MB of them whatever the log's length
+SMOOTH_STRETCH = 8192
+
+
+def smoothed_states(args: FilterArgs, stretch: int = SMOOTH_STRETCH) -> tuple[np.ndarray, np.ndarray]:
+    """(smoothed x, standard deviations) of one filter run (``smoother_args``) in
+    memory bounded by ``stretch`` samples, not by the log. A forward pass keeps the
+    filter's carried state where each stretch begins (a checkpoint: memory, x, P,
+    workspace; a few kB each); then the stretches are stepped again from their
+    checkpoints, last first, with the priors (x, P and Phi per sample) stored for
+    that stretch alone, and the RTS recursion (``kalman.rts_pass``) carried from
+    each stretch into the one before. A step is deterministic from its carried
+    state (``live`` relies on the same), so this is the one stored pass over the
+    whole log bit for bit (tested) at the cost of one more forward pass, and needs
+    no temporary file (a 30-day log's stored priors would be ~45 GB)."""
+    n = len(args.t)
+    starts = list(range(0, n, max(int(stretch), 1)))
+    carry = _start(args)
+    checkpoints = []
+    for k0 in starts:
+        checkpoints.append(_copy(carry))
+        _stretch(args, carry, k0, min(k0 + stretch, n), False)
+    nx = len(args.opts.q)
+    xs, sd = np.empty((n, nx)), np.empty((n, nx))
+    end = None  # the smoothed (x, P) where the stretch after the current one begins
+    for k0, c in zip(reversed(starts), reversed(checkpoints)):
+        k1 = min(k0 + stretch, n)
+        o = _stretch(args, c, k0, min(k1 + 1, n), True)  # one sample more: the next stretch's prior
+        x_end, P_end = (o.x[-1].copy(), o.Pf[-1].copy()) if end is None else end
+        xs_c, sd_c, P0 = rts_pass(o.x, o.Pf, o.xp, o.Pp, o.Phi, x_end, P_end)
+        xs[k0:k1], sd[k0:k1] = xs_c[:k1 - k0], sd_c[:k1 - k0]
+        end = (xs_c[0].copy(), P0)
+    return xs, sd
+
+
+def _start(args: FilterArgs) -> _Carry:
+    """A filter's carried state at its first sample."""
+    o = options_record(args.opts)
+    x, P, ws, row = (new_state_h if args.decl == "horizontal" else new_state_v)(o[0]["P0"])
+    return _Carry(new_memory(), x, P, ws, row, o)
+
+
+def _copy(c: _Carry) -> _Carry:
+    return _Carry(*(a.copy() for a in c[:5]), c.o)
+
+
+def _stretch(args: FilterArgs, c: _Carry, k0: int, k1: int, store: bool):
+    """Samples k0 .. k1 - 1 of one filter stepped from its carried state ``c``
+    (updated in place) through the log loops' compiled code; their FilterOutput."""
+    lo = max(k0 - 1, 0)  # a stretch starts one sample early: the force of the sample before acts
+    sl = slice(lo, k1)
+    if args.decl == "horizontal":
+        out = outputs(k1 - lo, NX_H, NZ_H, store)
+        horizontal_run(c.mem, c.x, c.P, c.ws, c.row, args.model, c.o, args.t[sl], args.psi[sl], args.z[sl],
+                       args.zok[sl], args.u[sl], out, k0 - lo, k1 - lo, store)
+    else:
+        out = outputs(k1 - lo, NX_V, NZ_V, store)
+        vertical_run(c.mem, c.x, c.P, c.ws, c.row, args.model, c.o, args.t[sl], args.z[sl], args.zok[sl],
+                     args.u[sl], out, k0 - lo, k1 - lo, store)
+    return out._replace(**{f: a[k0 - lo:] for f, a in out._asdict().items() if len(a) == k1 - lo})
+
+
 def _filter_events(t, out, decl, name) -> list:
     rows = []
     ev = out.event
@@ -201,10 +309,10 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
         fh = pool.submit(run_filter, fi.horizontal, False)
         ov, mv = run_filter(fi.vertical, False)
         oh, mh = fh.result()
-        if store:  # the smoother's forward pass: the measurements the filter judged real in hindsight
-            fs = pool.submit(run_filter, smoother_args(fi.horizontal, oh), True)
-            sv, _ = run_filter(smoother_args(fi.vertical, ov), True)
-            sh, _ = fs.result()
+        if store:  # the smoother: the measurements the filter judged real in hindsight
+            fs = pool.submit(smoothed_states, smoother_args(fi.horizontal, oh))
+            sv = smoothed_states(smoother_args(fi.vertical, ov))
+            sh = fs.result()
 
     state = fi.state
     est, inn, lock_df = estimate_table(t, oh, ov), innovation_table(t, oh, ov), lock_table(t, state)
@@ -213,8 +321,7 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
     smoothed = None
     if store:
         sm = {"t": t}
-        for names, o in ((H_STATES, sh), (V_STATES, sv)):
-            xs, ss = rts_smooth(o.x, o.Pf, o.xp, o.Pp, o.Phi)
+        for names, (xs, ss) in ((H_STATES, sh), (V_STATES, sv)):
             for i, nm in enumerate(names):
                 sm[f"{nm}_smooth"] = xs[:, i]
                 sm[f"{nm}_smooth_std"] = ss[:, i]
@@ -317,8 +424,6 @@ def first_change(a: np.ndarray, old: np.ndarray, n: int) -> int | None:
 
 PING_WAIT_S = 120.0  # live rows wait this long at most for the readings that fix the ping interval
 
-#: what a filter carries from one stretch to the next
-_Carry = namedtuple("_Carry", ["mem", "x", "P", "ws", "row", "o"])
 _STEPPED = ("t", "psi", "z", "zok", "u")  # the stepped inputs whose history must not change
 
 
@@ -418,24 +523,10 @@ class StackStepper:
 
     def _step(self, args: FilterArgs, k0: int, k1: int):
         """Samples k0 .. k1 - 1 of one filter, from its carried state."""
-        horizontal = args.decl == "horizontal"
         c = self.carry.get(args.decl)
         if c is None:
-            o = options_record(args.opts)
-            x, P, ws, row = (new_state_h if horizontal else new_state_v)(o[0]["P0"])
-            c = self.carry[args.decl] = _Carry(new_memory(), x, P, ws, row, o)
-        lo = max(k0 - 1, 0)  # a stretch starts one sample early: the force of the sample before acts
-        sl = slice(lo, k1)
-        if horizontal:
-            out = outputs(k1 - lo, NX_H, NZ_H, False)
-            horizontal_run(c.mem, c.x, c.P, c.ws, c.row, args.model, c.o, args.t[sl], args.psi[sl], args.z[sl],
-                           args.zok[sl], args.u[sl], out, k0 - lo, k1 - lo, False)
-        else:
-            out = outputs(k1 - lo, NX_V, NZ_V, False)
-            vertical_run(c.mem, c.x, c.P, c.ws, c.row, args.model, c.o, args.t[sl], args.z[sl], args.zok[sl],
-                         args.u[sl], out, k0 - lo, k1 - lo, False)
-        return out._replace(**{f: getattr(out, f)[k0 - lo:] for f in ("x", "Pd", "innov", "S", "nis", "flag", "ll",
-                                                                          "event")})
+            c = self.carry[args.decl] = _start(args)
+        return _stretch(args, c, k0, k1, False)
 
 
 def innovation_flags(inn: pd.DataFrame) -> pd.DataFrame:

@@ -1,0 +1,176 @@
+"""The estimator stack a piece of a log at a time, in memory bounded by how far
+back the signal checks look, not by the log: what ``stack.run_stack`` gives per
+sample (estimates, innovations, DVL states, check codes), bit for bit, for a log
+fed in pieces of any size.
+
+What is carried from one piece to the next: the rows the checks still need
+(``checks.reach``: about 100 s before the first sample whose verdict is not
+final, further back only for a signal frozen without companions) with their
+verdicts, where each angle's unwrapping stands (``checks.unwrap_on``), the DVL
+logic's memory, the last finite value of each held input (``stack.HELD``) and
+the filters' carried state (``stack._stretch``). The set-up the whole log
+decides (``stack.LogFacts``) is judged on its first DVL readings, so rows wait
+until those are in (a log with fewer readings than that is held whole; ``live``
+waits ``ping_wait_s`` at most), except what only the whole log can say: whether
+the filters get a force input and whether the log has a heading, which the
+caller gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from dpreplay.estimators.checks import ANGLES, UNWRAP_START, check_signals, reach, settle_s, unwrap_on
+from dpreplay.estimators.lock import lock_memory
+from dpreplay.estimators.params import EstimatorConfig
+from dpreplay.estimators.stack import (CHECKED, HELD, _start, _stretch, estimate_table, filter_rows,
+                                       innovation_table, lock_table, log_facts)
+from dpreplay.model.params import VehicleModel
+
+#: the filter inputs of a row that the next row's step reads (its force acts until then)
+_ROW = ("t", "psi", "z", "zok", "u")
+
+
+class WindowStepper:
+    """``run_stack``'s per-sample tables of a log fed a piece at a time (``feed``).
+    ``has_tau``: whether the (horizontal, vertical) filter gets a force input
+    (``stack.force_seen`` of the whole log); ``heading``: whether the log has a
+    heading at all; ``instrument``, ``resolution``: as for ``run_stack``."""
+
+    def __init__(self, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
+                 instrument: dict | None = None, has_tau: tuple[bool, bool] = (False, False), heading: bool = True,
+                 ping_wait_s: float | None = None):
+        """``ping_wait_s``: step after this long of log even if the first DVL readings
+        are not all in (``live``: a stream cannot wait for ever), with the set-up
+        they give so far; it is judged again at each pass until they are, and the
+        first change is kept in ``changed``. ``instrument`` may be set again between
+        pieces (a later PD0 piece's facts), with the same check."""
+        self.cfg, self.model, self.resolution, self.instrument = cfg, model, resolution, instrument
+        self.has_tau, self.heading, self.ping_wait_s = tuple(has_tau), bool(heading), ping_wait_s
+        self.changed: str | None = None  # what of the set-up changed after rows were stepped with it
+        self._first = None  # the rows the set-up was judged on, once they are all in (t, raw, checked)
+        self._facts_of = None  # the instrument the set-up was judged with
+        self.buf: pd.DataFrame | None = None  # the rows kept, from row b0 of the log on
+        self.b0 = 0
+        self.k = 0  # rows stepped
+        self.final = 0  # rows whose check verdicts are final
+        self.t_before = -np.inf  # the latest stamp before b0 (the checks' windows keep to the latest)
+        self.unwrapped: dict = {}  # angle -> its buffered rows unwrapped
+        self.unwrap_at = {c: UNWRAP_START for c in ANGLES}
+        self.clean: dict = {}  # signal -> the buffered rows' checked values
+        self.codes: pd.DataFrame | None = None  # the buffered rows' check codes
+        self.facts = None
+        self.lock_mem = lock_memory()
+        self.held_at: dict = {}
+        self.carry: dict = {}
+        self.prev: dict = {}  # filter -> the last stepped row's inputs (``_ROW``)
+        self.held_rows = 0  # the most rows held at once (what the memory is)
+
+    def feed(self, piece: pd.DataFrame, final: bool = False, upto_t: float | None = None):
+        """The rows ``piece`` (the log's next rows; every piece has the same columns)
+        settles: (estimates, innovations, dvl_lock, checks) tables as ``run_stack``
+        gives them, and the instants the DVL logic became unsuitable between
+        samples, or None while nothing settles. ``final``: the log ends with it;
+        ``upto_t``: step no row stamped later (``live``: rows wait for a PLC trace)."""
+        names = [c for c in CHECKED if c in piece.columns]
+        for c in names:
+            if c in ANGLES:
+                u, self.unwrap_at[c] = unwrap_on(piece[c].to_numpy(float), self.unwrap_at[c])
+                self.unwrapped[c] = np.concatenate([self.unwrapped.get(c, np.zeros(0)), u])
+        self.buf = piece.reset_index(drop=True) if self.buf is None else pd.concat([self.buf, piece], ignore_index=True)
+        buf, n = self.buf, len(self.buf)
+        self.held_rows = max(self.held_rows, n)
+        if n == 0:
+            return None
+        tt = np.maximum.accumulate(np.concatenate([[self.t_before], buf["t"].to_numpy(float)]))[1:]
+        clean, codes = self._checks(buf, names, tt)
+        self.clean, self.codes = clean, codes
+        kf = n if final else int(np.searchsorted(tt, tt[-1] - settle_s(self.cfg.checks)))
+        self.final = self.b0 + kf
+        t = buf["t"].to_numpy(float)
+        col = lambda c, a, b: buf[c].to_numpy(float)[a:b] if c in buf.columns else np.full(b - a, np.nan)  # noqa: E731
+        cc = lambda c, a, b: clean[c][a:b] if c in clean else np.full(b - a, np.nan)  # noqa: E731
+        if self._first is None:  # the set-up, from the first row on, until its readings are all in
+            facts = log_facts(t[:kf], lambda c: col(c, 0, kf), lambda c: cc(c, 0, kf), self.cfg, self.instrument,
+                              self.has_tau, self.heading)
+            waited = self.ping_wait_s is not None and len(t) and tt[-1] - tt[0] >= self.ping_wait_s
+            if not (facts.ping_final or final or waited or self.facts is not None):
+                return None  # the set-up waits for the first DVL readings
+            self._set_facts(facts)
+            if facts.ping_final:
+                self._first = (t[:kf].copy(), {c: col(c, 0, kf) for c in buf.columns if c != "t"},
+                               {c: cc(c, 0, kf) for c in clean})
+        elif self.instrument != self._facts_of:  # facts a later piece gave: the set-up judged again
+            t1, raw, chk = self._first
+            nan = np.full(len(t1), np.nan)
+            self._set_facts(log_facts(t1, lambda c: raw.get(c, nan), lambda c: chk.get(c, nan), self.cfg,
+                                      self.instrument, self.has_tau, self.heading))
+        a, b = self.k - self.b0, kf
+        if upto_t is not None and not final:
+            b = min(b, int(np.searchsorted(tt, upto_t, side="right")))
+        out = None
+        if b > a:
+            out = self._step(t[a:b], lambda c: col(c, a, b), lambda c: cc(c, a, b), codes.iloc[a:b])
+            self.k = self.b0 + b
+        self._trim(buf, names, tt, kf)
+        return out
+
+    def _set_facts(self, facts) -> None:
+        """The set-up (``stack.LogFacts``); a change after rows were stepped is kept in ``changed``."""
+        if self.facts is not None and self.k > 0 and self.changed is None and repr(facts) != repr(self.facts):
+            self.changed = "options"
+        self.facts, self._facts_of = facts, self.instrument
+
+    def _checks(self, buf: pd.DataFrame, names: list, tt: np.ndarray):
+        """The buffered rows' checked values and codes: the verdicts final at the last
+        pass kept, the rest judged over a window reaching back as far as the checks
+        look (``checks.reach``)."""
+        k = self.final - self.b0
+        unwrapped = {c: self.unwrapped[c] for c in names if c in ANGLES}
+        w0 = reach(tt, buf, names, k, self.cfg.checks) if self.codes is not None and k > 0 else 0
+        part, codes, _ = check_signals(buf.iloc[w0:].assign(t=tt[w0:]), names, self.cfg.checks,
+                                       {c: u[w0:] for c, u in unwrapped.items()})
+        if w0 == 0 and k <= 0:
+            return {c: part[c].to_numpy(float) for c in names}, codes.reset_index(drop=True)
+        keep = k - w0
+        clean = {c: np.concatenate([self.clean[c][:k], part[c].to_numpy(float)[keep:]]) for c in names}
+        codes = pd.DataFrame({c: np.concatenate([self.codes[c].to_numpy()[:k], codes[c].to_numpy()[keep:]])
+                              for c in names})
+        return clean, codes
+
+    def _step(self, t, col, cc, codes: pd.DataFrame):
+        """Rows of the log whose verdicts are final, through the DVL logic and both filters."""
+        state, t_uns, h, v = filter_rows(t, col, cc, self.cfg, self.model, self.resolution, self.facts,
+                                         self.lock_mem, self.held_at)
+        for c in HELD:
+            x = (col if c.startswith("tau") else cc)(c)
+            ok = np.flatnonzero(np.isfinite(x))
+            if len(ok):
+                self.held_at[c] = float(x[ok[-1]])
+        outs = []
+        for args in (h, v):
+            c = self.carry.get(args.decl) or self.carry.setdefault(args.decl, _start(args))
+            prev = self.prev.get(args.decl)
+            last = {f: getattr(args, f)[-1:].copy() for f in _ROW if getattr(args, f) is not None}
+            if prev is not None:  # the row before: its force acts on the first of these
+                args = args._replace(**{f: np.concatenate([prev[f], getattr(args, f)]) for f in prev})
+            outs.append(_stretch(args, c, 1 if prev is not None else 0, len(args.t), False))
+            self.prev[args.decl] = last
+        oh, ov = outs
+        checks = pd.DataFrame({"t": t, **{f"check_{c}": codes[c].to_numpy(np.int64) for c in codes.columns}})
+        return estimate_table(t, oh, ov), innovation_table(t, oh, ov), lock_table(t, state), checks, t_uns
+
+    def _trim(self, buf: pd.DataFrame, names: list, tt: np.ndarray, kf: int) -> None:
+        """Drop the rows neither the checks nor the filters need again (none before
+        the set-up is final: it is judged from the first row on)."""
+        if self._first is None or kf <= 0:
+            return
+        cut = min(reach(tt, buf, names, min(kf, len(buf) - 1), self.cfg.checks), self.k - self.b0)
+        if cut <= 0:
+            return
+        self.t_before = float(tt[cut - 1])
+        self.buf = buf.iloc[cut:].reset_index(drop=True)
+        self.unwrapped = {c: u[cut:] for c, u in self.unwrapped.items()}
+        self.clean = {c: x[cut:] for c, x in self.clean.items()}
+        self.codes = self.codes.iloc[cut:].reset_index(drop=True)
+        self.b0 += cut
