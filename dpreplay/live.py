@@ -657,6 +657,10 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
                     on_status(st)
                 for ev in alarms.update(st, t_last_line if t_last_line is not None else t0) if alarms is not None else []:
                     raised(ev)
+            for c, backlog in publisher.slow_clients() if hasattr(publisher, "slow_clients") else []:
+                raised((now, "foxglove_dropped", f"raised: Foxglove client {c} is too slow: its outbox of {backlog} "
+                                                 "messages filled and foxglove-sdk dropped messages for it (the SDK "
+                                                 "does not say how many); the recording has them all"))
             if publisher is not None and fresh:
                 res = parse_records(fresh, rig) if pd0 else parse_lines(fresh, rig)
                 if res is not None:
@@ -795,6 +799,59 @@ def serve(data: bytes, host: str = "127.0.0.1", port: int = 0, speed: float = 1.
 # ------------------------------------------------------------------ Foxglove
 
 BACKLOG = 1 << 16  # messages foxglove-sdk holds per client before it drops (its default, 1024, dropped estimates)
+#: foxglove-sdk's log record when a client's outbox is full and it drops messages for it (it says when, not how many)
+OUTBOX_LOGGER = "foxglove.websocket.connected_client.send_lossy"
+OUTBOX_FULL = re.compile(r"outbox for client (\S+) full")
+
+
+class OutboxWatch:
+    """The clients foxglove-sdk dropped messages for, from its own log (the SDK has no
+    counter to read: its outbox drops the oldest message past ``BACKLOG`` and logs
+    the first drop of a connection). One per process: the SDK's logging is set up
+    once (``foxglove.set_log_level``, before any server starts); every publisher
+    sees every server's drops."""
+
+    _instance = None
+
+    def __init__(self):
+        import logging
+
+        self._lock = threading.Lock()
+        self._readers: list = []
+
+        class _Handler(logging.Handler):
+            def emit(h, record):  # noqa: N805  (a foxglove-sdk thread, the GIL held)
+                m = OUTBOX_FULL.search(record.getMessage())
+                if m:
+                    with self._lock:
+                        for r in self._readers:
+                            r.append(m.group(1))
+        lg = logging.getLogger(OUTBOX_LOGGER)
+        lg.setLevel(logging.INFO)
+        lg.propagate = False  # the SDK's chatter stays out of the user's log
+        lg.addHandler(_Handler())
+
+    @classmethod
+    def get(cls, fg) -> "OutboxWatch":
+        import logging
+
+        if cls._instance is None:
+            cls._instance = cls()
+            root = logging.getLogger()
+            guard = logging.NullHandler()  # set_log_level calls logging.basicConfig: no handler of its own on root
+            root.addHandler(guard)
+            try:
+                fg.set_log_level("INFO")
+            finally:
+                root.removeHandler(guard)
+        return cls._instance
+
+    def reader(self) -> list:
+        """A list the client addresses are appended to as their drops are logged."""
+        out: list = []
+        with self._lock:
+            self._readers.append(out)
+        return out
 
 
 class FoxglovePublisher:
@@ -810,6 +867,10 @@ class FoxglovePublisher:
         self._fg = foxglove
         self._subscribed = threading.Condition()
         self.subscriptions: dict = {}  # topic -> subscriptions made so far (a client's, or several)
+        self.unsubscriptions: dict = {}  # topic -> subscriptions ended (a client left or unsubscribed)
+        self.backlog = backlog
+        self._dropped = OutboxWatch.get(foxglove).reader()
+        self._told = 0
         from foxglove.channels import LogChannel
 
         self.server = foxglove.start_server(name="dpreplay live", host=host, port=port, server_listener=self,
@@ -856,6 +917,18 @@ class FoxglovePublisher:
         with self._subscribed:
             self.subscriptions[channel.topic] = self.subscriptions.get(channel.topic, 0) + 1
             self._subscribed.notify_all()
+
+    def on_unsubscribe(self, client, channel) -> None:  # foxglove.websocket.ServerListener
+        with self._subscribed:
+            self.unsubscriptions[channel.topic] = self.unsubscriptions.get(channel.topic, 0) + 1
+            self._subscribed.notify_all()
+
+    def slow_clients(self) -> list:
+        """(address, backlog) of the clients foxglove-sdk began dropping messages for
+        since the last call (``OutboxWatch``)."""
+        new = self._dropped[self._told:]
+        self._told += len(new)
+        return [(c, self.backlog) for c in new]
 
     def wait_subscribed(self, topic: str, count: int = 1, timeout_s: float | None = None) -> bool:
         """Block until ``topic`` has had ``count`` subscriptions (what is logged after
@@ -972,6 +1045,9 @@ class Publishers:
     def alarm(self, ev) -> None:
         for p in self.pubs:
             p.alarm(ev)
+
+    def slow_clients(self) -> list:
+        return [c for p in self.pubs for c in (p.slow_clients() if hasattr(p, "slow_clients") else [])]
 
     def close(self) -> None:
         for p in self.pubs:

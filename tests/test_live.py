@@ -568,6 +568,85 @@ def test_alarms_reach_foxglove_on_its_log_schema():
     assert int.from_bytes(m[1:5], "little") == 3 and b"no_data raised: no line for 5.0 s" in m
 
 
+def test_a_foxglove_client_too_slow_to_keep_up_is_reported_not_silent():
+    """A client that subscribes and then stops reading (its socket's buffers full)
+    makes foxglove-sdk drop messages once its outbox (here 8 messages) is full: the
+    publisher names that client (``slow_clients``, from the SDK's own log record),
+    once; a client that reads everything is never named; the closed connection's
+    unsubscription is counted (``on_unsubscribe``)."""
+    import asyncio
+    import json
+
+    import websockets
+
+    from conftest import wait_for
+
+    from dpreplay.live import FoxglovePublisher
+
+    fast = FoxglovePublisher(port=0)
+    try:
+        chan, got = _foxglove_client(fast, "/alarms", 1, 200, lambda: [
+            fast.alarm((time.time(), "no_data", f"raised: {k}")) for k in range(200)])
+        assert len(got) == 200 and fast.slow_clients() == []
+    finally:
+        fast.close()
+
+    slow = FoxglovePublisher(port=0, backlog=8)
+
+    async def stalled():
+        async with websockets.connect(f"ws://127.0.0.1:{slow.port}", subprotocols=["foxglove.sdk.v1"],
+                                      max_queue=1, close_timeout=0.1) as ws:
+            while True:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
+                if msg.get("op") == "advertise":
+                    break
+            cid = next(c["id"] for c in msg["channels"] if c["topic"] == "/alarms")
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": cid}]}))
+            await asyncio.get_running_loop().run_in_executor(None, lambda: slow.wait_subscribed("/alarms",
+                                                                                                timeout_s=60))
+            for k in range(20000):  # far more than the outbox and the sockets hold, none read
+                slow.alarm((time.time(), "no_data", "raised: " + "x" * 200))
+            named = []
+            wait_for(lambda: named.extend(slow.slow_clients()) or named, "the SDK's record of a full outbox")
+            return named
+    try:
+        named = asyncio.run(stalled())
+        assert len(named) == 1 and named[0][0].startswith("127.0.0.1:") and named[0][1] == 8
+        wait_for(lambda: slow.unsubscriptions.get("/alarms", 0) == 1, "the closed client's unsubscription")
+        assert slow.slow_clients() == []
+    finally:
+        slow.close()
+
+
+def test_live_raises_an_alarm_when_a_viewer_drops_messages(tmp_path):
+    """What ``slow_clients`` names becomes a ``foxglove_dropped`` alarm at the next
+    status (raised on the console, in the viewers and in the recording's events),
+    on a scripted clock."""
+    from dpreplay.live import Capture, run_live
+
+    class Viewer:
+        def __init__(self):
+            self.alarms, self.pending = [], [("127.0.0.1:5555", 8)]
+
+        def publish(self, table, flags, start_utc, stream="togsnav"):
+            return len(table)
+
+        def alarm(self, ev):
+            self.alarms.append(ev)
+
+        def slow_clients(self):
+            out, self.pending = self.pending, []
+            return out
+
+    data = b"".join(b"%.1f $IKM1,12.5,0.1,0.2\n" % (1.7e9 + 0.1 * k) for k in range(40))
+    clock, viewer = ScriptedClock(), Viewer()
+    done = run_live(scripted_source(data, clock, 1.0), Capture(str(tmp_path / "v.capture.log")), load_rig(None),
+                    status_every_s=0.5, publisher=viewer, clock=clock)
+    ev = [e for e in done["events"] if e[1] == "foxglove_dropped"]
+    assert len(ev) == 1 and viewer.alarms == ev
+    assert ev[0][2].startswith("raised: Foxglove client 127.0.0.1:5555 is too slow: its outbox of 8 messages")
+
+
 def _served_raw(data: bytes, seed: int, pause_s: float = 0.002):
     """A TCP server that sends ``data`` once in random pieces (1 to 700 bytes) and closes."""
     import socket
