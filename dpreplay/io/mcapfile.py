@@ -278,6 +278,9 @@ class McapSummary:
     data_end: int = 0  # offset of the DataEnd record
 
 
+READ_PIECE = 1 << 26  # bytes read at a time where a whole section is read (the data section's CRC)
+
+
 class McapReader:
     """Random access to an MCAP file written by ``McapWriter`` (or any MCAP file
     with a summary section). ``verify``: the summary CRC on opening, chunk and
@@ -312,6 +315,16 @@ class McapReader:
     def close(self):
         self.mm.close()
         self.f.close()
+
+    def _read(self, a: int, b: int) -> bytes:
+        """Bytes a .. b - 1 of the file, copied out; their pages are then dropped from
+        this process's mapping (the page cache keeps them), so reading a Run costs
+        what is decoded from it, not its file size as well."""
+        data = self.mm[a:b]
+        lo = a - a % mmap.PAGESIZE
+        if b > lo and hasattr(self.mm, "madvise"):
+            self.mm.madvise(mmap.MADV_DONTNEED, lo, b - lo)
+        return data
 
     def __enter__(self):
         return self
@@ -359,7 +372,10 @@ class McapReader:
         op, length, crc = _unpack("<BQI", self.mm, de)
         if op != Opcode.DATA_END or length != 4:
             raise DamagedFile("no DataEnd record before the summary")
-        if crc and zlib.crc32(self.mm[:de]) != crc:
+        got = 0
+        for a in range(0, de, READ_PIECE):
+            got = zlib.crc32(self._read(a, min(a + READ_PIECE, de)), got)
+        if crc and got != crc:
             raise DamagedFile("data section CRC mismatch (the file was damaged after it was written)")
 
     def topics(self) -> dict:
@@ -383,7 +399,7 @@ class McapReader:
             if a.name == name:
                 mm, pos = self.mm, a.offset
                 op, length = _unpack("<BQ", mm, pos)
-                body = mm[pos + 9:pos + 9 + length]
+                body = self._read(pos + 9, pos + 9 + length)
                 nl = _unpack("<I", body, 16)[0]
                 ml = _unpack("<I", body, 20 + nl)[0]
                 at = 24 + nl + ml
@@ -392,7 +408,7 @@ class McapReader:
                 crc = _unpack("<I", body, at + 8 + dl)[0]
                 if verify and crc and zlib.crc32(body[:at + 8 + dl]) != crc:
                     raise DamagedFile(f"attachment {name!r}: CRC mismatch")
-                return bytes(data)
+                return data
         return None
 
     def chunk_records(self, cid: int, verify: bool = True, on_damage=None):
@@ -419,7 +435,7 @@ class McapReader:
         t0, t1, usize, ucrc, cl = _unpack("<QQQII", self.mm, pos + 9)
         comp = bytes(self.mm[pos + 41:pos + 41 + cl]).decode()
         dl = _unpack("<Q", self.mm, pos + 41 + cl)[0]
-        data = self.mm[pos + 49 + cl:pos + 49 + cl + dl]
+        data = self._read(pos + 49 + cl, pos + 49 + cl + dl)
         try:
             recs = _decompress(comp, data, usize)
         except Exception as e:  # noqa: BLE001
