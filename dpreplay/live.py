@@ -1062,11 +1062,11 @@ PLC_WAIT_S = 10.0  # rows wait for a PLC trace alongside to pass them, unless it
 class LiveEstimates:
     """The estimators of ``replay`` a stretch at a time, every ``every_s`` (1 s; or five
     times as long as the last pass took). A pass reads the capture's new text
-    (``TextTail``; the whole capture for PD0 and at the end), prepares the inputs
-    as ``replay`` would (checks and DVL logic on the whole: cheap), and steps both
-    filters on from where they stopped (``estimators.stack.StackStepper``) over the
-    samples the checks have settled: those more than ``checks.settle_s`` older
-    than the newest. Each row is computed once and handed
+    (``TextTail``; the whole capture for PD0 and at the end) and hands its new rows
+    to ``estimators.window.StackStepper``: the checks judge them over the window
+    they need, and the DVL logic and both filters step on from where they stopped
+    over the samples the checks have settled (those more than ``checks.settle_s``
+    older than the newest). Each row is computed once and handed
     on once, and it is the row replay of the recording gives, bit for bit; if the
     capture's history changed under a pass (the whole capture's ingest repairing
     what the pieces did not) the stepper says where (``diverged``) and
@@ -1137,7 +1137,7 @@ class LiveEstimates:
         import numpy as np
         import pandas as pd
 
-        from dpreplay.estimators.stack import StackStepper
+        from dpreplay.estimators.window import StackStepper
         from dpreplay.replay import estimator_inputs, instrument_of, resolution_of
 
         t0 = time.monotonic()
@@ -1178,7 +1178,7 @@ class LiveEstimates:
         self.latest = {"N": float(last["N_hat"]), "E": float(last["E_hat"]), "D": float(last["D_hat"]),
                        "dvl_state": int(lock["dvl_state"].iloc[-1]), "gated_s": gated_for(self._tail),
                        "sensors": sensor_lines(self._tail), "diverged": self.stepper.diverged,
-                       "checks": check_lines(tt[:self.stepper.k], self.stepper.codes.iloc[:self.stepper.k])}
+                       "checks": check_lines(self.stepper.recent)}
         return run.meta.get("start_time_utc"), est, inn, lock
 
     def closing_notes(self, run) -> list[str]:
@@ -1368,16 +1368,18 @@ def sensor_lines(innovations) -> dict:
     return out
 
 
-def check_lines(t, codes) -> dict:
+def check_lines(checks) -> dict:
     """Per checked signal at the last settled sample: whether it is frozen, and its
-    wild points over the last ``TAIL_S``."""
+    wild points over the last ``TAIL_S`` (``checks``: the stepped rows' check codes,
+    ``t`` and ``check_<signal>``)."""
     from dpreplay.signals import Invalid
 
-    if not len(t):
+    if checks is None or not len(checks):
         return {}
+    t = checks["t"].to_numpy(float)
     recent = t >= t[-1] - TAIL_S
-    return {c: (bool(codes[c].iloc[-1] == Invalid.FROZEN), int((codes[c].to_numpy()[recent] == Invalid.WILD_POINT).sum()))
-            for c in codes.columns}
+    return {c[6:]: (bool(checks[c].iloc[-1] == Invalid.FROZEN), int((checks[c].to_numpy()[recent] == Invalid.WILD_POINT).sum()))
+            for c in checks.columns if c.startswith("check_")}
 
 
 def sensor_text(sensors: dict) -> str:

@@ -828,12 +828,13 @@ np.savez(sys.argv[1], **out)
 
 
 def _stepped(inputs, stepper, cuts, settle_s):
-    """The stepper's rows when the log arrives up to each cut (the settled part stepped), then to its end."""
+    """The stepper's rows when the log arrives up to each cut (the settled part stepped), then to its end
+    (the last pass, as ``live``'s)."""
     t = inputs["t"].to_numpy(float)
     got = []
     for c in list(cuts) + [None]:
         k = len(t) if c is None else int(np.searchsorted(t, c, side="right"))
-        r = stepper.advance(inputs.iloc[:k], t[k - 1] if c is None else t[k - 1] - settle_s)
+        r = stepper.advance(inputs.iloc[:k], t[k - 1] if c is None else t[k - 1] - settle_s, whole=c is None)
         if r is not None:
             got.append(r)
     return [pd.concat([g[j] for g in got], ignore_index=True) for j in range(3)]
@@ -850,7 +851,8 @@ def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_p
     from conftest import simulated
 
     from dpreplay.estimators.checks import CheckParams, look_ahead_s
-    from dpreplay.estimators.stack import StackStepper, run_stack
+    from dpreplay.estimators.stack import run_stack
+    from dpreplay.estimators.window import StackStepper
     from dpreplay.replay import estimator_inputs, resolution_of
 
     run, _, _ = simulated(tmp_path_factory, "tour", seed=2)
@@ -879,8 +881,8 @@ def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_p
         assert list(got.columns) == list(want.columns) and len(got) == len(want) == n
         for c in want.columns:
             assert np.array_equal(got[c].to_numpy(float), want[c].to_numpy(float), equal_nan=True), c
-    for c in stepper.codes.columns:  # the verdicts themselves (a removed frozen heading and a held one step alike)
-        assert np.array_equal(stepper.codes[c].to_numpy(), ref.checks[f"check_{c}"].to_numpy()), c
+    recent = ref.checks.iloc[n - len(stepper.recent):].reset_index(drop=True)  # the status line's verdicts
+    assert len(stepper.recent) >= 590 and stepper.recent.equals(recent)
     assert stepper.diverged is None
 
 
@@ -936,12 +938,12 @@ def test_the_log_fed_in_pieces_gives_run_stacks_rows_bit_for_bit_in_bounded_memo
 
 
 def test_the_stepper_says_where_the_history_under_it_changed(tmp_path_factory):
-    """The last pass, which checks the whole log again as replay does, names the
-    first sample whose input is not what the filters stepped over (here: a depth
-    changed 10 s before the settled end) with its time and input."""
+    """A pass names the first sample whose input is not what it was when the
+    stepper was given it (here: a depth changed 10 s before the settled end), with
+    its time and input; later passes keep that first change."""
     from conftest import simulated
 
-    from dpreplay.estimators.stack import StackStepper
+    from dpreplay.estimators.window import StackStepper
 
     run, _, _ = simulated(tmp_path_factory, "tour", seed=2)
     from dpreplay.replay import estimator_inputs
@@ -954,10 +956,11 @@ def test_the_stepper_says_where_the_history_under_it_changed(tmp_path_factory):
     stepper.advance(inputs.iloc[:1100], inputs["t"].iloc[1000])
     assert stepper.diverged is None
     inputs.loc[inputs.index[800], "depth"] += 0.01
-    stepper.advance(inputs, inputs["t"].iloc[1100])  # a pass keeps the verdicts it had: it does not look back
-    assert stepper.diverged is None
-    stepper.advance(inputs, inputs["t"].iloc[1150], whole=True)  # the last pass checks everything again
-    assert stepper.diverged == (float(inputs["t"].iloc[800]), "vertical.z")
+    inputs.loc[inputs.index[900], "psi"] += 0.01
+    stepper.advance(inputs, inputs["t"].iloc[1100])
+    assert stepper.diverged == (float(inputs["t"].iloc[800]), "depth")
+    stepper.advance(inputs, inputs["t"].iloc[1150], whole=True)
+    assert stepper.diverged == (float(inputs["t"].iloc[800]), "depth")
 
 
 def test_causal_checks_follow_a_trend_and_a_step_costs_one_sample():

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from dpreplay.estimators import diagnostics as dg
-from dpreplay.estimators.checks import ANGLES, check_signals, reach, settle_s, unwrap_finite
+from dpreplay.estimators.checks import check_signals
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL, Z_UBT, Z_VBT
 from dpreplay.estimators.ekf import (ACCEPTED, EV_COAST, EV_GAP, EV_SOFT_RESET, FLAG_NAMES, NONE, NX_H, NX_V, NZ_H,
                                      NZ_V, READMITTED, REJECTED, horizontal_filter, horizontal_run, measurements_log,
@@ -410,123 +410,6 @@ def innovation_table(t: np.ndarray, oh, ov) -> pd.DataFrame:
 def lock_table(t: np.ndarray, state: np.ndarray) -> pd.DataFrame:
     return pd.DataFrame({"t": t, "dvl_state": state.astype(np.int64), "dvl_suitable": np.isin(state, SUITABLE),
                          "dead_reckoning": state == DEAD_RECKONING})
-
-
-def first_change(a: np.ndarray, old: np.ndarray, n: int) -> int | None:
-    """The first of the first ``n`` rows where ``a`` and ``old`` differ in any bit (None: none)."""
-    x = np.ascontiguousarray(a[:n]).reshape(n, -1).view(np.uint8)
-    y = np.ascontiguousarray(old[:n]).reshape(n, -1).view(np.uint8)
-    if x.tobytes() == y.tobytes():  # the common case, at memory speed
-        return None
-    d = np.flatnonzero((x != y).any(axis=1))
-    return int(d[0]) if len(d) else None
-
-
-PING_WAIT_S = 120.0  # live rows wait this long at most for the readings that fix the ping interval
-
-_STEPPED = ("t", "psi", "z", "zok", "u")  # the stepped inputs whose history must not change
-
-
-class StackStepper:
-    """``run_stack``'s filters a stretch at a time, for ``live``. Each ``advance``
-    prepares the inputs so far as ``run_stack`` does (checks, DVL logic: cheap and
-    whole) and steps both filters from where they stopped to ``upto_t`` through the
-    log loops' own compiled step functions (``horizontal_run``, ``vertical_run``),
-    their memory carried: the filters' cost is the new samples, not the log.
-
-    The checks keep the verdicts that were final at the last pass (``look_ahead_s``
-    after a sample) and judge the rest over a window reaching back as far as they
-    look (``checks.reach``). The rows are those ``run_stack`` gives on the whole
-    log, bit for bit, as long as the stepped samples' inputs stay as they were:
-    they do unless the ingest itself rewrites its history (a clock repair that
-    moves earlier stamps). Each pass compares them, and a ``whole`` pass (the last)
-    checks every sample again as ``run_stack`` does: the first change is kept in
-    ``diverged`` (time, input), never hidden. ``has_tau``: fixed for the run, as a
-    live stream cannot know it later. No row is stepped before the DVL's ping
-    interval is known (its first ``ping.PING_READINGS`` readings, ``PING_WAIT_S`` at
-    most), since the lock limits follow it."""
-
-    def __init__(self, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
-                 has_tau: tuple[bool, bool] = (False, False), instrument: dict | None = None):
-        self.cfg, self.model, self.resolution, self.has_tau = cfg, model, resolution, tuple(has_tau)
-        self.instrument = instrument
-        self.k = 0  # samples stepped
-        self.carry: dict = {}
-        self.seen: dict = {}  # the stepped inputs as they were (name -> prefix), to check against
-        self.diverged: tuple[float, str] | None = None
-        self.codes: pd.DataFrame | None = None  # the checks' codes of the last pass (every sample so far)
-        self._clean: dict = {}  # the checks' cleaned values of the last pass
-        self._final = 0  # samples whose verdicts were final at the last pass
-
-    def advance(self, df: pd.DataFrame, upto_t: float, whole: bool = False):
-        """(estimates, innovations, DVL states) of the samples after the last call up
-        to ``upto_t`` (tables as ``run_stack``'s), or None when there are none.
-        ``whole``: check every sample again, as ``run_stack`` does (the last pass)."""
-        names = [c for c in CHECKED if c in df.columns]
-        t = df["t"].to_numpy(float)
-        tt = np.maximum.accumulate(t) if len(t) else t
-        checked = None if whole else self._checks(df, names, tt)
-        if checked is None:
-            checked = check_signals(df, names, self.cfg.checks)
-        fi = prepare(df, self.cfg, self.model, self.resolution, self.has_tau, checked, self.instrument)
-        self._clean = {c: checked[0][c].to_numpy(float) for c in names}
-        self.codes = checked[1]
-        self._final = int(np.searchsorted(tt, tt[-1] - settle_s(self.cfg.checks))) if len(t) else 0
-        k1 = int(np.searchsorted(tt, upto_t, side="right")) if len(t) else 0
-        if not (whole or fi.ping_final) and len(t) and tt[-1] - tt[0] < PING_WAIT_S:
-            k1 = self.k  # the lock limits wait for the DVL's ping interval (``ping.PING_READINGS``)
-        k1 = max(k1, self.k)
-        self._check(fi)
-        if k1 == self.k:
-            return None
-        k0, self.k = self.k, k1
-        oh = self._step(fi.horizontal, k0, k1)
-        ov = self._step(fi.vertical, k0, k1)
-        tt = t[k0:k1]
-        return estimate_table(tt, oh, ov), innovation_table(tt, oh, ov), lock_table(tt, fi.state[k0:k1])
-
-    def _checks(self, df: pd.DataFrame, names: list, tt: np.ndarray):
-        """The signal checks of ``df``: the verdicts that were final at the last pass
-        kept, the rest found over a window reaching back as far as the checks look
-        (``checks.reach``), angles unwrapped over the whole log as ``run_stack``
-        unwraps them (``tt``: the running-maximum stamps). None (check everything)
-        when there is little to keep."""
-        k = self._final
-        if self.codes is None or k < 1 or names != list(self.codes.columns):
-            return None
-        w0 = reach(tt, df, names, k, self.cfg.checks)
-        if w0 < 1:
-            return None
-        unwrapped = {c: unwrap_finite(df[c].to_numpy(float)) for c in names if c in ANGLES}
-        part, codes, findings = check_signals(df.iloc[w0:].assign(t=tt[w0:]), names, self.cfg.checks,
-                                              {c: u[w0:] for c, u in unwrapped.items()})
-        clean = df.assign(**{c: np.concatenate([self._clean[c][:k], part[c].to_numpy(float)[k - w0:]]) for c in names})
-        codes = pd.DataFrame({c: np.concatenate([self.codes[c].to_numpy()[:k], codes[c].to_numpy()[k - w0:]])
-                              for c in names}, index=df.index)
-        return clean, codes, findings
-
-    def _check(self, fi: FilterInputs) -> None:
-        """Whether the stepped samples' inputs are as they were (keeps the first change)."""
-        now = {"dvl_state": fi.state}
-        for args in (fi.horizontal, fi.vertical):
-            now.update({f"{args.decl}.{f}": getattr(args, f) for f in _STEPPED if getattr(args, f) is not None})
-            rec = options_record(args.opts)  # field by field: a copy need not keep an aligned record's padding
-            now[f"{args.decl}.options"] = np.frombuffer(b"".join(rec[f].tobytes() for f in rec.dtype.names), np.uint8)[None]
-        for name, a in now.items():
-            old = self.seen.get(name)
-            n = 1 if name.endswith("options") else self.k
-            if self.diverged is None and old is not None and n:
-                i = first_change(a, old, n)
-                if i is not None:
-                    self.diverged = (float("nan") if name.endswith("options") else float(fi.horizontal.t[i]), name)
-            self.seen[name] = np.array(a, copy=True)
-
-    def _step(self, args: FilterArgs, k0: int, k1: int):
-        """Samples k0 .. k1 - 1 of one filter, from its carried state."""
-        c = self.carry.get(args.decl)
-        if c is None:
-            c = self.carry[args.decl] = _start(args)
-        return _stretch(args, c, k0, k1, False)
 
 
 def innovation_flags(inn: pd.DataFrame) -> pd.DataFrame:

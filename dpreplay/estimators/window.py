@@ -90,6 +90,8 @@ class WindowStepper:
         t = buf["t"].to_numpy(float)
         col = lambda c, a, b: buf[c].to_numpy(float)[a:b] if c in buf.columns else np.full(b - a, np.nan)  # noqa: E731
         cc = lambda c, a, b: clean[c][a:b] if c in clean else np.full(b - a, np.nan)  # noqa: E731
+        if kf == 0:
+            return None  # no verdict is final yet
         if self._first is None:  # the set-up, from the first row on, until its readings are all in
             facts = log_facts(t[:kf], lambda c: col(c, 0, kf), lambda c: cc(c, 0, kf), self.cfg, self.instrument,
                               self.has_tau, self.heading)
@@ -114,6 +116,16 @@ class WindowStepper:
             self.k = self.b0 + b
         self._trim(buf, names, tt, kf)
         return out
+
+    def follow(self, k: int, values: dict) -> None:
+        """New values of inputs the checks do not judge (``values``: column -> the
+        values of rows ``k`` on, as far as they were fed) for rows not stepped yet."""
+        a = k - self.b0
+        for c, v in values.items():
+            if c in self.buf.columns and c not in CHECKED:
+                x = self.buf[c].to_numpy(float).copy()
+                x[a:a + len(v)] = v
+                self.buf[c] = x
 
     def _set_facts(self, facts) -> None:
         """The set-up (``stack.LogFacts``); a change after rows were stepped is kept in ``changed``."""
@@ -174,3 +186,95 @@ class WindowStepper:
         self.clean = {c: x[cut:] for c, x in self.clean.items()}
         self.codes = self.codes.iloc[cut:].reset_index(drop=True)
         self.b0 += cut
+
+
+PING_WAIT_S = 120.0  # live rows wait this long at most for the readings that fix the ping interval
+RECENT_S = 60.0  # the stepper keeps the check codes of this much of the stepped log (``live``'s status)
+
+
+def first_change(a: np.ndarray, old: np.ndarray) -> int | None:
+    """The first row where the float arrays ``a`` and ``old`` (as long) differ in
+    any bit (None: none; a NaN equals the same NaN)."""
+    x, y = np.asarray(a, float).view(np.int64), np.asarray(old, float).view(np.int64)
+    if np.array_equal(x, y):  # the common case, at memory speed
+        return None
+    return int(np.flatnonzero(x != y)[0])
+
+
+class StackStepper:
+    """``run_stack``'s rows of a log that grows, for ``live``: each ``advance`` is
+    given the log so far and hands the rows new since the last pass to a
+    ``WindowStepper`` (checks over the window they need, DVL logic and filters
+    from their carried memory), so a pass costs its new rows and the checks'
+    reach, not the log. The rows are those ``run_stack`` gives on the whole log,
+    bit for bit, as long as the rows already given stay as they were: they do
+    unless the ingest itself rewrites its history (a clock repair that moves
+    earlier stamps). Each pass compares them (at memory speed), and the first
+    change is kept in ``diverged`` (time, input), never hidden; so is a set-up
+    judged again after rows were stepped with it (the ping interval once its
+    first readings are all in, ``PING_WAIT_S`` at most; an instrument fact a later
+    piece gave): (NaN, "options"); and at the last pass (``whole``) a heading the
+    first pass did not see: (NaN, "heading"). ``has_tau``: fixed for the run, as
+    a live stream cannot know it later."""
+
+    def __init__(self, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
+                 has_tau: tuple[bool, bool] = (False, False), instrument: dict | None = None):
+        self.cfg, self.model, self.resolution, self.has_tau = cfg, model, resolution, tuple(has_tau)
+        self.instrument = instrument
+        self.window: WindowStepper | None = None
+        self.fed = 0  # rows of the log given to the window
+        self.k = 0  # rows stepped
+        self.seen: dict = {}  # the given rows' inputs as they were (column -> values), to check against
+        self.diverged: tuple[float, str] | None = None
+        self.recent: pd.DataFrame | None = None  # the check codes of the last ``RECENT_S`` stepped (t, check_*)
+
+    def advance(self, df: pd.DataFrame, upto_t: float, whole: bool = False):
+        """(estimates, innovations, DVL states) of the rows after the last call up to
+        ``upto_t`` (tables as ``run_stack``'s), or None when there are none.
+        ``whole``: the log is complete (the last pass): every row is stepped."""
+        heading = "psi" in df.columns and bool(np.isfinite(df["psi"].to_numpy(float)).any())
+        if self.window is None:
+            self.window = WindowStepper(self.cfg, self.model, self.resolution, self.instrument, self.has_tau, heading,
+                                        PING_WAIT_S)
+        self._check(df)
+        if whole and heading != self.window.heading:
+            self._diverged(float("nan"), "heading")
+        self.window.instrument = self.instrument
+        got = self.window.feed(df.iloc[self.fed:], final=whole, upto_t=upto_t)
+        self.fed = len(df)
+        if self.window.changed:
+            self._diverged(float("nan"), self.window.changed)
+        if got is None:
+            return None
+        est, inn, lock, checks, _ = got
+        self.k += len(est)
+        rec = checks if self.recent is None else pd.concat([self.recent, checks], ignore_index=True)
+        self.recent = rec[rec["t"] >= rec["t"].iloc[-1] - RECENT_S].reset_index(drop=True)
+        return est, inn, lock
+
+    def _diverged(self, t: float, what: str) -> None:
+        if self.diverged is None:
+            self.diverged = (t, what)
+
+    def _check(self, df: pd.DataFrame) -> None:
+        """Whether the rows given before are as they were (keeps the first change)."""
+        n = self.fed
+        if n > len(df):
+            self._diverged(float(self.seen["t"][-1]), "rows")
+        first = None  # (row, input) of the earliest change
+        pending = {}  # rows given but not stepped: their held inputs follow the log (a PLC trace that came since)
+        for c in df.columns:
+            a = df[c].to_numpy(float)
+            old = self.seen.get(c)
+            if old is not None and self.diverged is None and len(a) >= n:
+                m = n if c in CHECKED or c == "t" else self.k  # what the checks or the filters have used
+                i = first_change(a[:m], old[:m])
+                if i is not None and (first is None or i < first[0]):
+                    first = (i, c)
+                if m < n and first_change(a[m:n], old[m:n]) is not None:
+                    pending[c] = a[m:n]
+            self.seen[c] = a.copy()
+        if first is not None:
+            self._diverged(float(self.seen["t"][first[0]]), first[1])
+        if pending:
+            self.window.follow(self.k, pending)
