@@ -29,6 +29,9 @@ class Source:
     size: int
     stats: dict
     raw: bytes = field(default=b"", repr=False, compare=False)
+    #: the raw bytes as a Run file holds them (one zstd frame), kept instead of ``raw``
+    #: by ``load_run(raw="packed")``: a Run read to be written again carries them through
+    packed: bytes = field(default=b"", repr=False, compare=False)
 
     @staticmethod
     def of(id: str, path: str, kind: str, data: bytes, stats: dict) -> "Source":

@@ -131,6 +131,33 @@ def test_selective_load_decodes_only_what_is_asked(tmp_path):
         load_run(str(p), streams=["nope"])
 
 
+def test_a_run_read_packed_carries_its_sources_through_checked(tmp_path):
+    """``load_run(raw="packed")`` keeps each source as the file holds it (its zstd
+    frame, not the bytes unpacked), and ``save_run`` writes that frame as it is:
+    read back, the sources are the original files' bytes and sha256; the check
+    still runs (a frame whose bytes do not match their sha256 is refused)."""
+    from dpreplay.io.mcapfile import DamagedFile, McapReader
+
+    run = _run()
+    p1, p2 = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    save_run(run, str(p1))
+    packed = load_run(str(p1), raw="packed")
+    assert [s.raw for s in packed.sources] == [b"", b""] and all(len(s.packed) < s.size for s in packed.sources)
+    save_run(packed, str(p2))
+    back = load_run(str(p2))
+    assert back.sources[0].raw == read(FIG41) and back.sources[1].raw == read(os.path.join(REAL_DVL, "adcp_auv_51.pd0"))
+    assert_runs_equal(load_run(str(p1)), back)
+    name = "raw/" + run.sources[1].id + ".zst"
+    with McapReader(str(p1)) as r1, McapReader(str(p2)) as r2:  # the same frame, byte for byte
+        assert r2.attachment(name) == r1.attachment(name) == packed.sources[1].packed
+    bad = tmp_path / "bad.mcap"
+    from dataclasses import replace
+
+    save_run(replace(packed, sources=(packed.sources[0], replace(packed.sources[1], sha256="0" * 64))), str(bad))
+    with pytest.raises(DamagedFile, match="sha256"):
+        load_run(str(bad), raw="packed")
+
+
 def test_version_1_file_loads_and_upgrades(tmp_path):
     from click.testing import CliRunner
 

@@ -60,7 +60,7 @@ def replay(run, output, configs, sets, variant, smooth, causal, control_mode, no
     control_mode = "off" if no_control else control_mode
     bar = Progress("replay (stages)", 3, quiet=as_json == "-")
     bar.update(0, "reading the Run")
-    r = load(run, load_run, salvage=salvage, **recorded_streams(run))
+    r = load(run, load_run, salvage=salvage, raw="packed", **recorded_streams(run))  # the sources carried through
     bar.update(1, "estimators" + (", smoother" if smooth else "") + (", controller" if control_mode != "off" else ""))
     recorded = recorded_settings(r)
     cfg, model, ctrl = run_settings(recorded, configs, sets, variant)

@@ -204,7 +204,7 @@ def save_run(run: Run, path: str, compression: str = "zstd", pose: bool = True) 
     if "salvaged" in meta:  # what this Run was made from had been damaged: provenance, not this file's damage
         meta["salvaged_from"] = meta.pop("salvaged")
     with atomic_output(path) as fh, ThreadPoolExecutor(max_workers=2) as pool:
-        raw_jobs = {s.id: pool.submit(zstandard.ZstdCompressor(level=3).compress, s.raw) for s in run.sources}
+        raw_jobs = {s.id: pool.submit(_packed, s) for s in run.sources}
         w = McapWriter(fh, profile="", library="dpreplay", compression=compression)
         written: dict = {}
 
@@ -257,6 +257,12 @@ def save_run(run: Run, path: str, compression: str = "zstd", pose: bool = True) 
         w.finish()
 
 
+def _packed(s: Source) -> bytes:
+    """A source's raw bytes as the Run file holds them: carried through when they were
+    read packed (``load_run(raw="packed")``), else compressed."""
+    return s.packed if s.packed and not s.raw else zstandard.ZstdCompressor(level=3).compress(s.raw)
+
+
 def metadata_crc(md: dict) -> int:
     """CRC-32 of every metadata record (name, keys, values; ``metadata_crc32`` itself
     left out). MCAP gives metadata no CRC of its own: this one lets a salvage trust
@@ -294,7 +300,10 @@ def _decode_events(msgs) -> pd.DataFrame:
 def load_run(path: str, raw: bool = True, streams=None, columns=None, verify: bool = True, salvage: bool = False) -> Run:
     """Read a Run file. ``streams``: only these streams; ``columns``: only these columns
     (in every stream that has them; ``t`` and the flags of the loaded columns always come).
-    ``raw=False`` skips the source bytes. Version-1 files load through their own reader.
+    ``raw=False`` skips the source bytes; ``raw="packed"`` keeps them as the file holds
+    them (``Source.packed``, checked as ``raw=True`` checks them: a Run read to be
+    written again, by ``replay``, carries them through without holding them
+    unpacked or packing them again). Version-1 files load through their own reader.
 
     ``verify``: every CRC the file has (summary, data section, chunks,
     attachments) and every source's bytes against their
@@ -367,15 +376,17 @@ def _load(path, r, raw, streams, columns, verify, on_damage, notes) -> Run:
         sources = []
         for sid in meta.get("source_order", []):
             m = md[f"dpreplay.source.{sid}"]
-            data = b""
+            data, blob = b"", b""
             if raw:
-                data = _source_bytes(r, sid, m, verify)
-                if isinstance(data, DamagedFile):
+                got = _source_bytes(r, sid, m, verify)
+                if isinstance(got, DamagedFile):
                     if on_damage is None:
-                        raise data
-                    notes.append(f"{data}: the source's raw bytes are left out")
-                    data = b""
-            sources.append(Source(sid, m["path"], m["kind"], m["sha256"], int(m["size"]), json.loads(m["stats"]), data))
+                        raise got
+                    notes.append(f"{got}: the source's raw bytes are left out")
+                else:
+                    data, blob = got if raw != "packed" else (b"", got[1])
+            sources.append(Source(sid, m["path"], m["kind"], m["sha256"], int(m["size"]), json.loads(m["stats"]), data,
+                                  blob))
     if rejections is None:
         rejections = pd.DataFrame({"source": [], "position": [], "reason": [], "detail": []})
     meta.pop("salvaged", None)  # a Run made from a salvaged one says so in "salvaged_from", not here
@@ -398,7 +409,8 @@ def _attachment(r: McapReader, name: str, verify: bool, notes: list | None) -> b
 
 
 def _source_bytes(r: McapReader, sid: str, m: dict, verify: bool):
-    """A source's raw bytes, checked against their size and sha256 (a ``DamagedFile`` returned, not raised)."""
+    """(a source's raw bytes, the zstd frame they were read from), checked against
+    their size and sha256 (a ``DamagedFile`` returned, not raised)."""
     try:
         blob = r.attachment(m["raw"], verify)
     except DamagedFile as e:
@@ -411,7 +423,7 @@ def _source_bytes(r: McapReader, sid: str, m: dict, verify: bool):
         return DamagedFile(f"the raw bytes of source {sid} do not decompress ({e})")
     if verify and (len(data) != int(m["size"]) or hashlib.sha256(data).hexdigest() != m["sha256"]):
         return DamagedFile(f"the raw bytes of source {sid} ({m['path']}) do not match their recorded size and sha256")
-    return data
+    return data, blob
 
 
 def summary(path: str) -> dict:
