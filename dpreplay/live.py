@@ -1096,6 +1096,7 @@ class LiveEstimates:
         self._tail = None  # the innovations of the last TAIL_S
         self._tail_ingest = None  # a TextTail once the capture is known to suit one (False: it does not)
         self.plc_behind_s = 0.0  # the furthest a PLC trace alongside fell behind when rows did not wait for it
+        self._t_max = -float("inf")  # the latest stamp given to the stepper
 
     def due(self) -> bool:
         return time.monotonic() >= self.next_at
@@ -1107,30 +1108,35 @@ class LiveEstimates:
         return ingest_files([self.path] + present(self.alongside), self.rig, plc_offset_s=self.plc_offset_s)
 
     def _pass_run(self, final: bool):
-        """The Run a pass works on: the capture's text read on from where the last
-        pass stopped (``TextTail``; with the PLC trace at its fixed lag), else
-        (the end, a PD0 or several-sentence capture, a lag not fixed yet) ``run()``.
-        The last pass is ``run()`` itself, so the stepper's check of the stepped
-        samples compares the pieces read along the way with the whole capture."""
+        """(Run, grown) a pass works on: without a PLC trace alongside, the rows of the
+        capture's text written since the last pass alone (``CaptureTail.read_on``;
+        ``grown``: True); with one, the capture read on (with the trace at its
+        fixed lag); else (the end, a PD0 or several-sentence capture, a lag not
+        fixed yet) ``run()``. The last pass is ``run()`` itself, so the stepper's
+        check of the rows given compares the pieces read along the way with the
+        whole capture."""
         from dpreplay.ingest import ingest_files
 
         aligning = bool(self.alongside) and self.plc_offset_s is None
         if final or aligning or self._tail_ingest is False:
-            return self.run()
+            return self.run(), False
         if self._tail_ingest is None:
             self._tail_ingest = CaptureTail.for_capture(self.path, self.rig)
             if not self._tail_ingest:  # read whole: for good (False), or until its first bytes tell (None)
-                return self.run()
+                return self.run(), False
         try:
+            if not self.alongside:
+                table = self._tail_ingest.read_on()
+                return (self._tail_ingest.run_of(table) if table is not None else None), True
             run = self._tail_ingest.run()
         except ValueError:  # lines without stamps after all: their times need the whole capture
             self._tail_ingest = False
-            return self.run()
+            return self.run(), False
         plc = present(self.alongside)
         if plc and run is not None:
             side = ingest_files(plc, self.rig, plc_offset_s=self.plc_offset_s)
             run = run.with_stream("plc", side.streams["plc"]) if "plc" in side.streams else run
-        return run
+        return run, False
 
     def update(self, final: bool = False):
         """(start_utc, settled estimates, their innovations, DVL states) since the last call, or None."""
@@ -1142,14 +1148,16 @@ class LiveEstimates:
 
         t0 = time.monotonic()
         try:
-            run = self._pass_run(final)
+            run, grown = self._pass_run(final)
         except (DpreplayError, ValueError, OSError):  # nothing usable yet (no line accepted, a trace half
-            run = None  # written): try again later; a programming error is not caught here
+            run, grown = None, False  # written): try again later; a programming error is not caught here
         if run is None:
             self.next_at = t0 + self.every_s
             return None
         inputs = estimator_inputs(run)
-        tt = np.maximum.accumulate(inputs["t"].to_numpy(float)) if len(inputs) else np.zeros(0)
+        before = self._t_max if grown else -np.inf  # the new rows go on from the latest stamp given
+        tt = np.maximum.accumulate(np.concatenate([[before], inputs["t"].to_numpy(float)]))[1:]
+        self._t_max = float(tt[-1]) if len(tt) else self._t_max
         # a trace is expected (--plc): nothing settles before its lag can be found, whether or not its first
         # rows have come yet (a pass that ran before they had settled rows without the trace's tau)
         aligning = bool(self.alongside) and self.plc_offset_s is None and len(tt) and tt[-1] - tt[0] < ALIGN_MIN_S
@@ -1168,7 +1176,10 @@ class LiveEstimates:
             elif behind > 0:
                 upto -= behind
         self.stepper.instrument = instrument_of(run)  # facts a later piece gave (a change after stepping shows)
-        got = self.stepper.advance(inputs, upto, whole=final)  # the last pass checks all, as replay does
+        if grown:  # a pass costs its new rows
+            got = self.stepper.extend(inputs, upto)
+        else:  # the log so far, compared with what was given before; the last pass steps all, as replay does
+            got = self.stepper.advance(inputs, upto, whole=final)
         self.next_at = time.monotonic() + max(self.every_s, 5.0 * (time.monotonic() - t0))
         if got is None:
             return None
@@ -1257,8 +1268,28 @@ class CaptureTail:
         """The Run of the capture so far (None before the first sample)."""
         import pandas as pd
 
-        from dpreplay.parsers.base import nanoseconds, seconds
+        self.read_on()
+        if not self.parts:
+            return None
+        if len(self.parts) > 1:
+            self.parts = [pd.concat(self.parts, ignore_index=True)]
+        return self.run_of(self.parts[0])
+
+    def run_of(self, table):
+        """A Run of rows of the capture's navigation (its metadata so far)."""
+        import pandas as pd
+
         from dpreplay.run import Run
+
+        return Run({self.stream: table}, {self.stream: pd.DataFrame(index=table.index)}, pd.DataFrame(), (),
+                   dict(self.meta))
+
+    def read_on(self):
+        """The rows parsed from what was written since the last read (kept for ``run``),
+        or None when there are none."""
+        import pandas as pd
+
+        from dpreplay.parsers.base import nanoseconds, seconds
 
         with open(self.path, "rb") as fh:
             fh.seek(self.offset)
@@ -1280,12 +1311,8 @@ class CaptureTail:
             table = res.table.drop(columns=[c for c in ("line", "offset") if c in res.table.columns])
             table["t"] = seconds(start - self.t0_ns + nanoseconds(table["t"].to_numpy()))
             self.parts.append(table)
-        if not self.parts:
-            return None
-        if len(self.parts) > 1:
-            self.parts = [pd.concat(self.parts, ignore_index=True)]
-        nav = self.parts[0]
-        return Run({self.stream: nav}, {self.stream: pd.DataFrame(index=nav.index)}, pd.DataFrame(), (), dict(self.meta))
+            return table
+        return None
 
 
 def _fill_instrument(meta: dict, inst: dict | None) -> None:

@@ -931,7 +931,7 @@ def test_a_pass_retries_on_nothing_usable_yet_and_raises_a_programming_error(tmp
     for why in (InputError("no line accepted"), ValueError("a half-written trace"), FileNotFoundError("not yet")):
         monkeypatch.setattr(le, "_pass_run", lambda final, why=why: (_ for _ in ()).throw(why))
         assert le.update() is None
-    monkeypatch.setattr(le, "_pass_run", lambda final: None)
+    monkeypatch.setattr(le, "_pass_run", lambda final: (None, False))
     assert le.update() is None
     monkeypatch.setattr(le, "_pass_run", lambda final: (_ for _ in ()).throw(TypeError("a bug")))
     with pytest.raises(TypeError, match="a bug"):

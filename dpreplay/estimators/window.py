@@ -224,7 +224,7 @@ class StackStepper:
         self.window: WindowStepper | None = None
         self.fed = 0  # rows of the log given to the window
         self.k = 0  # rows stepped
-        self.seen: dict = {}  # the given rows' inputs as they were (column -> values), to check against
+        self.seen: dict = {}  # the given rows' inputs as they were (column -> pieces of values), to check against
         self.diverged: tuple[float, str] | None = None
         self.recent: pd.DataFrame | None = None  # the check codes of the last ``RECENT_S`` stepped (t, check_*)
 
@@ -232,16 +232,34 @@ class StackStepper:
         """(estimates, innovations, DVL states) of the rows after the last call up to
         ``upto_t`` (tables as ``run_stack``'s), or None when there are none.
         ``whole``: the log is complete (the last pass): every row is stepped."""
+        heading = self._start(df)
+        self._check(df)
+        if whole and heading != self.window.heading:
+            self._diverged(float("nan"), "heading")
+        return self._feed(df.iloc[self.fed:], upto_t, whole)
+
+    def extend(self, rows: pd.DataFrame, upto_t: float):
+        """As ``advance`` for a log that only grows (``live.CaptureTail``'s pieces):
+        ``rows`` are the log's rows after those given before, and a pass costs
+        them and the checks' window alone. They are compared with the log at the
+        next ``advance`` (the last pass)."""
+        self._start(rows)
+        for c in rows.columns:
+            self.seen.setdefault(c, []).append(rows[c].to_numpy(float).copy())
+        return self._feed(rows, upto_t, False)
+
+    def _start(self, df: pd.DataFrame) -> bool:
+        """Whether ``df`` has a heading; the window is made at the first pass."""
         heading = "psi" in df.columns and bool(np.isfinite(df["psi"].to_numpy(float)).any())
         if self.window is None:
             self.window = WindowStepper(self.cfg, self.model, self.resolution, self.instrument, self.has_tau, heading,
                                         PING_WAIT_S)
-        self._check(df)
-        if whole and heading != self.window.heading:
-            self._diverged(float("nan"), "heading")
+        return heading
+
+    def _feed(self, rows: pd.DataFrame, upto_t: float, whole: bool):
         self.window.instrument = self.instrument
-        got = self.window.feed(df.iloc[self.fed:], final=whole, upto_t=upto_t)
-        self.fed = len(df)
+        got = self.window.feed(rows, final=whole, upto_t=upto_t)
+        self.fed += len(rows)
         if self.window.changed:
             self._diverged(float("nan"), self.window.changed)
         if got is None:
@@ -259,22 +277,23 @@ class StackStepper:
     def _check(self, df: pd.DataFrame) -> None:
         """Whether the rows given before are as they were (keeps the first change)."""
         n = self.fed
+        seen = {c: np.concatenate(v) if len(v) > 1 else v[0] for c, v in self.seen.items()}
         if n > len(df):
-            self._diverged(float(self.seen["t"][-1]), "rows")
+            self._diverged(float(seen["t"][-1]), "rows")
         first = None  # (row, input) of the earliest change
         pending = {}  # rows given but not stepped: their held inputs follow the log (a PLC trace that came since)
         for c in df.columns:
             a = df[c].to_numpy(float)
-            old = self.seen.get(c)
-            if old is not None and self.diverged is None and len(a) >= n:
+            old = seen.get(c)
+            if old is not None and self.diverged is None and len(a) >= n and len(old) >= n:
                 m = n if c in CHECKED or c == "t" else self.k  # what the checks or the filters have used
                 i = first_change(a[:m], old[:m])
                 if i is not None and (first is None or i < first[0]):
                     first = (i, c)
                 if m < n and first_change(a[m:n], old[m:n]) is not None:
                     pending[c] = a[m:n]
-            self.seen[c] = a.copy()
+            self.seen[c] = [a.copy()]
         if first is not None:
-            self._diverged(float(self.seen["t"][first[0]]), first[1])
+            self._diverged(float(df["t"].to_numpy(float)[first[0]]), first[1])
         if pending:
             self.window.follow(self.k, pending)
