@@ -10,10 +10,11 @@ The logs are timestamped ``$IKM1`` lines at 10 Hz (``bench_ingest``'s capture,
 written in pieces so the generator's own memory stays small), generated at run
 time in a temporary folder and deleted after each length.
 
-Today every stage holds the whole log (no streaming yet): on the 2-core, 24 GiB
-machine ``replay --smooth`` of 4,000,000 lines peaked at 17 GB, so 26,000,000
-lines (30 days) do not fit; ``--stages`` leaves stages out (``--stages
-ingest,replay,export``) on a smaller machine.
+Ingest and replay still hold the whole log (they are not streamed yet): on the
+2-core, 24 GiB machine ``replay --smooth`` of 4,000,000 lines peaked at 5.8 GB
+and ingest at 4.8 GB, so 26,000,000 lines (30 days, ~31 GB) do not fit;
+``--stages`` leaves stages out (``--stages ingest,replay,export``) on a smaller
+machine.
 """
 
 from __future__ import annotations
