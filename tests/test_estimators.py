@@ -231,6 +231,51 @@ def test_the_smoother_keeps_a_real_change_and_drops_an_outlier():
     assert kept.sum() == zok.sum() - 2
 
 
+def _hindsight_oracle(zok, flag, innov, groups):
+    """``hindsight`` written plainly (numpy over the runs, as it was before it was compiled)."""
+    from dpreplay.estimators.ekf import NONE, READMITTED
+
+    zok = zok.copy()
+    for g, (first, cnt) in enumerate(groups):
+        fl, rows = flag[:, g], slice(first, first + cnt)
+        seen = np.flatnonzero(fl != NONE)
+        edges = np.diff(np.concatenate([[0], (fl[seen] == REJECTED).astype(np.int8), [0]]))
+        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+            run, nxt = seen[a:b], (fl[seen[b]] if b < len(seen) else NONE)
+            real = nxt == READMITTED
+            if nxt == ACCEPTED:
+                y = np.nan_to_num(innov[seen[b], rows])
+                with np.errstate(invalid="ignore"), __import__("warnings").catch_warnings():
+                    __import__("warnings").simplefilter("ignore")
+                    mu = np.nanmean(innov[run, rows], axis=0)
+                real = float(np.sum((y - mu) ** 2)) < float(np.sum(y ** 2))
+            if not real:
+                zok[run, rows] = False
+    return zok
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.integers(0, 2 ** 31 - 1), st.integers(2, 300))
+def test_hindsight_compiled_equals_its_plain_numpy_oracle(seed, n):
+    """The compiled ``hindsight`` against the plain numpy one, on seeded random
+    gate outcomes of both groups (accepted, rejected, re-admitted, reset, skipped,
+    unmeasured samples inside runs) and innovations with NaNs: the same
+    measurements kept, every time."""
+    from types import SimpleNamespace
+
+    from dpreplay.estimators.stack import hindsight
+
+    rng = np.random.default_rng(seed)
+    flag = rng.choice(6, size=(n, 2), p=[0.25, 0.3, 0.3, 0.05, 0.05, 0.05]).astype(np.int8)
+    innov = rng.normal(0.0, 1.0, (n, 4))
+    innov[rng.uniform(size=(n, 4)) < 0.1] = np.nan
+    zok = rng.uniform(size=(n, 4)) < 0.9
+    groups = HORIZONTAL.group_rows()
+    want = _hindsight_oracle(zok, flag, innov, groups)
+    got = hindsight(zok, SimpleNamespace(flag=flag, innov=innov), groups)
+    assert np.array_equal(got, want)
+
+
 def test_linear_special_case_equals_a_linear_kalman_filter(merlin):
     """No damping, no frame rotation, constant heading: f is linear and the EKF is a Kalman filter."""
     t, psi, z, zok, tau = _synthetic(seed=8)

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from dpreplay._jit import njit
 from dpreplay.estimators import diagnostics as dg
 from dpreplay.estimators.checks import check_signals
 from dpreplay.estimators.declare import HORIZONTAL, VERTICAL, Z_UBT, Z_VBT
@@ -186,22 +187,49 @@ def hindsight(zok: np.ndarray, out, groups: np.ndarray) -> np.ndarray:
     an isolated rejection that the next measurement contradicts is an outlier."""
     zok = zok.copy()
     for g, (first, cnt) in enumerate(groups):
-        fl = out.flag[:, g]
-        rows = slice(first, first + cnt)
-        seen = np.flatnonzero(fl != NONE)  # a run of rejections may have unmeasured samples inside it
-        rej = (fl[seen] == REJECTED).astype(np.int8)
-        edges = np.diff(np.concatenate([[0], rej, [0]]))
-        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
-            run = seen[a:b]
-            nxt = fl[seen[b]] if b < len(seen) else NONE
-            real = nxt == READMITTED
-            if nxt == ACCEPTED:
-                y = np.nan_to_num(out.innov[seen[b], rows])
-                mu = np.nanmean(out.innov[run, rows], axis=0)
-                real = float(np.sum((y - mu) ** 2)) < float(np.sum(y ** 2))
-            if not real:
-                zok[run, rows] = False
+        _drop_outliers(out.flag[:, g], out.innov, int(first), int(cnt), zok)
     return zok
+
+
+@njit(cache=True, nogil=True)
+def _drop_outliers(fl, innov, first, cnt, zok):
+    """``hindsight`` for one group (rows ``first`` .. ``first + cnt`` of the
+    measurements): each run of rejections (unmeasured samples inside it skipped)
+    judged by the measured sample after it; ``zok`` cleared where it was not real."""
+    n = fl.shape[0]
+    mu = np.empty(cnt)
+    k = 0
+    while k < n:
+        if fl[k] != REJECTED:
+            k += 1
+            continue
+        j = k
+        while j < n and (fl[j] == REJECTED or fl[j] == NONE):
+            j += 1
+        nxt = fl[j] if j < n else NONE
+        real = nxt == READMITTED
+        if nxt == ACCEPTED:  # nearer the run's mean innovation than the prediction: a real change
+            for c in range(cnt):
+                s, m = 0.0, 0
+                for i in range(k, j):
+                    v = innov[i, first + c]
+                    if fl[i] == REJECTED and v == v:
+                        s += v
+                        m += 1
+                mu[c] = s / m if m else np.nan
+            d2, y2 = 0.0, 0.0
+            for c in range(cnt):
+                y = innov[j, first + c]
+                y = 0.0 if y != y else y
+                d2 += (y - mu[c]) ** 2
+                y2 += y ** 2
+            real = d2 < y2
+        if not real:
+            for i in range(k, j):
+                if fl[i] == REJECTED:
+                    for c in range(cnt):
+                        zok[i, first + c] = False
+        k = j
 
 
 def smoother_args(args: FilterArgs, out) -> FilterArgs:
