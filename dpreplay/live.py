@@ -854,6 +854,20 @@ class OutboxWatch:
         return out
 
 
+def estimator_tables() -> dict:
+    """The tables ``live`` hands on once settled (estimates, innovations, dvl_lock),
+    without rows: their columns and types."""
+    import numpy as np
+
+    from dpreplay.estimators.ekf import NX_H, NX_V, NZ_H, NZ_V, outputs
+    from dpreplay.estimators.stack import estimate_table, innovation_table, lock_table
+
+    t = np.zeros(0)
+    oh, ov = outputs(0, NX_H, NZ_H, False), outputs(0, NX_V, NZ_V, False)
+    return {"estimates": estimate_table(t, oh, ov), "innovations": innovation_table(t, oh, ov),
+            "dvl_lock": lock_table(t, np.zeros(0, np.int8))}
+
+
 class FoxglovePublisher:
     """Samples as they become known, on a Foxglove WebSocket server (foxglove-sdk),
     one channel ``/<stream>`` per stream with the Run file's ``ros1msg`` schema and
@@ -879,26 +893,22 @@ class FoxglovePublisher:
         self._channels: dict = {}  # stream -> (channel, layout)
         self._t0_ns = None
         self._alarms = LogChannel("/alarms")  # advertised at the start: a client connected before the first alarm gets it
+        for stream, table in estimator_tables().items():  # so are the estimators' (their layout is known before a row)
+            self._channel(stream, table)
 
     def publish(self, table, flags, start_utc: str | None, stream: str = "togsnav") -> int:
         """Log each row of a table (``t`` in s from ``start_utc``) on ``/<stream>``; returns the rows sent."""
         import numpy as np
         import pandas as pd
 
-        from dpreplay.io.mcapio import payload_dtype, schema_text, stream_layout
+        from dpreplay.io.mcapio import payload_dtype
 
         if not len(table) or not start_utc:
             return 0
         t_abs = pd.Timestamp(start_utc).value + np.round(table["t"].to_numpy(float) * 1e9).astype(np.int64)
         if self._t0_ns is None:
             self._t0_ns = int(t_abs[0])
-        if stream not in self._channels:
-            cols = [c for c in table.columns if c != "t"]
-            layout = stream_layout(table, pd.DataFrame({c: np.zeros(len(table), np.int8) for c in cols}))
-            schema = self._fg.Schema(name="dpreplay/" + "".join(p.capitalize() for p in stream.split("_")),
-                                     encoding="ros1msg", data=schema_text(layout).encode())
-            self._channels[stream] = (self._fg.Channel(f"/{stream}", schema=schema, message_encoding="ros1"), layout)
-        channel, layout = self._channels[stream]
+        channel, layout = self._channel(stream, table)
         rec = np.zeros(len(table), payload_dtype(layout))
         rec["t_ns"] = t_abs - self._t0_ns
         for f, c, _k in layout[1:]:
@@ -912,6 +922,22 @@ class FoxglovePublisher:
         for k in range(len(rec)):
             channel.log(rec[k].tobytes(), log_time=int(t_abs[k]))
         return len(rec)
+
+    def _channel(self, stream: str, table):
+        """(channel, layout) of ``/<stream>``, made at its first table: the Run file's
+        schema for the table's columns, each with its ``why_`` code."""
+        import numpy as np
+        import pandas as pd
+
+        from dpreplay.io.mcapio import schema_text, stream_layout
+
+        if stream not in self._channels:
+            cols = [c for c in table.columns if c != "t"]
+            layout = stream_layout(table, pd.DataFrame({c: np.zeros(len(table), np.int8) for c in cols}))
+            schema = self._fg.Schema(name="dpreplay/" + "".join(p.capitalize() for p in stream.split("_")),
+                                     encoding="ros1msg", data=schema_text(layout).encode())
+            self._channels[stream] = (self._fg.Channel(f"/{stream}", schema=schema, message_encoding="ros1"), layout)
+        return self._channels[stream]
 
     def on_subscribe(self, client, channel) -> None:  # foxglove.websocket.ServerListener
         with self._subscribed:

@@ -552,6 +552,30 @@ def test_filter_alarms_from_the_estimators_pass():
     assert sorted((k, d) for _, k, d in ev) == [("frozen_psi", "cleared after 2.0 s"), ("wild_depth", "cleared after 2.0 s")]
 
 
+def test_the_estimators_channels_are_advertised_before_their_first_row():
+    """A Foxglove client connected before any estimate sees /estimates, /innovations
+    and /dvl_lock advertised (with /alarms), with the schema the first settled rows
+    then go out on: the Run file's layout for the stack's own tables."""
+    import pandas as pd
+
+    from dpreplay.io.mcapio import payload_dtype, schema_text, stream_layout
+    from dpreplay.live import FoxglovePublisher, estimator_tables
+
+    pub = FoxglovePublisher(port=0)
+    est = {k: pd.DataFrame({c: np.ones(2, v[c].dtype) for c in v.columns}) for k, v in estimator_tables().items()}
+    try:
+        for k, table in est.items():
+            flags = pd.DataFrame({c: np.zeros(2, np.int8) for c in table.columns if c != "t"})
+            layout = stream_layout(table, flags)
+            chan, (m,) = _foxglove_client(pub, f"/{k}", 9, 1, lambda k=k, table=table: pub.publish(
+                table.iloc[:1], None, "2026-12-24T00:00:00Z", k))
+            assert chan["schema"] == schema_text(layout) and chan["encoding"] == "ros1"
+            assert len(m) == 13 + payload_dtype(layout).itemsize  # opcode, subscription, log time, then the row
+    finally:
+        pub.close()
+    assert set(est) == {"estimates", "innovations", "dvl_lock"}
+
+
 def test_alarms_reach_foxglove_on_its_log_schema():
     """An alarm raised live goes to Foxglove on /alarms with Foxglove's own Log
     schema (its Log panel lists them); /alarms is advertised from the start, so a
