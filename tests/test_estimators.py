@@ -885,6 +885,25 @@ def _stepped(inputs, stepper, cuts, settle_s):
     return [pd.concat([g[j] for g in got], ignore_index=True) for j in range(3)]
 
 
+def _troubled(inputs: pd.DataFrame, unit: bool) -> pd.DataFrame:
+    """The tour's inputs with an AHRS that hangs for 30 s, six wild depths, a noisy
+    stretch of depth (its MAD, not the floor, makes a point wild) and a stamp from a
+    clock that went back 30 s; without the AHRS's other outputs unless ``unit``."""
+    inputs = inputs.copy()
+    idx = inputs.index
+    for c in ("psi", "phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r"):
+        if c in inputs:
+            inputs.loc[idx[1500:1801], c] = inputs[c].iloc[1500]
+    inputs.loc[idx[np.random.default_rng(5).choice(len(inputs), 6, replace=False)], "depth"] += 4.0
+    noisy = (inputs["t"] > 250) & (inputs["t"] < 330)
+    inputs.loc[noisy, "depth"] += np.random.default_rng(7).normal(0, 0.08, int(noisy.sum()))
+    inputs.loc[idx[2500], "t"] -= 30.0
+    if not unit:
+        inputs = inputs.drop(columns=[c for c in ("phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r")
+                                      if c in inputs])
+    return inputs
+
+
 @pytest.mark.parametrize("unit", [True, False])
 def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_path_factory, unit):
     """The filters stepped a stretch at a time from their carried memory (live), the
@@ -903,19 +922,9 @@ def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_p
     run, _, _ = simulated(tmp_path_factory, "tour", seed=2)
     inputs = estimator_inputs(run)
     inputs = inputs[inputs["t"] < 400].copy()
-    n = len(inputs)
-    for c in ("psi", "phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r"):
-        if c in inputs:
-            inputs.loc[1500:1800, c] = inputs[c].iloc[1500]  # the AHRS hangs for 30 s
-    wild = np.random.default_rng(5).choice(n, 6, replace=False)
-    inputs.loc[inputs.index[wild], "depth"] += 4.0
-    noisy = (inputs["t"] > 250) & (inputs["t"] < 330)  # a noisy depth: its MAD, not the floor, makes it wild
-    inputs.loc[noisy, "depth"] += np.random.default_rng(7).normal(0, 0.08, int(noisy.sum()))
     inputs.loc[inputs.index[[2800, 2950, 3100]], "depth"] += 1.0
-    inputs.loc[inputs.index[2500], "t"] -= 30.0  # a stamp from a clock that went back
-    if not unit:
-        inputs = inputs.drop(columns=[c for c in ("phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r")
-                                      if c in inputs])
+    inputs = _troubled(inputs, unit)
+    n = len(inputs)
     est, model = replay_settings()
     ref = run_stack(inputs, est, model, False, resolution_of(run))
     assert set(ref.findings["kind"]) >= {"frozen", "wild_point"}
@@ -949,19 +958,8 @@ def test_the_log_fed_in_pieces_gives_run_stacks_rows_bit_for_bit_in_bounded_memo
     run, _, _ = simulated(tmp_path_factory, "tour", seed=2)
     inputs = estimator_inputs(run)
     t = inputs["t"].to_numpy()
-    inputs = inputs[(t < 500) & ((t < 420) | (t > 510))].reset_index(drop=True)
+    inputs = _troubled(inputs[(t < 500) & ((t < 420) | (t > 510))].reset_index(drop=True), unit)
     n = len(inputs)
-    for c in ("psi", "phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r"):
-        if c in inputs:
-            inputs.loc[1500:1800, c] = inputs[c].iloc[1500]  # the AHRS hangs for 30 s
-    wild = np.random.default_rng(5).choice(n, 6, replace=False)
-    inputs.loc[wild, "depth"] += 4.0
-    noisy = (inputs["t"] > 250) & (inputs["t"] < 330)
-    inputs.loc[noisy, "depth"] += np.random.default_rng(7).normal(0, 0.08, int(noisy.sum()))
-    inputs.loc[2500, "t"] -= 30.0  # a stamp from a clock that went back
-    if not unit:
-        inputs = inputs.drop(columns=[c for c in ("phi", "theta", "acc_x", "acc_y", "acc_z", "p", "q", "r")
-                                      if c in inputs])
     est, model = replay_settings()
     ref = run_stack(inputs, est, model, False, resolution_of(run))
     assert set(ref.findings["kind"]) >= {"frozen", "wild_point"}

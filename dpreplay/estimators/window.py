@@ -145,9 +145,10 @@ class WindowStepper:
         if w0 == 0 and k <= 0:
             return {c: part[c].to_numpy(float) for c in names}, codes.reset_index(drop=True)
         keep = k - w0
-        clean = {c: np.concatenate([self.clean[c][:k], part[c].to_numpy(float)[keep:]]) for c in names}
-        codes = pd.DataFrame({c: np.concatenate([self.codes[c].to_numpy()[:k], codes[c].to_numpy()[keep:]])
-                              for c in names})
+        nan, none = np.full(k, np.nan), np.zeros(k, np.int8)  # a signal that came with a later piece: none before
+        clean = {c: np.concatenate([self.clean.get(c, nan)[:k], part[c].to_numpy(float)[keep:]]) for c in names}
+        codes = pd.DataFrame({c: np.concatenate([self.codes[c].to_numpy()[:k] if c in self.codes else none,
+                                                 codes[c].to_numpy()[keep:]]) for c in names})
         return clean, codes
 
     def _step(self, t, col, cc, codes: pd.DataFrame):
