@@ -1087,8 +1087,9 @@ PLC_WAIT_S = 10.0  # rows wait for a PLC trace alongside to pass them, unless it
 
 class LiveEstimates:
     """The estimators of ``replay`` a stretch at a time, every ``every_s`` (1 s; or five
-    times as long as the last pass took). A pass reads the capture's new text
-    (``TextTail``; the whole capture for PD0 and at the end) and hands its new rows
+    times as long as the last pass took). A pass reads what was written to the
+    capture since the last (``CaptureTail``; the whole capture at the end, and for
+    a capture read whole) and hands its new rows
     to ``estimators.window.StackStepper``: the checks judge them over the window
     they need, and the DVL logic and both filters step on from where they stopped
     over the samples the checks have settled (those more than ``checks.settle_s``
