@@ -1082,12 +1082,13 @@ class Publishers:
 
 ALIGN_MIN_S = 30.0  # with a PLC trace alongside: its clock's lag is fixed from this much navigation, then kept
 TAIL_S = 60.0  # the status line's filter figures are over this much of the log
+PASS_SHARE = 2.0  # the next pass waits at least this many times the last one's cost (passes take a third of a core at most)
 PLC_WAIT_S = 10.0  # rows wait for a PLC trace alongside to pass them, unless it falls this far behind
 
 
 class LiveEstimates:
-    """The estimators of ``replay`` a stretch at a time, every ``every_s`` (1 s; or five
-    times as long as the last pass took). A pass reads what was written to the
+    """The estimators of ``replay`` a stretch at a time, every ``every_s`` (1 s; or
+    ``PASS_SHARE`` times as long as the last pass took). A pass reads what was written to the
     capture since the last (``CaptureTail``; the whole capture at the end, and for
     a capture read whole) and hands its new rows
     to ``estimators.window.StackStepper``: the checks judge them over the window
@@ -1207,7 +1208,7 @@ class LiveEstimates:
             got = self.stepper.extend(inputs, upto)
         else:  # the log so far, compared with what was given before; the last pass steps all, as replay does
             got = self.stepper.advance(inputs, upto, whole=final)
-        self.next_at = time.monotonic() + max(self.every_s, 5.0 * (time.monotonic() - t0))
+        self.next_at = time.monotonic() + max(self.every_s, PASS_SHARE * (time.monotonic() - t0))
         if got is None:
             return None
         est, inn, lock = got
@@ -1485,7 +1486,7 @@ class LiveSession:
     estimates: LiveEstimates = field(init=False)
 
     def __post_init__(self):
-        # causal checks settle a sample at once: a pass every 0.1 s (or five times the last one's cost) hands it on
+        # causal checks settle a sample at once: a pass every 0.1 s (or twice the last one's cost) hands it on
         self.estimates = LiveEstimates(self.capture_path, self.rig, self.est, self.model,
                                        every_s=0.1 if self.causal else 1.0, alongside=tuple(self.plc_files))
 
