@@ -22,6 +22,7 @@ capture is ingested and replayed: the recorded Run is ``dpreplay ingest`` +
 
 from __future__ import annotations
 
+import logging
 import os
 import queue
 import re
@@ -804,7 +805,7 @@ OUTBOX_LOGGER = "foxglove.websocket.connected_client.send_lossy"
 OUTBOX_FULL = re.compile(r"outbox for client (\S+) full")
 
 
-class OutboxWatch:
+class OutboxWatch(logging.Handler):
     """The clients foxglove-sdk dropped messages for, from its own log (the SDK has no
     counter to read: its outbox drops the oldest message past ``BACKLOG`` and logs
     the first drop of a connection). One per process: the SDK's logging is set up
@@ -814,27 +815,21 @@ class OutboxWatch:
     _instance = None
 
     def __init__(self):
-        import logging
-
-        self._lock = threading.Lock()
+        super().__init__()
         self._readers: list = []
-
-        class _Handler(logging.Handler):
-            def emit(h, record):  # noqa: N805  (a foxglove-sdk thread, the GIL held)
-                m = OUTBOX_FULL.search(record.getMessage())
-                if m:
-                    with self._lock:
-                        for r in self._readers:
-                            r.append(m.group(1))
         lg = logging.getLogger(OUTBOX_LOGGER)
         lg.setLevel(logging.INFO)
         lg.propagate = False  # the SDK's chatter stays out of the user's log
-        lg.addHandler(_Handler())
+        lg.addHandler(self)
+
+    def emit(self, record) -> None:  # on a foxglove-sdk thread, under the handler's lock
+        m = OUTBOX_FULL.search(record.getMessage())
+        if m:
+            for r in self._readers:
+                r.append(m.group(1))
 
     @classmethod
     def get(cls, fg) -> "OutboxWatch":
-        import logging
-
         if cls._instance is None:
             cls._instance = cls()
             root = logging.getLogger()
@@ -849,7 +844,7 @@ class OutboxWatch:
     def reader(self) -> list:
         """A list the client addresses are appended to as their drops are logged."""
         out: list = []
-        with self._lock:
+        with self.lock:
             self._readers.append(out)
         return out
 

@@ -384,7 +384,7 @@ def _load(path, r, raw, streams, columns, verify, on_damage, notes) -> Run:
                         raise got
                     notes.append(f"{got}: the source's raw bytes are left out")
                 else:
-                    data, blob = got if raw != "packed" else (b"", got[1])
+                    data, blob = (b"", got[1]) if raw == "packed" else (got[0], b"")  # one of the two is kept
             sources.append(Source(sid, m["path"], m["kind"], m["sha256"], int(m["size"]), json.loads(m["stats"]), data,
                                   blob))
     if rejections is None:
