@@ -158,6 +158,30 @@ def test_a_run_read_packed_carries_its_sources_through_checked(tmp_path):
         load_run(str(bad), raw="packed")
 
 
+def test_a_chunk_whose_length_field_is_wild_is_damage_not_a_crash(tmp_path):
+    """A chunk record whose data length says 2**64 - 1 bytes (a damaged field) is read to
+    the file's end, as a slice reads, never an OverflowError from the reader's page
+    release (the long CLI fuzz found it): the Run loads (the zstd frame ends where
+    it ends) or is refused as damage."""
+    import struct
+
+    from dpreplay.io.mcapfile import DamagedFile, McapReader
+
+    p = tmp_path / "a.mcap"
+    save_run(_run(), str(p))
+    with McapReader(str(p)) as r:
+        pos = min(c.chunk_start_offset for c in r.summary.chunks)
+    data = bytearray(p.read_bytes())
+    cl = struct.unpack_from("<I", data, pos + 37)[0]
+    struct.pack_into("<Q", data, pos + 41 + cl, 2 ** 64 - 1)
+    p.write_bytes(bytes(data))
+    try:
+        run = load_run(str(p), verify=False)
+    except DamagedFile:
+        return
+    assert len(run.streams["togsnav"]) == len(_run().streams["togsnav"])
+
+
 def test_version_1_file_loads_and_upgrades(tmp_path):
     from click.testing import CliRunner
 

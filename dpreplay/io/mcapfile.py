@@ -320,6 +320,8 @@ class McapReader:
         """Bytes a .. b - 1 of the file, copied out; their pages are then dropped from
         this process's mapping (the page cache keeps them), so reading a Run costs
         what is decoded from it, not its file size as well."""
+        b = min(b, len(self.mm))  # a damaged length reads to the end, as a slice does
+        a = min(a, b)
         data = self.mm[a:b]
         lo = a - a % mmap.PAGESIZE
         if b > lo and hasattr(self.mm, "madvise"):
