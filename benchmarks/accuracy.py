@@ -254,33 +254,63 @@ def dpreplay_estimates(log: Log, variant: str = "corrected", smooth: bool = Fals
     return run_stack(log.inputs, cfg, vehicle(), smooth=smooth, resolution=log.resolution)
 
 
-def cell(log: Log, dog: str, seed: int = 0, plc: bool | None = None) -> dict:
-    """Every estimator's scores on one degraded log (``plc``: as ``degrade``)."""
+def cell(log: Log, dog: str, seed: int = 0, plc: bool | None = None, full: bool = True) -> dict:
+    """Every estimator's scores on one degraded log (``plc``: as ``degrade``);
+    ``full=False``: only what the bars judge (corrected, dead reckoning, reference KF)."""
     lg = degrade(log, dog, seed, plc)
     tr = lg.truth
     psi = lg.inputs["psi"].ffill().bfill().to_numpy()
     out = {}
-    res = dpreplay_estimates(lg, smooth=True)
+    res = dpreplay_estimates(lg, smooth=full)
     est, sm = res.estimates, res.smoothed
     out["corrected"] = score(est[["N_hat", "E_hat"]].to_numpy(), tr, est[["u_s_hat", "v_s_hat"]].to_numpy(),
                              est[["N_c_hat", "E_c_hat"]].to_numpy(), est[["N_hat_std", "E_hat_std"]].to_numpy())
     out["corrected"]["model"] = res.diagnostics.get("horizontal_model", "kinetic")
+    out["dead reckoning"] = score(dead_reckoning(lg.inputs), tr)
+    if not full:
+        x, pd_ = reference_kf(lg.inputs)
+        out["reference KF"] = score(x[:, :2], tr, body(x[:, 2:4], psi), x[:, 4:6], np.sqrt(pd_[:, :2]))
+        return out
     out["smoothed"] = score(sm[["N_hat_smooth", "E_hat_smooth"]].to_numpy(), tr,
                             sm[["u_s_hat_smooth", "v_s_hat_smooth"]].to_numpy(),
                             sm[["N_c_hat_smooth", "E_c_hat_smooth"]].to_numpy(),
                             sm[["N_hat_smooth_std", "E_hat_smooth_std"]].to_numpy())
     af = dpreplay_estimates(lg, "as-flown").estimates
     out["as flown"] = score(af[["N_hat", "E_hat"]].to_numpy(), tr, af[["u_s_hat", "v_s_hat"]].to_numpy())
-    out["dead reckoning"] = score(dead_reckoning(lg.inputs), tr)
     for name, (x, pd_) in zip(("reference KF", "reference RTS"), reference_kf(lg.inputs, smooth=True)):
         out[name] = score(x[:, :2], tr, body(x[:, 2:4], psi), x[:, 4:6], np.sqrt(pd_[:, :2]))
     return out
 
 
+#: the seeds the bars are judged on: where the position is unobservable its error is one random-walk draw,
+#: and one realisation cannot rank two estimators within a centimetre (docs/estimators.md, "Accuracy")
+BAR_SEEDS = tuple(range(20, 28))
+
+
+def pooled_cell(kind: str, dog: str, seeds=BAR_SEEDS, plc: bool | None = None, full: bool = True,
+                duration_s: float | None = None) -> dict:
+    """``cell`` over the logs of several seeds, pooled: each RMSE the root of the
+    mean squared error over every sample of every seed (the logs are equally long),
+    the maximum error the largest, the NEES share the mean; ``model`` the first's."""
+    cells = [cell(_seed_log(kind, s, duration_s), dog, s, plc, full) for s in seeds]
+    out = {}
+    for name in cells[0]:
+        per = [c[name] for c in cells]
+        d = {k: float(np.sqrt(np.mean([p[k] ** 2 for p in per]))) for k in ("pos_rmse", "vel_rmse", "cur_rmse")
+             if k in per[0]}
+        d["pos_max"] = max(p["pos_max"] for p in per)
+        if "nees_above" in per[0]:
+            d["nees_above"] = float(np.mean([p["nees_above"] for p in per]))
+        if "model" in per[0]:
+            d["model"] = per[0]["model"]
+        out[name] = d
+    return out
+
+
 @functools.lru_cache(maxsize=32)
-def _seed_log(kind: str, seed: int) -> Log:
+def _seed_log(kind: str, seed: int, duration_s: float | None = None) -> Log:
     """``simulate_log``, once per (kind, seed): an ensemble degrades each log several ways."""
-    return simulate_log(kind, seed=seed)
+    return simulate_log(kind, seed=seed, duration_s=duration_s)
 
 
 def ensemble_scores(kind: str, dog: str, seeds) -> dict:

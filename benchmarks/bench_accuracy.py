@@ -6,11 +6,14 @@ are made so that they do not share the filter's assumptions). Every cell runs
 twice: without the PLC trace (no force input: the kinematic model) and with it
 (the kinetic model of 6.3 where the DVL pings fast enough).
 
-    python3 benchmarks/bench_accuracy.py [--seed 3] [--kinds station_keeping,tour,...] [--markdown] [--ensemble 4]
+    python3 benchmarks/bench_accuracy.py [--seeds 20,21,22,23] [--kinds station_keeping,tour,...] [--markdown] [--ensemble 4]
 
-Prints one row per cell: position RMSE (m) of every estimator, then dpreplay
-corrected's max error, velocity and current RMSE against the reference KF's,
-and the share of position NEES above its 95 % bound. ``--markdown`` prints the
+Each cell is pooled over the logs of ``--seeds`` (one seed: one realisation,
+which cannot rank two estimators within the bars' centimetre where the position
+is a random walk). Prints one row per cell: position RMSE (m) of every
+estimator, then dpreplay corrected's max error, velocity and current RMSE
+against the reference KF's, and the share of position NEES above its 95 %
+bound. ``--markdown`` prints the
 README's tables; ``--ensemble N`` adds the smoother and sigma pooled over N seeds
 (one realisation cannot judge either where the position is unobservable).
 """
@@ -34,7 +37,8 @@ ENSEMBLE_DOGS = ("10 Hz", "hole 20 s", "DVL 1 per 5 s")
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--seeds", default=",".join(map(str, A.BAR_SEEDS)),
+                    help="the logs' seeds; each cell pooled over them (default: accuracy.BAR_SEEDS)")
     ap.add_argument("--kinds", default=",".join(KINDS))
     ap.add_argument("--dogs", default=",".join(DOGS))
     ap.add_argument("--markdown", action="store_true")
@@ -44,16 +48,13 @@ def main(argv=None) -> int:
     cells = {False: {}, True: {}}
     t0 = time.perf_counter()
     out = sys.stderr if a.markdown else sys.stdout
+    seeds = tuple(int(x) for x in a.seeds.split(","))
     for kind in a.kinds.split(","):
-        log = A.simulate_log(kind, seed=a.seed)
         for dog in a.dogs.split(","):
-            lg = log
-            if dog == "hole 600 s":
-                if kind != "station_keeping":
-                    continue
-                lg = A.simulate_log(kind, seed=a.seed, duration_s=LONG)
+            if dog == "hole 600 s" and kind != "station_keeping":
+                continue
             for plc in (False, True):
-                c = A.cell(lg, dog, a.seed, plc=plc)
+                c = A.pooled_cell(kind, dog, seeds, plc, duration_s=LONG if dog == "hole 600 s" else None)
                 cells[plc][f"{kind} / {dog}"] = c
                 print(row(kind, dog, plc, c), file=out, flush=True)
     ens = ensemble(a.kinds.split(","), a.ensemble, out) if a.ensemble else {}

@@ -109,6 +109,8 @@ RULES: dict[str, Bound] = {
     "estimators.horizontal.coast_sigma_min": Bound(lo=0.0, unit="m/s"),
     "estimators.horizontal.kinematic_q_current": Bound(lo=0.0, unit="(m/s)^2/s"),
     "estimators.horizontal.kinematic_q_v": Bound(lo=0.0, unit="(m/s)^2/s"),
+    "estimators.horizontal.hole_s": Bound(lo=0.0, lo_open=True, inf=True,
+                                          unit="s of silence in the log; inf: the kinetic model across every hole"),
     "estimators.lock.uptime_s": Bound(lo=0.0, unit="s"),
     "estimators.lock.max_dropout_s": Bound(lo=0.0, lo_open=True, unit="s"),
     "estimators.lock.stutter_window_s": Bound(lo=0.0, lo_open=True, unit="s"),

@@ -3,9 +3,8 @@ sensors are noisier and drop out more than the filter assumes, without a PLC
 trace (the kinematic model): plain dead reckoning from bottom track and a 6-state
 linear KF written with filterpy (``benchmarks/accuracy.py``).
 
-The cells the corrected filter does not yet win are strict xfails with the figure
-it loses by: each turns into a failure the day it is won, so the table in the
-README and docs/estimators.md must then be re-measured."""
+The bars themselves (every cell of the README's tables) are in
+``test_accuracy_bars.py``."""
 
 import functools
 import os
@@ -22,6 +21,7 @@ import accuracy as A  # noqa: E402
 
 SEED = 3
 _LOGS = {}
+KINDS = ("station_keeping", "tour", "north_crossing", "forced_disturbance")
 
 
 def log_of(kind):
@@ -30,56 +30,12 @@ def log_of(kind):
     return _LOGS[kind]
 
 
-def bars(kind, dog, plc=False):
-    c = A.cell(log_of(kind), dog, SEED, plc=plc)
-    best = min(c["dead reckoning"]["pos_rmse"], c["reference KF"]["pos_rmse"])
-    return c, best
-
-
-DOGS = [d for d in A.DOGS if d not in ("hole 600 s", "no PLC trace")]
-KINDS = ("station_keeping", "tour", "north_crossing", "forced_disturbance")
-LOST = {  # (PLC trace, kind, dog): what the corrected filter loses by (bench_accuracy.py --seed 3)
-    # on a straight line at constant speed dead reckoning holds the last bottom track through every
-    # dropout; the filter's random-walk velocity lets the water track (60 mm/s) pull it there
-    (False, "north_crossing", "1 Hz"): "position 0.188 m against dead reckoning's 0.148",
-    (False, "north_crossing", "hole 20 s"): "position 0.219 m against dead reckoning's 0.057",
-    (False, "north_crossing", "WT 3x noise"): "position 0.091 m against dead reckoning's 0.050",
-    (False, "forced_disturbance", "10 Hz"): "position 0.064 m against dead reckoning's 0.053",
-    (True, "tour", "10 Hz"): "position 0.117 m against the reference KF's 0.090 (the kinetic model)",
-    (True, "north_crossing", "1 Hz"): "position 0.188 m against dead reckoning's 0.148",
-    (True, "north_crossing", "hole 20 s"): "position 0.227 m against dead reckoning's 0.057",
-    (True, "north_crossing", "WT 3x noise"): "position 0.064 m against dead reckoning's 0.050",
-    (True, "forced_disturbance", "hole 20 s"): "position 0.099 m against dead reckoning's 0.037",
-    (True, "forced_disturbance", "heading +2 deg"): "current 0.010 m/s against the reference KF's 0.008",
-}
-CELLS = [(plc, kind, dog) for plc in (False, True) for kind in KINDS for dog in DOGS]
-WON = [c for c in CELLS if c not in LOST]
-
-
-@pytest.mark.parametrize("plc,kind,dog", WON)
-def test_corrected_is_no_worse_than_dead_reckoning_or_the_reference_kf(plc, kind, dog):
-    c, best = bars(kind, dog, plc)
-    assert c["corrected"]["pos_rmse"] <= best + 0.01
-    assert c["corrected"]["cur_rmse"] <= 1.2 * c["reference KF"]["cur_rmse"]
-    assert np.isfinite(c["corrected"]["nees_above"])
-
-
-@pytest.mark.parametrize("plc,kind,dog", list(LOST))
-def test_the_cells_still_lost_are_lost_by_what_the_table_says(plc, kind, dog):
-    c, best = bars(kind, dog, plc)
-    won = c["corrected"]["pos_rmse"] <= best + 0.01 and c["corrected"]["cur_rmse"] <= 1.2 * c["reference KF"]["cur_rmse"]
-    if not won:
-        pytest.xfail(LOST[(plc, kind, dog)])
-    pytest.fail(f"{kind} / {dog} is won now ({c['corrected']['pos_rmse']:.3f} m against {best:.3f}): re-measure the "
-                "table and move the cell to WON")
-
-
 def test_the_model_follows_the_force_input_and_the_ping():
     """With the PLC trace's force the kinetic model runs, unless the DVL pings slower
     than ``KINETIC_MAX_PING_S`` (1 Hz, one ensemble per 5 s): then the kinematic one."""
     for dog, model in (("10 Hz", "kinetic"), ("1 Hz", "kinematic"), ("DVL 1 per 5 s", "kinematic")):
-        assert bars("tour", dog, True)[0]["corrected"]["model"] == model, dog
-    assert bars("tour", "10 Hz", False)[0]["corrected"]["model"] == "kinematic"
+        assert A.cell(log_of("tour"), dog, SEED, True, full=False)["corrected"]["model"] == model, dog
+    assert A.cell(log_of("tour"), "10 Hz", SEED, False, full=False)["corrected"]["model"] == "kinematic"
 
 
 ENSEMBLE = range(20, 24)  # seeds: the smoother and sigma are judged on an ensemble, not one realisation

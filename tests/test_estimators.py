@@ -323,7 +323,7 @@ def test_covariance_after_a_gap_is_the_closed_form_whatever_the_sub_step(merlin,
     """A 7 s hole after one update: P_NN = P_NN+ + 2 T P_Nu+ + T^2 P_uu+ + q_u T^3 / 3 + q_N T,
     P_uu = P_uu+ + q_u T, whatever h_max (to 1e-9)."""
     m, cfg, q, P0 = _cv_setup(merlin)
-    o = _opts(HORIZONTAL, cfg, q=q, P0=P0, h_max=h_max, reset_after_s=np.inf, coast_after_s=np.inf)
+    o = _opts(HORIZONTAL, cfg, q=q, P0=P0, h_max=h_max, reset_after_s=np.inf, coast_after_s=np.inf, hole_s=np.inf)
     t = np.array([0.0, 7.0])
     z = np.zeros((2, 4))
     z[0, :2] = [0.2, -0.1]
@@ -355,11 +355,45 @@ def test_process_noise_is_a_density_per_second(merlin):
     assert grow_a == pytest.approx(o.q[6] * 2.0, rel=1e-6) and grow_b == pytest.approx(grow_a, rel=1e-9)
 
 
+@pytest.mark.parametrize("hole", [1.9, 2.1, 7.0])
+def test_across_a_hole_the_kinetic_filter_propagates_as_the_kinematic_one(merlin, hole):
+    """No line for longer than ``hole_s`` (2 s): the force across it is unknown, so
+    the kinetic filter steps the interval as the kinematic model does (the
+    velocity a random walk of ``kinematic_q_v``, no force, no damping), with its
+    own densities on the other states: the closed form P_uu = P_uu+ + q_v T,
+    P_NN = P_NN+ + 2 T P_Nu+ + T^2 P_uu+ + q_v T^3 / 3 + q_N T and the bias
+    variance grown by q_b T; a shorter silence is the kinetic model's own step
+    (the force at the first ping balanced by the bias: the velocity held either way)."""
+    cfg = EstimatorConfig()
+    m = horizontal_model(merlin, "corrected")
+    o = _opts(HORIZONTAL, cfg, reset_after_s=np.inf, coast_after_s=np.inf)
+    assert o.hole_s == cfg.horizontal.hole_s == 2.0 and not o.kinematic
+    t = np.array([0.0, hole])
+    z = np.zeros((2, 4))
+    z[0, :2] = [0.3, -0.1]
+    zok = np.zeros((2, 4), bool)
+    zok[0, :2] = True
+    tau = np.array([[400.0, -200.0], [0.0, 0.0]])
+    out, _ = horizontal_filter(t, np.zeros(2), z, zok, tau, m, o, True)
+    Pp = out.Pf[0]
+    qv, qN, qb = cfg.horizontal.kinematic_q_v, o.q[0], o.q[6]
+    kinetic = hole <= o.hole_s
+    if kinetic:  # the kinetic step: the bias (still near its prior) drives the velocity's variance
+        assert out.Pd[1, 1] > 10 * (Pp[1, 1] + qv * hole)
+        return
+    assert out.x[1, 1] == pytest.approx(out.x[0, 1], abs=1e-12)  # no force, no damping: the velocity held
+    assert out.x[1, 0] == pytest.approx(out.x[0, 0] + hole * out.x[0, 1], rel=1e-12)
+    assert out.Pd[1, 1] == pytest.approx(Pp[1, 1] + qv * hole, rel=1e-9)
+    want_NN = Pp[0, 0] + 2 * hole * Pp[0, 1] + hole ** 2 * Pp[1, 1] + qv * hole ** 3 / 3 + qN * hole
+    assert out.Pd[1, 0] == pytest.approx(want_NN, rel=1e-9)
+    assert out.Pd[1, 6] == pytest.approx(Pp[6, 6] + qb * hole, rel=1e-9)
+
+
 def test_heading_is_interpolated_through_the_sub_steps(merlin):
     """A 10 s hole while the heading turns 90 deg at constant surge: the position
     follows the arc (R (1 - cos, sin)), not the chord of a held heading."""
     m, cfg, q, P0 = _cv_setup(merlin)
-    o = _opts(HORIZONTAL, cfg, q=q * 0, P0=P0, h_max=0.01, reset_after_s=np.inf, coast_after_s=np.inf)
+    o = _opts(HORIZONTAL, cfg, q=q * 0, P0=P0, h_max=0.01, reset_after_s=np.inf, coast_after_s=np.inf, hole_s=np.inf)
     t = np.array([0.0, 10.0])
     psi = np.array([0.0, np.pi / 2])
     z = np.zeros((2, 4))
@@ -536,6 +570,41 @@ def test_a_bottom_track_outlier_is_rejected_and_a_real_step_readmitted(merlin):
     # the position caught up with the velocity the rejected measurements had
     k = 2000 + int(np.argmax(out.flag[2000:, 0] != REJECTED))
     assert k > 2000 and out.x[k, 0] - out.x[1999, 0] == pytest.approx((k - 1999) * 0.1 * df.u_bt[2000:k].mean() * np.cos(0.4), rel=0.2)
+
+
+
+@pytest.mark.parametrize("with_wt", [False, True])
+def test_a_rejection_run_that_proves_real_is_stepped_again_as_if_accepted(merlin, with_wt):
+    """A tether pull (bottom track steps by 0.5 m/s, beyond the 10-sigma gate) is
+    rejected, then re-admitted: the run is stepped again from the state before it
+    with the gate open, so from the re-admission on the filter is, to the last bit,
+    the filter that never gated bottom track (``ekf.horizontal_step``); the rows of
+    the run stay as given and the counters say what happened."""
+    from dataclasses import replace
+
+    from dpreplay.estimators.checks import CheckParams
+    from dpreplay.estimators.ekf import EV_RESTEP, READMITTED
+
+    df, N, E = _station_keeping_log(5, 0.04, n=2500)
+    df.loc[2000:, "u_bt"] += 0.5
+    df.loc[2001, ["u_bt", "v_bt"]] = np.nan  # a missing ping inside the run is stepped again too
+    if not with_wt:
+        df = df.drop(columns=["u_wt", "v_wt"])
+    cfg = replace(EstimatorConfig(), checks=CheckParams(wild_k=1e12))
+    out, mem = run_filter(prepare(df, cfg, merlin).horizontal)
+    h = cfg.horizontal
+    open_cfg = replace(cfg, horizontal=replace(h, gate_sigma={**h.gate_sigma, "bottom_track": 0.0}))
+    ref, _ = run_filter(prepare(df, open_cfg, merlin).horizontal)
+    fl = out.flag[:, 0]
+    k = 2000 + int(np.argmax((fl[2000:] != REJECTED) & (fl[2000:] != 0)))
+    assert fl[2000] == REJECTED and fl[2001] == 0 and k >= 2002 and fl[k] == READMITTED and out.event[k] & EV_RESTEP
+    assert (ref.flag[:, 0] != REJECTED).all()
+    assert not np.array_equal(out.x[k - 1], ref.x[k - 1])  # the run's rows as the gated filter gave them
+    np.testing.assert_array_equal(out.x[k:], ref.x[k:])
+    np.testing.assert_array_equal(out.Pd[k:], ref.Pd[k:])
+    assert mem[0]["n_rejected"][0] == (fl == REJECTED).sum() > 0
+    assert mem[0]["n_readmitted"][0] == (fl == READMITTED).sum() == 1
+    assert mem[0]["n_accepted"][0] == np.isin(fl, (ACCEPTED, READMITTED, 4)).sum()  # 4: the first ping, a reset
 
 
 # ------------------------------------------------------------------ DVL logic

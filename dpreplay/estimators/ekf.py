@@ -35,7 +35,9 @@ simulator and ``live``. What happens on real logs (docs/estimators.md):
   2 sigma^2 tau, cut loose from the rest;
 - a group with ``r_window`` has its R matched to its innovations (``_adapt_r``);
 - a group rejected by its gate for ``readmit_s`` without a break is re-admitted
-  with a reset of its states (a real jump is not ignored forever);
+  with a reset of its states (a real jump is not ignored forever); a run of
+  rejected bottom track that proves real is stepped again from the state before
+  it with the gate open (``horizontal_step``);
 - optional, off by default (docs/estimators.md): a soft reset when bottom track
   returns after ``reset_after_s``; water track updating only the current while
   bottom track is valid (``wt_current_only``, a consider update)."""
@@ -56,6 +58,9 @@ from dpreplay.model.kinematics import to_level, to_ned, wrap_pi
 NX_H, NZ_H, NX_V, NZ_V = HORIZONTAL.nx, HORIZONTAL.nz, VERTICAL.nx, VERTICAL.nz
 NG = 2  # measurement groups per filter
 NZ_MAX = max(NZ_H, NZ_V)
+NX_MAX = max(NX_H, NX_V)
+#: samples a bottom-track rejection run may span and still be stepped again once it proves real
+RESTEP_CAP = 64
 R_PRIOR = 3  # the configured R's weight in the matched one, in updates
 LOG_2PI = np.log(2.0 * np.pi)
 
@@ -63,7 +68,8 @@ LOG_2PI = np.log(2.0 * np.pi)
 NONE, ACCEPTED, REJECTED, READMITTED, RESET, SKIPPED = 0, 1, 2, 3, 4, 5
 FLAG_NAMES = ("none", "accepted", "rejected", "readmitted", "reset", "skipped")
 # what else happened in a step (the ``event`` bit mask)
-EV_GAP, EV_COAST, EV_SOFT_RESET = 1, 2, 4
+EV_GAP, EV_COAST, EV_SOFT_RESET, EV_RESTEP = 1, 2, 4, 8
+RESTEP = 6  # ``_update_group``: a re-admission that is stepped again from the run's start instead
 
 #: a filter's memory between steps (one record)
 MEMORY = np.dtype([
@@ -74,9 +80,13 @@ MEMORY = np.dtype([
     ("n_accepted", "i8", (NG,)), ("n_rejected", "i8", (NG,)), ("n_readmitted", "i8", (NG,)), ("n_reset", "i8", (NG,)),
     ("n_skipped", "i8"), ("n_gaps", "i8"), ("coast_s", "f8"),
     ("v2_int", "f8"), ("v2_t", "f8"),  # the squared speed over ground (per axis) integrated over time, and that time
-    ("debt", "f8", (2,)),  # N, E the rejected bottom track would have moved the vehicle (paid if it was real)
     ("rej_mean", "f8", (2,)), ("rej_n", "i8"),  # the mean rejected innovation of the present run
     ("r_hat", "f8", (NZ_MAX,)), ("r_n", "i8", (NZ_MAX,)), ("r_max", "f8", (NZ_MAX,)),  # matched R (``_adapt_r``)
+    # a bottom-track rejection run: the state before it (x, P here, the memory in ``mem[1]``) and the
+    # samples since, stepped again with the gate open once the run proves a real change (``horizontal_step``)
+    ("ck_ok", "u1"), ("ck_x", "f8", (NX_MAX,)), ("ck_P", "f8", (NX_MAX, NX_MAX)), ("buf_n", "i8"),
+    ("buf_t", "f8", (RESTEP_CAP,)), ("buf_psi", "f8", (RESTEP_CAP,)), ("buf_tau", "f8", (RESTEP_CAP, 2)),
+    ("buf_z", "f8", (RESTEP_CAP, NZ_MAX)), ("buf_zok", "u1", (RESTEP_CAP, NZ_MAX)),
 ], align=True)
 
 def _workspace_dtype(nx, nz):
@@ -87,7 +97,10 @@ def _workspace_dtype(nx, nz):
                      ("S", f, (nz, nz)), ("L", f, (nx, nx)), ("K", f, (nx, nz)), ("A", f, (nx, nx)), ("tmp", f, (nx, nx)),
                      ("F", f, (nx, nx)), ("G", f, (nx, nx)), ("xd", f, (nx,)), ("Phit", f, (nx, nx)),
                      ("kmask", "u1", (nx,)), ("rows", i, (nz,)), ("M", f, (nz, nz)), ("b", f, (nz,)), ("qc", f, (nx,)),
-                     ("hc", i, (nz, nx)), ("hn", i, (nz,)), ("C", f, (nx, nz)), ("fc", i, (nx, nx)), ("fn", i, (nx,))],
+                     ("hc", i, (nz, nx)), ("hn", i, (nz,)), ("C", f, (nx, nz)), ("fc", i, (nx, nx)), ("fn", i, (nx,)),
+                     # ``horizontal_step``'s re-step of a rejection run: the sample, the prior, the counters
+                     ("zz", f, (nz,)), ("zk", "u1", (nz,)), ("sxp", f, (nx,)), ("sPp", f, (nx, nx)), ("sPhi", f, (nx, nx)),
+                     ("cnt0", i, (4 * NG + 2,)), ("cnt1", i, (4 * NG + 2,)), ("cnt2", i, (4 * NG + 2,))],
                     align=True)
 
 
@@ -106,7 +119,8 @@ def _options_dtype(nx, nz):
                      ("r_window", f, (NG,)), ("groups", "i8", (NG, 2)), ("resets", u, (NG, nx)), ("h_max", f), ("gap_s", f), ("taylor", "?"),
                      ("reset_after_s", f), ("coast_after_s", f), ("coast_tau_s", f), ("coast_sigma_v", f),
                      ("coast_sigma_min", f), ("kinematic", "?"), ("wt_current_only", "?"), ("vel_group", "i8"), ("cur_group", "i8"),
-                     ("decorrelate", u, (NG, nx)), ("releases", u, (NG, nx)), ("kept", u, (nx,))], align=True)
+                     ("decorrelate", u, (NG, nx)), ("releases", u, (NG, nx)), ("kept", u, (nx,)),
+                     ("q_hole", f, (nx,)), ("hole_s", f)], align=True)
 
 
 WS_H, WS_V = _workspace_dtype(NX_H, NZ_H), _workspace_dtype(NX_V, NZ_V)
@@ -127,7 +141,9 @@ def options_record(o) -> np.ndarray:
 
 @njit(cache=True)
 def new_memory():
-    mem = np.zeros(1, MEMORY)
+    """A filter's memory: record 0 the live one, record 1 the copy taken before a
+    bottom-track rejection run (``horizontal_step``)."""
+    mem = np.zeros(2, MEMORY)
     r = mem[0]
     r.t_vel = -np.inf
     r.t_bt_seen = -np.inf
@@ -540,9 +556,11 @@ def _adapt_r(o, rec, g, ws, m, P):
 
 
 @njit(**KERNEL)
-def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store):
+def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store, gate_open=False, restep_ok=False):
     """Gate and apply the measurement rows of group g. Returns (flag, log-likelihood
-    term 0.5 (log det S + NIS + m log 2 pi); NaN when not a genuine prediction)."""
+    term 0.5 (log det S + NIS + m log 2 pi); NaN when not a genuine prediction).
+    ``gate_open``: no gate (a run stepped again); ``restep_ok``: a re-admission
+    returns RESTEP and changes nothing (the caller steps the run again)."""
     nx = x.shape[0]
     first, cnt = o.groups[g, 0], o.groups[g, 1]
     m = 0
@@ -570,13 +588,15 @@ def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store):
         return SKIPPED, np.nan
     flag = ACCEPTED
     ll = 0.5 * (logdet + nis + m * LOG_2PI)
-    if not force and nis > o.gate2[g]:
+    if not force and not gate_open and nis > o.gate2[g]:
         if rec.rej_since[g] != rec.rej_since[g]:
             rec.rej_since[g] = t
         if t - rec.rej_since[g] < o.readmit_s[g]:
             rec.n_rejected[g] += 1
             _write_innovation(row, g, ws, m, nis)  # a rejected measurement shows in the innovations
             return REJECTED, np.nan
+        if restep_ok:
+            return RESTEP, np.nan
         force = True
         flag = READMITTED
     if not force:  # a reset is no prediction: its innovation stays out of the statistics
@@ -703,10 +723,11 @@ def _coast_position_noise(P, sig2, tau, h):
 
 
 @njit(**KERNEL)
-def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast, sig2):
+def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast, sig2, hole=False):
     """Propagate 6.1.1 over h seconds in sub-steps of at most h_max (eq. 5.5-5.7),
     the heading linear from psi0 to psi0 + dpsi through them; coasting: the
-    velocity Gauss-Markov of variance sig2, the position a decorrelated random walk."""
+    velocity Gauss-Markov of variance sig2, the position a decorrelated random walk;
+    ``hole``: the log was silent (the force unknown), the kinematic random walk."""
     nx = x.shape[0]
     if store:
         _set_identity(ws.Phit, None)
@@ -715,10 +736,10 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
     r = dpsi / h  # psi_dot over the interval (eq. 3.9): one heading rate for replay, simulation and live
     for j in range(nsub):
         psi = psi0 + (j + 0.5) / nsub * dpsi
-        if o.kinematic and not coast:  # no force input: 6.1 and a random-walk velocity over ground (q_v in q)
+        if (o.kinematic or hole) and not coast:  # no force input: 6.1 and a random-walk velocity over ground
             jac_coast(psi, r, np.inf, ws.F)
             f_coast(x, psi, r, np.inf, ws.xd)
-            _euler_substep(x, P, ws.F, hs, o.q, o.taylor, ws, store)
+            _euler_substep(x, P, ws.F, hs, o.q_hole if hole else o.q, o.taylor, ws, store)
         elif coast:
             jac_coast(psi, r, o.coast_tau_s, ws.F)
             f_coast(x, psi, r, o.coast_tau_s, ws.xd)
@@ -736,11 +757,11 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
 
 
 @njit(**KERNEL)
-def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, store):
-    """One sample of the horizontal filter at time t (see the module docstring).
-    ``mem``: ``new_memory()``; x, P: the state, changed in place; tau_x, tau_y:
-    the force that acted since the previous sample (the last command, held);
-    ``row`` gets this sample's results (``store_row`` copies them out)."""
+def _horizontal_core(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, store, gate_open, restep_ok):
+    """One sample of ``horizontal_step``; ``gate_open``: bottom track passes no gate
+    (a run stepped again). Returns 0, or 1 (a re-admission) / 2 (the sample ending a
+    run looks like the rejected ones) when ``restep_ok`` and the run must be stepped
+    again: what this attempt did is then discarded."""
     rec = mem[0]
     _clear_row(row)
     if psi == psi:
@@ -774,7 +795,7 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
         elif h > 0.0:
             coast = rec.t_prev - rec.t_vel >= o.coast_after_s and rec.t_prev > rec.t_vel
             horizontal_predict(x, P, rec.psi_prev, dpsi, tau_x, tau_y, h, m, o, ws, store, coast,
-                               speed_envelope(rec, o))
+                               speed_envelope(rec, o), h > o.hole_s)
             if not coast:  # the velocity is known: the speed envelope
                 rec.v2_int += 0.5 * (x[S_U] * x[S_U] + x[S_V] * x[S_V]) * h
                 rec.v2_t += h
@@ -795,34 +816,21 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
         bt_valid = bt_valid or zok[j]
     force = bt_valid and ((not rec.seen[bt]) or t - rec.t_bt_seen > o.reset_after_s)
     soft = force and rec.seen[bt]
-    h_bt = t - rec.t_bt_seen if rec.t_bt_seen > -np.inf else 0.0
-    u_prior, v_prior = x[S_U], x[S_V]
-    fb, ll1 = _update_group(x, P, z, zok, o, bt, ws, rec, t, row, force, store)
+    fb, ll1 = _update_group(x, P, z, zok, o, bt, ws, rec, t, row, force, store, gate_open, restep_ok)
+    if fb == RESTEP:
+        return 1
     if bt_valid:
         rec.t_bt_seen = t
-    if fb == READMITTED and rec.rej_n > 0:  # the re-admitted sample's own interval is owed too (3.9)
-        dN, dE = to_ned(np.cos(psi), np.sin(psi), x[S_U] - u_prior, x[S_V] - v_prior)
-        rec.debt[0] += dN * h_bt
-        rec.debt[1] += dE * h_bt
-    if fb == REJECTED:  # what the rejected velocity would have added to the position (3.9)
-        c, s = np.cos(psi), np.sin(psi)
+    code = 0
+    if fb == REJECTED:
         du = row.innov[Z_UBT] if zok[Z_UBT] else 0.0
         dv = row.innov[Z_VBT] if zok[Z_VBT] else 0.0
-        dN, dE = to_ned(c, s, du, dv)
-        rec.debt[0] += dN * h_bt
-        rec.debt[1] += dE * h_bt
         rec.rej_n += 1
         rec.rej_mean[0] += (du - rec.rej_mean[0]) / rec.rej_n
         rec.rej_mean[1] += (dv - rec.rej_mean[1]) / rec.rej_n
-    elif rec.rej_n > 0 and (fb == READMITTED or fb == ACCEPTED):
-        # the run of rejections is over: a real change (re-admitted, or the measurement that
-        # ends it looks like the rejected ones, not like the prediction) -> the position catches up
-        if fb == READMITTED or _like_rejected(row, zok, rec):
-            x[S_N] += rec.debt[0]
-            x[S_E] += rec.debt[1]
-    if fb != REJECTED:
-        rec.debt[0] = 0.0
-        rec.debt[1] = 0.0
+    elif rec.rej_n > 0 and fb == ACCEPTED and restep_ok and _like_rejected(row, zok, rec):
+        code = 2  # the run of rejections was a real change: it is stepped again
+    if fb != REJECTED and fb != NONE:  # a run goes on through samples without bottom track
         rec.rej_n = 0
         rec.rej_mean[0] = 0.0
         rec.rej_mean[1] = 0.0
@@ -851,6 +859,141 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
         any_ll = True
     _finish(rec, x, P, t, row, store, ll, any_ll)
     rec.psi_prev = psi
+    return code
+
+
+N_COUNTS = 4 * NG + 2
+
+
+@njit(**KERNEL)
+def _counts(rec, out):
+    """The memory's update counters as one vector (``horizontal_step`` keeps them as given)."""
+    for g in range(NG):
+        out[g] = rec.n_accepted[g]
+        out[NG + g] = rec.n_rejected[g]
+        out[2 * NG + g] = rec.n_readmitted[g]
+        out[3 * NG + g] = rec.n_reset[g]
+    out[4 * NG] = rec.n_skipped
+    out[4 * NG + 1] = rec.n_gaps
+
+
+@njit(**KERNEL)
+def _set_counts(rec, c):
+    for g in range(NG):
+        rec.n_accepted[g] = c[g]
+        rec.n_rejected[g] = c[NG + g]
+        rec.n_readmitted[g] = c[2 * NG + g]
+        rec.n_reset[g] = c[3 * NG + g]
+    rec.n_skipped = c[4 * NG]
+    rec.n_gaps = c[4 * NG + 1]
+
+
+@njit(**KERNEL)
+def _checkpoint(mem, x, P):
+    """The state before a bottom-track rejection run may start: memory, x and P."""
+    mem[1] = mem[0]
+    ck = mem[1]
+    nx = x.shape[0]
+    for i in range(nx):
+        ck.ck_x[i] = x[i]
+        for j in range(nx):
+            ck.ck_P[i, j] = P[i, j]
+    ck.ck_ok = 1
+    ck.buf_n = 0
+
+
+@njit(**KERNEL)
+def _buffer(mem, t, psi, tau_x, tau_y, z, zok):
+    """A sample of an open rejection run, kept to be stepped again (a run longer
+    than RESTEP_CAP samples is not: its re-admission is a plain reset)."""
+    ck = mem[1]
+    i = ck.buf_n
+    if i >= RESTEP_CAP:
+        ck.ck_ok = 0
+        return
+    ck.buf_t[i] = t
+    ck.buf_psi[i] = psi
+    ck.buf_tau[i, 0] = tau_x
+    ck.buf_tau[i, 1] = tau_y
+    for j in range(z.shape[0]):
+        ck.buf_z[i, j] = z[j]
+        ck.buf_zok[i, j] = zok[j]
+    ck.buf_n = i + 1
+
+
+@njit(**KERNEL)
+def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, store):
+    """One sample of the horizontal filter at time t (see the module docstring).
+    ``mem``: ``new_memory()``; x, P: the state, changed in place; tau_x, tau_y:
+    the force that acted since the previous sample (the last command, held);
+    ``row`` gets this sample's results (``store_row`` copies them out).
+
+    A run of rejected bottom track that proves a real change (re-admitted, or
+    ended by a measurement like the rejected ones) is stepped again from the state
+    before it with the gate open: this sample's estimate is then what the filter
+    would have made had it accepted them (the rows already given stay as given;
+    the smoother joins them through this sample's prior as they had it)."""
+    rec = mem[0]
+    nz = z.shape[0]
+    for j in range(nz):
+        ws.zz[j] = z[j]
+        ws.zk[j] = zok[j]
+    bt = o.vel_group
+    bt_valid = False
+    for j in range(o.groups[bt, 0], o.groups[bt, 0] + o.groups[bt, 1]):
+        bt_valid = bt_valid or ws.zk[j] != 0
+    run_open = rec.rej_n > 0
+    if bt_valid and not run_open:
+        _checkpoint(mem, x, P)
+    restep_ok = mem[1].ck_ok == 1 and (run_open or bt_valid)
+    if restep_ok:
+        _counts(rec, ws.cnt0)
+    code = _horizontal_core(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, ws.zz, ws.zk, row, store, False, restep_ok)
+    if code == 0:
+        if mem[0].rej_n > 0:
+            _buffer(mem, t, psi, tau_x, tau_y, ws.zz, ws.zk)
+        return
+    nx = x.shape[0]
+    if store:  # this sample's prior as the rows already given have it
+        for i in range(nx):
+            ws.sxp[i] = row.xp[i]
+            for j in range(nx):
+                ws.sPp[i, j] = row.Pp[i, j]
+                ws.sPhi[i, j] = row.Phi[i, j]
+    mem[0] = mem[1]
+    ck = mem[1]
+    for i in range(nx):
+        x[i] = ck.ck_x[i]
+        for j in range(nx):
+            P[i, j] = ck.ck_P[i, j]
+    for k in range(ck.buf_n):
+        for j in range(nz):
+            ws.zz[j] = ck.buf_z[k, j]
+            ws.zk[j] = ck.buf_zok[k, j]
+        _horizontal_core(mem, x, P, ws, m, o, ck.buf_t[k], ck.buf_psi[k], ck.buf_tau[k, 0], ck.buf_tau[k, 1],
+                         ws.zz, ws.zk, row, store, True, False)
+    rec = mem[0]
+    _counts(rec, ws.cnt1)
+    for j in range(nz):
+        ws.zz[j] = z[j]
+        ws.zk[j] = zok[j]
+    _horizontal_core(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, ws.zz, ws.zk, row, store, True, False)
+    _counts(rec, ws.cnt2)
+    for i in range(N_COUNTS):  # the counts as given, plus this sample's own
+        ws.cnt0[i] += ws.cnt2[i] - ws.cnt1[i]
+    ws.cnt0[2 * NG + bt] += 1  # the run was real: re-admitted (``stack.hindsight`` keeps it)
+    row.flag[bt] = READMITTED
+    _set_counts(rec, ws.cnt0)
+    ck.ck_ok = 0
+    row.event |= EV_RESTEP
+    if store:
+        for i in range(nx):
+            row.xp[i] = ws.sxp[i]
+            for j in range(nx):
+                row.Pp[i, j] = ws.sPp[i, j]
+                row.Phi[i, j] = ws.sPhi[i, j]
+
+
 
 
 @njit(nogil=True, cache=True)

@@ -67,6 +67,9 @@ class HorizontalParams:
     # value before any velocity is known, and never below coast_sigma_min
     coast_sigma_v: float = 0.3
     coast_sigma_min: float = 0.02
+    # s: a silence in the log this long (no line at all) leaves the force that acted across it unknown:
+    # the kinetic model gives way to the kinematic random walk (kinematic_q_v) across it, the bias held
+    hole_s: float = 2.0
     discretization: str = "taylor"
     # the process model: "kinetic" (6.3 with the force input and the bias states), "kinematic" (6.1 with
     # the velocity over ground a random walk in the level frame, no bias; after a long outage the coasting
@@ -154,7 +157,7 @@ AS_FLOWN = EstimatorConfig(
         gate_sigma={g.name: 0.0 for g in HORIZONTAL.groups}, r_window={g.name: 0.0 for g in HORIZONTAL.groups},
         use_tau=False, use_water_track=False,
         water_track_current_only=False, reset_after_s=np.inf, coast_after_s=np.inf, discretization="euler",
-        q_bias_no_tau=0.0, model="kinetic", bt_noise="config"),
+        q_bias_no_tau=0.0, model="kinetic", bt_noise="config", hole_s=np.inf),
     vertical=VerticalParams(q=_named(VERTICAL, "q", _discrete_to_density((0.001, 1e-6, 0.001, 1.5))),
                             r=_named(VERTICAL, "r", (0.01, 1.5)), P0=_named(VERTICAL, "P0", (0.01, 0.01, 100.0, 1e6)),
                             gate_sigma={g.name: 0.0 for g in VERTICAL.groups},
@@ -181,7 +184,7 @@ VModel = namedtuple("VModel", ["m_w", "m_in", "Z_w", "Z_ww", "Z_ww_neg", "phi_bi
 StepOptions = namedtuple("StepOptions", [
     "q", "r", "P0", "gate2", "readmit_s", "r_window", "groups", "resets", "h_max", "gap_s", "taylor",
     "reset_after_s", "coast_after_s", "coast_tau_s", "coast_sigma_v", "coast_sigma_min", "kinematic", "wt_current_only",
-    "vel_group", "cur_group", "decorrelate", "releases", "kept"])
+    "vel_group", "cur_group", "decorrelate", "releases", "kept", "q_hole", "hole_s"])
 
 
 def horizontal_model(model: VehicleModel, variant: str) -> HModel:
@@ -260,6 +263,10 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
             if s.startswith("b_"):
                 q[s] = max(q[s], p.q_bias_no_tau)
         coast_after = min(coast_after, reset_after)
+    q_hole, hole_s = dict(q), np.inf
+    if horizontal and not kinematic:  # across a hole in the log the kinetic model has no force input
+        q_hole["u_s"] = q_hole["v_s"] = float(p.kinematic_q_v)
+        hole_s = _f(getattr(p, "hole_s", np.inf))
     r = dict(p.r)
     if getattr(p, "bt_noise", "config") == "instrument" and np.isfinite(bt_sigma):
         r["u_bt"] = r["v_bt"] = float(bt_sigma) ** 2
@@ -281,4 +288,5 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
         vel_group=names.index("bottom_track") if "bottom_track" in names else -1,
         cur_group=names.index("water_track") if "water_track" in names else -1,
         decorrelate=decl.decorrelate_mask(), releases=decl.release_mask(), kept=decl.kept_mask(),
+        q_hole=decl.pack(q_hole, "q"), hole_s=hole_s,
     )

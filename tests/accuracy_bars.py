@@ -1,0 +1,95 @@
+"""The bars of issue 24 on every cell of the README's accuracy tables (the tests:
+``test_accuracy_bars.py`` without the PLC trace, ``test_accuracy_bars_plc.py``
+with it, two files so that the two test workers share them): the
+corrected filter's position within 1 cm of the better of plain dead reckoning and
+a 6-state linear KF written with filterpy, its current within 1.2x that KF's
+(``benchmarks/accuracy.py``), each cell pooled over the logs of
+``accuracy.BAR_SEEDS``: where the position is unobservable its error is one
+random-walk draw, and a single realisation cannot rank two estimators within a
+centimetre (docs/estimators.md, "Accuracy").
+
+The cells the corrected filter does not yet win are strict xfails with the figure
+it loses by: each turns into a failure the day it is won, so the tables in the
+README must then be re-measured (``python benchmarks/bench_accuracy.py --markdown``)."""
+
+import functools
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+import accuracy as A  # noqa: E402
+
+DOGS = [d for d in A.DOGS if d not in ("hole 600 s", "no PLC trace")]
+KINDS = ("station_keeping", "tour", "north_crossing", "forced_disturbance")
+LOST = {  # (PLC trace, kind, dog): what the corrected filter loses by, pooled (bench_accuracy.py)
+    # a tether pull that starts inside a bottom-track dropout or between slow pings is an acceleration
+    # the random-walk velocity does not know (forced disturbance, seed 25: both Kalman filters lose to
+    # dead reckoning); a slow DVL and a heading bias are where the last held ping does as well
+    (False, "station_keeping", "WT 3x noise"):
+        "current 0.026 m/s against the reference KF's 0.021",
+    (False, "station_keeping", "DVL 1 per 5 s"):
+        "position 0.888 m against dead reckoning's 0.738",
+    (False, "tour", "DVL 1 per 5 s"):
+        "position 0.784 m against the reference KF's 0.729",
+    (False, "north_crossing", "heading +2 deg"):
+        "position 2.628 m against dead reckoning's 2.606",
+    (False, "forced_disturbance", "10 Hz"):
+        "position 0.065 m against dead reckoning's 0.043",
+    (False, "forced_disturbance", "1 Hz"):
+        "position 0.148 m against dead reckoning's 0.072",
+    (False, "forced_disturbance", "hole 20 s"):
+        "position 0.150 m against dead reckoning's 0.123",
+    (False, "forced_disturbance", "WT 3x noise"):
+        "position 0.116 m against dead reckoning's 0.043; current 0.026 m/s against the reference KF's 0.021",
+    (False, "forced_disturbance", "heading +2 deg"):
+        "position 0.150 m against dead reckoning's 0.109",
+    (False, "forced_disturbance", "DVL 1 per 5 s"):
+        "position 0.536 m against the reference KF's 0.432",
+    (True, "station_keeping", "WT 3x noise"):
+        "current 0.027 m/s against the reference KF's 0.021",
+    (True, "station_keeping", "DVL 1 per 5 s"):
+        "position 0.888 m against dead reckoning's 0.738",
+    (True, "tour", "DVL 1 per 5 s"):
+        "position 0.784 m against the reference KF's 0.729",
+    (True, "north_crossing", "heading +2 deg"):
+        "position 2.621 m against dead reckoning's 2.606",
+    (True, "forced_disturbance", "1 Hz"):
+        "position 0.148 m against dead reckoning's 0.072",
+    (True, "forced_disturbance", "WT 3x noise"):
+        "current 0.028 m/s against the reference KF's 0.021",
+    (True, "forced_disturbance", "heading +2 deg"):
+        "position 0.134 m against dead reckoning's 0.109",
+    (True, "forced_disturbance", "DVL 1 per 5 s"):
+        "position 0.536 m against the reference KF's 0.432",
+}
+
+
+def cells(plc):
+    """(won, lost): the cells of one half of the table."""
+    every = [(plc, kind, dog) for kind in KINDS for dog in DOGS]
+    return [c for c in every if c not in LOST], [c for c in every if c in LOST]
+
+
+@functools.lru_cache(maxsize=None)
+def bars(kind, dog, plc):
+    c = A.pooled_cell(kind, dog, A.BAR_SEEDS, plc, full=False)
+    return c, min(c["dead reckoning"]["pos_rmse"], c["reference KF"]["pos_rmse"])
+
+
+def check_won(plc, kind, dog):
+    c, best = bars(kind, dog, plc)
+    assert c["corrected"]["pos_rmse"] <= best + 0.01
+    assert c["corrected"]["cur_rmse"] <= 1.2 * c["reference KF"]["cur_rmse"]
+    assert np.isfinite(c["corrected"]["nees_above"])
+
+
+def check_lost(plc, kind, dog):
+    c, best = bars(kind, dog, plc)
+    won = c["corrected"]["pos_rmse"] <= best + 0.01 and c["corrected"]["cur_rmse"] <= 1.2 * c["reference KF"]["cur_rmse"]
+    if not won:
+        pytest.xfail(LOST[(plc, kind, dog)])
+    pytest.fail(f"{kind} / {dog} is won now ({c['corrected']['pos_rmse']:.3f} m against {best:.3f}): re-measure the "
+                "table and move the cell to WON")
