@@ -46,8 +46,6 @@ LOST = {  # (PLC trace, kind, dog): what the corrected filter loses by, pooled (
         "position 0.116 m against dead reckoning's 0.043; current 0.026 m/s against the reference KF's 0.021",
     (False, "forced_disturbance", "heading +2 deg"):
         "position 0.150 m against dead reckoning's 0.109",
-    (False, "forced_disturbance", "DVL 1 per 5 s"):
-        "position 0.536 m against the reference KF's 0.432",
     (True, "station_keeping", "WT 3x noise"):
         "current 0.027 m/s against the reference KF's 0.021",
     (True, "station_keeping", "DVL 1 per 5 s"):
@@ -62,8 +60,6 @@ LOST = {  # (PLC trace, kind, dog): what the corrected filter loses by, pooled (
         "current 0.028 m/s against the reference KF's 0.021",
     (True, "forced_disturbance", "heading +2 deg"):
         "position 0.134 m against dead reckoning's 0.109",
-    (True, "forced_disturbance", "DVL 1 per 5 s"):
-        "position 0.536 m against the reference KF's 0.432",
 }
 
 

@@ -607,6 +607,27 @@ def test_a_rejection_run_that_proves_real_is_stepped_again_as_if_accepted(merlin
     assert mem[0]["n_accepted"][0] == np.isin(fl, (ACCEPTED, READMITTED, 4)).sum()  # 4: the first ping, a reset
 
 
+
+def test_a_bottom_track_jump_the_water_track_of_the_same_ping_shows_is_taken_at_once(merlin):
+    """Bottom track 0.5 m/s off the prediction is beyond its gate; when the water
+    track of the same ping shows the same change (water track + current within its
+    gate of bottom track) it is a real change, taken at once (``ekf._water_track_agrees``);
+    the same jump in bottom track alone is an outlier, rejected."""
+    from dataclasses import replace
+
+    from dpreplay.estimators.checks import CheckParams
+
+    cfg = replace(EstimatorConfig(), checks=CheckParams(wild_k=1e12))
+    for both in (True, False):
+        df, N, E = _station_keeping_log(6, 0.04, n=2500)
+        df.loc[2000, "u_bt"] += 0.5
+        if both:
+            df.loc[2000, "u_wt"] += 0.5
+        out, _ = run_filter(prepare(df, cfg, merlin).horizontal)
+        assert out.flag[2000, 0] == (ACCEPTED if both else REJECTED), both
+        assert (out.flag[1000:2000, 0] == ACCEPTED).all()  # before it, every ping accepted as usual
+
+
 # ------------------------------------------------------------------ DVL logic
 LOCK_TABLE = [
     # (lock pattern as (seconds, lock) segments, expected states at the end of each segment)

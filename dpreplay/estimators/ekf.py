@@ -687,6 +687,26 @@ def _like_rejected(row, zok, rec):
 
 
 @njit(**KERNEL)
+def _water_track_agrees(x, P, z, zok, psi, o, rec):
+    """Water track of the same ping says what bottom track says (water track plus the
+    estimated current, R^T [N_c, E_c], within water track's gate of bottom track):
+    two layers of the ping see the same change, so a bottom track beyond its gate is
+    a real one, not an outlier of the bottom detection (a tether pull between the
+    pings of a slow DVL)."""
+    bt, wt = o.vel_group, o.cur_group
+    if wt < 0 or not (zok[Z_UBT] and zok[Z_VBT] and zok[Z_UWT] and zok[Z_VWT]):
+        return False
+    c, s = np.cos(psi), np.sin(psi)
+    uc, vc = to_level(c, s, x[S_NC], x[S_EC])  # the current in the body-seabed frame
+    du = z[Z_UBT] - (z[Z_UWT] + uc)
+    dv = z[Z_VBT] - (z[Z_VWT] + vc)
+    pn, pe, pne = P[S_NC, S_NC], P[S_EC, S_EC], P[S_NC, S_EC]
+    var_u = r_used(o, rec, bt, Z_UBT) + r_used(o, rec, wt, Z_UWT) + c * c * pn + 2.0 * c * s * pne + s * s * pe
+    var_v = r_used(o, rec, bt, Z_VBT) + r_used(o, rec, wt, Z_VWT) + s * s * pn - 2.0 * c * s * pne + c * c * pe
+    return du * du / var_u + dv * dv / var_v <= o.gate2[wt]
+
+
+@njit(**KERNEL)
 def equilibrium_bias(x, psi, tau_x, tau_y, m):
     """The bias that makes 6.3 stationary at the present velocity (u_dot = v_dot = 0
     with r = 0): what a velocity reset leaves behind, so the model carries the
@@ -816,7 +836,8 @@ def _horizontal_core(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, sto
         bt_valid = bt_valid or zok[j]
     force = bt_valid and ((not rec.seen[bt]) or t - rec.t_bt_seen > o.reset_after_s)
     soft = force and rec.seen[bt]
-    fb, ll1 = _update_group(x, P, z, zok, o, bt, ws, rec, t, row, force, store, gate_open, restep_ok)
+    gate_bt = gate_open or _water_track_agrees(x, P, z, zok, psi, o, rec)
+    fb, ll1 = _update_group(x, P, z, zok, o, bt, ws, rec, t, row, force, store, gate_bt, restep_ok)
     if fb == RESTEP:
         return 1
     if bt_valid:
