@@ -89,3 +89,18 @@ def check_lost(plc, kind, dog):
         pytest.xfail(LOST[(plc, kind, dog)])
     pytest.fail(f"{kind} / {dog} is won now ({c['corrected']['pos_rmse']:.3f} m against {best:.3f}): re-measure the "
                 "table and move the cell to WON")
+
+
+def bar_tests(plc):
+    """The two tests of one half of the table (each test file binds them to its names)."""
+    won, lost = cells(plc)
+
+    @pytest.mark.parametrize("plc,kind,dog", won)
+    def test_corrected_is_no_worse_than_dead_reckoning_or_the_reference_kf(plc, kind, dog):
+        check_won(plc, kind, dog)
+
+    @pytest.mark.parametrize("plc,kind,dog", lost)
+    def test_the_cells_still_lost_are_lost_by_what_the_table_says(plc, kind, dog):
+        check_lost(plc, kind, dog)
+
+    return test_corrected_is_no_worse_than_dead_reckoning_or_the_reference_kf, test_the_cells_still_lost_are_lost_by_what_the_table_says
