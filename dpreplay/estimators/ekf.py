@@ -1015,8 +1015,6 @@ def horizontal_step(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, stor
                 row.Phi[i, j] = ws.sPhi[i, j]
 
 
-
-
 @njit(nogil=True, cache=True)
 def horizontal_filter(t, psi, z, zok, tau, m, o, store):
     """Run 6.1.1 over a log: z (n, 4) measurements, zok which are valid, tau (n, 2)
