@@ -182,6 +182,34 @@ def test_a_chunk_whose_length_field_is_wild_is_damage_not_a_crash(tmp_path):
     assert len(run.streams["togsnav"]) == len(_run().streams["togsnav"])
 
 
+
+def test_a_metadata_index_pointing_beyond_any_size_is_damage_not_a_crash(tmp_path):
+    """A metadata index whose offset has its top bit flipped (2**63 and more: no C size
+    holds it) made ``upgrade`` end in an OverflowError from struct (the long CLI fuzz
+    found it): reading the metadata is a damaged file, exit 1 through the CLI."""
+    import struct
+
+    from click.testing import CliRunner
+
+    from dpreplay.cli import main
+    from dpreplay.io.mcapfile import DamagedFile, McapReader
+    from dpreplay.io.mcapio import format_version
+
+    p = tmp_path / "a.mcap"
+    save_run(_run(), str(p))
+    with McapReader(str(p)) as r:
+        off = r.summary.metadata[0].offset
+    data = bytearray(p.read_bytes())
+    at = data.rindex(struct.pack("<Q", off))  # the index record, in the summary at the end
+    data[at + 7] ^= 0x80
+    p.write_bytes(bytes(data))
+    with pytest.raises(DamagedFile, match="past the end"):
+        format_version(str(p))
+    r = CliRunner().invoke(main, ["upgrade", str(p), "-o", str(tmp_path / "u.mcap")])
+    assert r.exit_code == 1 and (r.exception is None or isinstance(r.exception, SystemExit)), r.output
+    assert str(p) in r.output and "past the end" in r.output
+
+
 def test_version_1_file_loads_and_upgrades(tmp_path):
     from click.testing import CliRunner
 

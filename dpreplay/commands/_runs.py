@@ -33,7 +33,8 @@ def load(path, load_run, salvage=False, **kw):
     except NotMcap:
         raise click.UsageError(f"{path} is not a dpreplay Run (not an MCAP file)")
     except DamagedFile as e:
-        click.echo(f"dpreplay: {e}; the Run is damaged (--salvage reads what verifies)", err=True)
+        where = str(e) if str(path) in str(e) else f"{path}: {e}"  # the file named, whichever reader failed
+        click.echo(f"dpreplay: {where}; the Run is damaged (--salvage reads what verifies)", err=True)
         sys.exit(1)
     except (ValueError, KeyError) as e:
         raise click.UsageError(f"{path} is not a dpreplay Run ({e})")

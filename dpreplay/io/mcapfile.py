@@ -54,7 +54,7 @@ def _unpack(fmt: str, buf, pos: int) -> tuple:
     of the file (or of a chunk) is a damaged file, not a struct.error."""
     try:
         return struct.unpack_from(fmt, buf, pos)
-    except struct.error:
+    except (struct.error, OverflowError):  # OverflowError: an offset beyond any C size (a flipped high bit)
         raise DamagedFile(f"a record at byte {pos} runs past the end of its section (a damaged offset or "
                           "length)") from None
 
