@@ -7,7 +7,10 @@ against the simulator's truth.
 The logs are made so that they do not share the filter's assumptions: the sensors
 are noisier than the filter's defaults say (bottom track 5 mm/s where the filter
 assumes the WHN 1200's 3 mm/s, water track 60 mm/s), bottom track drops out as a
-Markov process (three times the default rate, 1.5 s mean), and the degradations
+Markov process (three times the default rate, 1.5 s mean), the accelerometers
+are twice as noisy as the simulator's default (0.02 m/s^2) with a bias the filter
+is not told (0.03 m/s^2 per axis and dive, walking 2e-4 m/s^2 per root second:
+nine times the density it assumes), and the degradations
 (1 Hz, holes, a noisier water track, a heading bias, a slow DVL, no PLC trace)
 are applied to the ingested table, which the filter sees as it would see a log.
 """
@@ -25,7 +28,8 @@ import pandas as pd
 from dpreplay.estimators.ping import DVL_REPORT
 
 #: the sensors of the simulated logs: not the filter's defaults
-LOG_SENSORS = dict(bt_mm_s=5.0, wt_mm_s=60.0, dropout_per_s=0.03, dropout_mean_s=1.5, heading_deg=0.05)
+LOG_SENSORS = dict(bt_mm_s=5.0, wt_mm_s=60.0, dropout_per_s=0.03, dropout_mean_s=1.5, heading_deg=0.05,
+                   acc_m_s2=0.02, acc_bias_m_s2=0.03, acc_bias_walk=2e-4)
 
 DOGS = ("10 Hz", "1 Hz", "hole 20 s", "hole 600 s", "no PLC trace", "WT 3x noise", "heading +2 deg", "DVL 1 per 5 s")
 

@@ -3,8 +3,9 @@ dpreplay (corrected, corrected + RTS smoother, as flown), by plain dead reckonin
 from bottom track and by a reference 6-state linear KF (+ RTS) written with
 filterpy, scored against the simulator's truth (``accuracy.py`` says how the logs
 are made so that they do not share the filter's assumptions). Every cell runs
-twice: without the PLC trace (no force input: the kinematic model) and with it
-(the kinetic model of 6.3 where the DVL pings fast enough).
+twice: without the PLC trace and with it (the model column says which process
+model ran: the inertial one where the accelerometers come fast enough, else the
+kinetic model of 6.3 with the force and a fast DVL, else the kinematic one).
 
     python3 benchmarks/bench_accuracy.py [--seeds 20,21,22,23] [--kinds station_keeping,tour,...] [--markdown] [--ensemble 4]
 

@@ -36,7 +36,7 @@ import pandas as pd
 from dpreplay.bounds import Bound
 from dpreplay.control.params import MODES, default_control
 from dpreplay.errors import ConfigError
-from dpreplay.estimators.params import BT_NOISE, DISCRETIZATIONS, MODELS, VARIANTS, default_config
+from dpreplay.estimators.params import ACC_NOISE, BT_NOISE, DISCRETIZATIONS, MODELS, VARIANTS, default_config
 from dpreplay.io.files import not_a_file
 from dpreplay.model.params import Thruster, Outfit, ThrusterParams, VehicleModel, units_from_arms, with_outfits
 from dpreplay.parsers.pd0 import Pd0Options, Screening
@@ -109,6 +109,9 @@ RULES: dict[str, Bound] = {
     "estimators.horizontal.coast_sigma_min": Bound(lo=0.0, unit="m/s"),
     "estimators.horizontal.kinematic_q_current": Bound(lo=0.0, unit="(m/s)^2/s"),
     "estimators.horizontal.kinematic_q_v": Bound(lo=0.0, unit="(m/s)^2/s"),
+    "estimators.horizontal.inertial_q_v": Bound(lo=0.0, unit="(m/s)^2/s"),
+    "estimators.horizontal.inertial_q_bias": Bound(lo=0.0, unit="(m/s^2)^2/s"),
+    "estimators.horizontal.inertial_bias_sigma": Bound(lo=0.0, unit="m/s^2"),
     "estimators.horizontal.hole_s": Bound(lo=0.0, lo_open=True, inf=True,
                                           unit="s of silence in the log; inf: the kinetic model across every hole"),
     "estimators.lock.uptime_s": Bound(lo=0.0, unit="s"),
@@ -497,10 +500,13 @@ def estimator_config(d: dict, where: str, variant: str | None = None):
     for s in subs & set(est):
         part = getattr(cfg, s)
         kw[s] = _from_dataclass(type(part), est[s], where, f"estimators.{s}.", part,
-                                {"discretization": DISCRETIZATIONS, "model": MODELS, "bt_noise": BT_NOISE})
+                                {"discretization": DISCRETIZATIONS, "model": MODELS, "bt_noise": BT_NOISE,
+                                 "acc_noise": ACC_NOISE})
     h = est.get("horizontal") or {}
     if {"u_bt", "v_bt"} & set(h.get("r") or {}) and "bt_noise" not in h:  # a bottom-track R given is the one used
         kw["horizontal"] = replace(kw["horizontal"], bt_noise="config")
+    if "inertial_q_v" in h and "acc_noise" not in h:  # so is an inertial velocity noise given
+        kw["horizontal"] = replace(kw["horizontal"], acc_noise="config")
     for k in ("h_max", "gap_s"):
         if k in est:
             kw[k] = number(est[k], where, f"estimators.{k}")

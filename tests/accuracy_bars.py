@@ -25,41 +25,20 @@ import accuracy as A  # noqa: E402
 DOGS = [d for d in A.DOGS if d not in ("hole 600 s", "no PLC trace")]
 KINDS = ("station_keeping", "tour", "north_crossing", "forced_disturbance")
 LOST = {  # (PLC trace, kind, dog): what the corrected filter loses by, pooled (bench_accuracy.py)
-    # a tether pull that starts inside a bottom-track dropout or between slow pings is an acceleration
-    # the random-walk velocity does not know (forced disturbance, seed 25: both Kalman filters lose to
-    # dead reckoning); a slow DVL and a heading bias are where the last held ping does as well
-    (False, "station_keeping", "WT 3x noise"):
-        "current 0.026 m/s against the reference KF's 0.021",
-    (False, "station_keeping", "DVL 1 per 5 s"):
-        "position 0.888 m against dead reckoning's 0.738",
-    (False, "tour", "DVL 1 per 5 s"):
-        "position 0.784 m against the reference KF's 0.729",
-    (False, "north_crossing", "heading +2 deg"):
-        "position 2.628 m against dead reckoning's 2.606",
-    (False, "forced_disturbance", "10 Hz"):
-        "position 0.065 m against dead reckoning's 0.043",
-    (False, "forced_disturbance", "1 Hz"):
-        "position 0.148 m against dead reckoning's 0.072",
-    (False, "forced_disturbance", "hole 20 s"):
-        "position 0.150 m against dead reckoning's 0.123",
-    (False, "forced_disturbance", "WT 3x noise"):
-        "position 0.116 m against dead reckoning's 0.043; current 0.026 m/s against the reference KF's 0.021",
-    (False, "forced_disturbance", "heading +2 deg"):
-        "position 0.150 m against dead reckoning's 0.109",
-    (True, "station_keeping", "WT 3x noise"):
-        "current 0.027 m/s against the reference KF's 0.021",
-    (True, "station_keeping", "DVL 1 per 5 s"):
-        "position 0.888 m against dead reckoning's 0.738",
-    (True, "tour", "DVL 1 per 5 s"):
-        "position 0.784 m against the reference KF's 0.729",
-    (True, "north_crossing", "heading +2 deg"):
-        "position 2.621 m against dead reckoning's 2.606",
-    (True, "forced_disturbance", "1 Hz"):
-        "position 0.148 m against dead reckoning's 0.072",
-    (True, "forced_disturbance", "WT 3x noise"):
-        "current 0.028 m/s against the reference KF's 0.021",
-    (True, "forced_disturbance", "heading +2 deg"):
-        "position 0.134 m against dead reckoning's 0.109",
+    # with the water track three times noisier the current, on its matched R (the water track's own noise),
+    # is 1.2-1.3x the reference KF's, whose fixed 50 mm/s weighs water track more (the cause is not measured)
+    (False, "station_keeping", "WT 3x noise"): "current 0.026 m/s against the reference KF's 0.021",
+    (False, "forced_disturbance", "WT 3x noise"): "current 0.026 m/s against the reference KF's 0.021",
+    (True, "station_keeping", "WT 3x noise"): "current 0.027 m/s against the reference KF's 0.021",
+    (True, "forced_disturbance", "WT 3x noise"): "current 0.028 m/s against the reference KF's 0.021",
+    # at 1 Hz the accelerometers are not sampled often enough for the inertial model
+    # (params.INERTIAL_MAX_SAMPLE_S), and the kinematic random walk does not know the tether pull
+    (False, "forced_disturbance", "1 Hz"): "position 0.148 m against dead reckoning's 0.072",
+    (True, "forced_disturbance", "1 Hz"): "position 0.148 m against dead reckoning's 0.072",
+    # a heading bias rotates every velocity alike: holding the last ping does better than both Kalman filters
+    (False, "forced_disturbance", "heading +2 deg"): "position 0.132 m against dead reckoning's 0.109",
+    (True, "forced_disturbance", "heading +2 deg"): "position 0.134 m against dead reckoning's 0.109",
+    (True, "north_crossing", "heading +2 deg"): "position 2.621 m against dead reckoning's 2.606",
 }
 
 

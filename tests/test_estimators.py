@@ -169,6 +169,100 @@ def test_kinematic_jacobian_matches_finite_differences():
             assert np.allclose(F, _fd(f, x), rtol=1e-6, atol=1e-7)
 
 
+def test_inertial_jacobian_matches_finite_differences(merlin):
+    """The inertial model (``f_inertial``): the kinematic one driven by the level
+    acceleration, plus the accelerometers' bias carried as a force (b / M11, b / M22)."""
+    rng = np.random.default_rng(14)
+    m = horizontal_model(merlin, "corrected")
+    for _ in range(100):
+        x = rng.normal(0, [5, 0.8, 5, 0.8, 0.4, 0.4, 200, 200])
+        psi, r = rng.uniform(0, 2 * np.pi), rng.normal(0, 0.1)
+        a_u, a_v = rng.normal(0, 0.1, 2)
+        F = np.zeros((8, 8))
+        ekf.jac_inertial(psi, r, m, F)
+
+        def f(xx):
+            out = np.zeros(8)
+            ekf.f_inertial(xx, psi, r, a_u, a_v, m, out)
+            return out
+
+        assert np.allclose(F, _fd(f, x), rtol=1e-6, atol=1e-7)
+        out = f(x)
+        assert out[1] == pytest.approx(a_u + r * x[3] + x[6] / m.m_u, rel=1e-12)  # u_dot = a_u + r v + b_X / M11
+        assert out[3] == pytest.approx(a_v - r * x[1] + x[7] / m.m_v, rel=1e-12)
+
+
+def _accelerating_log(seed, n=1800, psi0=0.5, beta=(0.02, -0.015), outage=(120.0, 135.0)):
+    """A vehicle at 10 Hz on a constant heading that speeds up and slows down in surge
+    (0.05 m/s^2 for 10 s at a time, one of them inside a 15 s bottom-track outage):
+    bottom track with 3 mm/s of noise, the level acceleration as its accelerometers
+    give it (a bias ``beta`` per axis and 5 mm/s^2 of noise). Returns t, psi, z, zok,
+    the accelerometers' (n, 2), the true surge velocity and north position."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.1
+    a_true = np.zeros(n)
+    for t0, sign in ((20.0, 1), (50.0, -1), (125.0, 1), (160.0, -1)):
+        a_true[(t >= t0) & (t < t0 + 10.0)] = 0.05 * sign
+    u = np.concatenate([[0.0], np.cumsum(a_true[:-1] * 0.1)])  # sample k's acceleration acts until k + 1
+    N = np.concatenate([[0.0], np.cumsum(u[:-1] * 0.1)]) * np.cos(psi0)
+    z = np.zeros((n, 4))
+    z[:, 0] = u + rng.normal(0, 0.003, n)
+    z[:, 1] = rng.normal(0, 0.003, n)
+    zok = np.zeros((n, 4), bool)
+    zok[:, :2] = ~((t >= outage[0]) & (t < outage[1]))[:, None]
+    acc = np.column_stack([a_true + beta[0], np.full(n, beta[1])]) + rng.normal(0, 0.005, (n, 2))
+    return t, np.full(n, psi0), z, zok, acc, u, N
+
+
+def test_the_inertial_model_learns_the_accelerometers_bias_and_carries_an_acceleration_through_an_outage(merlin):
+    """With bottom track the inertial filter learns the accelerometers' bias (the
+    bias state is -M11 beta within 3 sigma and 2 mm/s^2); through a 15 s outage in
+    which the vehicle speeds up by 0.5 m/s it follows the speed (error under 1 cm/s
+    at the end; the kinematic model's random walk misses most of it), and its
+    sigma covers the error it makes."""
+    beta = (0.02, -0.015)
+    t, psi, z, zok, acc, u, N = _accelerating_log(31, beta=beta)
+    m = horizontal_model(merlin, "corrected")
+    cfg = EstimatorConfig()
+    hp = cfg.horizontal
+    o = step_options(HORIZONTAL, hp, cfg, False, None, 0.1, float("nan"), 0.1, (m.m_u, m.m_v))
+    assert o.inertial and not o.kinematic
+    out, _ = horizontal_filter(t, psi, z, zok, acc, m, o, False)
+    k = int(np.searchsorted(t, 119.9))  # just before the outage
+    for i, b in ((6, beta[0] * m.m_u), (7, beta[1] * m.m_v)):
+        assert abs(out.x[k, i] + b) < 3 * np.sqrt(out.Pd[k, i]) and abs(out.x[k, i] + b) < 0.002 * m.m_u
+    e = int(np.flatnonzero(~zok[:, 0])[-1])  # the outage's last sample
+    assert u[e] - u[k] == pytest.approx(0.5, abs=0.01)  # 10 s at 0.05 m/s^2 inside the outage
+    assert abs(out.x[e, 1] - u[e]) < 0.01
+    assert abs(out.x[e, 0] - N[e]) < 3 * np.sqrt(out.Pd[e, 0])
+    ko = step_options(HORIZONTAL, hp, cfg, False, None, 0.1, float("nan"), np.inf)
+    assert ko.kinematic and not ko.inertial  # no accelerations: the kinematic model
+    assert step_options(HORIZONTAL, hp, cfg, False, None, 0.1, float("nan"), 1.0).kinematic  # nor at 1 Hz
+    kin, _ = horizontal_filter(t, psi, z, zok, np.zeros_like(acc), m, ko, False)
+    assert abs(kin.x[e, 1] - u[e]) > 0.2
+
+
+def test_a_missing_accelerometer_sample_steps_as_the_kinematic_model(merlin):
+    """An interval whose acceleration is not measured (NaN: a wild or frozen reading)
+    is the kinematic random walk's step: the velocity held, its variance grown by
+    kinematic_q_v (not inertial_q_v), the bias held."""
+    m = horizontal_model(merlin, "corrected")
+    cfg = EstimatorConfig()
+    o = step_options(HORIZONTAL, cfg.horizontal, cfg, False, None, 0.1, float("nan"), 0.1, (m.m_u, m.m_v))
+    o = o._replace(coast_after_s=np.inf)
+    assert o.inertial
+    t = np.array([0.0, 0.1])
+    z = np.zeros((2, 4))
+    z[0, :2] = [0.2, 0.0]
+    zok = np.zeros((2, 4), bool)
+    zok[0, :2] = True
+    acc = np.array([[np.nan, 0.0], [0.0, 0.0]])
+    out, _ = horizontal_filter(t, np.zeros(2), z, zok, acc, m, o, True)
+    assert out.x[1, 1] == pytest.approx(out.x[0, 1], abs=1e-15)
+    assert out.Pd[1, 1] == pytest.approx(out.Pf[0][1, 1] + o.q_hole[1] * 0.1, rel=1e-9)
+    assert o.q_hole[1] == cfg.horizontal.kinematic_q_v != o.q[1]
+
+
 def test_the_kinematic_velocity_is_constant_in_the_level_frame_while_the_vehicle_turns():
     """u_dot = r v, v_dot = -r u: a vehicle spinning at 0.2 rad/s while it drifts
     north at 0.3 m/s keeps its velocity over ground (the body-frame velocity turns)."""

@@ -178,3 +178,32 @@ def test_live_fills_what_its_first_pieces_did_not_say_of_the_instrument():
     assert bare == {"resolution": {}}
     _fill_instrument(bare, {"frequency_khz": 300, "bt_pings": None})
     assert bare["instrument"] == {"frequency_khz": 300}
+
+
+def test_the_accelerometers_noise_is_found_under_the_vehicles_own_acceleration():
+    """1.4826 MAD of successive differences over root 2: white noise of 0.02 m/s^2
+    on a slowly varying acceleration (a 0.1 m/s^2 swell of 8 s) at 10 Hz is found
+    within 5 %, NaN readings skipped; fewer than 10 differences give NaN."""
+    from dpreplay.estimators.instrument import accelerometer_sigma
+
+    rng = np.random.default_rng(41)
+    t = np.arange(3000) * 0.1
+    f = np.column_stack([0.1 * np.sin(2 * np.pi * t / 8.0), 0.05 * np.cos(2 * np.pi * t / 8.0)])
+    f = f + rng.normal(0, [0.02, 0.01], f.shape)
+    f[::7, 0] = np.nan
+    assert accelerometer_sigma(f) == pytest.approx(0.02, rel=0.05)  # the larger axis
+    assert np.isnan(accelerometer_sigma(f[:9]))
+
+
+def test_the_inertial_density_is_the_logs_figure_where_larger_and_a_given_one_wins():
+    from dataclasses import replace
+
+    from dpreplay.estimators.params import HorizontalParams, inertial_q_v
+
+    p = HorizontalParams()
+    assert inertial_q_v(p, 0.1, 0.01) == p.inertial_q_v  # 1e-5 from the log: the configured 3e-5 floor
+    assert inertial_q_v(p, 0.1, 0.05) == pytest.approx(0.05 ** 2 * 0.1)  # a noisier unit
+    assert inertial_q_v(p, np.inf, np.nan) == p.inertial_q_v
+    assert inertial_q_v(replace(p, acc_noise="config"), 0.1, 0.05) == p.inertial_q_v
+    cfg, _ = replay_settings(sets=["estimators.horizontal.inertial_q_v=2e-5"])
+    assert cfg.horizontal.acc_noise == "config" and cfg.horizontal.inertial_q_v == 2e-5

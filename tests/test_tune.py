@@ -151,23 +151,33 @@ def _log_only(tmp_path_factory, scenario, seed, duration):
     return ingest_files([paths["log"]], load_rig(None))
 
 
-def test_ekf_fit_converges_without_a_plc_trace_and_improves_a_held_out_log(tmp_path_factory, merlin):
-    """Two logs without the PLC trace (the kinematic model runs): the likelihood fit
-    converges, writes the kinematic model's own densities (not the bias it does not
+@pytest.mark.parametrize("process", ["inertial", "kinematic"])
+def test_ekf_fit_converges_without_a_plc_trace_and_improves_a_held_out_log(tmp_path_factory, merlin, process):
+    """Two logs without the PLC trace: the likelihood fit converges, writes the
+    model's own densities (the inertial model's velocity, current and accelerometer
+    bias; the kinematic model's velocity and current, not the bias it does not
     have), leaves the filter consistent, and scores better on a third log it did
-    not see (a drift test of another seed: the drift log pulls the velocity
-    density down to 4e-5 (m/s)^2/s, which a held-out tour's manoeuvres exceed;
-    fitted on two tours the density is 8e-5 and a third tour improves, but the
-    vertical filter's q_depth stays unidentified there)."""
+    not see (a drift test of another seed: the drift log pulls the kinematic
+    velocity density down to 4e-5 (m/s)^2/s, which a held-out tour's manoeuvres
+    exceed; fitted on two tours the density is 8e-5 and a third tour improves, but
+    the vertical filter's q_depth stays unidentified there). The logs have
+    accelerations: the inertial model runs by itself, the kinematic one when set."""
     cfg, model = merlin
+    cfg = replace(cfg, horizontal=replace(cfg.horizontal, model="auto" if process == "inertial" else process))
     runs = [_log_only(tmp_path_factory, "tour", 2, 240.0), _log_only(tmp_path_factory, "drift", 4, 240.0)]
     held = _log_only(tmp_path_factory, "drift", 6, 240.0)
     r = tune("ekf", runs, [], cfg, ControlConfig(), model, holdout=[held])
     assert r.converged, r.warnings
     h = r.fragment["estimators"]["horizontal"]
-    assert "kinematic_q_v" in h and "kinematic_q_current" in h and "q_bias_no_tau" not in h
-    assert "q_bias" not in r.summary["horizontal"]["params"]
-    assert h["kinematic_q_v"] != cfg.horizontal.kinematic_q_v  # fitted, not the default passed through
+    assert "kinematic_q_current" in h and "q_bias_no_tau" not in h
+    if process == "kinematic":
+        assert "kinematic_q_v" in h and "inertial_q_v" not in h
+        assert "q_bias" not in r.summary["horizontal"]["params"]
+        assert h["kinematic_q_v"] != cfg.horizontal.kinematic_q_v  # fitted, not the default passed through
+    else:
+        assert "inertial_q_v" in h and "inertial_q_bias" in h and "kinematic_q_v" not in h
+        assert h["inertial_q_v"] != cfg.horizontal.inertial_q_v
+        assert h["acc_noise"] == "config"  # the fitted density runs, not the log's accelerometer figure over it
     for g in ("bottom_track", "water_track"):
         a = r.summary["nis_after"][g]
         assert 0.8 < a["nis_mean"] / a["dof"] < 1.25, g

@@ -91,13 +91,19 @@ def print_pd0(src: dict) -> None:
 def model_line(d: dict) -> str:
     """What ran: the horizontal process model and why, the DVL's ping interval and the lock limits."""
     m = d.get("horizontal_model", "kinetic")
-    why = {"kinetic": "6.3 with the commanded force from the Run", "kinematic": "no commanded force in the Run: "
-           "velocity over ground a random walk, no bias"}[m]
+    why = {"kinetic": "6.3 with the commanded force from the Run",
+           "inertial": "no commanded force in the Run: velocity over ground driven by the accelerometers, their bias "
+           "estimated",
+           "kinematic": "no commanded force nor accelerations in the Run: velocity over ground a random walk, no bias"}[m]
     ping = d.get("dvl_ping_s")
     lim = d.get("lock_limits_s") or {}
     tail = (f"; DVL ping {ping:.2f} s, lock after {lim.get('uptime_s', 0):g} s, dropout {lim.get('max_dropout_s', 0):g} s"
             if ping else "; no DVL ping found")
-    return f"model        {m} ({why}; --set estimators.horizontal.model=kinetic|kinematic){tail}"
+    acc = d.get("accelerometers") or {}
+    if acc:
+        noise = f"{acc['noise_m_s2']:.3f} m/s^2 of noise" if acc.get("noise_m_s2") is not None else "noise not found"
+        tail += f"; accelerometers every {acc['interval_s']:.2f} s, {noise}, q_v {acc['q_v']:.1e} (m/s)^2/s"
+    return f"model        {m} ({why}; --set estimators.horizontal.model=kinetic|inertial|kinematic){tail}"
 
 
 def print_diagnostics(d: dict) -> None:

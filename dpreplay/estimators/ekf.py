@@ -118,7 +118,7 @@ def _options_dtype(nx, nz):
     return np.dtype([("q", f, (nx,)), ("r", f, (nz,)), ("P0", f, (nx,)), ("gate2", f, (NG,)), ("readmit_s", f, (NG,)),
                      ("r_window", f, (NG,)), ("groups", "i8", (NG, 2)), ("resets", u, (NG, nx)), ("h_max", f), ("gap_s", f), ("taylor", "?"),
                      ("reset_after_s", f), ("coast_after_s", f), ("coast_tau_s", f), ("coast_sigma_v", f),
-                     ("coast_sigma_min", f), ("kinematic", "?"), ("wt_current_only", "?"), ("vel_group", "i8"), ("cur_group", "i8"),
+                     ("coast_sigma_min", f), ("kinematic", "?"), ("inertial", "?"), ("wt_current_only", "?"), ("vel_group", "i8"), ("cur_group", "i8"),
                      ("decorrelate", u, (NG, nx)), ("releases", u, (NG, nx)), ("kept", u, (nx,)),
                      ("q_hole", f, (nx,)), ("hole_s", f)], align=True)
 
@@ -345,6 +345,25 @@ def jac_coast(psi, r, tau_c, F):
     F[S_V, S_V] = -1.0 / tau_c
     F[S_U, S_V] = r
     F[S_V, S_U] = -r
+
+
+@njit(**KERNEL)
+def f_inertial(x, psi, r, a_u, a_v, m, out):
+    """The inertial model: 6.1 for the position; the velocity over ground driven by
+    the acceleration the accelerometers give in the level frame (a_u, a_v: the
+    specific force rotated by roll and pitch; gravity has no level part), seen from
+    the turning body-seabed frame as in ``f_coast``, plus what their bias misses,
+    carried in the bias states as a force (b / M11, b / M22)."""
+    f_coast(x, psi, r, np.inf, out)
+    out[S_U] += a_u + x[S_BX] / m.m_u
+    out[S_V] += a_v + x[S_BY] / m.m_v
+
+
+@njit(**KERNEL)
+def jac_inertial(psi, r, m, F):
+    jac_coast(psi, r, np.inf, F)
+    F[S_U, S_BX] = 1.0 / m.m_u
+    F[S_V, S_BY] = 1.0 / m.m_v
 
 
 @njit(**KERNEL)
@@ -756,10 +775,14 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
     r = dpsi / h  # psi_dot over the interval (eq. 3.9): one heading rate for replay, simulation and live
     for j in range(nsub):
         psi = psi0 + (j + 0.5) / nsub * dpsi
-        if (o.kinematic or hole) and not coast:  # no force input: 6.1 and a random-walk velocity over ground
+        if o.inertial and not (coast or hole) and tau_x == tau_x and tau_y == tau_y:  # the accelerometers drive it
+            jac_inertial(psi, r, m, ws.F)
+            f_inertial(x, psi, r, tau_x, tau_y, m, ws.xd)
+            _euler_substep(x, P, ws.F, hs, o.q, o.taylor, ws, store)
+        elif (o.kinematic or o.inertial or hole) and not coast:  # no input: 6.1 and a random-walk velocity
             jac_coast(psi, r, np.inf, ws.F)
             f_coast(x, psi, r, np.inf, ws.xd)
-            _euler_substep(x, P, ws.F, hs, o.q_hole if hole else o.q, o.taylor, ws, store)
+            _euler_substep(x, P, ws.F, hs, o.q_hole if hole or o.inertial else o.q, o.taylor, ws, store)
         elif coast:
             jac_coast(psi, r, o.coast_tau_s, ws.F)
             f_coast(x, psi, r, o.coast_tau_s, ws.xd)
@@ -857,7 +880,7 @@ def _horizontal_core(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, sto
         rec.rej_mean[1] = 0.0
     if fb == ACCEPTED or fb == READMITTED or fb == RESET:
         rec.t_vel = t
-        if fb != ACCEPTED and not o.kinematic:
+        if fb != ACCEPTED and not (o.kinematic or o.inertial):
             equilibrium_bias(x, psi, tau_x, tau_y, m)
         if soft:
             ev |= EV_SOFT_RESET

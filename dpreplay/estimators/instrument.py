@@ -85,3 +85,17 @@ def bt_noise(e: np.ndarray, u: np.ndarray, v: np.ndarray, freq_khz=None, pings=N
     if np.isfinite(pub):
         return BtNoise(pub, "published", n, f"published single-ping figure ({pub_why})")
     return BtNoise(float("nan"), "", n, "no error velocity or instrument frequency: the configured R")
+
+
+def accelerometer_sigma(f: np.ndarray) -> float:
+    """The accelerometers' white noise per sample (m/s^2) from their own readings
+    f (n, k), NaN where not measured: 1.4826 MAD of successive differences over
+    root 2, the largest axis (the vehicle's own acceleration changes little from
+    one sample to the next, the noise fully); NaN with fewer than 10 differences."""
+    d = np.diff(np.asarray(f, float), axis=0)
+    out = []
+    for j in range(d.shape[1] if d.ndim == 2 else 0):
+        dj = d[np.isfinite(d[:, j]), j]
+        if len(dj) >= 10:
+            out.append(MAD_TO_SIGMA * float(np.median(np.abs(dj - np.median(dj)))) / np.sqrt(2.0))
+    return max(out) if out else float("nan")

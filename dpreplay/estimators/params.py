@@ -71,12 +71,26 @@ class HorizontalParams:
     # the kinetic model gives way to the kinematic random walk (kinematic_q_v) across it, the bias held
     hole_s: float = 2.0
     discretization: str = "taylor"
-    # the process model: "kinetic" (6.3 with the force input and the bias states), "kinematic" (6.1 with
-    # the velocity over ground a random walk in the level frame, no bias; after a long outage the coasting
-    # Gauss-Markov process above), "auto": kinetic when the Run has tau and the DVL pings at least every
-    # KINETIC_MAX_PING_S, else kinematic
+    # the process model: "kinetic" (6.3 with the force input and the bias states), "inertial" (6.1 with the
+    # velocity over ground driven by the accelerometers' acceleration in the level frame, their bias as the
+    # bias states), "kinematic" (6.1 with the velocity over ground a random walk in the level frame, no
+    # bias); after a long outage the coasting Gauss-Markov process above. "auto": kinetic when the Run has
+    # tau and the DVL pings at least every KINETIC_MAX_PING_S, else inertial when the log's accelerometers
+    # are sampled at least every INERTIAL_MAX_SAMPLE_S, else kinematic
     model: str = "auto"
     kinematic_q_v: float = 1e-3  # (m/s)^2/s: the random walk's density, 3 cm/s in a second
+    # (m/s)^2/s: the inertial model's velocity noise, what a held accelerometer sample misses of the interval
+    # (0.01 m/s^2 of noise at 10 Hz is 1e-5; a tenth of a degree of attitude error moves the rest into the bias)
+    inertial_q_v: float = 3e-5
+    # the accelerometers' bias: its start standard deviation (m/s^2; 0.1 deg of pitch error leaks 0.017 m/s^2
+    # of gravity, the TOGSNAV's attitude figure of app. F) and its random walk ((m/s^2)^2/s), in the bias
+    # states as the force the accelerometers miss, M11 or M22 times it
+    inertial_bias_sigma: float = 0.05
+    inertial_q_bias: float = 1e-8
+    # the inertial velocity noise: "instrument" (default) takes the log's own accelerometer noise where it gives
+    # more than inertial_q_v (``inertial_q_v``); "config": inertial_q_v as configured (set by a config that
+    # gives inertial_q_v, as a fitted fragment does)
+    acc_noise: str = "instrument"
     # the current's density in the kinematic model, where nothing but water track moves it: a tidal
     # current changes by about 0.06 m/s in an hour (the kinetic model's 1e-5 lets its damping pull it)
     kinematic_q_current: float = 1e-6
@@ -183,7 +197,8 @@ VModel = namedtuple("VModel", ["m_w", "m_in", "Z_w", "Z_ww", "Z_ww_neg", "phi_bi
 #: what a filter step needs besides the model (one per filter, built by ``step_options``)
 StepOptions = namedtuple("StepOptions", [
     "q", "r", "P0", "gate2", "readmit_s", "r_window", "groups", "resets", "h_max", "gap_s", "taylor",
-    "reset_after_s", "coast_after_s", "coast_tau_s", "coast_sigma_v", "coast_sigma_min", "kinematic", "wt_current_only",
+    "reset_after_s", "coast_after_s", "coast_tau_s", "coast_sigma_v", "coast_sigma_min", "kinematic", "inertial",
+    "wt_current_only",
     "vel_group", "cur_group", "decorrelate", "releases", "kept", "q_hole", "hole_s"])
 
 
@@ -214,34 +229,60 @@ def _f(x) -> float:
     return float(x) if x is not None else np.inf
 
 
-MODELS = ("auto", "kinetic", "kinematic")
-BT_NOISE = ("instrument", "config")
+MODELS = ("auto", "kinetic", "inertial", "kinematic")
+BT_NOISE = ACC_NOISE = ("instrument", "config")
 #: the slowest DVL the kinetic model of 6.3 predicts across: between slower pings a force the PLC did not
 #: command (a tether pull) integrates into a velocity error the plain kinematic model does not make
 #: (docs/estimators.md, "The process model follows what the log carries")
 KINETIC_MAX_PING_S = 0.5
+#: the slowest accelerometer the inertial model integrates: one sample held for longer is not the mean
+#: acceleration of its interval (a 1 Hz log of a vehicle holding station: docs/estimators.md)
+INERTIAL_MAX_SAMPLE_S = 0.25
 
 
-def process_model(p, has_tau: bool, ping_s: float = 0.0) -> str:
+def process_model(p, has_tau: bool, ping_s: float = 0.0, acc_s: float = np.inf) -> str:
     """The horizontal process model that runs: ``p.model``, or for "auto" the kinetic
     model of 6.3 when the filter gets its force input and the DVL's ping interval
-    (0 or NaN: unknown, as in simulation) is at most ``KINETIC_MAX_PING_S``, else
-    the kinematic one."""
+    (0 or NaN: unknown, as in simulation) is at most ``KINETIC_MAX_PING_S`` (its bias
+    is the unmodelled force ``whatif`` and the disturbance recovery read), else the
+    inertial one when the log's accelerometers are sampled at least every
+    ``INERTIAL_MAX_SAMPLE_S`` (``acc_s``: their interval; inf: none), else the
+    kinematic one. "inertial" without accelerations is the kinematic model (nothing
+    drives it)."""
     model = getattr(p, "model", "kinetic")
     if model == "auto":
-        return "kinetic" if has_tau and not ping_s > KINETIC_MAX_PING_S else "kinematic"
+        model = ("kinetic" if has_tau and not ping_s > KINETIC_MAX_PING_S
+                 else "inertial" if acc_s <= INERTIAL_MAX_SAMPLE_S else "kinematic")
+    if model == "inertial" and not np.isfinite(acc_s):
+        return "kinematic"
     return model
 
 
+def inertial_q_v(p, acc_s: float, acc_sigma: float) -> float:
+    """The inertial model's velocity density: ``p.inertial_q_v``, or with ``acc_noise``
+    "instrument" the white noise the log's accelerometers show integrated over their
+    held sample (sigma^2 h per second) where that is larger (a vibrating mount, a
+    noisier unit)."""
+    own = acc_sigma * acc_sigma * acc_s if np.isfinite(acc_sigma) and np.isfinite(acc_s) else 0.0
+    if getattr(p, "acc_noise", "instrument") != "instrument":
+        return float(p.inertial_q_v)
+    return max(float(p.inertial_q_v), own)
+
+
 def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution: dict | None = None,
-                 ping_s: float = 0.0, bt_sigma: float = float("nan")) -> StepOptions:
+                 ping_s: float = 0.0, bt_sigma: float = float("nan"), acc_s: float = np.inf,
+                 masses: tuple = (1.0, 1.0), acc_sigma: float = float("nan")) -> StepOptions:
     """The packed options of one filter from its params (names -> arrays by the
     declaration). ``has_tau``: the Run gives the filter its force input;
     ``resolution``: the print step of each measurement in its source, whose
     quantisation noise (step^2 / 12) is added to R; ``ping_s``: the DVL's ping
     interval, below a few of which no reset or re-admission limit falls (``relative_lock``);
     ``bt_sigma``: the log's own bottom-track noise (``instrument.bt_noise``; NaN: none), which
-    replaces the configured R where ``p.bt_noise`` is "instrument"."""
+    replaces the configured R where ``p.bt_noise`` is "instrument"; ``acc_s``: the log's
+    accelerometer sample interval (inf: none; ``process_model``); ``masses``: (M11, M22),
+    which turn the accelerometers' bias into the bias states' force; ``acc_sigma``: their
+    white noise per sample found in the log (NaN: none), whose density over the held
+    sample (sigma^2 acc_s) is the inertial velocity noise where it exceeds ``inertial_q_v``."""
     horizontal = decl is HORIZONTAL
     reset_after = getattr(p, "reset_after_s", np.inf)
     if horizontal and reset_after < 0:
@@ -250,8 +291,18 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
     coast_after = _f(getattr(p, "coast_after_s", np.inf))
     tau_c = getattr(p, "coast_tau_s", 60.0)
     sig = getattr(p, "coast_sigma_v", 0.0)
-    kinematic = horizontal and process_model(p, has_tau, ping_s) == "kinematic"
-    if kinematic:  # 6.1 with a random-walk velocity: no force, no bias
+    pm = process_model(p, has_tau, ping_s, acc_s) if horizontal else "kinetic"
+    kinematic, inertial = pm == "kinematic", pm == "inertial"
+    releases = decl.release_mask()
+    if inertial:  # 6.1 driven by the accelerometers: their bias in the bias states, a force (M times it)
+        for s, mass in zip(("b_X", "b_Y"), masses):
+            q[s] = float(p.inertial_q_bias) * mass * mass
+            P0[s] = (float(p.inertial_bias_sigma) * mass) ** 2
+            releases[:, decl.state_index(s)] = False  # a bottom-track reset says nothing of the accelerometers
+        q["u_s"] = q["v_s"] = inertial_q_v(p, acc_s, acc_sigma)
+        q["N_c"] = q["E_c"] = float(p.kinematic_q_current)
+        coast_after = min(coast_after, reset_after)
+    elif kinematic:  # 6.1 with a random-walk velocity: no force, no bias
         for s in decl.state_names:
             if s.startswith("b_"):
                 q[s], P0[s] = 0.0, 0.0
@@ -264,7 +315,7 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
                 q[s] = max(q[s], p.q_bias_no_tau)
         coast_after = min(coast_after, reset_after)
     q_hole, hole_s = dict(q), np.inf
-    if horizontal and not kinematic:  # across a hole in the log the kinetic model has no force input
+    if horizontal and not kinematic:  # across a hole in the log the kinetic model has no force input (nor accelerations)
         q_hole["u_s"] = q_hole["v_s"] = float(p.kinematic_q_v)
         hole_s = _f(getattr(p, "hole_s", np.inf))
     r = dict(p.r)
@@ -283,10 +334,10 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
         h_max=float(cfg.h_max), gap_s=_f(cfg.gap_s), taylor=p.discretization == "taylor",
         reset_after_s=_f(reset_after), coast_after_s=coast_after,
         coast_tau_s=float(tau_c), coast_sigma_v=float(sig), coast_sigma_min=float(getattr(p, "coast_sigma_min", 0.0)),
-        kinematic=kinematic,
+        kinematic=kinematic, inertial=inertial,
         wt_current_only=bool(getattr(p, "water_track_current_only", False)),
         vel_group=names.index("bottom_track") if "bottom_track" in names else -1,
         cur_group=names.index("water_track") if "water_track" in names else -1,
-        decorrelate=decl.decorrelate_mask(), releases=decl.release_mask(), kept=decl.kept_mask(),
+        decorrelate=decl.decorrelate_mask(), releases=releases, kept=decl.kept_mask(),
         q_hole=decl.pack(q_hole, "q"), hole_s=hole_s,
     )

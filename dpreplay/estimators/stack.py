@@ -19,7 +19,7 @@ from dpreplay.estimators.ekf import (ACCEPTED, EV_COAST, EV_GAP, EV_SOFT_RESET, 
                                      new_memory, new_state_h, new_state_v, options_record, outputs, vertical_filter,
                                      vertical_run)
 from dpreplay.estimators.kalman import rts_pass
-from dpreplay.estimators.instrument import BtNoise, bt_noise
+from dpreplay.estimators.instrument import BtNoise, accelerometer_sigma, bt_noise
 from dpreplay.estimators.lock import SUITABLE, DEAD_RECKONING, dvl_logic_on, lock_memory, transitions
 from dpreplay.estimators.params import (EstimatorConfig, LockParams, horizontal_model, relative_lock, step_options,
                                         vertical_model)
@@ -66,6 +66,8 @@ class FilterInputs:
     lock: LockParams | None = None  # the lock limits that ran (``params.relative_lock``)
     ping_final: bool = True  # the ping interval (and the noise figure, on the same readings) cannot change
     bt_noise: BtNoise | None = None  # bottom track's noise found in the log (``instrument.bt_noise``)
+    acc_s: float = np.inf  # the accelerometers' sample interval (inf: none)
+    acc_sigma: float = float("nan")  # their white noise per sample found in the log
 
 
 def held(x: np.ndarray, last: float = float("nan")) -> np.ndarray:
@@ -75,6 +77,7 @@ def held(x: np.ndarray, last: float = float("nan")) -> np.ndarray:
     return pd.Series(v).ffill().fillna(0.0).to_numpy()[1:]
 
 
+ACC = ("acc_x", "acc_y", "acc_z")  # the accelerometers (the inertial model's input)
 #: the held inputs a piece of a log takes from the one before (``held``)
 HELD = ("tau_X", "tau_Y", "tau_Z", "phi", "theta")
 
@@ -83,8 +86,8 @@ HELD = ("tau_X", "tau_Y", "tau_Z", "phi", "theta")
 class LogFacts:
     """What the filters' set-up takes from the log as a whole: the DVL's ping
     interval and the lock limits built on it, bottom track's noise (all three
-    judged on its first readings), whether the filters get a force input, and
-    whether the log has a heading at all."""
+    judged on its first readings), whether the filters get a force input, the
+    accelerometers' sample interval (inf: none) and whether it has a heading at all."""
 
     ping_s: float
     lock: LockParams
@@ -92,11 +95,15 @@ class LogFacts:
     noise: BtNoise
     has_tau: tuple[bool, bool]
     heading: bool
+    acc_s: float = np.inf
+    acc_sigma: float = float("nan")  # their white noise per sample (``instrument.accelerometer_sigma``)
 
 
 def log_facts(t, col, cc, cfg: EstimatorConfig, instrument: dict | None, has_tau: tuple[bool, bool],
               heading: bool) -> LogFacts:
-    """``LogFacts`` from a log's first rows on (``col``/``cc``: raw and checked columns)."""
+    """``LogFacts`` from a log's first rows on (``col``/``cc``: raw and checked columns;
+    the accelerometers are judged on the rows the ping interval is, so a log fed a
+    piece at a time gets the same set-up as the whole)."""
     dvl = np.column_stack([col(c) for c in DVL_REPORT])
     first = first_readings(dvl)  # what the ping interval and bottom track's noise are judged on
     ping = ping_interval(t, dvl, first)
@@ -107,8 +114,9 @@ def log_facts(t, col, cc, cfg: EstimatorConfig, instrument: dict | None, has_tau
     inst = instrument or {}
     sel = np.flatnonzero(first[:m] & zok[:, Z_UBT])  # bottom track among the first readings
     noise = bt_noise(col("e_bt")[sel], zh[sel, Z_UBT], zh[sel, Z_VBT], inst.get("frequency_khz"), inst.get("bt_pings"))
+    acc = np.column_stack([cc(c)[:m] if m > 1 else cc(c) for c in ACC])  # judged on the same first rows
     return LogFacts(ping, relative_lock(cfg.lock, ping), int(first.sum()) > PING_READINGS, noise, tuple(has_tau),
-                    bool(heading))
+                    bool(heading), sample_interval(t[:m] if m > 1 else t, acc), accelerometer_sigma(acc[:, :2]))
 
 
 def filter_rows(t, col, cc, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None, facts: LogFacts,
@@ -133,14 +141,39 @@ def filter_rows(t, col, cc, cfg: EstimatorConfig, model: VehicleModel, resolutio
     tau = np.column_stack([hold(c, col(c)) for c in ("tau_X", "tau_Y", "tau_Z")])
     if cfg.variant != "as-flown":  # corrected: the commanded body force in the level frame of 6.3 and 6.1.3
         tau = body_to_level_log(hold("phi", cc("phi")), hold("theta", cc("theta")), tau)
-    tau_xy = tau[:, :2].copy() if has_tau_h else np.zeros((n, 2))
-    h = FilterArgs("horizontal", t, psi, zh, zok, tau_xy, horizontal_model(model, cfg.variant),
-                   step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution, facts.ping_s, facts.noise.sigma))
+    hm = horizontal_model(model, cfg.variant)
+    ho = step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution, facts.ping_s, facts.noise.sigma, facts.acc_s,
+                      (hm.m_u, hm.m_v), facts.acc_sigma)
+    if ho.inertial:  # the input is the accelerometers' acceleration in the level frame (NaN where not measured)
+        u_xy = level_acceleration(hold("phi", cc("phi")), hold("theta", cc("theta")),
+                                  np.column_stack([cc(c) for c in ACC]))
+    else:
+        u_xy = tau[:, :2].copy() if has_tau_h else np.zeros((n, 2))
+    h = FilterArgs("horizontal", t, psi, zh, zok, u_xy, hm, ho)
     has_tau_v = vp.use_tau and facts.has_tau[1]
     tau_z = tau[:, 2].copy() if has_tau_v else np.zeros(n)
     v = FilterArgs("vertical", t, None, zv, zvok, tau_z, vertical_model(model, cfg.variant, vp.phi_bias),
                    step_options(VERTICAL, vp, cfg, has_tau_v, resolution, facts.ping_s))
     return state, t_uns, h, v
+
+
+def sample_interval(t: np.ndarray, x: np.ndarray) -> float:
+    """The median interval between the rows where every column of x (n, k) is
+    finite; inf with fewer than two."""
+    tk = t[np.isfinite(x).all(axis=1)]
+    return float(np.median(np.diff(tk))) if len(tk) > 1 else np.inf
+
+
+def model_name(opts) -> str:
+    """The horizontal process model a filter's options run (``params.process_model``)."""
+    return "inertial" if opts.inertial else "kinematic" if opts.kinematic else "kinetic"
+
+
+def level_acceleration(phi, theta, f) -> np.ndarray:
+    """(n, 2): the accelerometers' specific force f (n, 3, body axes) in the level
+    frame of the body-seabed velocity (rotated by roll and pitch; gravity, along the
+    level z axis, drops out of the two horizontal rows)."""
+    return body_to_level_log(phi, theta, f)[:, :2].copy()
 
 
 def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None = None,
@@ -162,7 +195,8 @@ def prepare(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, resolut
     facts = log_facts(t, col, cc, cfg, instrument, force_seen(df) if has_tau is None else has_tau,
                       bool(np.isfinite(cc("psi")).any()))
     state, t_uns, h, v = filter_rows(t, col, cc, cfg, model, resolution, facts)
-    return FilterInputs(h, v, state, t_uns, codes, findings, facts.ping_s, facts.lock, facts.ping_final, facts.noise)
+    return FilterInputs(h, v, state, t_uns, codes, findings, facts.ping_s, facts.lock, facts.ping_final, facts.noise,
+                        facts.acc_s, facts.acc_sigma)
 
 
 def force_seen(df: pd.DataFrame) -> tuple[bool, bool]:
@@ -372,7 +406,8 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
             "dvl_ping_s": fi.ping_s if np.isfinite(fi.ping_s) else None,
             "lock_limits_s": {"uptime_s": fi.lock.uptime_s, "max_dropout_s": fi.lock.max_dropout_s,
                               "stutter_window_s": fi.lock.stutter_window_s},
-            "horizontal_model": "kinematic" if fi.horizontal.opts.kinematic else "kinetic",
+            "horizontal_model": model_name(fi.horizontal.opts),
+            "accelerometers": accelerometer_summary(fi),
             "bottom_track_noise": noise_summary(fi, cfg.horizontal),
             "finite": finite,
             "skipped_updates": int(mh[0]["n_skipped"] + mv[0]["n_skipped"]),
@@ -387,6 +422,15 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
                for r in fi.findings.itertuples()]
     events += _filter_events(t, oh, HORIZONTAL, "horizontal") + _filter_events(t, ov, VERTICAL, "vertical")
     return StackResult(est, inn, lock_df, checks_df, fi.findings, smoothed, diag, events)
+
+
+def accelerometer_summary(fi: FilterInputs) -> dict | None:
+    """What the inertial model took from the log's accelerometers (None: it did not run)."""
+    o = fi.horizontal.opts
+    if not o.inertial:
+        return None
+    return {"interval_s": float(fi.acc_s), "noise_m_s2": float(fi.acc_sigma) if np.isfinite(fi.acc_sigma) else None,
+            "q_v": float(o.q[HORIZONTAL.state_index("u_s")])}
 
 
 def noise_summary(fi: FilterInputs, hp) -> dict:

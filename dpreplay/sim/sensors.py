@@ -27,6 +27,10 @@ class SensorModel:
     wt_mm_s: float = 40.0  # the error-velocity spread of real reference-layer data (docs/estimators.md)
     range_cm: float = 4.0  # per beam; the altitude is the mean of four
     acc_m_s2: float = 0.01
+    # the accelerometers' bias: a constant per axis and dive (standard deviation, m/s^2) plus a random walk
+    # (m/s^2 per root second); 0.1 deg of attitude error leaks 0.017 m/s^2 of gravity (app. F's AHRS figure)
+    acc_bias_m_s2: float = 0.0
+    acc_bias_walk: float = 0.0
     gyro_rad_s: float = 0.001
     imu_rate_hz: float = 50.0
     altitude_min: float = 0.5  # m, 1200 kHz Workhorse (thesis 4)
@@ -61,6 +65,19 @@ def specific_force(truth: pd.DataFrame, g: float) -> np.ndarray:
     return a + np.cross(w, v) - grav
 
 
+def accelerometer_bias(t: np.ndarray, sm: SensorModel, rng) -> np.ndarray:
+    """(n, 3): the accelerometers' bias over the samples at t, a constant draw plus a
+    random walk (``acc_bias_m_s2``, ``acc_bias_walk``); zeros, drawing nothing, when
+    both are 0 (the other sensors' draws stay as they were)."""
+    n = len(t)
+    if not (sm.acc_bias_m_s2 > 0 or sm.acc_bias_walk > 0):
+        return np.zeros((n, 3))
+    b0 = rng.normal(0.0, sm.acc_bias_m_s2, 3)
+    dt = np.diff(t, prepend=t[0] if n else 0.0)[:, None]
+    walk = np.cumsum(rng.normal(0.0, 1.0, (n, 3)) * np.sqrt(dt) * sm.acc_bias_walk, axis=0)
+    return b0 + walk
+
+
 def native_fields(truth: pd.DataFrame, sm: SensorModel, rng, latitude_deg: float, lost: np.ndarray) -> dict:
     """Identifier code -> native-unit array (what the unit measures, before printing)."""
     n = len(truth)
@@ -89,6 +106,9 @@ def native_fields(truth: pd.DataFrame, sm: SensorModel, rng, latitude_deg: float
         out[f"gw{c}"] = (rate + nz(sm.gyro_rad_s)) / sm.imu_rate_hz  # rad/sample, app. F note 2
     for b in range(1, 5):
         out[f"br{b}"] = np.where(no_bottom, 0.0, np.maximum(100 * alt + nz(sm.range_cm), 1.0))
+    bias = accelerometer_bias(truth["t"].to_numpy(float), sm, rng)  # drawn last: the others as without it
+    for i, c in enumerate(("acx", "acy", "acz")):
+        out[c] = out[c] + bias[:, i]
     return out
 
 

@@ -29,7 +29,7 @@ from dpreplay.sim.closed_loop import (M_ALT, M_DEPTH, M_P, M_PHI, M_PSI, M_THETA
     EstimatorSetup, closed_loop)
 from dpreplay.sim.plant import gauss_markov_current
 from dpreplay.sim.scenarios import SIM_DT, T0_UNIX, TAU_NAMES, SimResult, plc_trace
-from dpreplay.sim.sensors import DVL_BAD, SensorModel, dropout_mask, render_lines, specific_force
+from dpreplay.sim.sensors import DVL_BAD, SensorModel, accelerometer_bias, dropout_mask, render_lines, specific_force
 
 
 
@@ -202,7 +202,8 @@ def _result(tr, t, X, NUD, MEAS, LOCK, TAU, U, FREQ, DIAG, cur, rng, latitude_de
         "phi_d": DIAG[:, 4], "theta_d": DIAG[:, 5], "psi_d": DIAG[:, 6],
     })
 
-    f = specific_force(truth, gravity(latitude_deg)) + rng.normal(0.0, 0.01, (len(t), 3))
+    f = specific_force(truth, gravity(latitude_deg)) + rng.normal(0.0, tr.sensors.acc_m_s2, (len(t), 3))
+    f = f + accelerometer_bias(t, tr.sensors, rng)  # drawn last: the other sensors as without it
     lk = LOCK
     fields = {
         "hea": np.degrees(MEAS[:, M_PSI]), "pit": np.degrees(MEAS[:, M_THETA]), "rol": np.degrees(MEAS[:, M_PHI]),

@@ -241,14 +241,17 @@ def not_converged(fits: dict, nis_after: dict) -> list[str]:
     return why
 
 
-#: the kinematic model's own densities (``params.step_options`` puts them in place of q)
+#: the kinematic and inertial models' own densities (``params.step_options`` puts them in place of q)
 KINEMATIC_Q = {"u_s": "kinematic_q_v", "v_s": "kinematic_q_v", "N_c": "kinematic_q_current", "E_c": "kinematic_q_current"}
+INERTIAL_Q = {**KINEMATIC_Q, "u_s": "inertial_q_v", "v_s": "inertial_q_v"}
 
 
-def _apply(cfg, hfit, vfit, no_tau: dict, kinematic: bool = False):
+def _apply(cfg, hfit, vfit, no_tau: dict, kinematic: bool = False, inertial_mass: float | None = None):
     """The estimator config with the fitted values (names from the declarations);
     ``kinematic``: the horizontal filter ran the kinematic model, whose velocity and
-    current densities are its own settings (its bias is not fitted: ``active_groups``)."""
+    current densities are its own settings (its bias is not fitted: ``active_groups``);
+    ``inertial_mass``: it ran the inertial model (M11), whose velocity, current and
+    accelerometer-bias densities are its own settings (the bias state's N^2/s over M11^2)."""
     parts = {}
     for name, fit in (("horizontal", hfit), ("vertical", vfit)):
         p = getattr(cfg, name)
@@ -261,6 +264,12 @@ def _apply(cfg, hfit, vfit, no_tau: dict, kinematic: bool = False):
                     r[m] = v
                 elif name == "horizontal" and kinematic and m in KINEMATIC_Q:
                     kw[KINEMATIC_Q[m]] = v
+                elif name == "horizontal" and inertial_mass and m in INERTIAL_Q:
+                    kw[INERTIAL_Q[m]] = v
+                    if INERTIAL_Q[m] == "inertial_q_v":
+                        kw["acc_noise"] = "config"  # the fitted density, not the log's figure over it
+                elif name == "horizontal" and inertial_mass and m.startswith("b_"):
+                    kw["inertial_q_bias"] = v / (inertial_mass * inertial_mass)
                 elif m.startswith("b_") and no_tau.get(name):
                     kw["q_bias_no_tau"] = v  # a Run without tau: the bias density that applies then
                 else:
@@ -370,7 +379,9 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
         tf = _truth_objective(args, truths, quants, which)[0] if truths else None
         fits[which] = fit_filter(args, quants, tf, progress, staged, threads)
     kinematic = all(a.opts.kinematic for a in args_of["horizontal"])
-    fitted = _apply(cfg, fits["horizontal"], fits["vertical"], no_tau, kinematic)
+    inertial = all(a.opts.inertial for a in args_of["horizontal"])
+    mass = args_of["horizontal"][0].model.m_u if inertial else None
+    fitted = _apply(cfg, fits["horizontal"], fits["vertical"], no_tau, kinematic, mass)
     for which, fit in fits.items():
         for name, p in fit["params"].items():
             if p["bound_only"]:
@@ -419,6 +430,9 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
             part["bt_noise"] = p.bt_noise
         if which == "horizontal" and kinematic:  # the densities the kinematic model runs with
             part.update(kinematic_q_v=p.kinematic_q_v, kinematic_q_current=p.kinematic_q_current)
+        elif which == "horizontal" and inertial:  # the densities the inertial model runs with
+            part.update(inertial_q_v=p.inertial_q_v, kinematic_q_current=p.kinematic_q_current,
+                        inertial_q_bias=p.inertial_q_bias, acc_noise=p.acc_noise)
         elif no_tau[which]:
             part["q_bias_no_tau"] = p.q_bias_no_tau
         frag["estimators"][which] = part
