@@ -68,7 +68,8 @@ def test_the_smoother_is_no_worse_than_the_filter_on_an_ensemble(kind, dog):
     if (kind, dog) in SMOOTHER_BEHIND:
         if ps > 1.01 * pf:
             pytest.xfail(f"position {ps:.3f} m against the filter's {pf:.3f}: {SMOOTHER_BEHIND[(kind, dog)]}")
-        pytest.fail(f"{kind} / {dog}: the smoother is within 1 % now ({ps:.3f} / {pf:.3f}): take it off SMOOTHER_BEHIND")
+        pytest.fail(f"{kind} / {dog}: the smoother is within 1 % now ({ps:.3f} / {pf:.3f}): "
+                    "take it off SMOOTHER_BEHIND")
     assert ps <= 1.01 * pf, (ps, pf)
 
 

@@ -94,7 +94,8 @@ def model_line(d: dict) -> str:
     why = {"kinetic": "6.3 with the commanded force from the Run",
            "inertial": "no commanded force in the Run: velocity over ground driven by the accelerometers, their bias "
            "estimated",
-           "kinematic": "no commanded force nor accelerations in the Run: velocity over ground a random walk, no bias"}[m]
+           "kinematic": "no commanded force nor accelerometers fast enough in the Run: velocity over ground a "
+           "random walk, no bias"}[m]
     ping = d.get("dvl_ping_s")
     lim = d.get("lock_limits_s") or {}
     tail = (f"; DVL ping {ping:.2f} s, lock after {lim.get('uptime_s', 0):g} s, dropout {lim.get('max_dropout_s', 0):g} s"

@@ -26,6 +26,8 @@ simulator and ``live``. What happens on real logs (docs/estimators.md):
 
 - without the force input (``kinematic``) the velocity over ground is a random
   walk constant in the level frame (6.1 and the kinematics of 6.3), no bias;
+  with the accelerometers instead (``inertial``) it is driven by their level-frame
+  acceleration, their bias in the bias states (``f_inertial``);
 - a hole longer than ``gap_s``: velocity, current and bias restart; the
   position is carried with a random-walk growth of its variance;
 - no velocity over ground (neither bottom nor water track) for
@@ -118,7 +120,8 @@ def _options_dtype(nx, nz):
     return np.dtype([("q", f, (nx,)), ("r", f, (nz,)), ("P0", f, (nx,)), ("gate2", f, (NG,)), ("readmit_s", f, (NG,)),
                      ("r_window", f, (NG,)), ("groups", "i8", (NG, 2)), ("resets", u, (NG, nx)), ("h_max", f), ("gap_s", f), ("taylor", "?"),
                      ("reset_after_s", f), ("coast_after_s", f), ("coast_tau_s", f), ("coast_sigma_v", f),
-                     ("coast_sigma_min", f), ("kinematic", "?"), ("inertial", "?"), ("wt_current_only", "?"), ("vel_group", "i8"), ("cur_group", "i8"),
+                     ("coast_sigma_min", f), ("kinematic", "?"), ("inertial", "?"), ("wt_current_only", "?"),
+                     ("vel_group", "i8"), ("cur_group", "i8"),
                      ("decorrelate", u, (NG, nx)), ("releases", u, (NG, nx)), ("kept", u, (nx,)),
                      ("q_hole", f, (nx,)), ("hole_s", f)], align=True)
 

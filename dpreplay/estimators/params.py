@@ -315,7 +315,7 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
                 q[s] = max(q[s], p.q_bias_no_tau)
         coast_after = min(coast_after, reset_after)
     q_hole, hole_s = dict(q), np.inf
-    if horizontal and not kinematic:  # across a hole in the log the kinetic model has no force input (nor accelerations)
+    if horizontal and not kinematic:  # across a hole in the log neither the force nor the accelerations are known
         q_hole["u_s"] = q_hole["v_s"] = float(p.kinematic_q_v)
         hole_s = _f(getattr(p, "hole_s", np.inf))
     r = dict(p.r)
