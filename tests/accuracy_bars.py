@@ -28,16 +28,16 @@ LOST = {  # (PLC trace, kind, dog): what the corrected filter loses by, pooled (
     # with the water track three times noisier the current, on its matched R (the water track's own noise),
     # is 1.2-1.3x the reference KF's, whose fixed 50 mm/s weighs water track more (the cause is not measured)
     (False, "station_keeping", "WT 3x noise"): "current 0.026 m/s against the reference KF's 0.021",
-    (False, "forced_disturbance", "WT 3x noise"): "current 0.026 m/s against the reference KF's 0.021",
+    (False, "forced_disturbance", "WT 3x noise"): "current 0.027 m/s against the reference KF's 0.021",
     (True, "station_keeping", "WT 3x noise"): "current 0.027 m/s against the reference KF's 0.021",
     (True, "forced_disturbance", "WT 3x noise"): "current 0.028 m/s against the reference KF's 0.021",
     # at 1 Hz the accelerometers are not sampled often enough for the inertial model
     # (params.INERTIAL_MAX_SAMPLE_S), and the kinematic random walk does not know the tether pull
-    (False, "forced_disturbance", "1 Hz"): "position 0.148 m against dead reckoning's 0.072",
-    (True, "forced_disturbance", "1 Hz"): "position 0.148 m against dead reckoning's 0.072",
+    (False, "forced_disturbance", "1 Hz"): "position 0.146 m against dead reckoning's 0.066",
+    (True, "forced_disturbance", "1 Hz"): "position 0.146 m against dead reckoning's 0.066",
     # a heading bias rotates every velocity alike: holding the last ping does better than both Kalman filters
-    (False, "forced_disturbance", "heading +2 deg"): "position 0.132 m against dead reckoning's 0.109",
-    (True, "forced_disturbance", "heading +2 deg"): "position 0.134 m against dead reckoning's 0.109",
+    (False, "forced_disturbance", "heading +2 deg"): "position 0.130 m against dead reckoning's 0.108",
+    (True, "forced_disturbance", "heading +2 deg"): "position 0.133 m against dead reckoning's 0.108",
     (True, "north_crossing", "heading +2 deg"): "position 2.621 m against dead reckoning's 2.606",
 }
 

@@ -52,10 +52,6 @@ def ensemble_scores(kind, dog):
 
 SMOOTHED = [(k, d) for k in KINDS for d in ("10 Hz", "hole 20 s", "DVL 1 per 5 s")]
 
-#: where the smoother's position is more than 1 % behind the filter's over the ensemble (its velocity is better)
-SMOOTHER_BEHIND = {("station_keeping", "DVL 1 per 5 s"): "1.1 % at one ping per 5 s, where the position is "
-                   "unobservable and bottom track noisier than the filter assumes (velocity 0.015 m/s against 0.027)"}
-
 
 @pytest.mark.parametrize("kind,dog", SMOOTHED)
 def test_the_smoother_is_no_worse_than_the_filter_on_an_ensemble(kind, dog):
@@ -64,13 +60,8 @@ def test_the_smoother_is_no_worse_than_the_filter_on_an_ensemble(kind, dog):
     or less (where the position is unobservable both end on the same error: 1 %),
     its velocity error less."""
     pf, ps, vf, vs, _ = ensemble_scores(kind, dog)
-    assert vs <= vf, (vs, vf)
-    if (kind, dog) in SMOOTHER_BEHIND:
-        if ps > 1.01 * pf:
-            pytest.xfail(f"position {ps:.3f} m against the filter's {pf:.3f}: {SMOOTHER_BEHIND[(kind, dog)]}")
-        pytest.fail(f"{kind} / {dog}: the smoother is within 1 % now ({ps:.3f} / {pf:.3f}): "
-                    "take it off SMOOTHER_BEHIND")
     assert ps <= 1.01 * pf, (ps, pf)
+    assert vs <= vf, (vs, vf)
 
 
 
@@ -136,6 +127,29 @@ def test_what_the_log_carries_chooses_the_model_and_a_setting_overrides_it():
     res = A.dpreplay_estimates(no_plc)
     assert res.diagnostics["horizontal_model"] == "inertial"
     assert (res.estimates[["b_X_hat_std", "b_Y_hat_std"]].to_numpy()[-1] > 0).all()
+
+
+def test_matching_bottom_tracks_r_keeps_the_covariance_a_covariance():
+    """``r_window`` on bottom track (the log's 5 mm/s where R says 3): while the
+    first window fills ``_adapt_r`` grows the velocity's covariance, and the update
+    must then use H P and S of the grown P. With the stale ones the Joseph form lost
+    positive definiteness on this log (station keeping, seed 0): 2974 updates
+    skipped, an eigenvalue of -21.6 and the position 119 m off. Every P stays
+    positive semi-definite, no update is skipped, the position stays within 1 m."""
+    from dataclasses import replace
+
+    from dpreplay.estimators.params import EstimatorConfig
+    from dpreplay.estimators.stack import prepare, run_filter
+
+    cfg = EstimatorConfig()
+    hp = cfg.horizontal
+    cfg = replace(cfg, horizontal=replace(hp, r_window={**hp.r_window, "bottom_track": 100.0}, model="kinematic"))
+    lg = A.degrade(A._seed_log("station_keeping", 0), "10 Hz", 0, False)
+    out, mem = run_filter(prepare(lg.inputs, cfg, A.vehicle(), lg.resolution).horizontal, store=True)
+    assert mem[0]["n_skipped"] == 0
+    assert np.linalg.eigvalsh(out.Pf).min() > -1e-9
+    tr = lg.truth
+    assert np.hypot(out.x[:, 0] - (tr["N"] - tr["N"][0]), out.x[:, 2] - (tr["E"] - tr["E"][0])).max() < 1.0
 
 
 def test_after_a_hole_sigma_grows_as_the_velocity_error_integrates_not_to_kilometres():

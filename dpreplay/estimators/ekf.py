@@ -549,9 +549,10 @@ def _adapt_r(o, rec, g, ws, m, P):
     (its reset states) took too much information from it whenever R_hat rises
     above the largest R used so far: their covariance grows by that ratio, never
     beyond its initial value (without this the configured R of the first
-    updates bakes in a P far too small)."""
+    updates bakes in a P far too small). Returns whether P was grown (the caller's
+    H P and Cholesky factor of S are then stale)."""
     if not o.r_window[g] > 0.0:
-        return
+        return False
     f = 1.0
     for a in range(m):
         j = ws.rows[a]
@@ -566,15 +567,19 @@ def _adapt_r(o, rec, g, ws, m, P):
         if rec.r_n[j] <= o.r_window[g] and r > rec.r_max[j]:  # while the first window fills
             f = max(f, r / rec.r_max[j])
             rec.r_max[j] = r
+    grown = False
     if f > 1.0:
         n = P.shape[0]
         for i in range(n):
             if o.resets[g, i] and P[i, i] > 0.0:
                 fi = min(f, max(o.P0[i] / P[i, i], 1.0))
+                if fi > 1.0:
+                    grown = True
                 sf = np.sqrt(fi)
                 for k in range(n):
                     P[i, k] *= sf
                     P[k, i] *= sf
+    return grown
 
 
 @njit(**KERNEL)
@@ -649,8 +654,10 @@ def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store, gate_open=F
             rec.n_readmitted[g] += 1
         elif rec.seen[g]:  # a reset, not the first measurement ever
             rec.n_reset[g] += 1
-    else:
-        _adapt_r(o, rec, g, ws, m, P)
+    elif _adapt_r(o, rec, g, ws, m, P):  # the update must use the grown P: H P and S again
+        if innovation_stats(P, ws.y, ws.H, ws.rr, m, ws.S, ws.L, ws.v, ws.A, ws.hc, ws.hn)[0] < 0.0:
+            rec.n_skipped += 1
+            return SKIPPED, np.nan
     rec.rej_since[g] = np.nan
     rec.seen[g] = 1
     rec.n_accepted[g] += 1
