@@ -114,9 +114,10 @@ def log_facts(t, col, cc, cfg: EstimatorConfig, instrument: dict | None, has_tau
     inst = instrument or {}
     sel = np.flatnonzero(first[:m] & zok[:, Z_UBT])  # bottom track among the first readings
     noise = bt_noise(col("e_bt")[sel], zh[sel, Z_UBT], zh[sel, Z_VBT], inst.get("frequency_khz"), inst.get("bt_pings"))
-    acc = np.column_stack([cc(c)[:m] if m > 1 else cc(c) for c in ACC])  # judged on the same first rows
+    k = m if m > 1 else len(t)  # the accelerometers judged on the same first rows (all, before any DVL reading)
+    acc = np.column_stack([cc(c)[:k] for c in ACC])
     return LogFacts(ping, relative_lock(cfg.lock, ping), int(first.sum()) > PING_READINGS, noise, tuple(has_tau),
-                    bool(heading), sample_interval(t[:m] if m > 1 else t, acc), accelerometer_sigma(acc[:, :2]))
+                    bool(heading), sample_interval(t[:k], acc), accelerometer_sigma(acc[:, :2]))
 
 
 def filter_rows(t, col, cc, cfg: EstimatorConfig, model: VehicleModel, resolution: dict | None, facts: LogFacts,
@@ -139,14 +140,14 @@ def filter_rows(t, col, cc, cfg: EstimatorConfig, model: VehicleModel, resolutio
     hold = lambda c, x: held(x, at.get(c, np.nan))  # noqa: E731
     has_tau_h = hp.use_tau and facts.has_tau[0]
     tau = np.column_stack([hold(c, col(c)) for c in ("tau_X", "tau_Y", "tau_Z")])
+    phi, theta = hold("phi", cc("phi")), hold("theta", cc("theta"))
     if cfg.variant != "as-flown":  # corrected: the commanded body force in the level frame of 6.3 and 6.1.3
-        tau = body_to_level_log(hold("phi", cc("phi")), hold("theta", cc("theta")), tau)
+        tau = body_to_level_log(phi, theta, tau)
     hm = horizontal_model(model, cfg.variant)
     ho = step_options(HORIZONTAL, hp, cfg, has_tau_h, resolution, facts.ping_s, facts.noise.sigma, facts.acc_s,
                       (hm.m_u, hm.m_v), facts.acc_sigma)
     if ho.inertial:  # the input is the accelerometers' acceleration in the level frame (NaN where not measured)
-        u_xy = level_acceleration(hold("phi", cc("phi")), hold("theta", cc("theta")),
-                                  np.column_stack([cc(c) for c in ACC]))
+        u_xy = level_acceleration(phi, theta, np.column_stack([cc(c) for c in ACC]))
     else:
         u_xy = tau[:, :2].copy() if has_tau_h else np.zeros((n, 2))
     h = FilterArgs("horizontal", t, psi, zh, zok, u_xy, hm, ho)
