@@ -952,6 +952,32 @@ def test_rts_smoother_equals_filterpys_on_a_linear_model():
     assert np.abs(xs - xf).max() > 0.05  # it did smooth
 
 
+def test_the_smoother_gain_is_the_pseudo_inverse_gain_and_refuses_what_it_cannot_factor():
+    """``smoother_gain`` (a Cholesky solve on the states with positive prior variance)
+    equals C = Pf Phi^T pinv(Pp) on seeded priors, positive definite and with states
+    of zero variance (their rows and columns zero, as the as-flown current's); a prior
+    whose positive-variance block is singular is refused (rts_pass then takes pinv)."""
+    from dpreplay.estimators.kalman import smoother_gain
+
+    rng = np.random.default_rng(11)
+    d = 8
+    C, G, L, idx = np.empty((d, d)), np.empty((d, d)), np.empty((d, d)), np.empty(d, np.int64)
+    for case in range(40):
+        M = rng.normal(size=(d, d))
+        Pf = M @ M.T * 10.0 ** rng.uniform(-3, 3)
+        Phi = np.eye(d) + 0.1 * rng.normal(size=(d, d))
+        Pp = Phi @ Pf @ Phi.T + np.diag(rng.uniform(1e-6, 1e-2, d))
+        zero = rng.uniform(size=d) < (0.0 if case < 10 else 0.3)
+        Pf[zero, :] = Pf[:, zero] = 0.0
+        Pp[zero, :] = Pp[:, zero] = 0.0
+        assert smoother_gain(Pf, Phi, Pp, C, G, L, idx)
+        ref = Pf @ Phi.T @ np.linalg.pinv(Pp)
+        assert np.allclose(C, ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max()), case
+    v = rng.normal(size=d)
+    singular = np.outer(v, v)  # rank one, every diagonal positive
+    assert not smoother_gain(np.eye(d), np.eye(d), singular, C, G, L, idx)
+
+
 def test_the_smoother_in_stretches_is_the_whole_log_smoother_bit_for_bit(tmp_path_factory, merlin):
     """``smoothed_states`` keeps x, P and Phi of one stretch at a time (its memory is
     bounded by the stretch, not the log) and re-steps each stretch from a checkpoint:

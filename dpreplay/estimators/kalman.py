@@ -193,13 +193,55 @@ def joseph_update(x, P, y, H, r, m, L, K, A, B, col, kmask, hc, hn, C):
             P[j, i] = s
 
 
+#: the smallest share of a state's prior variance its Cholesky pivot may keep in ``smoother_gain``
+PIVOT_MIN = 1e-12
+
+
+@njit(**KERNEL)
+def smoother_gain(Pf, Phi, Pp, C, G, L, idx):
+    """C = Pf Phi^T Pp^+ (the RTS gain) by a Cholesky solve on the states whose prior
+    variance is positive: a positive semi-definite Pp with a zero on its diagonal
+    has that row and column zero, so its pseudo-inverse is the inverse of the rest
+    bordered by zeros. False (C unset) when the rest is not positive definite, or
+    a pivot keeps less than ``PIVOT_MIN`` of its state's variance (rounding);
+    G, L: (d, d) workspaces, idx: (d,) integers."""
+    d = Pf.shape[0]
+    m = 0
+    for i in range(d):
+        if Pp[i, i] > 0.0:
+            idx[m] = i
+            m += 1
+    for a in range(m):
+        for b in range(m):
+            L[a, b] = Pp[idx[a], idx[b]]
+    if not cholesky_inplace(L, m):
+        return False
+    for a in range(m):  # a pivot this small is rounding: the block is singular, pinv decides
+        if not L[a, a] * L[a, a] > PIVOT_MIN * Pp[idx[a], idx[a]]:
+            return False
+    for j in range(d):  # column j of G = (Phi Pf)[idx, j], then Pp_JJ^-1 of it
+        for a in range(m):
+            s = 0.0
+            for k in range(d):
+                s += Phi[idx[a], k] * Pf[k, j]
+            G[a, j] = s
+        chol_solve_vec(L, m, G[:, j])
+    for i in range(d):
+        for b in range(d):
+            C[i, b] = 0.0
+        for a in range(m):
+            C[i, idx[a]] = G[a, i]  # C = (Pp_JJ^-1 Phi_J Pf)^T, Pf symmetric
+    return True
+
+
 @njit(nogil=True, cache=True)
 def rts_pass(xf, Pf, xp, Pp, Phi, xs_end, Ps_end):
     """The Rauch-Tung-Striebel recursion over one stretch of a filter run, from the
     smoothed estimate (xs_end, Ps_end) of its last row back to its first. xf, Pf:
     filtered (posterior) at k; xp[k], Pp[k]: the prior at k propagated from k-1
-    with Phi[k] (row 0 unused). C_k = Pf_k Phi_{k+1}^T Pp_{k+1}^-1 (pseudo-inverse:
-    states with zero variance, like the as-flown current, make Pp singular);
+    with Phi[k] (row 0 unused). C_k = Pf_k Phi_{k+1}^T Pp_{k+1}^+ (``smoother_gain``;
+    states with zero variance, like the as-flown current, make Pp singular; the
+    pseudo-inverse by SVD where the rest is not positive definite);
     xs_k = xf_k + C_k (xs_{k+1} - xp_{k+1}); Ps_k = Pf_k + C_k (Ps_{k+1} - Pp_{k+1}) C_k^T.
     Returns the smoothed x, its standard deviations and Ps of the first row (where
     the stretch before this one ends). A whole log is one stretch ending at its
@@ -209,11 +251,14 @@ def rts_pass(xf, Pf, xp, Pp, Phi, xs_end, Ps_end):
     xs = np.empty((n, d))
     sd = np.empty((n, d))
     Ps = Ps_end.copy()
+    C, G, L = np.empty((d, d)), np.empty((d, d)), np.empty((d, d))
+    idx = np.empty(d, np.int64)
     xs[n - 1] = xs_end
     for i in range(d):
         sd[n - 1, i] = np.sqrt(max(Ps[i, i], 0.0))
     for k in range(n - 2, -1, -1):
-        C = Pf[k] @ Phi[k + 1].T @ np.linalg.pinv(Pp[k + 1])
+        if not smoother_gain(Pf[k], Phi[k + 1], Pp[k + 1], C, G, L, idx):
+            C[:, :] = Pf[k] @ Phi[k + 1].T @ np.linalg.pinv(Pp[k + 1])
         xs[k] = xf[k] + C @ (xs[k + 1] - xp[k + 1])
         Ps = Pf[k] + C @ (Ps - Pp[k + 1]) @ C.T
         for i in range(d):
