@@ -25,19 +25,17 @@ import accuracy as A  # noqa: E402
 DOGS = [d for d in A.DOGS if d not in ("hole 600 s", "no PLC trace")]
 KINDS = ("station_keeping", "tour", "north_crossing", "forced_disturbance")
 LOST = {  # (PLC trace, kind, dog): what the corrected filter loses by, pooled (bench_accuracy.py)
-    # with the water track three times noisier the current, on its matched R (the water track's own noise),
-    # is 1.2-1.3x the reference KF's, whose fixed 50 mm/s weighs water track more (the cause is not measured)
-    (False, "station_keeping", "WT 3x noise"): "current 0.026 m/s against the reference KF's 0.021",
-    (False, "forced_disturbance", "WT 3x noise"): "current 0.027 m/s against the reference KF's 0.021",
-    (True, "station_keeping", "WT 3x noise"): "current 0.027 m/s against the reference KF's 0.021",
-    (True, "forced_disturbance", "WT 3x noise"): "current 0.028 m/s against the reference KF's 0.021",
     # at 1 Hz the accelerometers are not sampled often enough for the inertial model
-    # (params.INERTIAL_MAX_SAMPLE_S), and the kinematic random walk does not know the tether pull
-    (False, "forced_disturbance", "1 Hz"): "position 0.146 m against dead reckoning's 0.066",
-    (True, "forced_disturbance", "1 Hz"): "position 0.146 m against dead reckoning's 0.066",
-    # a heading bias rotates every velocity alike: holding the last ping does better than both Kalman filters
-    (False, "forced_disturbance", "heading +2 deg"): "position 0.130 m against dead reckoning's 0.108",
-    (True, "forced_disturbance", "heading +2 deg"): "position 0.133 m against dead reckoning's 0.108",
+    # (params.INERTIAL_MAX_SAMPLE_S). Most of the loss is seed 25 (0.359 m against 0.065): the pull starts inside
+    # a 4 s dropout, and both random-walk filters spread the velocity change over it where holding the last ping
+    # fits; over the other seven, 0.089 against 0.074, the noisy water track steers the velocity in each dropout
+    (False, "forced_disturbance", "1 Hz"): "position 0.152 m against dead reckoning's 0.073",
+    (True, "forced_disturbance", "1 Hz"): "position 0.152 m against dead reckoning's 0.073",
+    # a heading bias rotates every velocity alike: its part of the error is dead reckoning's within 2 mm
+    # (0.111 m on the pull, 2.609 against 2.610 on the north crossing); the filter's own error is the smaller
+    # (0.032 against 0.044, 0.056 against 0.056) but on these seeds it leans the bias's way (docs/estimators.md)
+    (False, "forced_disturbance", "heading +2 deg"): "position 0.131 m against dead reckoning's 0.109",
+    (True, "forced_disturbance", "heading +2 deg"): "position 0.134 m against dead reckoning's 0.109",
     (True, "north_crossing", "heading +2 deg"): "position 2.621 m against dead reckoning's 2.606",
 }
 

@@ -302,6 +302,46 @@ def test_the_water_tracks_noise_is_matched_from_its_innovations(merlin, wt_noise
         assert out.Pd[k, ic] <= fi.horizontal.opts.P0[ic] * (1 + 1e-9)  # never inflated beyond its prior
 
 
+def test_the_first_updates_of_a_noisy_water_track_weigh_its_samples_alike(merlin):
+    """A water track 4.5 times noisier than its configured R (0.18 m/s against 0.04),
+    20 seeded station-keeping logs: after 1 and 2 s the current's error is within
+    1.3 times that of the plain mean of the samples so far (what a constant seen
+    through noise of unknown size is best estimated by). Each update uses the R
+    matched with its own sample; with the configured R the first sample took
+    nearly all the weight and the error was 1.6 times that mean's."""
+    ic, je = HORIZONTAL.state_index("N_c"), HORIZONTAL.state_index("E_c")
+    c, s = np.cos(0.4), np.sin(0.4)
+    Nc, Ec = c * 0.1 + s * 0.05, s * 0.1 - c * 0.05  # the log's body current (0.1, -0.05) on the chart
+    e2 = {10: [], 20: []}
+    for seed in range(20):
+        df, _, _ = _station_keeping_log(seed, 0.18, n=120)
+        out, _ = run_filter(prepare(df, EstimatorConfig(), merlin).horizontal)
+        for k in e2:
+            e2[k].append((out.x[k, ic] - Nc) ** 2 + (out.x[k, je] - Ec) ** 2)
+    for k, e in e2.items():
+        mean_sigma = 0.18 * np.sqrt(2.0 / (k + 1))  # both axes, the mean of k + 1 samples
+        assert np.sqrt(np.mean(e)) <= 1.3 * mean_sigma, (k, np.sqrt(np.mean(e)), mean_sigma)
+
+
+def test_a_matched_group_is_not_gated_before_its_noise_is_known(merlin):
+    """A noisy water track (0.18 m/s) whose first sample says there is no current
+    (0.11 m/s off, an innovation smaller than the prior's sigma, so it says nothing
+    of R): the first ``R_GATE_N`` updates are all taken (the gate has no noise figure
+    yet: with the configured R most of the next were rejected), the current is
+    within 3 sigma of the truth after 2 s, and a 2 m/s outlier later is rejected."""
+    ig, wt = HORIZONTAL.state_index("E_c"), [g.name for g in HORIZONTAL.groups].index("water_track")
+    df, _, _ = _station_keeping_log(4, 0.18, n=120)
+    args = prepare(df, EstimatorConfig(), merlin).horizontal
+    j = HORIZONTAL.meas_index("u_wt")
+    args.z[0, j:j + 2] = args.z[0, :2]  # past the signal checks: the first sample says there is no current
+    args.z[60, j] += 2.0
+    out, _ = run_filter(args)
+    assert (out.flag[:ekf.R_GATE_N, wt] == ACCEPTED).all()
+    assert out.flag[60, wt] == REJECTED
+    Ec = np.sin(0.4) * 0.1 - np.cos(0.4) * 0.05
+    assert abs(out.x[20, ig] - Ec) < 3 * np.sqrt(out.Pd[20, ig])
+
+
 def test_the_smoother_keeps_a_real_change_and_drops_an_outlier():
     """``hindsight``: a run of gated measurements that ended in a re-admission was
     real (kept for the RTS pass); an isolated rejection followed by an accepted

@@ -64,6 +64,9 @@ NX_MAX = max(NX_H, NX_V)
 #: samples a bottom-track rejection run may span and still be stepped again once it proves real
 RESTEP_CAP = 64
 R_PRIOR = 3  # the configured R's weight in the matched one, in updates
+#: updates a matched R has taken before its group is gated: a gate needs a noise figure, and until then R
+#: is the configured floor or a guess from a few innovations (a noisy first sample otherwise locks out the rest)
+R_GATE_N = 10
 LOG_2PI = np.log(2.0 * np.pi)
 
 # per-group outcome of a step (the ``flag`` output)
@@ -540,6 +543,13 @@ def r_used(o, rec, g, j):
 
 
 @njit(**KERNEL)
+def _r_known(o, rec, g):
+    """Whether group g's R is known well enough to gate it: configured (no matching),
+    or matched over ``R_GATE_N`` updates."""
+    return not o.r_window[g] > 0.0 or rec.r_n[o.groups[g, 0]] >= R_GATE_N
+
+
+@njit(**KERNEL)
 def _adapt_r(o, rec, g, ws, m, P):
     """Innovation-based adaptive estimation of R (Mehra 1970; Mohamed & Schwarz 1999,
     eq. 25): R_hat = mean of nu^2 - H P- H^T over the window, the configured R
@@ -549,8 +559,11 @@ def _adapt_r(o, rec, g, ws, m, P):
     (its reset states) took too much information from it whenever R_hat rises
     above the largest R used so far: their covariance grows by that ratio, never
     beyond its initial value (without this the configured R of the first
-    updates bakes in a P far too small). Returns whether P was grown (the caller's
-    H P and Cholesky factor of S are then stale)."""
+    updates bakes in a P far too small). This sample's update then uses the R
+    matched with it (ws.rr): with the R it came with, the first updates of a noisy
+    source take it for a precise one and the P they leave is the configured R's,
+    which the growth (capped at P0) cannot undo. Returns whether P or R changed
+    (the caller's H P, S and its Cholesky factor are then stale)."""
     if not o.r_window[g] > 0.0:
         return False
     f = 1.0
@@ -568,6 +581,11 @@ def _adapt_r(o, rec, g, ws, m, P):
             f = max(f, r / rec.r_max[j])
             rec.r_max[j] = r
     grown = False
+    for a in range(m):
+        r = r_used(o, rec, g, ws.rows[a])
+        if r != ws.rr[a]:
+            ws.rr[a] = r
+            grown = True
     if f > 1.0:
         n = P.shape[0]
         for i in range(n):
@@ -615,7 +633,7 @@ def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store, gate_open=F
         return SKIPPED, np.nan
     flag = ACCEPTED
     ll = 0.5 * (logdet + nis + m * LOG_2PI)
-    if not force and not gate_open and nis > o.gate2[g]:
+    if not force and not gate_open and _r_known(o, rec, g) and nis > o.gate2[g]:
         if rec.rej_since[g] != rec.rej_since[g]:
             rec.rej_since[g] = t
         if t - rec.rej_since[g] < o.readmit_s[g]:
@@ -654,7 +672,7 @@ def _update_group(x, P, z, zok, o, g, ws, rec, t, row, force, store, gate_open=F
             rec.n_readmitted[g] += 1
         elif rec.seen[g]:  # a reset, not the first measurement ever
             rec.n_reset[g] += 1
-    elif _adapt_r(o, rec, g, ws, m, P):  # the update must use the grown P: H P and S again
+    elif _adapt_r(o, rec, g, ws, m, P):  # the update must use the grown P and matched R: H P and S again
         if innovation_stats(P, ws.y, ws.H, ws.rr, m, ws.S, ws.L, ws.v, ws.A, ws.hc, ws.hn)[0] < 0.0:
             rec.n_skipped += 1
             return SKIPPED, np.nan
