@@ -109,6 +109,8 @@ RULES: dict[str, Bound] = {
     "estimators.horizontal.coast_sigma_min": Bound(lo=0.0, unit="m/s"),
     "estimators.horizontal.kinematic_q_current": Bound(lo=0.0, unit="(m/s)^2/s"),
     "estimators.horizontal.kinematic_q_v": Bound(lo=0.0, unit="(m/s)^2/s"),
+    "estimators.horizontal.kinematic_q_window": Bound(lo=0.0, unit="bottom-track updates; 0: kinematic_q_v as "
+                                                                  "configured, never matched"),
     "estimators.horizontal.inertial_q_v": Bound(lo=0.0, unit="(m/s)^2/s"),
     "estimators.horizontal.inertial_q_bias": Bound(lo=0.0, unit="(m/s^2)^2/s"),
     "estimators.horizontal.inertial_bias_sigma": Bound(lo=0.0, unit="m/s^2"),
@@ -507,6 +509,8 @@ def estimator_config(d: dict, where: str, variant: str | None = None):
         kw["horizontal"] = replace(kw["horizontal"], bt_noise="config")
     if "inertial_q_v" in h and "acc_noise" not in h:  # so is an inertial velocity noise given
         kw["horizontal"] = replace(kw["horizontal"], acc_noise="config")
+    if "kinematic_q_v" in h and "kinematic_q_window" not in h:  # and a kinematic density given, not matched over
+        kw["horizontal"] = replace(kw["horizontal"], kinematic_q_window=0.0)
     for k in ("h_max", "gap_s"):
         if k in est:
             kw[k] = number(est[k], where, f"estimators.{k}")

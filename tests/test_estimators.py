@@ -342,6 +342,35 @@ def test_a_matched_group_is_not_gated_before_its_noise_is_known(merlin):
     assert abs(out.x[20, ig] - Ec) < 3 * np.sqrt(out.Pd[20, ig])
 
 
+@pytest.mark.parametrize("q_true", [1e-2, 1e-4])
+def test_the_kinematic_velocity_density_is_matched_to_bottom_tracks_innovations(merlin, q_true):
+    """A vehicle whose velocity over ground is a random walk of density q_true, bottom
+    track at 1 Hz with 5 mm/s noise, no force and no accelerometers (the kinematic
+    model), 20 minutes: where q_true is ten times the configured 1e-3 the matched
+    density (``ekf._adapt_q``) is q_true within 25 % and bottom track's NIS per dof
+    is near 1 (with the configured density it is 10); where q_true is below it
+    the configured density is the floor the filter keeps."""
+    rng = np.random.default_rng(8)
+    n = 1200
+    t = np.arange(n, dtype=float)
+    u, v = (np.cumsum(rng.normal(0.0, np.sqrt(q_true), n)) for _ in range(2))
+    df = pd.DataFrame({"t": t, "psi": np.full(n, 0.3), "u_bt": u + rng.normal(0, 0.005, n),
+                       "v_bt": v + rng.normal(0, 0.005, n), "bottom_lock": np.ones(n), "depth": np.full(n, 20.0)})
+    fi = prepare(df, EstimatorConfig(), merlin)
+    assert fi.horizontal.opts.kinematic and fi.horizontal.opts.q_window == 30.0
+    out, mem = run_filter(fi.horizontal)
+    q_cfg = fi.horizontal.opts.q[HORIZONTAL.state_index("u_s")]
+    q_used = ekf.q_velocity(options_record(fi.horizontal.opts)[0], mem[0])
+    j = HORIZONTAL.meas_index("u_bt")
+    nis = np.nanmean(out.innov[100:, j:j + 2] ** 2 / out.S[100:, j:j + 2])
+    if q_true > q_cfg:
+        assert q_used == pytest.approx(q_true, rel=0.25)
+        assert 0.7 < nis < 1.4
+    else:
+        assert q_used == q_cfg
+        assert nis < 1.0  # the floor is conservative here
+
+
 def test_the_smoother_keeps_a_real_change_and_drops_an_outlier():
     """``hindsight``: a run of gated measurements that ended in a re-admission was
     real (kept for the RTS pass); an isolated rejection followed by an accepted

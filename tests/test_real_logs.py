@@ -97,6 +97,23 @@ def test_the_auv_dive_follows_its_bottom_track(replayed):
     assert np.hypot(e.N_hat.iloc[-1] - dN, e.E_hat.iloc[-1] - dE) < 0.02 * np.hypot(dN, dE)
 
 
+def test_the_auvs_velocity_density_is_its_own_and_its_bottom_track_nis_honest(replayed):
+    """The AUV at 2 m/s changes velocity between pings faster than the configured
+    kinematic density (1e-3): matched to its bottom track (``ekf._adapt_q``) the
+    density is about ten times that, bottom track's NIS per dof comes from 8.4 to
+    within the warn band (below 3), and the estimate ends within 0.1 m of the
+    bottom-track track over 112 m (it was 1.91 m off)."""
+    out = replayed["adcp_auv_51.pd0"]
+    d = out.meta["replay"]["diagnostics"]
+    q = d["velocity_density"]
+    assert q["configured"] == 1e-3 and 5e-3 < q["matched"] < 3e-2 and q["updates"] >= 40
+    assert d["bottom_track"]["nis_mean_per_dof"] < 3.0
+    e, nav = out.streams["estimates"], out.streams["pd0"]
+    dN, dE = integrated_bottom_track(e.t.to_numpy(), nav.psi.to_numpy(), nav.u_bt.to_numpy(), nav.v_bt.to_numpy(),
+                                     0, len(e) - 1)
+    assert np.hypot(e.N_hat.iloc[-1] - dN, e.E_hat.iloc[-1] - dE) < 0.1
+
+
 def test_without_dp_information_the_controller_does_not_run_by_default(tmp_path):
     """A river boat's PD0 file: no PLC trace, no mode: replay runs the estimators only;
     --control hold runs the controller and the Run says it is a counterfactual."""

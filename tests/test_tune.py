@@ -174,6 +174,7 @@ def test_ekf_fit_converges_without_a_plc_trace_and_improves_a_held_out_log(tmp_p
         assert "kinematic_q_v" in h and "inertial_q_v" not in h
         assert "q_bias" not in r.summary["horizontal"]["params"]
         assert h["kinematic_q_v"] != cfg.horizontal.kinematic_q_v  # fitted, not the default passed through
+        assert h["kinematic_q_window"] == 0.0  # the fitted density runs, not one matched over it
     else:
         assert "inertial_q_v" in h and "inertial_q_bias" in h and "kinematic_q_v" not in h
         assert h["inertial_q_v"] != cfg.horizontal.inertial_q_v

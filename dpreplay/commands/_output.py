@@ -104,6 +104,11 @@ def model_line(d: dict) -> str:
     if acc:
         noise = f"{acc['noise_m_s2']:.3f} m/s^2 of noise" if acc.get("noise_m_s2") is not None else "noise not found"
         tail += f"; accelerometers every {acc['interval_s']:.2f} s, {noise}, q_v {acc['q_v']:.1e} (m/s)^2/s"
+    vd = d.get("velocity_density") or {}
+    if vd:
+        matched = (f"matched to bottom track {vd['matched']:.1e} over {vd['updates']} updates"
+                   if vd.get("matched") is not None else "not matched")
+        tail += f"; velocity density {vd['configured']:.1e} (m/s)^2/s configured, {matched}"
     return f"model        {m} ({why}; --set estimators.horizontal.model=kinetic|inertial|kinematic){tail}"
 
 

@@ -67,6 +67,7 @@ R_PRIOR = 3  # the configured R's weight in the matched one, in updates
 #: updates a matched R has taken before its group is gated: a gate needs a noise figure, and until then R
 #: is the configured floor or a guess from a few innovations (a noisy first sample otherwise locks out the rest)
 R_GATE_N = 10
+Q_PRIOR = 3  # the configured velocity density's weight in the matched one, in bottom-track updates
 LOG_2PI = np.log(2.0 * np.pi)
 
 # per-group outcome of a step (the ``flag`` output)
@@ -87,6 +88,7 @@ MEMORY = np.dtype([
     ("v2_int", "f8"), ("v2_t", "f8"),  # the squared speed over ground (per axis) integrated over time, and that time
     ("rej_mean", "f8", (2,)), ("rej_n", "i8"),  # the mean rejected innovation of the present run
     ("r_hat", "f8", (NZ_MAX,)), ("r_n", "i8", (NZ_MAX,)), ("r_max", "f8", (NZ_MAX,)),  # matched R (``_adapt_r``)
+    ("q_hat", "f8"), ("q_n", "i8"), ("t_q", "f8"),  # the kinematic velocity density, matched (``_adapt_q``)
     # a bottom-track rejection run: the state before it (x, P here, the memory in ``mem[1]``) and the
     # samples since, stepped again with the gate open once the run proves a real change (``horizontal_step``)
     ("ck_ok", "u1"), ("ck_x", "f8", (NX_MAX,)), ("ck_P", "f8", (NX_MAX, NX_MAX)), ("buf_n", "i8"),
@@ -126,7 +128,7 @@ def _options_dtype(nx, nz):
                      ("coast_sigma_min", f), ("kinematic", "?"), ("inertial", "?"), ("wt_current_only", "?"),
                      ("vel_group", "i8"), ("cur_group", "i8"),
                      ("decorrelate", u, (NG, nx)), ("releases", u, (NG, nx)), ("kept", u, (nx,)),
-                     ("q_hole", f, (nx,)), ("hole_s", f)], align=True)
+                     ("q_hole", f, (nx,)), ("hole_s", f), ("q_window", f)], align=True)
 
 
 WS_H, WS_V = _workspace_dtype(NX_H, NZ_H), _workspace_dtype(NX_V, NZ_V)
@@ -153,6 +155,7 @@ def new_memory():
     r = mem[0]
     r.t_vel = -np.inf
     r.t_bt_seen = -np.inf
+    r.t_q = -np.inf
     for g in range(NG):
         r.rej_since[g] = np.nan
     return mem
@@ -543,6 +546,45 @@ def r_used(o, rec, g, j):
 
 
 @njit(**KERNEL)
+def q_velocity(o, rec):
+    """The kinematic model's velocity density: the one matched to bottom track's
+    innovations (``_adapt_q``) where matching is on and it is larger than the
+    configured one (the configured density is the floor)."""
+    qv = o.q[S_U]
+    if o.q_window > 0.0 and rec.q_n > 0 and rec.q_hat > qv:
+        return rec.q_hat
+    return qv
+
+
+@njit(**KERNEL)
+def _adapt_q(o, rec, row, zok, t):
+    """Innovation-based estimate of the kinematic model's velocity density (Mehra
+    1970; Mohamed & Schwarz 1999, eq. 28, for one scalar density): after tau
+    seconds of random walk since the last bottom track, E[nu^2] = S + (q - q_used)
+    tau on each velocity row, so q_hat is the mean of q_used + (nu^2 - S) / tau over
+    an exponential window of ``q_window`` accepted updates, the configured density
+    counting as ``Q_PRIOR`` updates at the start. Not across coasting, whose
+    Gauss-Markov velocity is another process."""
+    tau = t - rec.t_q
+    if not (o.q_window > 0.0 and tau > 0.0 and tau < o.coast_after_s):
+        return
+    s = 0.0
+    k = 0
+    for j in (Z_UBT, Z_VBT):
+        if zok[j]:
+            s += row.innov[j] * row.innov[j] - row.S[j]
+            k += 1
+    if k == 0:
+        return
+    qu = q_velocity(o, rec)
+    if rec.q_n == 0:
+        rec.q_hat = o.q[S_U]
+    rec.q_n += 1
+    w = 1.0 / min(float(rec.q_n + Q_PRIOR), o.q_window)
+    rec.q_hat += w * (qu + s / (k * tau) - rec.q_hat)
+
+
+@njit(**KERNEL)
 def _r_known(o, rec, g):
     """Whether group g's R is known well enough to gate it: configured (no matching),
     or matched over ``R_GATE_N`` updates."""
@@ -790,11 +832,13 @@ def _coast_position_noise(P, sig2, tau, h):
 
 
 @njit(**KERNEL)
-def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast, sig2, hole=False):
+def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast, sig2, hole=False, qv=0.0):
     """Propagate 6.1.1 over h seconds in sub-steps of at most h_max (eq. 5.5-5.7),
     the heading linear from psi0 to psi0 + dpsi through them; coasting: the
     velocity Gauss-Markov of variance sig2, the position a decorrelated random walk;
-    ``hole``: the log was silent (the force unknown), the kinematic random walk."""
+    ``hole``: the log was silent (the force unknown), the kinematic random walk;
+    ``qv``: the kinematic model's velocity density where it exceeds the configured
+    one (``q_velocity``)."""
     nx = x.shape[0]
     if store:
         _set_identity(ws.Phit, None)
@@ -810,7 +854,14 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
         elif (o.kinematic or o.inertial or hole) and not coast:  # no input: 6.1 and a random-walk velocity
             jac_coast(psi, r, np.inf, ws.F)
             f_coast(x, psi, r, np.inf, ws.xd)
-            _euler_substep(x, P, ws.F, hs, o.q_hole if hole or o.inertial else o.q, o.taylor, ws, store)
+            if o.kinematic and not hole and qv > o.q[S_U]:  # the density matched to bottom track
+                for i in range(nx):
+                    ws.qc[i] = o.q[i]
+                ws.qc[S_U] = qv
+                ws.qc[S_V] = qv
+                _euler_substep(x, P, ws.F, hs, ws.qc, o.taylor, ws, store)
+            else:
+                _euler_substep(x, P, ws.F, hs, o.q_hole if hole or o.inertial else o.q, o.taylor, ws, store)
         elif coast:
             jac_coast(psi, r, o.coast_tau_s, ws.F)
             f_coast(x, psi, r, o.coast_tau_s, ws.xd)
@@ -860,13 +911,14 @@ def _horizontal_core(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, sto
             _coast_position_noise(P, sig2, o.coast_tau_s, h)
             _decorrelate(P, o.kept)
             rec.n_gaps += 1
+            rec.t_q = -np.inf  # the next bottom track's innovation is a restart's, not the random walk's
             ev |= EV_GAP
             if store:
                 _set_identity(ws.Phit, o.kept)  # across a gap only the kept states carry over
         elif h > 0.0:
             coast = rec.t_prev - rec.t_vel >= o.coast_after_s and rec.t_prev > rec.t_vel
             horizontal_predict(x, P, rec.psi_prev, dpsi, tau_x, tau_y, h, m, o, ws, store, coast,
-                               speed_envelope(rec, o), h > o.hole_s)
+                               speed_envelope(rec, o), h > o.hole_s, q_velocity(o, rec))
             if not coast:  # the velocity is known: the speed envelope
                 rec.v2_int += 0.5 * (x[S_U] * x[S_U] + x[S_V] * x[S_V]) * h
                 rec.v2_t += h
@@ -893,6 +945,10 @@ def _horizontal_core(mem, x, P, ws, m, o, t, psi, tau_x, tau_y, z, zok, row, sto
         return 1
     if bt_valid:
         rec.t_bt_seen = t
+    if fb == ACCEPTED and not force:
+        _adapt_q(o, rec, row, zok, t)
+    if fb == ACCEPTED or fb == READMITTED or fb == RESET:
+        rec.t_q = t
     code = 0
     if fb == REJECTED:
         du = row.innov[Z_UBT] if zok[Z_UBT] else 0.0

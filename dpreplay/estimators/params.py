@@ -79,6 +79,10 @@ class HorizontalParams:
     # are sampled at least every INERTIAL_MAX_SAMPLE_S, else kinematic
     model: str = "auto"
     kinematic_q_v: float = 1e-3  # (m/s)^2/s: the random walk's density, 3 cm/s in a second
+    # bottom-track updates over which the kinematic density is matched to the innovations (``ekf._adapt_q``;
+    # kinematic_q_v the floor): a moored instrument and an AUV at 2 m/s change velocity at rates 100 times apart.
+    # 0: kinematic_q_v as configured
+    kinematic_q_window: float = 30.0
     # (m/s)^2/s: the inertial model's velocity noise, what a held accelerometer sample misses of the interval
     # (0.01 m/s^2 of noise at 10 Hz is 1e-5; a tenth of a degree of attitude error moves the rest into the bias)
     inertial_q_v: float = 3e-5
@@ -199,7 +203,7 @@ StepOptions = namedtuple("StepOptions", [
     "q", "r", "P0", "gate2", "readmit_s", "r_window", "groups", "resets", "h_max", "gap_s", "taylor",
     "reset_after_s", "coast_after_s", "coast_tau_s", "coast_sigma_v", "coast_sigma_min", "kinematic", "inertial",
     "wt_current_only",
-    "vel_group", "cur_group", "decorrelate", "releases", "kept", "q_hole", "hole_s"])
+    "vel_group", "cur_group", "decorrelate", "releases", "kept", "q_hole", "hole_s", "q_window"])
 
 
 def horizontal_model(model: VehicleModel, variant: str) -> HModel:
@@ -340,4 +344,5 @@ def step_options(decl, p, cfg: EstimatorConfig, has_tau: bool = True, resolution
         cur_group=names.index("water_track") if "water_track" in names else -1,
         decorrelate=decl.decorrelate_mask(), releases=releases, kept=decl.kept_mask(),
         q_hole=decl.pack(q_hole, "q"), hole_s=hole_s,
+        q_window=float(getattr(p, "kinematic_q_window", 0.0)) if kinematic else 0.0,
     )

@@ -409,6 +409,7 @@ def run_stack(df: pd.DataFrame, cfg: EstimatorConfig, model: VehicleModel, smoot
                               "stutter_window_s": fi.lock.stutter_window_s},
             "horizontal_model": model_name(fi.horizontal.opts),
             "accelerometers": accelerometer_summary(fi),
+            "velocity_density": velocity_density_summary(fi.horizontal.opts, mh[0]),
             "bottom_track_noise": noise_summary(fi, cfg.horizontal),
             "finite": finite,
             "skipped_updates": int(mh[0]["n_skipped"] + mv[0]["n_skipped"]),
@@ -432,6 +433,17 @@ def accelerometer_summary(fi: FilterInputs) -> dict | None:
         return None
     return {"interval_s": float(fi.acc_s), "noise_m_s2": float(fi.acc_sigma) if np.isfinite(fi.acc_sigma) else None,
             "q_v": float(o.q[HORIZONTAL.state_index("u_s")])}
+
+
+def velocity_density_summary(opts, rec) -> dict | None:
+    """The kinematic model's velocity density: configured, matched to bottom track
+    (``ekf._adapt_q``; None when matching is off or nothing was counted), the
+    updates counted (None: the kinematic model did not run)."""
+    if not opts.kinematic:
+        return None
+    q, n = float(opts.q[HORIZONTAL.state_index("u_s")]), int(rec["q_n"])
+    return {"configured": q, "matched": max(float(rec["q_hat"]), q) if opts.q_window > 0 and n > 0 else None,
+            "updates": n}
 
 
 def noise_summary(fi: FilterInputs, hp) -> dict:

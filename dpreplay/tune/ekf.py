@@ -264,6 +264,8 @@ def _apply(cfg, hfit, vfit, no_tau: dict, kinematic: bool = False, inertial_mass
                     r[m] = v
                 elif name == "horizontal" and kinematic and m in KINEMATIC_Q:
                     kw[KINEMATIC_Q[m]] = v
+                    if KINEMATIC_Q[m] == "kinematic_q_v":
+                        kw["kinematic_q_window"] = 0.0  # the fitted density, not one matched over it
                 elif name == "horizontal" and inertial_mass and m in INERTIAL_Q:
                     kw[INERTIAL_Q[m]] = v
                     if INERTIAL_Q[m] == "inertial_q_v":
@@ -365,8 +367,9 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
     res = resolutions or [None] * len(inputs_list)
     inst = instruments or [None] * len(inputs_list)
     given = cfg
-    # the fit starts from the configured bottom-track R, not each log's own figure (one R is fitted for all)
-    cfg = replace(cfg, horizontal=replace(cfg.horizontal, bt_noise="config"))
+    # the fit starts from the configured bottom-track R, not each log's own figure (one R is fitted for all),
+    # and fits constant densities: the kinematic one is not matched to the innovations while it is fitted
+    cfg = replace(cfg, horizontal=replace(cfg.horizontal, bt_noise="config", kinematic_q_window=0.0))
     prepared = [prepare(df, cfg, model, r) for df, r in zip(inputs_list, res)]
     fits, warnings, args_of = {}, [], {}
     no_tau = {}
@@ -429,7 +432,8 @@ def fit_ekf(inputs_list: list, cfg, model, truths: list | None = None, holdout: 
         if which == "horizontal":  # explicit: a fragment that gives r.u_bt would otherwise turn it to "config"
             part["bt_noise"] = p.bt_noise
         if which == "horizontal" and kinematic:  # the densities the kinematic model runs with
-            part.update(kinematic_q_v=p.kinematic_q_v, kinematic_q_current=p.kinematic_q_current)
+            part.update(kinematic_q_v=p.kinematic_q_v, kinematic_q_current=p.kinematic_q_current,
+                        kinematic_q_window=p.kinematic_q_window)
         elif which == "horizontal" and inertial:  # the densities the inertial model runs with
             part.update(inertial_q_v=p.inertial_q_v, kinematic_q_current=p.kinematic_q_current,
                         inertial_q_bias=p.inertial_q_bias, acc_noise=p.acc_noise)
