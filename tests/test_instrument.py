@@ -209,5 +209,6 @@ def test_the_inertial_density_is_the_logs_figure_where_larger_and_a_given_one_wi
     assert cfg.horizontal.acc_noise == "config" and cfg.horizontal.inertial_q_v == 2e-5
     cfg, _ = replay_settings(sets=["estimators.horizontal.kinematic_q_v=1e-2"])  # so does a kinematic density
     assert cfg.horizontal.kinematic_q_window == 0.0 and cfg.horizontal.kinematic_q_v == 1e-2
-    cfg, _ = replay_settings(sets=["estimators.horizontal.kinematic_q_v=1e-2", "estimators.horizontal.kinematic_q_window=5"])
+    cfg, _ = replay_settings(sets=["estimators.horizontal.kinematic_q_v=1e-2",
+                                   "estimators.horizontal.kinematic_q_window=5"])
     assert cfg.horizontal.kinematic_q_window == 5.0

@@ -264,8 +264,6 @@ def _apply(cfg, hfit, vfit, no_tau: dict, kinematic: bool = False, inertial_mass
                     r[m] = v
                 elif name == "horizontal" and kinematic and m in KINEMATIC_Q:
                     kw[KINEMATIC_Q[m]] = v
-                    if KINEMATIC_Q[m] == "kinematic_q_v":
-                        kw["kinematic_q_window"] = 0.0  # the fitted density, not one matched over it
                 elif name == "horizontal" and inertial_mass and m in INERTIAL_Q:
                     kw[INERTIAL_Q[m]] = v
                     if INERTIAL_Q[m] == "inertial_q_v":
