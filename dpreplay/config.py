@@ -490,6 +490,14 @@ def _from_dataclass(cls, d: dict, where: str, prefix: str, base, choices: dict |
     return replace(base, **kw)
 
 
+#: horizontal settings that, given explicitly, run as given: (given in the table?, the companion setting that
+#: would put the log's own figure over it, its value for "as given") -- a bottom-track R, an inertial velocity
+#: noise, a kinematic velocity density
+AS_GIVEN = ((lambda h: bool({"u_bt", "v_bt"} & set(h.get("r") or {})), "bt_noise", "config"),
+            (lambda h: "inertial_q_v" in h, "acc_noise", "config"),
+            (lambda h: "kinematic_q_v" in h, "kinematic_q_window", 0.0))
+
+
 def estimator_config(d: dict, where: str, variant: str | None = None):
     est = table(d, "estimators", where)
     v = variant or est.get("variant", "corrected")
@@ -505,12 +513,9 @@ def estimator_config(d: dict, where: str, variant: str | None = None):
                                 {"discretization": DISCRETIZATIONS, "model": MODELS, "bt_noise": BT_NOISE,
                                  "acc_noise": ACC_NOISE})
     h = est.get("horizontal") or {}
-    if {"u_bt", "v_bt"} & set(h.get("r") or {}) and "bt_noise" not in h:  # a bottom-track R given is the one used
-        kw["horizontal"] = replace(kw["horizontal"], bt_noise="config")
-    if "inertial_q_v" in h and "acc_noise" not in h:  # so is an inertial velocity noise given
-        kw["horizontal"] = replace(kw["horizontal"], acc_noise="config")
-    if "kinematic_q_v" in h and "kinematic_q_window" not in h:  # and a kinematic density given, not matched over
-        kw["horizontal"] = replace(kw["horizontal"], kinematic_q_window=0.0)
+    for given, key, value in AS_GIVEN:  # a figure given is the one used, not the log's own over it
+        if given(h) and key not in h:
+            kw["horizontal"] = replace(kw["horizontal"], **{key: value})
     for k in ("h_max", "gap_s"):
         if k in est:
             kw[k] = number(est[k], where, f"estimators.{k}")

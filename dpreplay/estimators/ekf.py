@@ -845,6 +845,12 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
     nsub = max(1, int(np.ceil(h / o.h_max)))
     hs = h / nsub
     r = dpsi / h  # psi_dot over the interval (eq. 3.9): one heading rate for replay, simulation and live
+    matched = o.kinematic and not hole and not coast and qv > o.q[S_U]  # the density matched to bottom track
+    if matched:
+        for i in range(nx):
+            ws.qc[i] = o.q[i]
+        ws.qc[S_U] = qv
+        ws.qc[S_V] = qv
     for j in range(nsub):
         psi = psi0 + (j + 0.5) / nsub * dpsi
         if o.inertial and not (coast or hole) and tau_x == tau_x and tau_y == tau_y:  # the accelerometers drive it
@@ -854,11 +860,7 @@ def horizontal_predict(x, P, psi0, dpsi, tau_x, tau_y, h, m, o, ws, store, coast
         elif (o.kinematic or o.inertial or hole) and not coast:  # no input: 6.1 and a random-walk velocity
             jac_coast(psi, r, np.inf, ws.F)
             f_coast(x, psi, r, np.inf, ws.xd)
-            if o.kinematic and not hole and qv > o.q[S_U]:  # the density matched to bottom track
-                for i in range(nx):
-                    ws.qc[i] = o.q[i]
-                ws.qc[S_U] = qv
-                ws.qc[S_V] = qv
+            if matched:
                 _euler_substep(x, P, ws.F, hs, ws.qc, o.taylor, ws, store)
             else:
                 _euler_substep(x, P, ws.F, hs, o.q_hole if hole or o.inertial else o.q, o.taylor, ws, store)
