@@ -86,12 +86,18 @@ def one(data: bytes, rig, est, model, speed: float, viewer: bool, folder: str, e
     lat = np.concatenate([w - (s + t) for w, s, t in handed]) if handed else np.array([np.nan])
     streaming = [w - (s + t) for w, s, t in handed[:-1]]  # rows handed on while the stream lasted
     lat_stream = np.concatenate(streaming) if streaming else np.array([np.nan])
+    # rows that came from a second after the first estimates on (the first wait for the DVL's first readings)
+    first_w = handed[0][0] if handed else 0.0
+    settled = [(w - (s + t))[s + t >= first_w + 1.0] for w, s, t in handed[:-1]]
+    lat_settled = np.concatenate(settled) if settled else np.array([])
+    lat_settled = lat_settled if len(lat_settled) else np.array([np.nan])
     served_s = sent.get("t1", time.time()) - sent["t0"]
     return {"speed": speed, "rate_hz": 10.0 * speed, "viewer": viewer, "lines": done["lines"],
             "served_hz": done["lines"] / served_s if served_s > 0 else float("nan"),
             "median_s": float(np.median(lat_stream)), "p99_s": float(np.percentile(lat_stream, 99)),
             "rows": int(sum(len(t) for _, _, t in handed)), "lag_s": float(done["seconds"] + t0 - sent.get("t1", t0)),
-            "all_median_s": float(np.median(lat))}
+            "all_median_s": float(np.median(lat)), "settled_median_s": float(np.median(lat_settled)),
+            "settled_p99_s": float(np.percentile(lat_settled, 99)), "settled_rows": int(np.isfinite(lat_settled).sum())}
 
 
 SENDER = r"""
@@ -159,10 +165,10 @@ def main() -> None:
     ap.add_argument("--compete", type=int, default=2, help="CPU-bound processes during --stamps")
     a = ap.parse_args()
     from dpreplay.config import load_rig, replay_settings
-    from dpreplay.live import LiveEstimates
+    from dpreplay.live import CAUSAL_EVERY_S, LiveEstimates
 
     est, model = replay_settings((), ("estimators.checks.causal=true",) if a.causal else ())
-    every = 0.1 if a.causal else 1.0
+    every = CAUSAL_EVERY_S if a.causal else 1.0
     with tempfile.TemporaryDirectory() as d:
         speeds = [float(x) for x in a.speeds.split(",")]
         data, rig_path = simulated(d, a.seconds * max(speeds))
@@ -189,7 +195,9 @@ def main() -> None:
                 r = results[-1]
                 print(f"{r['rate_hz']:6.0f} Hz (served at {r['served_hz']:.0f} Hz), viewer {'on ' if viewer else 'off'}: "
                       f"latency median {r['median_s']:.2f} s, p99 {r['p99_s']:.2f} s while streaming ({r['rows']} rows of "
-                      f"{r['lines']} lines); reader done {r['lag_s']:+.2f} s after the server", flush=True)
+                      f"{r['lines']} lines); the {r['settled_rows']} rows from 1 s after the first estimates: median "
+                      f"{r['settled_median_s'] * 1000:.1f} ms, p99 {r['settled_p99_s'] * 1000:.1f} ms; reader done "
+                      f"{r['lag_s']:+.2f} s after the server", flush=True)
         for viewer in (False, True):
             kept = [r["served_hz"] for r in results if r["viewer"] == viewer and r["lag_s"] <= 1.0]
             fell = [r["served_hz"] for r in results if r["viewer"] == viewer and r["lag_s"] > 1.0]

@@ -22,6 +22,7 @@ capture is ingested and replayed: the recorded Run is ``dpreplay ingest`` +
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import queue
@@ -629,52 +630,58 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             on_alarm(ev)
         if publisher is not None and hasattr(publisher, "alarm"):
             publisher.alarm(ev)
-    error, stopping, now = None, False, t0
-    while True:
-        try:
-            what, now, got = reader.get(timeout=status_every_s)
-        except queue.Empty:
-            what, now, got = "tick", max(now, clock()), None
-        if what == "end":
-            error = got
-            break
-        pd0 = reader.kind is True
-        written = got if what in ("lines", "records") else []
-        if what == "lines" or (what == "records" and any(isinstance(r, Ensemble) for r in written)):
-            t_last_line = now
-        recent.extend((now, ln) for ln in written)
-        if publisher is not None:
-            fresh.extend(written)
-        while recent and recent[0][0] < now - window_s:
-            recent.popleft()
-        if rig is not None and now >= next_status:
-            if on_status or alarms is not None:
-                if pd0:
-                    st = status_records([r for _, r in recent], rig, now, capture.lines, window_s)
-                else:
-                    st = status(b"\n".join(r for _, r in recent) + b"\n" if recent else b"", rig, now, capture.lines,
-                                window_s)
-                if on_status:
-                    on_status(st)
-                for ev in alarms.update(st, t_last_line if t_last_line is not None else t0) if alarms is not None else []:
+    error, stopping, now, pending = None, False, t0, False
+    gc.freeze()  # what lives already (modules, compiled kernels) stays out of the collector's passes: a full
+    try:  # collection costs what the stream made since, not the 100+ ms that delayed a pass as long
+        while True:
+            try:  # rows waiting for a pass not due yet: woken when it is, not at the next line
+                what, now, got = reader.get(timeout=min(status_every_s, estimates.wait_s()) if pending else status_every_s)
+            except queue.Empty:
+                what, now, got = "tick", max(now, clock()), None
+            if what == "end":
+                error = got
+                break
+            pd0 = reader.kind is True
+            written = got if what in ("lines", "records") else []
+            if what == "lines" or (what == "records" and any(isinstance(r, Ensemble) for r in written)):
+                t_last_line = now
+            recent.extend((now, ln) for ln in written)
+            if publisher is not None:
+                fresh.extend(written)
+            while recent and recent[0][0] < now - window_s:
+                recent.popleft()
+            if rig is not None and now >= next_status:
+                if on_status or alarms is not None:
+                    if pd0:
+                        st = status_records([r for _, r in recent], rig, now, capture.lines, window_s)
+                    else:
+                        st = status(b"\n".join(r for _, r in recent) + b"\n" if recent else b"", rig, now, capture.lines,
+                                    window_s)
+                    if on_status:
+                        on_status(st)
+                    for ev in alarms.update(st, t_last_line if t_last_line is not None else t0) if alarms is not None else []:
+                        raised(ev)
+                for c, backlog in publisher.slow_clients() if hasattr(publisher, "slow_clients") else []:
+                    raised((now, "foxglove_dropped", f"raised: Foxglove client {c} is too slow: its outbox of {backlog} "
+                                                     "messages filled and foxglove-sdk dropped messages for it (the SDK "
+                                                     "does not say how many); the recording has them all"))
+                if publisher is not None and fresh:
+                    res = parse_records(fresh, rig) if pd0 else parse_lines(fresh, rig)
+                    if res is not None:
+                        publisher.publish(res.table, res.flags, res.start_time_utc, "pd0" if pd0 else "togsnav")
+                    fresh = []
+                next_status = now + status_every_s
+            pending = estimates is not None and (pending or bool(written))
+            if estimates is not None and (pending or what == "tick") and estimates.due():  # a tick: rows waiting
+                pending = False  # for a PLC trace alongside
+                _estimated(estimates.update(), publisher, on_estimates)
+                for ev in alarms.update_filters(now, estimates.latest) if alarms is not None else []:
                     raised(ev)
-            for c, backlog in publisher.slow_clients() if hasattr(publisher, "slow_clients") else []:
-                raised((now, "foxglove_dropped", f"raised: Foxglove client {c} is too slow: its outbox of {backlog} "
-                                                 "messages filled and foxglove-sdk dropped messages for it (the SDK "
-                                                 "does not say how many); the recording has them all"))
-            if publisher is not None and fresh:
-                res = parse_records(fresh, rig) if pd0 else parse_lines(fresh, rig)
-                if res is not None:
-                    publisher.publish(res.table, res.flags, res.start_time_utc, "pd0" if pd0 else "togsnav")
-                fresh = []
-            next_status = now + status_every_s
-        if estimates is not None and estimates.due():
-            _estimated(estimates.update(), publisher, on_estimates)
-            for ev in alarms.update_filters(now, estimates.latest) if alarms is not None else []:
-                raised(ev)
-        if not stopping and ((duration_s is not None and now - t0 >= duration_s) or (stop and stop())):
-            reader.stop()  # it finishes at its next piece; what it read until then is handed on
-            stopping = True
+            if not stopping and ((duration_s is not None and now - t0 >= duration_s) or (stop and stop())):
+                reader.stop()  # it finishes at its next piece; what it read until then is handed on
+                stopping = True
+    finally:
+        gc.unfreeze()
     reader.join()
     capture.close()
     if error is not None:
@@ -1077,6 +1084,8 @@ class Publishers:
 
 ALIGN_MIN_S = 30.0  # with a PLC trace alongside: its clock's lag is fixed from this much navigation, then kept
 TAIL_S = 60.0  # the status line's filter figures are over this much of the log
+CAUSAL_EVERY_S = 0.0  # causal checks: a pass whenever lines came (and PASS_SHARE times the last one's cost passed)
+SUMMARY_S = 0.5  # the last minute's gate figures and check verdicts (status, alarms) are worked out this often
 PASS_SHARE = 2.0  # the next pass waits at least this many times the last one's cost (passes take a third of a core at most)
 PLC_WAIT_S = 10.0  # rows wait for a PLC trace alongside to pass them, unless it falls this far behind
 
@@ -1116,13 +1125,18 @@ class LiveEstimates:
         self.settle_s = settle_s(est.checks)
         sigs = {m.signal for m in rig.plc.columns.values()} if (self.alongside and rig.plc is not None) else set()
         self.has_tau = ({"tau_X", "tau_Y"} <= sigs, "tau_Z" in sigs)
-        self._tail = None  # the innovations of the last TAIL_S
+        self._tail: list = []  # the innovations of the last TAIL_S (and those since, in pieces)
+        self._summary_at = -float("inf")  # when the last minute's figures are worked out again
         self._tail_ingest = None  # a TextTail once the capture is known to suit one (False: it does not)
         self.plc_behind_s = 0.0  # the furthest a PLC trace alongside fell behind when rows did not wait for it
         self._t_max = -float("inf")  # the latest stamp given to the stepper
 
     def due(self) -> bool:
         return time.monotonic() >= self.next_at
+
+    def wait_s(self) -> float:
+        """How long until the next pass is due (0: now)."""
+        return max(0.0, self.next_at - time.monotonic())
 
     def run(self):
         """The Run of the capture (and what is alongside) as it is now, with the PLC lag once fixed."""
@@ -1149,7 +1163,7 @@ class LiveEstimates:
                 return self.run(), False
         try:
             if not self.alongside:
-                table = self._tail_ingest.read_on()
+                table = self._tail_ingest.read_on(keep=False)  # nothing reads the capture whole until the end
                 return (self._tail_ingest.run_of(table) if table is not None else None), True
             run = self._tail_ingest.run()
         except ValueError:  # lines without stamps after all: their times need the whole capture
@@ -1167,7 +1181,7 @@ class LiveEstimates:
         import pandas as pd
 
         from dpreplay.estimators.window import StackStepper
-        from dpreplay.replay import estimator_inputs, instrument_of, resolution_of
+        from dpreplay.replay import estimator_columns, estimator_inputs, instrument_of, resolution_of
 
         t0 = time.monotonic()
         try:
@@ -1177,14 +1191,14 @@ class LiveEstimates:
         if run is None:
             self.next_at = t0 + self.every_s
             return None
-        inputs = estimator_inputs(run)
+        inputs = estimator_columns(run) if grown else estimator_inputs(run)  # new rows: no table needed
         before = self._t_max if grown else -np.inf  # the new rows go on from the latest stamp given
-        tt = np.maximum.accumulate(np.concatenate([[before], inputs["t"].to_numpy(float)]))[1:]
+        tt = np.maximum.accumulate(np.concatenate([[before], np.asarray(inputs["t"], float)]))[1:]
         self._t_max = float(tt[-1]) if len(tt) else self._t_max
         # a trace is expected (--plc): nothing settles before its lag can be found, whether or not its first
         # rows have come yet (a pass that ran before they had settled rows without the trace's tau)
         aligning = bool(self.alongside) and self.plc_offset_s is None and len(tt) and tt[-1] - tt[0] < ALIGN_MIN_S
-        if not len(inputs) or (aligning and not final):  # the PLC clock's lag is found by cross-correlation:
+        if not len(tt) or (aligning and not final):  # the PLC clock's lag is found by cross-correlation:
             self.next_at = t0 + self.every_s  # not from the first seconds
             return None
         if "plc" in run.streams and self.plc_offset_s is None:
@@ -1207,12 +1221,17 @@ class LiveEstimates:
         if got is None:
             return None
         est, inn, lock = got
-        self._tail = tail(inn if self._tail is None else pd.concat([self._tail, inn], ignore_index=True), TAIL_S)
-        last = est.iloc[-1]
-        self.latest = {"N": float(last["N_hat"]), "E": float(last["E_hat"]), "D": float(last["D_hat"]),
-                       "dvl_state": int(lock["dvl_state"].iloc[-1]), "gated_s": gated_for(self._tail),
-                       "sensors": sensor_lines(self._tail), "diverged": self.stepper.diverged,
-                       "checks": check_lines(self.stepper.recent)}
+        self._tail.append(inn)
+        self.latest.update({"N": float(est["N_hat"].iloc[-1]), "E": float(est["E_hat"].iloc[-1]),
+                            "D": float(est["D_hat"].iloc[-1]), "dvl_state": int(lock["dvl_state"].iloc[-1]),
+                            "diverged": self.stepper.diverged})
+        now = time.monotonic()
+        if final or now >= self._summary_at:  # the last minute's figures: at most every SUMMARY_S, not per pass
+            self._summary_at = now + SUMMARY_S
+            self._tail = [tail(pd.concat(self._tail, ignore_index=True) if len(self._tail) > 1 else self._tail[0],
+                               TAIL_S)]
+            self.latest.update({"gated_s": gated_for(self._tail[0]), "sensors": sensor_lines(self._tail[0]),
+                                "checks": check_lines(self.stepper.recent)})
         return run.meta.get("start_time_utc"), est, inn, lock
 
     def closing_notes(self, run) -> list[str]:
@@ -1307,9 +1326,10 @@ class CaptureTail:
         return Run({self.stream: table}, {self.stream: pd.DataFrame(index=table.index)}, pd.DataFrame(), (),
                    dict(self.meta))
 
-    def read_on(self):
-        """The rows parsed from what was written since the last read (kept for ``run``),
-        or None when there are none."""
+    def read_on(self, keep: bool = True):
+        """The rows parsed from what was written since the last read (kept for ``run``
+        unless ``keep`` is False: a pass of a capture without a trace alongside never
+        asks for them), or None when there are none."""
         import pandas as pd
 
         from dpreplay.parsers.base import nanoseconds, seconds
@@ -1333,7 +1353,8 @@ class CaptureTail:
                 _fill_instrument(self.meta["stream_meta"][self.stream], res.stats.get("instrument"))
             table = res.table.drop(columns=[c for c in ("line", "offset") if c in res.table.columns])
             table["t"] = seconds(start - self.t0_ns + nanoseconds(table["t"].to_numpy()))
-            self.parts.append(table)
+            if keep:
+                self.parts.append(table)
             return table
         return None
 
@@ -1481,9 +1502,9 @@ class LiveSession:
     estimates: LiveEstimates = field(init=False)
 
     def __post_init__(self):
-        # causal checks settle a sample at once: a pass every 0.1 s (or twice the last one's cost) hands it on
+        # causal checks settle a sample at once: a pass as lines come (or twice the last one's cost later)
         self.estimates = LiveEstimates(self.capture_path, self.rig, self.est, self.model,
-                                       every_s=0.1 if self.causal else 1.0, alongside=tuple(self.plc_files))
+                                       every_s=CAUSAL_EVERY_S if self.causal else 1.0, alongside=tuple(self.plc_files))
 
     def record(self, on_status=None, on_alarm=None, stop=None) -> LiveResult:
         """Read until the source ends, ``duration_s`` passes or ``stop()`` says so;

@@ -51,17 +51,24 @@ def instrument_of(run: Run) -> dict:
 def estimator_inputs(run: Run) -> pd.DataFrame:
     """The estimator inputs on the primary stream's time base; signals the primary
     stream lacks (tau from a PLC trace) are held from the stream that has them."""
+    return pd.DataFrame(estimator_columns(run))
+
+
+def estimator_columns(run: Run) -> dict:
+    """``estimator_inputs`` as column -> values (float arrays; ``live``'s passes
+    skip the table)."""
     prim = run.primary
     if prim is None:
-        return pd.DataFrame({"t": []})
+        return {"t": np.zeros(0)}
     base = run.streams[prim]
     t = base["t"].to_numpy(float)
     out = {"t": t}
+    have = set(base.columns)
     for c in INPUTS + ("phi", "theta", "p", "q", "r", "acc_x", "acc_y", "acc_z", "mode") + PILOT:
-        x = signal_on(run, t, c)
+        x = base[c].to_numpy(float) if c in have else signal_on(run, t, c)
         if x is not None:
             out[c] = x
-    return pd.DataFrame(out)
+    return out
 
 
 def signal_on(run: Run, t: np.ndarray, c: str) -> np.ndarray | None:

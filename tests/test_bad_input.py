@@ -190,10 +190,15 @@ def test_a_config_that_is_not_utf8(tmp_path):
         layered([str(p)])
 
 
-@pytest.mark.parametrize("args", [["--rate", "nan"], ["--duration", "inf"], ["--seed", "-1"]])
+@pytest.mark.parametrize("args", [["--rate", "nan"], ["--duration", "inf"], ["--seed", "-1"], ["--rate", "100"],
+                                  ["--rate", "30"]])
 def test_simulate_flags(tmp_path, args):
+    """A log rate the 50 Hz plant cannot give (above it, or not a whole fraction of
+    it: 30 Hz was written as 25 Hz stamped 30) is refused, naming what it can."""
     r = cli("simulate", "drift", "-o", tmp_path / "s.log", *args)
     assert r.exit_code == 2 and args[0] in r.output and not os.listdir(tmp_path)
+    if args[1] in ("100", "30"):
+        assert "50 Hz" in r.output and "whole number" in r.output
 
 
 # ------------------------------------------------------------------ data that lies quietly

@@ -1219,14 +1219,20 @@ def test_the_stepper_a_stretch_at_a_time_gives_run_stacks_rows_bit_for_bit(tmp_p
     assert stepper.diverged is None
 
 
-@pytest.mark.parametrize("unit,pieces", [(True, (1, 40)), (False, (1, 600)), (True, (200, 1000))])
-def test_the_log_fed_in_pieces_gives_run_stacks_rows_bit_for_bit_in_bounded_memory(tmp_path_factory, unit, pieces):
+@pytest.mark.parametrize("unit,pieces,causal", [(True, (1, 40), False), (False, (1, 600), False),
+                                                (True, (200, 1000), False), (True, (1, 40), True),
+                                                (False, (1, 3), True)])
+def test_the_log_fed_in_pieces_gives_run_stacks_rows_bit_for_bit_in_bounded_memory(tmp_path_factory, unit, pieces,
+                                                                                   causal):
     """``WindowStepper``: the log fed in pieces of random sizes (one row at a time
     too) gives ``run_stack``'s per-sample tables to the last bit (estimates,
     innovations, DVL states, check codes), on the tour with its DVL outage, force
     from the PLC trace, a 30 s frozen AHRS (with its unit, or alone), wild and noisy
     depths, a stamp that goes back 30 s and a 90 s hole; and it never holds more
-    rows than the checks' reach and one piece (``checks.reach``: ~100 s back)."""
+    rows than the checks' reach and one piece (``checks.reach``: ~100 s back).
+    With causal checks (``check_window``: only the new rows judged, from the
+    levels carried) the same, every row is stepped in the piece it came in, and
+    the window held is half as long (no check looks ahead)."""
     from conftest import simulated
 
     from dpreplay.estimators.checks import MAD_WINDOWS, CheckParams
@@ -1239,7 +1245,7 @@ def test_the_log_fed_in_pieces_gives_run_stacks_rows_bit_for_bit_in_bounded_memo
     t = inputs["t"].to_numpy()
     inputs = _troubled(inputs[(t < 500) & ((t < 420) | (t > 510))].reset_index(drop=True), unit)
     n = len(inputs)
-    est, model = replay_settings()
+    est, model = replay_settings((), ("estimators.checks.causal=true",) if causal else ())
     ref = run_stack(inputs, est, model, False, resolution_of(run))
     assert set(ref.findings["kind"]) >= {"frozen", "wild_point"}
     ws = WindowStepper(est, model, resolution_of(run), None, force_seen(inputs), True)
@@ -1249,13 +1255,16 @@ def test_the_log_fed_in_pieces_gives_run_stacks_rows_bit_for_bit_in_bounded_memo
         j = min(n, i + int(rng.integers(pieces[0], pieces[1] + 1)))
         out = ws.feed(inputs.iloc[i:j], final=j == n)
         got += [out] if out is not None else []
+        if causal and ws._first is not None:  # set up: nothing waits
+            assert ws.k == j
         i = j
     for k, want in enumerate((ref.estimates, ref.innovations, ref.dvl_lock, ref.checks)):
         have = pd.concat([g[k] for g in got], ignore_index=True)
         assert list(have.columns) == list(want.columns) and len(have) == n
         for c in want.columns:
             assert have[c].to_numpy().tobytes() == want[c].to_numpy().tobytes(), (k, c)
-    reach_rows = int(2.0 * (MAD_WINDOWS + 1) * CheckParams().wild_window_s * 10 + 1.0 * 10) + 60 * 10 * (not unit)
+    back = (1.0 if causal else 2.0) * (MAD_WINDOWS + 1) * CheckParams().wild_window_s  # causal: no look-ahead
+    reach_rows = int(back * 10 + 1.0 * 10) + 60 * 10 * (not unit)
     assert ws.held_rows <= reach_rows + 2 * pieces[1] < n, ws.held_rows
 
 
@@ -1283,6 +1292,40 @@ def test_the_stepper_says_where_the_history_under_it_changed(tmp_path_factory):
     assert stepper.diverged == (float(inputs["t"].iloc[800]), "depth")
     stepper.advance(inputs, inputs["t"].iloc[1150], whole=True)
     assert stepper.diverged == (float(inputs["t"].iloc[800]), "depth")
+
+
+@settings(max_examples=30, deadline=None, derandomize=True)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 400))
+def test_the_median_at_a_few_samples_is_the_running_medians_to_the_bit(seed, n):
+    """``medians_at`` (a partition per window) gives ``running_median``'s values
+    (a sorted window slid along), bit for bit, on what the checks give it (the
+    absolute deviations, so no -0.0, whose place among equal zeros neither fixes):
+    odd and even counts, NaN and repeated values, jittered stamps with repeats,
+    windows that look ahead or not."""
+    from dpreplay.estimators.checks import medians_at, running_median
+
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.choice([0.0, 0.1, 0.1, 0.13], n))
+    x = np.abs(rng.normal(0, 1, n).round(int(rng.integers(0, 4))))
+    x[rng.random(n) < 0.1] = np.nan
+    idx = np.flatnonzero(rng.random(n) < 0.3)
+    for back, ahead, mn in ((5.0, 0.5, 5), (50.0, 0.0, 1), (0.3, 0.3, 2)):
+        want = running_median(t, x, back, ahead, mn)[idx]
+        assert medians_at(t, x, idx, back, ahead, mn).tobytes() == want.tobytes()
+
+
+def test_a_stream_of_one_row_pieces_is_kept_in_few_pieces():
+    """``window.merged``: the stepper's copy of the rows given, one row a pass,
+    stays O(log n) pieces (a binary counter's carries) and joins to the rows."""
+    from dpreplay.estimators.window import merged
+
+    pieces, rows = [], []
+    for k in range(1000):
+        x = np.array([float(k)] * (1 + k % 3))
+        rows.append(x)
+        pieces = merged(pieces + [x])
+        assert len(pieces) <= 2 * int(np.log2(k + 1)) + 2
+    assert np.concatenate(pieces).tobytes() == np.concatenate(rows).tobytes()
 
 
 def test_causal_checks_follow_a_trend_and_a_step_costs_one_sample():

@@ -426,8 +426,8 @@ def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, t
     they hand on (estimates, innovations, DVL state) is, to the last bit, the row
     replay of the recording gives; together they cover every sample once, and the
     live run has nothing to confess (no closing note). With causal checks
-    (``--causal``) the same holds, and a row is settled 0.05 s after its sample
-    instead of 1.05 s."""
+    (``--causal``) the same holds, and a row is settled as it comes instead of
+    1.05 s after its sample."""
     import pandas as pd
 
     from dpreplay.config import replay_settings
@@ -455,7 +455,7 @@ def test_live_estimates_once_settled_are_the_replays_of_the_recording(capture, t
     th = _written(hard, logged, speed=40.0, gate=gate)  # the AHRS hangs for 25 s of it
     path = str(tmp_path / "e.capture.log")
     live_est = LiveEstimates(path, rig, est, model, every_s=0.5)
-    assert live_est.settle_s == pytest.approx(0.05 if causal else 1.05)
+    assert live_est.settle_s == pytest.approx(0.0 if causal else 1.05)
     cap, n_lines = Capture(path), len(hard.splitlines())
     done = run_live(follow_source(logged), cap, rig, estimates=live_est, alarms=Alarms(),
                     on_estimates=lambda start, e, i, lk: got.append((e, i, lk)),

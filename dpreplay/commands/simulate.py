@@ -13,6 +13,8 @@ from dpreplay.commands._options import (CONTEXT, json_option, LATITUDE, not_an_i
 from dpreplay.commands._output import emit_json
 from dpreplay.progress import Progress
 from dpreplay.sim.io import all_scenarios, FLEET_SCENARIOS, PlantDrift, write_fleet, write_simulation
+from dpreplay.sim.scenarios import SIM_DT
+from dpreplay.sim.trials import log_step
 
 
 def _thruster_loss(text: str | None) -> dict:
@@ -77,6 +79,9 @@ def simulate(scenario, output, run_out, seed, duration, rate, latitude, fmt, con
 
     The truth (position, velocity, current, forces) goes to LOG.truth.csv.
     """
+    if log_step(rate) is None:
+        raise click.UsageError(f"--rate {rate:g}: the simulated plant steps at {1 / SIM_DT:g} Hz and the log samples "
+                               "it, so the rate must be that divided by a whole number (50, 25, 12.5, 10, 5, ... Hz)")
     SCENARIOS = all_scenarios()
     if fleet:
         if not output:

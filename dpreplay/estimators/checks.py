@@ -13,13 +13,12 @@ verdict is made from the past only and is final at once."""
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from dpreplay._jit import njit
+from dpreplay._jit import map_two, njit
 from dpreplay.signals import Invalid
 
 ANGLES = ("psi",)
@@ -77,7 +76,7 @@ def running_median(t: np.ndarray, x: np.ndarray, back_s: float, ahead_s: float, 
 def medians_at(t: np.ndarray, x: np.ndarray, idx: np.ndarray, back_s: float, ahead_s: float,
                min_count: int) -> np.ndarray:
     """``running_median`` at the samples ``idx`` only (the same windows and values),
-    each window sorted on its own: cheaper when few samples need it."""
+    each window's median found on its own: cheaper when few samples need it."""
     out = np.full(idx.shape[0], np.nan)
     buf = np.empty(x.shape[0])
     for j in range(idx.shape[0]):
@@ -89,9 +88,9 @@ def medians_at(t: np.ndarray, x: np.ndarray, idx: np.ndarray, back_s: float, ahe
             if x[a] == x[a]:
                 buf[m] = x[a]
                 m += 1
-        if m >= min_count:
-            v = np.sort(buf[:m])
-            out[j] = v[m // 2] if m % 2 else 0.5 * (v[m // 2 - 1] + v[m // 2])
+        if m >= min_count:  # the median by a partition (O(m), not a sort): the same order statistics
+            v = np.partition(buf[:m], m // 2)
+            out[j] = v[m // 2] if m % 2 else 0.5 * (v[:m // 2].max() + v[m // 2])
     return out
 
 
@@ -99,21 +98,21 @@ TREND_SAMPLES = 64  # the causal level is fitted on at most this many of the win
 
 
 @njit(cache=True, nogil=True)
-def trailing_level(t: np.ndarray, x: np.ndarray, back_s: float, min_count: int) -> np.ndarray:
+def trailing_level(t: np.ndarray, x: np.ndarray, back_s: float, min_count: int, start: int = 0) -> np.ndarray:
     """The causal counterpart of a centred median: for each sample, the level at its
     time of a line through the finite values of the ``back_s`` before it (itself
     included; at most ``TREND_SAMPLES`` of them): its slope the median of the
     slopes between neighbours, its level the median of the values carried along
     that slope to the sample's time. A trend (a turn, a descent) is followed, not
     lagged, and one wild value moves neither median (NaN with fewer than
-    ``min_count`` values)."""
+    ``min_count`` values). ``start``: the samples from there on only (NaN before)."""
     n = x.shape[0]
     out = np.full(n, np.nan)
     vals = np.empty(TREND_SAMPLES)
     times = np.empty(TREND_SAMPLES)
     slopes = np.empty(TREND_SAMPLES)
     lo = 0
-    for i in range(n):
+    for i in range(start, n):
         while lo < i and t[lo] < t[i] - back_s:
             lo += 1
         m = 0
@@ -219,18 +218,36 @@ def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int,
     after it is needed. A causal check cannot tell a step from a spike at its
     first sample; a sample far off that agrees with the one before it, far off
     too, is the step's second and is kept (so a step costs one sample)."""
+    return wild_and_level(t, x, window_s, min_samples, k, floor, angle, unwrapped, causal)[0]
+
+
+def wild_and_level(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int, k: float, floor: float,
+                   angle: bool = False, unwrapped: np.ndarray | None = None, causal: bool = False, start: int = 0,
+                   level: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(``wild_points``' verdicts, the level each sample was judged against). With
+    ``causal``, ``start`` and ``level`` (the levels of the samples before ``start``,
+    judged already): only the samples from ``start`` on are judged, each from its
+    window, so a stream's new samples cost themselves and not the window (the
+    verdicts before ``start`` are not made: False)."""
     v = np.asarray(x, float)
     if angle:
         v = unwrap_finite(v) if unwrapped is None else np.asarray(unwrapped, float)
     tt = np.maximum.accumulate(np.asarray(t, float)) if len(t) else np.asarray(t, float)
     half = 0.0 if causal else 0.5 * window_s
-    med = trailing_level(tt, v, window_s, min_samples) if causal else running_median(tt, v, half, half, min_samples)
+    start = start if causal and level is not None else 0
+    if causal:
+        med = trailing_level(tt, v, window_s, min_samples, start)
+        if start:
+            med[:start] = level[:start]
+    else:
+        med = running_median(tt, v, half, half, min_samples)
     dev = np.abs(v - med)
     spread = dev.copy()  # a value repeating its predecessor (a hung sensor, a still one at its print step)
     spread[1:][v[1:] == v[:-1]] = np.nan  # says nothing of the noise: it stays out of the MAD
     cand = np.flatnonzero(np.isfinite(dev) & (dev > floor))  # only these can be wild: the MAD is needed there
+    cand = cand[cand >= start - 1]  # the sample before ``start`` too: a step is told by it
     back = MAD_WINDOWS * window_s
-    if len(cand) > 0.05 * len(v):
+    if len(cand) > 0.05 * len(v) and not start:
         mad = running_median(tt, spread, back, half, min_samples)[cand]
     else:
         mad = medians_at(tt, spread, cand, back, half, min_samples)
@@ -241,7 +258,7 @@ def wild_points(t: np.ndarray, x: np.ndarray, window_s: float, min_samples: int,
         lim = np.full(len(v), np.inf)
         lim[cand] = thr
         out[1:] &= ~(out[:-1] & (np.abs(v[1:] - v[:-1]) <= lim[1:]))
-    return out
+    return out, med
 
 
 def look_ahead_s(params: CheckParams) -> float:
@@ -255,8 +272,9 @@ SETTLE_MARGIN_S = 0.05  # beyond the look-ahead: the rounding of the window edge
 
 
 def settle_s(params: CheckParams) -> float:
-    """How much older than the newest sample a sample must be for its verdict to be final."""
-    return look_ahead_s(params) + SETTLE_MARGIN_S
+    """How much older than the newest sample a sample must be for its verdict to be
+    final (causal checks: none, a verdict is final as it is made)."""
+    return 0.0 if params.causal else look_ahead_s(params) + SETTLE_MARGIN_S
 
 
 def changes(x: np.ndarray) -> np.ndarray:
@@ -303,22 +321,28 @@ def frozen(t: np.ndarray, x: np.ndarray, frozen_s: float, alive: np.ndarray | No
     return out
 
 
-def companions(df: pd.DataFrame, name: str) -> list:
-    """The other outputs of ``name``'s sensor unit that ``df`` has."""
+def companions(df, name: str) -> list:
+    """The other outputs of ``name``'s sensor unit that ``df`` (a table, or a mapping
+    of signal -> values) has."""
+    have = df.columns if isinstance(df, pd.DataFrame) else df
     for unit in SENSOR_UNITS:
         if name in unit:
-            return [c for c in unit if c != name and c in df.columns]
+            return [c for c in unit if c != name and c in have]
     return []
 
 
-def unit_alive(df: pd.DataFrame, name: str) -> np.ndarray | None:
-    """Where another output of ``name``'s sensor unit changed (None: no companion)."""
+def unit_alive(df, name: str, changed: dict | None = None) -> np.ndarray | None:
+    """Where another output of ``name``'s sensor unit changed (None: no companion).
+    ``changed``: each signal's ``changes`` when known already (filled as found)."""
     comp = companions(df, name)
     if not comp:
         return None
-    alive = np.zeros(len(df), bool)
+    changed = {} if changed is None else changed
+    alive = np.zeros(len(np.asarray(df[comp[0]])), bool)
     for c in comp:
-        alive |= changes(df[c].to_numpy(float))
+        if c not in changed:
+            changed[c] = changes(np.asarray(df[c], float))
+        alive |= changed[c]
     return alive
 
 
@@ -352,22 +376,52 @@ def _runs(t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float, int]]:
     return [(float(t[i]), float(t[j]), int(j - i + 1)) for i, j in zip(a, b)]
 
 
-def check_signal(t: np.ndarray, df: pd.DataFrame, name: str, params: CheckParams, unwrapped=None):
-    """One signal's checks: (cleaned values, codes, findings rows). ``t``: the time
-    stamps, never decreasing (``check_signals`` takes their running maximum)."""
-    x = df[name].to_numpy(float)
+def judge(t: np.ndarray, x: np.ndarray, name: str, params: CheckParams, alive: np.ndarray | None, unwrapped=None,
+          start: int = 0, level: np.ndarray | None = None):
+    """One signal's verdicts: (cleaned values, codes, (wild, frozen, unstable) masks,
+    the wild-point levels). ``t``: the time stamps, never decreasing; ``alive``: its
+    unit's other outputs changing (``unit_alive``); ``start``, ``level``: causal
+    checks judge the samples from ``start`` on only (``wild_and_level``)."""
     code = np.zeros(len(x), np.int8)
-    w = wild_points(t, x, params.wild_window_s, params.wild_min_samples, params.wild_k,
-                    WILD_FLOOR.get(name, params.wild_floor), name in ANGLES, unwrapped, params.causal)
-    fz = frozen(t, x, params.frozen_s, unit_alive(df, name)) if name in FROZEN_SIGNALS else np.zeros(len(x), bool)
+    w, med = wild_and_level(t, x, params.wild_window_s, params.wild_min_samples, params.wild_k,
+                            WILD_FLOOR.get(name, params.wild_floor), name in ANGLES, unwrapped, params.causal, start,
+                            level)
+    fz = frozen(t, x, params.frozen_s, alive) if name in FROZEN_SIGNALS else np.zeros(len(x), bool)
     us = unstable(t, np.isfinite(x), params.stutter_window_s, params.stutter_toggles, params.causal)
     code[us] = Invalid.UNSTABLE
     code[fz] = Invalid.FROZEN
     code[w] = Invalid.WILD_POINT
+    return np.where(w | fz, np.nan, x), code, (w, fz, us), med
+
+
+def check_signal(t: np.ndarray, df: pd.DataFrame, name: str, params: CheckParams, unwrapped=None):
+    """One signal's checks: (cleaned values, codes, findings rows). ``t``: the time
+    stamps, never decreasing (``check_signals`` takes their running maximum)."""
+    clean, code, (w, fz, us), _ = judge(t, df[name].to_numpy(float), name, params, unit_alive(df, name), unwrapped)
     raw = df["t"].to_numpy(float)
     rows = [(name, kind, a, b, c) for kind, mask in (("wild_point", w), ("frozen", fz), ("unstable", us))
             for a, b, c in _runs(raw, mask)]
-    return np.where(w | fz, np.nan, x), code, rows
+    return clean, code, rows
+
+
+def check_window(tt: np.ndarray, cols: dict, names, params: CheckParams, start: int, levels: dict,
+                 unwrapped: dict | None = None):
+    """Causal checks of a window's samples from ``start`` on, the samples before
+    judged already (``levels``: signal -> their wild-point levels): (cleaned values,
+    codes, levels), signal -> an array over the window, valid from ``start`` on
+    (levels: over all of it). ``tt``: the window's running-maximum stamps; ``cols``:
+    signal -> its values. Each value and code is what ``check_signals`` gives on the
+    whole log (``params.causal``), at a cost of the new samples and the window's
+    arrays, not of judging the window again."""
+    assert params.causal, "only causal verdicts are final as they are made"
+    un, changed = unwrapped or {}, {}
+    clean, codes, out = {}, {}, {}
+    for n in names:
+        x = np.asarray(cols[n], float)
+        lv = levels.get(n)
+        s0 = start if lv is not None and len(lv) >= start else 0  # a signal new in this window: judged whole
+        clean[n], codes[n], _, out[n] = judge(tt, x, n, params, unit_alive(cols, n, changed), un.get(n), s0, lv)
+    return clean, codes, out
 
 
 def check_signals(df: pd.DataFrame, signals, params: CheckParams = CheckParams(), unwrapped: dict | None = None):
@@ -378,8 +432,7 @@ def check_signals(df: pd.DataFrame, signals, params: CheckParams = CheckParams()
     tt = np.maximum.accumulate(t) if len(t) else t  # a stamp that went back: the windows keep to the latest
     names = [n for n in signals if n in df.columns]
     un = unwrapped or {}
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(lambda n: check_signal(tt, df, n, params, un.get(n)), names))
+    results = map_two(lambda n: check_signal(tt, df, n, params, un.get(n)), names, len(df) * len(names))
     cleaned = {n: r[0] for n, r in zip(names, results)}
     codes = pd.DataFrame({n: r[1] for n, r in zip(names, results)}, index=df.index)
     rows = [row for r in results for row in r[2]]
@@ -400,11 +453,16 @@ def reach(tt: np.ndarray, df: pd.DataFrame, names, k: int, params: CheckParams, 
     ``k`` and later as they judge them on the whole log (``tt``: its running-maximum
     stamps): the wild-point MAD's window and the medians of its deviations, the
     unstable windows, and for a signal frozen without companions, the minute before
-    the run that holds sample ``k``."""
-    back = max(2.0 * (MAD_WINDOWS + 1) * params.wild_window_s, 2.0 * params.stutter_window_s, 2.0 * params.frozen_s)
+    the run that holds sample ``k``. Causal checks look half as far: no window
+    reaches past its sample, so the MAD's windows and the level's one are all."""
+    if params.causal:
+        back = max((MAD_WINDOWS + 1) * params.wild_window_s, params.stutter_window_s, params.frozen_s)
+    else:
+        back = max(2.0 * (MAD_WINDOWS + 1) * params.wild_window_s, 2.0 * params.stutter_window_s,
+                   2.0 * params.frozen_s)
     w0 = int(np.searchsorted(tt, tt[k] - back)) - 1
     for name in names:
         if name in FROZEN_SIGNALS and not companions(df, name):
-            a = run_start(df[name].to_numpy(float), k)
+            a = run_start(np.asarray(df[name], float), k)
             w0 = min(w0, int(np.searchsorted(tt, tt[a] - lookback_s)) - 1)
     return max(w0, 0)

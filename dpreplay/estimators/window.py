@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from dpreplay.estimators.checks import ANGLES, UNWRAP_START, check_signals, reach, settle_s, unwrap_on
+from dpreplay.estimators.checks import (ANGLES, UNWRAP_START, check_signals, check_window, reach, settle_s,
+                                       unwrap_on)
 from dpreplay.estimators.lock import lock_memory
 from dpreplay.estimators.params import EstimatorConfig
 from dpreplay.estimators.stack import (CHECKED, HELD, _start, _stretch, estimate_table, filter_rows,
@@ -50,7 +51,7 @@ class WindowStepper:
         self.changed: str | None = None  # what of the set-up changed after rows were stepped with it
         self._first = None  # the rows the set-up was judged on, once they are all in (t, raw, checked)
         self._facts_of = None  # the instrument the set-up was judged with
-        self.buf: pd.DataFrame | None = None  # the rows kept, from row b0 of the log on
+        self.buf: dict | None = None  # column -> the rows kept (floats), from row b0 of the log on
         self.b0 = 0
         self.k = 0  # rows stepped
         self.final = 0  # rows whose check verdicts are final
@@ -58,7 +59,8 @@ class WindowStepper:
         self.unwrapped: dict = {}  # angle -> its buffered rows unwrapped
         self.unwrap_at = {c: UNWRAP_START for c in ANGLES}
         self.clean: dict = {}  # signal -> the buffered rows' checked values
-        self.codes: pd.DataFrame | None = None  # the buffered rows' check codes
+        self.codes: dict | None = None  # signal -> the buffered rows' check codes
+        self.levels: dict = {}  # signal -> the buffered rows' wild-point levels (causal checks)
         self.facts = None
         self.lock_mem = lock_memory()
         self.held_at: dict = {}
@@ -66,29 +68,33 @@ class WindowStepper:
         self.prev: dict = {}  # filter -> the last stepped row's inputs (``_ROW``)
         self.held_rows = 0  # the most rows held at once (what the memory is)
 
-    def feed(self, piece: pd.DataFrame, final: bool = False, upto_t: float | None = None):
-        """The rows ``piece`` (the log's next rows; every piece has the same columns)
+    def feed(self, piece, final: bool = False, upto_t: float | None = None):
+        """The rows ``piece`` (the log's next rows, a table or column -> values; every
+        piece has the same columns)
         settles: (estimates, innovations, dvl_lock, checks) tables as ``run_stack``
         gives them, and the instants the DVL logic became unsuitable between
         samples, or None while nothing settles. ``final``: the log ends with it;
         ``upto_t``: step no row stamped later (``live``: rows wait for a PLC trace)."""
-        names = [c for c in CHECKED if c in piece.columns]
+        piece = piece if isinstance(piece, dict) else {c: piece[c].to_numpy(float) for c in piece.columns}
+        piece = {c: np.asarray(x, float) for c, x in piece.items()}
+        names = [c for c in CHECKED if c in piece]
         for c in names:
             if c in ANGLES:
-                u, self.unwrap_at[c] = unwrap_on(piece[c].to_numpy(float), self.unwrap_at[c])
+                u, self.unwrap_at[c] = unwrap_on(piece[c], self.unwrap_at[c])
                 self.unwrapped[c] = np.concatenate([self.unwrapped.get(c, np.zeros(0)), u])
-        self.buf = piece.reset_index(drop=True) if self.buf is None else pd.concat([self.buf, piece], ignore_index=True)
-        buf, n = self.buf, len(self.buf)
+        self.buf = appended(self.buf, piece, len(piece["t"]))
+        buf, n = self.buf, len(self.buf["t"])
         self.held_rows = max(self.held_rows, n)
         if n == 0:
             return None
-        tt = np.maximum.accumulate(np.concatenate([[self.t_before], buf["t"].to_numpy(float)]))[1:]
+        tt = np.maximum.accumulate(np.concatenate([[self.t_before], buf["t"]]))[1:]
         clean, codes = self._checks(buf, names, tt)
         self.clean, self.codes = clean, codes
-        kf = n if final else int(np.searchsorted(tt, tt[-1] - settle_s(self.cfg.checks)))
+        causal = self.cfg.checks.causal  # every verdict final as it is made
+        kf = n if final or causal else int(np.searchsorted(tt, tt[-1] - settle_s(self.cfg.checks)))
         self.final = self.b0 + kf
-        t = buf["t"].to_numpy(float)
-        col = lambda c, a, b: buf[c].to_numpy(float)[a:b] if c in buf.columns else np.full(b - a, np.nan)  # noqa: E731
+        t = buf["t"]
+        col = lambda c, a, b: buf[c][a:b] if c in buf else np.full(b - a, np.nan)  # noqa: E731
         cc = lambda c, a, b: clean[c][a:b] if c in clean else np.full(b - a, np.nan)  # noqa: E731
         if kf == 0:
             return None  # no verdict is final yet
@@ -100,7 +106,7 @@ class WindowStepper:
                 return None  # the set-up waits for the first DVL readings
             self._set_facts(facts)
             if facts.ping_final:
-                self._first = (t[:kf].copy(), {c: col(c, 0, kf) for c in buf.columns if c != "t"},
+                self._first = (t[:kf].copy(), {c: col(c, 0, kf).copy() for c in buf if c != "t"},
                                {c: cc(c, 0, kf) for c in clean})
         elif self.instrument != self._facts_of:  # facts a later piece gave: the set-up judged again
             t1, raw, chk = self._first
@@ -112,7 +118,8 @@ class WindowStepper:
             b = min(b, int(np.searchsorted(tt, upto_t, side="right")))
         out = None
         if b > a:
-            out = self._step(t[a:b], lambda c: col(c, a, b), lambda c: cc(c, a, b), codes.iloc[a:b])
+            out = self._step(t[a:b], lambda c: col(c, a, b), lambda c: cc(c, a, b),
+                             {c: x[a:b] for c, x in codes.items()})
             self.k = self.b0 + b
         self._trim(buf, names, tt, kf)
         return out
@@ -122,8 +129,8 @@ class WindowStepper:
         values of rows ``k`` on, as far as they were fed) for rows not stepped yet."""
         a = k - self.b0
         for c, v in values.items():
-            if c in self.buf.columns and c not in CHECKED:
-                x = self.buf[c].to_numpy(float).copy()
+            if c in self.buf and c not in CHECKED:
+                x = self.buf[c].copy()
                 x[a:a + len(v)] = v
                 self.buf[c] = x
 
@@ -133,25 +140,34 @@ class WindowStepper:
             self.changed = "options"
         self.facts, self._facts_of = facts, self.instrument
 
-    def _checks(self, buf: pd.DataFrame, names: list, tt: np.ndarray):
+    def _checks(self, buf: dict, names: list, tt: np.ndarray):
         """The buffered rows' checked values and codes: the verdicts final at the last
         pass kept, the rest judged over a window reaching back as far as the checks
         look (``checks.reach``)."""
         k = self.final - self.b0
+        if self.codes is not None and k >= len(tt):  # no row new since: every verdict is final
+            return self.clean, self.codes
         unwrapped = {c: self.unwrapped[c] for c in names if c in ANGLES}
         w0 = reach(tt, buf, names, k, self.cfg.checks) if self.codes is not None and k > 0 else 0
-        part, codes, _ = check_signals(buf.iloc[w0:].assign(t=tt[w0:]), names, self.cfg.checks,
-                                       {c: u[w0:] for c, u in unwrapped.items()})
+        if self.cfg.checks.causal:  # the new rows alone judged, from the levels carried
+            levels = {c: x[w0:] for c, x in self.levels.items()}
+            part, pcodes, lv = check_window(tt[w0:], {c: buf[c][w0:] for c in names}, names, self.cfg.checks,
+                                            max(k - w0, 0), levels, {c: u[w0:] for c, u in unwrapped.items()})
+            self.levels = {c: np.concatenate([self.levels.get(c, np.full(w0, np.nan))[:w0], lv[c]]) for c in names}
+        else:
+            part, pcodes, _ = check_signals(pd.DataFrame({**{c: x[w0:] for c, x in buf.items()}, "t": tt[w0:]}),
+                                            names, self.cfg.checks, {c: u[w0:] for c, u in unwrapped.items()})
+            part = {c: part[c].to_numpy(float) for c in names}
+            pcodes = {c: pcodes[c].to_numpy() for c in names}
         if w0 == 0 and k <= 0:
-            return {c: part[c].to_numpy(float) for c in names}, codes.reset_index(drop=True)
+            return part, pcodes
         keep = k - w0
         nan, none = np.full(k, np.nan), np.zeros(k, np.int8)  # a signal that came with a later piece: none before
-        clean = {c: np.concatenate([self.clean.get(c, nan)[:k], part[c].to_numpy(float)[keep:]]) for c in names}
-        codes = pd.DataFrame({c: np.concatenate([self.codes[c].to_numpy()[:k] if c in self.codes else none,
-                                                 codes[c].to_numpy()[keep:]]) for c in names})
+        clean = {c: np.concatenate([self.clean.get(c, nan)[:k], part[c][keep:]]) for c in names}
+        codes = {c: np.concatenate([self.codes[c][:k] if c in self.codes else none, pcodes[c][keep:]]) for c in names}
         return clean, codes
 
-    def _step(self, t, col, cc, codes: pd.DataFrame):
+    def _step(self, t, col, cc, codes: dict):
         """Rows of the log whose verdicts are final, through the DVL logic and both filters."""
         state, t_uns, h, v = filter_rows(t, col, cc, self.cfg, self.model, self.resolution, self.facts,
                                          self.lock_mem, self.held_at)
@@ -170,23 +186,44 @@ class WindowStepper:
             outs.append(_stretch(args, c, 1 if prev is not None else 0, len(args.t), False))
             self.prev[args.decl] = last
         oh, ov = outs
-        checks = pd.DataFrame({"t": t, **{f"check_{c}": codes[c].to_numpy(np.int64) for c in codes.columns}})
+        checks = pd.DataFrame({"t": t, **{f"check_{c}": x.astype(np.int64) for c, x in codes.items()}})
         return estimate_table(t, oh, ov), innovation_table(t, oh, ov), lock_table(t, state), checks, t_uns
 
-    def _trim(self, buf: pd.DataFrame, names: list, tt: np.ndarray, kf: int) -> None:
+    def _trim(self, buf: dict, names: list, tt: np.ndarray, kf: int) -> None:
         """Drop the rows neither the checks nor the filters need again (none before
         the set-up is final: it is judged from the first row on)."""
         if self._first is None or kf <= 0:
             return
-        cut = min(reach(tt, buf, names, min(kf, len(buf) - 1), self.cfg.checks), self.k - self.b0)
+        cut = min(reach(tt, buf, names, min(kf, len(tt) - 1), self.cfg.checks), self.k - self.b0)
         if cut <= 0:
             return
         self.t_before = float(tt[cut - 1])
-        self.buf = buf.iloc[cut:].reset_index(drop=True)
+        self.buf = {c: x[cut:] for c, x in buf.items()}
         self.unwrapped = {c: u[cut:] for c, u in self.unwrapped.items()}
         self.clean = {c: x[cut:] for c, x in self.clean.items()}
-        self.codes = self.codes.iloc[cut:].reset_index(drop=True)
+        self.levels = {c: x[cut:] for c, x in self.levels.items()}
+        self.codes = {c: x[cut:] for c, x in self.codes.items()}
         self.b0 += cut
+
+
+def merged(pieces: list) -> list:
+    """``pieces`` (arrays, the last one new) with the last two joined while the one
+    before is no longer than the last (a binary counter's carries): a pass of one
+    row keeps a list of O(log n) pieces, each row copied O(log n) times in all."""
+    while len(pieces) > 1 and len(pieces[-2]) <= len(pieces[-1]):
+        pieces = pieces[:-2] + [np.concatenate(pieces[-2:])]
+    return pieces
+
+
+def appended(buf: dict | None, piece: dict, n: int) -> dict:
+    """The columns of ``buf`` with ``piece``'s ``n`` rows after them (a column one of
+    them lacks: NaN there, as ``pd.concat`` fills it)."""
+    if buf is None:
+        return dict(piece)
+    m = len(buf["t"])
+    nan = lambda k: np.full(k, np.nan)  # noqa: E731
+    return {c: np.concatenate([buf[c] if c in buf else nan(m), piece[c] if c in piece else nan(n)])
+            for c in list(buf) + [c for c in piece if c not in buf]}
 
 
 PING_WAIT_S = 120.0  # live rows wait this long at most for the readings that fix the ping interval
@@ -227,7 +264,7 @@ class StackStepper:
         self.k = 0  # rows stepped
         self.seen: dict = {}  # the given rows' inputs as they were (column -> pieces of values), to check against
         self.diverged: tuple[float, str] | None = None
-        self.recent: pd.DataFrame | None = None  # the check codes of the last ``RECENT_S`` stepped (t, check_*)
+        self._recent: list = []  # the check codes of the last ``RECENT_S`` stepped, in pieces (``recent``)
 
     def advance(self, df: pd.DataFrame, upto_t: float, whole: bool = False):
         """(estimates, innovations, DVL states) of the rows after the last call up to
@@ -239,37 +276,51 @@ class StackStepper:
             self._diverged(float("nan"), "heading")
         return self._feed(df.iloc[self.fed:], upto_t, whole)
 
-    def extend(self, rows: pd.DataFrame, upto_t: float):
+    def extend(self, rows, upto_t: float):
         """As ``advance`` for a log that only grows (``live.CaptureTail``'s pieces):
-        ``rows`` are the log's rows after those given before, and a pass costs
+        ``rows`` (a table, or column -> values) are the log's rows after those given before, and a pass costs
         them and the checks' window alone. They are compared with the log at the
         next ``advance`` (the last pass)."""
         self._start(rows)
-        for c in rows.columns:
-            self.seen.setdefault(c, []).append(rows[c].to_numpy(float).copy())
+        rows = rows if isinstance(rows, dict) else {c: rows[c].to_numpy(float) for c in rows.columns}
+        rows = {c: np.array(x, float) for c, x in rows.items()}  # copies: kept to check against
+        for c, x in rows.items():
+            self.seen[c] = merged(self.seen.get(c, []) + [x])
         return self._feed(rows, upto_t, False)
 
-    def _start(self, df: pd.DataFrame) -> bool:
-        """Whether ``df`` has a heading; the window is made at the first pass."""
-        heading = "psi" in df.columns and bool(np.isfinite(df["psi"].to_numpy(float)).any())
+    def _start(self, df) -> bool:
+        """Whether ``df`` (a table, or column -> values) has a heading; the window is made at the first pass."""
+        have = df if isinstance(df, dict) else df.columns
+        heading = "psi" in have and bool(np.isfinite(np.asarray(df["psi"], float)).any())
         if self.window is None:
             self.window = WindowStepper(self.cfg, self.model, self.resolution, self.instrument, self.has_tau, heading,
                                         PING_WAIT_S)
         return heading
 
-    def _feed(self, rows: pd.DataFrame, upto_t: float, whole: bool):
+    def _feed(self, rows, upto_t: float, whole: bool):
         self.window.instrument = self.instrument
         got = self.window.feed(rows, final=whole, upto_t=upto_t)
-        self.fed += len(rows)
+        self.fed += len(rows["t"]) if isinstance(rows, dict) else len(rows)
         if self.window.changed:
             self._diverged(float("nan"), self.window.changed)
         if got is None:
             return None
         est, inn, lock, checks, _ = got
         self.k += len(est)
-        rec = checks if self.recent is None else pd.concat([self.recent, checks], ignore_index=True)
-        self.recent = rec[rec["t"] >= rec["t"].iloc[-1] - RECENT_S].reset_index(drop=True)
+        self._recent.append(checks)
         return est, inn, lock
+
+    @property
+    def recent(self) -> pd.DataFrame | None:
+        """The check codes of the last ``RECENT_S`` stepped (t, check_*; None before
+        any), joined when asked (the status, once a second), not at every pass."""
+        if not self._recent:
+            return None
+        rec = pd.concat(self._recent, ignore_index=True) if len(self._recent) > 1 else self._recent[0]
+        t = rec["t"].to_numpy(float)
+        rec = rec[t >= t[-1] - RECENT_S].reset_index(drop=True)
+        self._recent = [rec]
+        return rec
 
     def _diverged(self, t: float, what: str) -> None:
         if self.diverged is None:

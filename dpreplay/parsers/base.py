@@ -66,7 +66,14 @@ class ParseResult:
     events: list = field(default_factory=list)
 
 
+_NO_REJECTIONS: list = []  # the empty table, made once (string columns cost a millisecond to make)
+
+
 def rejections_frame(positions, reasons, details) -> pd.DataFrame:
+    if not len(positions):
+        if not _NO_REJECTIONS:
+            _NO_REJECTIONS.append(rejections_frame([0], [""], [""]).iloc[:0].reset_index(drop=True))
+        return _NO_REJECTIONS[0].copy()
     return pd.DataFrame(
         {
             "position": np.asarray(positions, dtype=np.int64),

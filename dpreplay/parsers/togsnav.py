@@ -19,13 +19,13 @@ in blocks so that temporary memory stays bounded.
 from __future__ import annotations
 
 import re
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 import pandas as pd
 
+from dpreplay._jit import map_two
 from dpreplay.parsers.base import ParseResult, count_stats, rejections_frame, seconds, tick_ns
 from dpreplay.parsers.clock import ClockLimits, check_stamps, stamp_report
 from dpreplay.parsers.fastscan import MAX_UNIX_S, NO_TIME, scan, spec_tables
@@ -257,8 +257,8 @@ def decode_fields(spec: Spec, raw, opts: TogsnavOptions):
     Fields are independent and numpy releases the GIL: two at a time."""
     cols = [raw[:, j] if isinstance(raw, np.ndarray) else raw[f"f{i}"].to_numpy(dtype=float)
             for j, (i, _) in enumerate(spec.value_fields)]
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        res = list(pool.map(lambda a: _decode_field(a[0], a[1], opts), [(f, c) for (_, f), c in zip(spec.value_fields, cols)]))
+    res = map_two(lambda a: _decode_field(a[0], a[1], opts), [(f, c) for (_, f), c in zip(spec.value_fields, cols)],
+                  sum(len(c) for c in cols))
     out: dict[str, np.ndarray] = {}
     flags: dict[str, np.ndarray] = {}
     for (_, f), (value, code) in zip(spec.value_fields, res):
@@ -345,8 +345,7 @@ def _scan_blocks(data: bytes, specs: Sequence[Spec], block_bytes: int):
         a, b, _ = span
         return a, scan(np.frombuffer(data, dtype=np.uint8, count=b - a, offset=a), *tabs)
 
-    with ThreadPoolExecutor(max_workers=min(2, max(1, len(spans)))) as pool:
-        results = list(pool.map(one, spans))
+    results = map_two(one, spans, len(data))
     parts = []
     line0 = 0
     for a, (nl, spec_i, st, en, dollar, vals, badf, ts, pk) in results:
@@ -393,7 +392,7 @@ def parse_togsnav(
     is_data = np.ones(lines_seen, dtype=bool)
     is_data[not_data] = False
 
-    frames, flag_frames, ts_parts, pk_parts, text_parts = [], [], [], [], []
+    frames, flag_frames, ts_parts, pk_parts, text_parts, arrays = [], [], [], [], [], []
     tares: list = []
     latitude = opts.latitude_deg if opts.latitude_deg is not None else DEFAULT_LATITUDE
     for k, spec in enumerate(specs):
@@ -447,8 +446,9 @@ def parse_togsnav(
             rej_detail.append(f"field {codes[int(c)]}")
         keep = ~bad_rows
         sel = (lambda v: v) if keep.all() else (lambda v: v[keep])  # no copy when every line is good
-        df = pd.DataFrame({"line": sel(nums), **{kk: sel(v) for kk, v in out.items()}}, copy=False)
-        frames.append(df)
+        cols = {"line": sel(nums), **{kk: sel(v) for kk, v in out.items()}}
+        frames.append(pd.DataFrame(cols, copy=False))
+        arrays.append(cols)
         fl = pd.DataFrame({kk: sel(v) for kk, v in flags.items() if (sel(v) != 0).any()}, index=pd.RangeIndex(int(keep.sum())))
         flag_frames.append(fl)
         kept_pos = np.cumsum(keep) - 1
@@ -456,7 +456,9 @@ def parse_togsnav(
         pk_parts.append(PK[keep])
         text_parts.append({int(kept_pos[j]): v for j, v in text.items() if keep[j]})
 
-    rej = rejections_frame(rej_pos, rej_reason, rej_detail).sort_values("position", kind="stable").reset_index(drop=True)
+    rej = rejections_frame(rej_pos, rej_reason, rej_detail)
+    if len(rej) > 1 and (np.diff(rej["position"].to_numpy()) < 0).any():  # into file order (a sort costs ms)
+        rej = rej.sort_values("position", kind="stable").reset_index(drop=True)
     if frames:
         table = frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True)
         fl = flag_frames[0] if len(frames) == 1 else pd.concat(flag_frames, ignore_index=True)
@@ -474,15 +476,17 @@ def parse_togsnav(
             table = table.iloc[order].reset_index(drop=True)
             fl = fl.iloc[order].reset_index(drop=True)
             ts, pk = ts[order], pk[order]
-        for c in table.columns:  # signals one spec has and another lacks
-            if c in ("line",) or table[c].dtype == bool:
+        # signals one spec has and another lacks (one spec: its own arrays, as pandas' per-column calls cost ms)
+        values = arrays[0].items() if len(frames) == 1 else ((c, table[c]) for c in table.columns)
+        for c, v in values:
+            if c in ("line",) or v.dtype == bool:
                 continue
-            miss = table[c].isna().to_numpy()
-            if miss.any() and c not in fl.columns:
+            miss = pd.isna(v) if isinstance(v, pd.Series) else (np.isnan(v) if v.dtype.kind == "f" else None)
+            if miss is not None and miss.any() and c not in fl.columns:
                 fl[c] = np.where(miss, Invalid.NOT_MEASURED, 0).astype(np.int8)
-        if "bottom_lock" in table:
+        if "bottom_lock" in table and table["bottom_lock"].dtype != bool:  # several specs: missing in some
             table["bottom_lock"] = table["bottom_lock"].fillna(False).astype(bool)
-        if "n_beams" in table:
+        if "n_beams" in table and table["n_beams"].dtype != np.int8:
             table["n_beams"] = table["n_beams"].fillna(0).astype(np.int8)
     else:
         table = pd.DataFrame({"line": pd.Series(dtype=np.int64)})

@@ -124,6 +124,13 @@ def _tether(tr: Trial, t: np.ndarray, psi0: float) -> np.ndarray:
     return ext
 
 
+def log_step(rate_hz: float) -> int | None:
+    """Plant steps per log line at ``rate_hz`` (the log samples the plant's 50 Hz,
+    ``SIM_DT``), or None for a rate that is not 50 Hz divided by a whole number."""
+    k = 1.0 / (rate_hz * SIM_DT) if rate_hz > 0 else 0.0
+    return int(round(k)) if k >= 1.0 - 1e-9 and abs(k - round(k)) < 1e-6 else None
+
+
 def run_trial(tr: Trial, model: VehicleModel, seed: int = 0, rate_hz: float = 10.0, latitude_deg: float = 58.5,
               duration_s: float | None = None, spec_name: str = "ikm1", est: EstimatorConfig | None = None,
               ctrl: ControlConfig | None = None, thrust_gain=None, plant: VehicleModel | None = None) -> SimResult:
@@ -131,7 +138,10 @@ def run_trial(tr: Trial, model: VehicleModel, seed: int = 0, rate_hz: float = 10
     est = est or EstimatorConfig()
     ctrl = ctrl or replace(default_control("corrected"), **tr.control)
     dur = duration_s or tr.duration_s
-    sub = int(round(1.0 / (rate_hz * SIM_DT)))
+    sub = log_step(rate_hz)
+    if sub is None:
+        raise ValueError(f"a log rate of {rate_hz:g} Hz: the plant steps at {1 / SIM_DT:g} Hz, so the rate must be "
+                         f"that divided by a whole number (50, 25, 12.5, 10, 5, ... Hz)")
     n = int(round(dur * rate_hz))
     ns = n * sub
     ts = np.arange(ns) * SIM_DT
