@@ -101,9 +101,10 @@ CAUSAL_SET = ("estimators.checks.causal=true",)
 
 
 CAUSAL = click.option("--causal", is_flag=True,
-                      help="Signal checks from the past only (a trailing wild-point median): every verdict final at "
-                           "once, so live settles a sample as it comes; the same as --set estimators.checks.causal=true. "
-                           "The default looks a second ahead (a centred median).")
+                      help="Signal checks from the past only (the wild-point level a line through the second "
+                           "before): every verdict final at once, so live hands a sample on as it comes (tens of ms "
+                           "at 10 Hz); the same as --set estimators.checks.causal=true. The default looks a second "
+                           "ahead (a centred median).")
 
 
 def host_port(text: str, what: str, host_default: str = "") -> tuple[str, int]:
