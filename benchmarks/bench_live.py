@@ -175,9 +175,14 @@ def main() -> None:
         lines = data.splitlines()
         rig = load_rig(rig_path)
         warm = os.path.join(d, "warm.log")
-        with open(warm, "wb") as fh:
-            fh.write(b"\n".join(data.splitlines()[:50]) + b"\n")
-        LiveEstimates(warm, rig, est, model).update(final=True)  # compiled before the clock runs
+        with open(warm, "wb") as fh:  # compiled before the clock runs: whole passes, then passes of new rows
+            fh.write(b"\n".join(data.splitlines()[:300]) + b"\n")
+        warming = LiveEstimates(warm, rig, est, model, every_s=0.0)
+        for k in range(300, 340, 10):
+            warming.update()
+            with open(warm, "ab") as fh:
+                fh.write(b"\n".join(data.splitlines()[k:k + 10]) + b"\n")
+        warming.update(final=True)
         for rate in [float(x) for x in a.stamps.split(",") if x]:
             for process in (True, False):
                 r = stamp_delay(data, rig, est, model, rate, a.seconds, d, a.compete, process)

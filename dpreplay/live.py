@@ -268,6 +268,89 @@ def status(tail: bytes, rig, now_unix: float, lines: int, window_s: float) -> St
     return judged(res, st) if res is not None else st
 
 
+class StatusWindow:
+    """``status`` of a text stream's last ``window_s``, each line parsed once: at the
+    first status after it came, with the sentence formats found on the first
+    lines that tell (``detect``), its verdict (accepted: its time, bottom lock
+    and which watched signals it holds; rejected: the reason) kept with its
+    arrival. A status costs the lines new since the last, not the minute (60,000
+    lines at 1 kHz, ~200 ms in which the loop did nothing else)."""
+
+    def __init__(self, rig, window_s: float):
+        from collections import deque
+
+        self.rig, self.window_s = rig, window_s
+        self.specs = None
+        self.pending: list = []  # (arrival, stamped line) not parsed yet
+        self.parts = deque()  # one per parse: arrays of its lines' verdicts (``_part``)
+
+    def add(self, arrived) -> None:
+        """Lines as they came: (host time, stamped line) pairs."""
+        self.pending.extend(arrived)
+
+    def _part(self, pairs: list):
+        from dataclasses import replace
+
+        import numpy as np
+        import pandas as pd
+
+        from dpreplay.ingest import detect
+        from dpreplay.parsers.togsnav import parse_togsnav
+
+        data = b"\n".join(ln for _, ln in pairs) + b"\n"
+        if self.specs is None:
+            det = detect("<live>", data, self.rig)
+            if det.kind != "togsnav" or not det.specs:
+                return None  # kept until lines tell (a window of garbage alone counts nothing, as ``status``)
+            self.specs = det.specs
+        res = parse_togsnav(data, self.specs, "<live>", replace(self.rig.togsnav, latitude_deg=self.rig.latitude_deg))
+        arrival = np.array([a for a, _ in pairs], float)
+        df, rej = res.table, res.rejections
+        rows = df["line"].to_numpy(np.int64) - 1
+        t0 = pd.Timestamp(res.start_time_utc).timestamp() if res.start_time_utc and len(df) else 0.0
+        return {"arrival": arrival[rows], "t": t0 + df["t"].to_numpy(float),
+                "lock": df["bottom_lock"].to_numpy(bool) if "bottom_lock" in df else None,
+                "valid": {c: np.isfinite(df[c].to_numpy(float)) for c in WATCHED if c in df},
+                "rej_arrival": arrival[rej["position"].to_numpy(np.int64) - 1],
+                "reason": np.array(rej["reason"].tolist(), dtype=object), "last": float(arrival.max())}
+
+    def status(self, now_unix: float, lines: int) -> Status:
+        """The figures of the lines that came at or after ``now_unix - window_s``."""
+        from collections import Counter
+
+        import numpy as np
+
+        if self.pending:
+            part = self._part(self.pending)
+            if part is not None:
+                self.parts.append(part)
+                self.pending = []
+        cut = now_unix - self.window_s
+        self.pending = [x for x in self.pending if x[0] >= cut]  # not told yet: kept for the window only
+        while self.parts and self.parts[0]["last"] < cut:
+            self.parts.popleft()
+        st = Status(now_unix, lines, self.window_s)
+        if not self.parts:
+            return st
+        ps = list(self.parts)
+        keep = [p["arrival"] >= cut for p in ps]
+        rkeep = [p["rej_arrival"] >= cut for p in ps]
+        st.accepted = int(sum(k.sum() for k in keep))
+        reasons = [r for p, k in zip(ps, rkeep) for r in p["reason"][k]]
+        st.rejected = len(reasons)
+        st.rejected_by_reason = dict(Counter(reasons))
+        t = np.concatenate([p["t"][k] for p, k in zip(ps, keep)])
+        if not len(t):
+            return st
+        if ps[-1]["lock"] is not None:
+            st.bottom_lock_share = float(np.mean(np.concatenate([p["lock"][k] for p, k in zip(ps, keep)])))
+        ref = now_unix if now_unix - t[-1] < OWN_TIME_S else t[-1]  # as ``judged``: the stream's own time if old
+        for c in ps[-1]["valid"]:
+            ok = np.concatenate([p["valid"][c][k] for p, k in zip(ps, keep)])
+            st.since_valid_s[c] = float(ref - t[ok][-1]) if ok.any() else self.window_s
+        return st
+
+
 def status_records(records: list, rig, now_unix: float, ensembles: int, window_s: float) -> Status:
     """The last ``window_s`` of a PD0 stream (its records) through the ingest decoder."""
     st = Status(now_unix, ensembles, window_s)
@@ -612,7 +695,8 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
 
     from dpreplay.parsers.pd0 import Ensemble
 
-    recent: deque = deque()  # (host time, stamped line) of the last window
+    recent: deque = deque()  # (host time, PD0 record) of the last window
+    text_window = StatusWindow(rig, window_s) if rig is not None else None  # a text stream's, each line parsed once
     fresh: list = []  # stamped lines not yet published
     events: list = []
     t_last_line = None
@@ -645,7 +729,10 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
             written = got if what in ("lines", "records") else []
             if what == "lines" or (what == "records" and any(isinstance(r, Ensemble) for r in written)):
                 t_last_line = now
-            recent.extend((now, ln) for ln in written)
+            if pd0:
+                recent.extend((now, ln) for ln in written)
+            elif text_window is not None:
+                text_window.add([(now, ln) for ln in written])
             if publisher is not None:
                 fresh.extend(written)
             while recent and recent[0][0] < now - window_s:
@@ -655,8 +742,7 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
                     if pd0:
                         st = status_records([r for _, r in recent], rig, now, capture.lines, window_s)
                     else:
-                        st = status(b"\n".join(r for _, r in recent) + b"\n" if recent else b"", rig, now, capture.lines,
-                                    window_s)
+                        st = text_window.status(now, capture.lines)
                     if on_status:
                         on_status(st)
                     for ev in alarms.update(st, t_last_line if t_last_line is not None else t0) if alarms is not None else []:

@@ -188,6 +188,40 @@ def test_status_names_the_silent_signals_and_the_rejections_of_the_last_minute(c
     assert old.since_valid_s["u_bt"] == pytest.approx(0.0, abs=0.2) and "no valid" not in old.line()
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_status_of_lines_parsed_once_is_the_status_of_the_minute_parsed_whole(capture, seed):
+    """``StatusWindow`` (each line parsed once, at the first status after it came)
+    gives ``status`` of the last minute's lines parsed together, at every status:
+    on the dirty capture (garbage, a device reset's chatter) with the AHRS hung and
+    wild depths, lines arriving a few at a time, a status about every second, a
+    pause longer than the window, and an old capture's own time."""
+    from dpreplay.live import StatusWindow
+
+    rig = load_rig(str(capture / "sk.rig.toml"))
+    lines = [ln for ln in _hard(capture).split(b"\n") if ln]
+    rng = np.random.default_rng(seed)
+    arrival = np.cumsum(rng.uniform(0.0, 0.2, len(lines))) + 1.7e9
+    arrival[len(lines) // 2:] += 90.0  # a silence longer than the window
+    sw, seen, k, checked, rejected = StatusWindow(rig, 60.0), [], 0, 0, 0
+    while k < len(lines):
+        n = int(rng.integers(1, 25))
+        pairs = list(zip(arrival[k:k + n], lines[k:k + n]))
+        sw.add(pairs)
+        seen += pairs
+        k += n
+        now = float(arrival[min(k, len(lines)) - 1]) + float(rng.uniform(0.0, 1.0))
+        for late in ((0.0, 86400.0 * 400) if k >= len(lines) else (0.0,)):
+            got = sw.status(now + late, k)
+            window = [ln for at, ln in seen if at >= now + late - 60.0]
+            want = status(b"\n".join(window) + b"\n" if window else b"", rig, now + late, k, 60.0)
+            assert (got.accepted, got.rejected, got.rejected_by_reason) == \
+                   (want.accepted, want.rejected, want.rejected_by_reason), (k, late)
+            assert got.bottom_lock_share == want.bottom_lock_share
+            assert got.since_valid_s == pytest.approx(want.since_valid_s, abs=1e-6), (k, late)
+            checked, rejected = checked + 1, max(rejected, got.rejected)
+    assert checked > 20 and rejected > 0  # the garbage and the chatter were in some window
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.binary(max_size=400), st.lists(st.integers(1, 50), min_size=1, max_size=40))
 def test_lines_in_any_pieces_are_the_lines_of_the_whole(data, cuts):
