@@ -696,7 +696,8 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     from dpreplay.parsers.pd0 import Ensemble
 
     recent: deque = deque()  # (host time, PD0 record) of the last window
-    text_window = StatusWindow(rig, window_s) if rig is not None else None  # a text stream's, each line parsed once
+    # a text stream's status: each line parsed once (only where a status is asked for: it keeps the lines till then)
+    text_window = StatusWindow(rig, window_s) if rig is not None and (on_status or alarms is not None) else None
     fresh: list = []  # stamped lines not yet published
     events: list = []
     t_last_line = None
@@ -718,8 +719,9 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
     gc.freeze()  # what lives already (modules, compiled kernels) stays out of the collector's passes: a full
     try:  # collection costs what the stream made since, not the 100+ ms that delayed a pass as long
         while True:
+            wait = min(status_every_s, estimates.wait_s()) if pending else status_every_s
             try:  # rows waiting for a pass not due yet: woken when it is, not at the next line
-                what, now, got = reader.get(timeout=min(status_every_s, estimates.wait_s()) if pending else status_every_s)
+                what, now, got = reader.get(timeout=wait)
             except queue.Empty:
                 what, now, got = "tick", max(now, clock()), None
             if what == "end":
@@ -745,12 +747,13 @@ def run_live(source, capture: Capture, rig=None, duration_s: float | None = None
                         st = text_window.status(now, capture.lines)
                     if on_status:
                         on_status(st)
-                    for ev in alarms.update(st, t_last_line if t_last_line is not None else t0) if alarms is not None else []:
+                    since = t_last_line if t_last_line is not None else t0
+                    for ev in alarms.update(st, since) if alarms is not None else []:
                         raised(ev)
                 for c, backlog in publisher.slow_clients() if hasattr(publisher, "slow_clients") else []:
-                    raised((now, "foxglove_dropped", f"raised: Foxglove client {c} is too slow: its outbox of {backlog} "
-                                                     "messages filled and foxglove-sdk dropped messages for it (the SDK "
-                                                     "does not say how many); the recording has them all"))
+                    raised((now, "foxglove_dropped", f"raised: Foxglove client {c} is too slow: its outbox of "
+                                                     f"{backlog} messages filled and foxglove-sdk dropped messages for "
+                                                     "it (the SDK does not say how many); the recording has them all"))
                 if publisher is not None and fresh:
                     res = parse_records(fresh, rig) if pd0 else parse_lines(fresh, rig)
                     if res is not None:

@@ -70,9 +70,8 @@ class WindowStepper:
 
     def feed(self, piece, final: bool = False, upto_t: float | None = None):
         """The rows ``piece`` (the log's next rows, a table or column -> values; every
-        piece has the same columns)
-        settles: (estimates, innovations, dvl_lock, checks) tables as ``run_stack``
-        gives them, and the instants the DVL logic became unsuitable between
+        piece has the same columns) settles: (estimates, innovations, dvl_lock,
+        checks) tables as ``run_stack`` gives them, and the instants the DVL logic became unsuitable between
         samples, or None while nothing settles. ``final``: the log ends with it;
         ``upto_t``: step no row stamped later (``live``: rows wait for a PLC trace)."""
         piece = piece if isinstance(piece, dict) else {c: piece[c].to_numpy(float) for c in piece.columns}
@@ -278,9 +277,9 @@ class StackStepper:
 
     def extend(self, rows, upto_t: float):
         """As ``advance`` for a log that only grows (``live.CaptureTail``'s pieces):
-        ``rows`` (a table, or column -> values) are the log's rows after those given before, and a pass costs
-        them and the checks' window alone. They are compared with the log at the
-        next ``advance`` (the last pass)."""
+        ``rows`` (a table, or column -> values) are the log's rows after those
+        given before, and a pass costs them and the checks' window alone. They are
+        compared with the log at the next ``advance`` (the last pass)."""
         self._start(rows)
         rows = rows if isinstance(rows, dict) else {c: rows[c].to_numpy(float) for c in rows.columns}
         rows = {c: np.array(x, float) for c, x in rows.items()}  # copies: kept to check against
@@ -308,6 +307,8 @@ class StackStepper:
         est, inn, lock, checks, _ = got
         self.k += len(est)
         self._recent.append(checks)
+        if len(self._recent) > 256:  # joined now and then even if no status asks for them
+            _ = self.recent
         return est, inn, lock
 
     @property
