@@ -344,10 +344,7 @@ class StatusWindow:
             return st
         if ps[-1]["lock"] is not None:
             st.bottom_lock_share = float(np.mean(np.concatenate([p["lock"][k] for p, k in zip(ps, keep)])))
-        ref = now_unix if now_unix - t[-1] < OWN_TIME_S else t[-1]  # as ``judged``: the stream's own time if old
-        for c in ps[-1]["valid"]:
-            ok = np.concatenate([p["valid"][c][k] for p, k in zip(ps, keep)])
-            st.since_valid_s[c] = float(ref - t[ok][-1]) if ok.any() else self.window_s
+        since_valid(st, t, {c: np.concatenate([p["valid"][c][k] for p, k in zip(ps, keep)]) for c in ps[-1]["valid"]})
         return st
 
 
@@ -362,7 +359,6 @@ def judged(res, st: Status) -> Status:
     """``st`` filled from a ParseResult of the last window (TOGSNAV lines or PD0 ensembles)."""
     import numpy as np
 
-    now_unix, window_s = st.t_host, st.window_s
     s = res.stats
     st.unit = s.get("unit", "lines")
     st.accepted = int(s.get(f"{st.unit}_accepted", 0))  # lines, or PD0 records
@@ -377,14 +373,19 @@ def judged(res, st: Status) -> Status:
     if "bottom_lock" in df and len(df):
         st.bottom_lock_share = float(np.mean(df["bottom_lock"].to_numpy(bool)))
     if t is not None:
-        # the host clock, unless the lines carry stamps of another time (an old capture followed or played):
-        # then the stream's own newest sample (its silence on the host clock is the no_data alarm)
-        ref = now_unix if now_unix - t[-1] < OWN_TIME_S else t[-1]
-        for c in WATCHED:
-            if c in df:
-                ok = np.isfinite(df[c].to_numpy(float))
-                st.since_valid_s[c] = float(ref - t[ok][-1]) if ok.any() else window_s
+        since_valid(st, t, {c: np.isfinite(df[c].to_numpy(float)) for c in WATCHED if c in df})
     return st
+
+
+def since_valid(st: Status, t, valid: dict) -> None:
+    """``st.since_valid_s`` from the window's samples (``t``: their unix times, in
+    order; ``valid``: signal -> where it was valid): seconds on the host clock,
+    unless the lines carry stamps of another time (an old capture followed or
+    played): then from the stream's own newest sample (its silence on the host
+    clock is the no_data alarm). A signal never valid in the window: the window."""
+    ref = st.t_host if st.t_host - t[-1] < OWN_TIME_S else t[-1]
+    for c, ok in valid.items():
+        st.since_valid_s[c] = float(ref - t[ok][-1]) if ok.any() else st.window_s
 
 
 @dataclass

@@ -74,8 +74,7 @@ class WindowStepper:
         checks) tables as ``run_stack`` gives them, and the instants the DVL logic became unsuitable between
         samples, or None while nothing settles. ``final``: the log ends with it;
         ``upto_t``: step no row stamped later (``live``: rows wait for a PLC trace)."""
-        piece = piece if isinstance(piece, dict) else {c: piece[c].to_numpy(float) for c in piece.columns}
-        piece = {c: np.asarray(x, float) for c, x in piece.items()}
+        piece = columns_of(piece)
         names = [c for c in CHECKED if c in piece]
         for c in names:
             if c in ANGLES:
@@ -205,6 +204,14 @@ class WindowStepper:
         self.b0 += cut
 
 
+def columns_of(rows) -> dict:
+    """A log's rows (a table, or column -> values) as column -> float arrays (no
+    copy of a float array)."""
+    if isinstance(rows, dict):
+        return {c: np.asarray(x, float) for c, x in rows.items()}
+    return {c: rows[c].to_numpy(float) for c in rows.columns}
+
+
 def merged(pieces: list) -> list:
     """``pieces`` (arrays, the last one new) with the last two joined while the one
     before is no longer than the last (a binary counter's carries): a pass of one
@@ -281,8 +288,7 @@ class StackStepper:
         given before, and a pass costs them and the checks' window alone. They are
         compared with the log at the next ``advance`` (the last pass)."""
         self._start(rows)
-        rows = rows if isinstance(rows, dict) else {c: rows[c].to_numpy(float) for c in rows.columns}
-        rows = {c: np.array(x, float) for c, x in rows.items()}  # copies: kept to check against
+        rows = {c: x.copy() for c, x in columns_of(rows).items()}  # copies: kept to check against
         for c, x in rows.items():
             self.seen[c] = merged(self.seen.get(c, []) + [x])
         return self._feed(rows, upto_t, False)
@@ -299,7 +305,7 @@ class StackStepper:
     def _feed(self, rows, upto_t: float, whole: bool):
         self.window.instrument = self.instrument
         got = self.window.feed(rows, final=whole, upto_t=upto_t)
-        self.fed += len(rows["t"]) if isinstance(rows, dict) else len(rows)
+        self.fed += len(rows["t"])
         if self.window.changed:
             self._diverged(float("nan"), self.window.changed)
         if got is None:
